@@ -1,0 +1,43 @@
+# rgbd-servo build helper. Every target works on a fresh Debian 12 machine.
+#   make demo   - install everything, run the servo demo (MuJoCo sim by default)
+#   make test   - install everything, run the test suite
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+PIP     := $(VENV)/bin/pip
+PYTHON  ?= python3
+APT_PKGS := libusb-1.0-0 libosmesa6 libegl1 libgl1
+SUDO    := $(shell [ "$$(id -u)" = "0" ] || echo sudo)
+export MUJOCO_GL ?= egl
+
+.PHONY: setup system venv demo test lint bench clean
+
+setup: system venv
+
+system:
+	@if command -v apt-get >/dev/null; then \
+	  missing=$$(for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	  if [ -n "$$missing" ]; then \
+	    echo "installing system packages: $$missing"; \
+	    $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	  fi; \
+	fi
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -e ".[realsense,basler,panda,dev]"
+	touch $@
+
+demo: setup
+	$(VENV)/bin/rgbd-servo demo
+
+test: setup
+	$(VENV)/bin/python -m pytest -q
+
+lint: venv
+	$(VENV)/bin/ruff check drivers servo_app calibration tests
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

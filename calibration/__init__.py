@@ -1,0 +1,1 @@
+"""Hand-eye (AX = XB) calibration for rgbd-servo."""

@@ -1,0 +1,68 @@
+"""Device interfaces and backends for rgbd-servo.
+
+Public API::
+
+    from drivers import Camera, Robot, AGV, Frame, Intrinsics, RobotLimits, PANDA_LIMITS
+    from drivers import registry        # registry.resolve("camera", "sr300")
+    from drivers.errors import DeviceNotFound, FrameTimeout, DeviceDisconnected
+
+No vendor library is imported here; each backend imports its own in ``open()``.
+"""
+
+from drivers.agv import AGV
+from drivers.camera import Camera
+from drivers.device import BackendContext, BackendParams, Device
+from drivers.errors import (
+    BackendUnavailable,
+    DeviceDisconnected,
+    DeviceNotFound,
+    DeviceNotOpen,
+    DriverError,
+    FrameTimeout,
+    LimitViolation,
+    ProtocolError,
+    RobotError,
+)
+from drivers.robot import Robot
+from drivers.types import (
+    PANDA_CARTESIAN_LIMITS,
+    PANDA_JOINT_NAMES,
+    PANDA_LIMITS,
+    PANDA_Q_READY,
+    AGVOdometry,
+    AGVStatus,
+    DeviceInfo,
+    Frame,
+    Intrinsics,
+    RobotLimits,
+    RobotState,
+)
+
+__all__ = [
+    "AGV",
+    "PANDA_CARTESIAN_LIMITS",
+    "PANDA_JOINT_NAMES",
+    "PANDA_LIMITS",
+    "PANDA_Q_READY",
+    "AGVOdometry",
+    "AGVStatus",
+    "BackendContext",
+    "BackendParams",
+    "BackendUnavailable",
+    "Camera",
+    "Device",
+    "DeviceDisconnected",
+    "DeviceInfo",
+    "DeviceNotFound",
+    "DeviceNotOpen",
+    "DriverError",
+    "Frame",
+    "FrameTimeout",
+    "Intrinsics",
+    "LimitViolation",
+    "ProtocolError",
+    "Robot",
+    "RobotError",
+    "RobotLimits",
+    "RobotState",
+]

@@ -1,0 +1,116 @@
+"""Common base of every device: lifecycle, context manager, typed parameters.
+
+Every backend class:
+
+* declares ``Params``, a pydantic model of its config keys (``extra="forbid"``,
+  SI units), validated before any device opens;
+* is built with ``Backend(params, context)`` where ``context`` holds resources
+  shared between backends of one run (e.g. the MuJoCo world);
+* imports its vendor library only inside ``open()`` (see ``drivers._lazy``),
+  so ``import drivers`` works on machines without any vendor runtime.
+"""
+
+from __future__ import annotations
+
+import abc
+import threading
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
+
+from pydantic import BaseModel, ConfigDict
+
+from drivers.errors import DeviceNotOpen
+from drivers.types import DeviceInfo
+
+T = TypeVar("T")
+
+
+class BackendParams(BaseModel):
+    """Base for per-backend config models: unknown keys are errors."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+
+class BackendContext:
+    """Resources shared by the backends of one run (thread-safe, lazily built).
+
+    ``context.shared("mujoco.world", factory)`` returns the same object to the
+    camera, robot and AGV backends so they act on one simulated world.
+    """
+
+    def __init__(self, **values: Any) -> None:
+        self._values: dict[str, Any] = dict(values)
+        self._lock = threading.Lock()
+
+    def shared(self, key: str, factory: Callable[[], T]) -> T:
+        with self._lock:
+            if key not in self._values:
+                self._values[key] = factory()
+            return self._values[key]
+
+    def get(self, key: str, default: Any = None) -> Any:
+        with self._lock:
+            return self._values.get(key, default)
+
+    def set(self, key: str, value: Any) -> None:
+        with self._lock:
+            self._values[key] = value
+
+
+class Device(abc.ABC):
+    """Open/close lifecycle shared by cameras, robots and AGVs."""
+
+    #: Registry name of the backend (e.g. ``"mock"``, ``"sr300"``).
+    backend_name: ClassVar[str] = ""
+    Params: ClassVar[type[BackendParams]] = BackendParams
+
+    def __init__(self, params: BackendParams | None = None, context: BackendContext | None = None):
+        self.params = params if params is not None else self.Params()
+        self.context = context if context is not None else BackendContext()
+        self._is_open = False
+
+    # -- lifecycle ---------------------------------------------------------
+    def open(self) -> None:
+        """Connect to the device. Idempotent."""
+        if not self._is_open:
+            self._open()
+            self._is_open = True
+
+    def close(self) -> None:
+        """Release the device. Idempotent; never raises for an already closed device."""
+        if self._is_open:
+            try:
+                self._close()
+            finally:
+                self._is_open = False
+
+    @property
+    def is_open(self) -> bool:
+        return self._is_open
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _require_open(self) -> None:
+        if not self._is_open:
+            raise DeviceNotOpen(f"{type(self).__name__} is not open; call open() or use 'with'")
+
+    # -- to implement ------------------------------------------------------
+    @abc.abstractmethod
+    def _open(self) -> None: ...
+
+    @abc.abstractmethod
+    def _close(self) -> None: ...
+
+    @abc.abstractmethod
+    def info(self) -> DeviceInfo:
+        """Model, serial and firmware of the device (valid once open)."""
+
+    @classmethod
+    def find(cls) -> list[DeviceInfo]:
+        """List attached devices this backend can open (empty if none)."""
+        return []

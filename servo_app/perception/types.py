@@ -1,0 +1,64 @@
+"""Output of every pose estimator: ``ObjectPose`` = pose + quality record."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PoseQuality:
+    """How trustworthy an estimate is, and why it failed when it did.
+
+    Attributes:
+        found: False when no pose could be estimated (then ``reason`` says why).
+        reason: short machine-friendly reason when not found (e.g. ``"empty_mask"``,
+            ``"no_valid_depth"``, ``"icp_diverged"``), free text after a colon.
+        inliers: number of points/pixels supporting the estimate.
+        fitness: fraction of model points with a correspondence (open3d fitness), 0..1.
+        rmse: inlier RMSE in metres (point registration) or pixels (planar), NaN if n/a.
+        mask_area: pixels in the target mask.
+        symmetry: which equivalent pose of a symmetric block was chosen and why.
+        timings_ms: per-stage wall time in milliseconds.
+    """
+
+    found: bool
+    reason: str = ""
+    inliers: int = 0
+    fitness: float = 0.0
+    rmse: float = float("nan")
+    mask_area: int = 0
+    symmetry: str = ""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    """Pose of the target in the camera optical frame.
+
+    ``T_camera_object`` is a finite 4x4 float64 matrix (metres) when
+    ``quality.found`` is True and ``None`` otherwise -- never a NaN pose.
+    ``t_frame`` is the host timestamp (s, ``time.monotonic``) of the frame it came from.
+    """
+
+    T_camera_object: np.ndarray | None
+    quality: PoseQuality
+    t_frame: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.quality.found:
+            T = self.T_camera_object
+            if T is None or np.shape(T) != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError("a found ObjectPose needs a finite 4x4 T_camera_object")
+        elif self.T_camera_object is not None:
+            raise ValueError("a not-found ObjectPose must have T_camera_object=None")
+
+    @property
+    def found(self) -> bool:
+        return self.quality.found
+
+    @staticmethod
+    def not_found(reason: str, t_frame: float = 0.0, **quality: object) -> ObjectPose:
+        """A "not found" result with a reason (never raises, never a pose)."""
+        return ObjectPose(None, PoseQuality(found=False, reason=reason, **quality), t_frame)  # type: ignore[arg-type]
