@@ -25,12 +25,14 @@ from drivers.errors import (
 )
 from drivers.robot import Robot
 from drivers.types import (
+    DEFAULT_TARGET,
     PANDA_CARTESIAN_LIMITS,
     PANDA_JOINT_NAMES,
     PANDA_LIMITS,
     PANDA_Q_READY,
     AGVOdometry,
     AGVStatus,
+    BoxTarget,
     DeviceInfo,
     Frame,
     Intrinsics,
@@ -40,6 +42,7 @@ from drivers.types import (
 
 __all__ = [
     "AGV",
+    "DEFAULT_TARGET",
     "PANDA_CARTESIAN_LIMITS",
     "PANDA_JOINT_NAMES",
     "PANDA_LIMITS",
@@ -49,6 +52,7 @@ __all__ = [
     "BackendContext",
     "BackendParams",
     "BackendUnavailable",
+    "BoxTarget",
     "Camera",
     "Device",
     "DeviceDisconnected",

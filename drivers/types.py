@@ -235,3 +235,31 @@ class AGVStatus:
     faults: tuple[str, ...]
     link_ok: bool
     last_rx_age: float | None = None  # seconds since the last valid message
+
+
+@dataclass(frozen=True)
+class BoxTarget:
+    """The servo target: a rectangular block (the paper's pink wooden block).
+
+    The object frame is at the block's centre with axes along its edges;
+    ``size`` is the full edge length along object x, y, z in metres. The block
+    rests on its x-y face, so object +z points up when it lies on the AGV.
+    ``color_rgb`` is the sRGB colour of its faces.
+    """
+
+    size: tuple[float, float, float] = (0.08, 0.05, 0.04)
+    color_rgb: tuple[int, int, int] = (235, 110, 170)
+
+    def __post_init__(self) -> None:
+        if len(self.size) != 3 or not all(s > 0 for s in self.size):
+            raise ValueError(f"box size must be three positive lengths in metres, got {self.size}")
+
+    def corners(self) -> np.ndarray:
+        """8x3 corners in the object frame (m), ordered by the sign pattern of (x, y, z)."""
+        h = np.asarray(self.size, dtype=float) / 2
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+        return signs * h
+
+
+#: Default target: 80 x 50 x 40 mm pink block.
+DEFAULT_TARGET = BoxTarget()
