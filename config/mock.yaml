@@ -1,0 +1,133 @@
+# rgbd-servo: all-mock configuration (no hardware, no simulator).
+# Deterministic mock devices from drivers/mock/: a camera that renders the block
+# synthetically, a robot that integrates commanded joint velocities, an AGV that
+# integrates (v, omega). Check it with:  rgbd-servo config check config/mock.yaml
+# Units are SI everywhere: m, rad, s, Hz. Every key below is optional unless
+# marked "required"; omitted keys take the defaults shown here. Relative paths
+# (hand_eye.file, device params ending in _file / _dir) are resolved against
+# this file's directory.
+
+description: "all-mock devices (tests, demo)"   # free text shown by 'config check'
+
+camera:                  # required: the camera device
+  backend: mock          # drivers.registry name: mock | mujoco | sr300 | basler
+  params:                # drivers/mock/camera.py MockCamera.Params (ray-cast RGB-D view of the block)
+    width: 640           # image width (px)
+    height: 480          # image height (px)
+    fx: 617.0            # focal length x (px; nominal SR300 colour at 640x480)
+    fy: 617.0            # focal length y (px)
+    cx: 319.5            # principal point x (px)
+    cy: 239.5            # principal point y (px)
+    fps: 30.0            # capture rate (frames/s)
+    depth: true          # deliver aligned metric depth (false = planar camera)
+    box_size: [0.08, 0.05, 0.04]   # rendered block edges (m); keep equal to target.size_m
+    box_color: [235, 110, 170]     # rendered block sRGB colour; keep equal to target.color_rgb
+    T_camera_box:        # rendered block pose in the camera frame: xyz (m), rpy (rad, R = Rz Ry Rx)
+      xyz: [0.02, -0.01, 0.40]
+      rpy: [2.9, 0.1, 0.3]
+    depth_noise_at_1m: 0.001       # depth noise std at 1 m (m); std(z) = this * z^2
+    seed: 0              # noise seed
+    faults: {}           # fault injection (drivers/faults.py CameraFaultParams), e.g. drop_frames: [10]
+
+robot:                   # required: the arm
+  backend: mock          # mock | mujoco | panda | fr3
+  params:                # drivers/mock/robot.py MockRobot.Params (defaults: the Panda's limits)
+    q0: [0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398]   # initial joints (rad): "ready"
+    control_period: 0.001          # seconds per command sample (matches servo.control_rate_hz)
+    discontinuity: raise           # acceleration/jerk violation: raise (error state) | record
+    faults: {}           # fault injection (RobotFaultParams), e.g. errors: [{name: ..., at_command: 500}]
+
+agv:                     # optional: the target carrier (omit for a static target)
+  backend: mock          # mock | mujoco | agv-serial
+  params:                # drivers/mock/agv.py MockAGV.Params (integrates v, omega)
+    v_max: 0.5           # largest accepted |v| (m/s)
+    omega_max: 2.0       # largest accepted |omega| (rad/s)
+    a_max: 0.5           # linear acceleration limit (m/s^2)
+    watchdog_timeout: 0.5          # brake to rest after this long without a command (s)
+    faults: {}           # fault injection (AGVFaultParams), e.g. link_loss: [{start: 2.0, end: 3.0}]
+
+target:                  # the block to servo on
+  size_m: [0.08, 0.05, 0.04]     # full edge lengths along object x, y, z (m)
+  color_rgb: [235, 110, 170]     # sRGB face colour, 0..255 (the paper's pink block)
+  symmetry: nearest_previous     # equivalent pose to report: nearest_previous | nearest_desired | none
+
+hand_eye:                # eye-in-hand transform: exactly one of 'file' or 'T_flange_camera'
+  # Pose of the camera optical frame in the flange frame (4x4, m): camera 5 cm
+  # along the flange z axis (forward), optical axes aligned with the flange's.
+  T_flange_camera:
+    - [1.0, 0.0, 0.0, 0.0]
+    - [0.0, 1.0, 0.0, 0.0]
+    - [0.0, 0.0, 1.0, 0.05]
+    - [0.0, 0.0, 0.0, 1.0]
+
+perception:
+  pipeline: rgbd         # rgbd (paper 1 RGB-D) | planar (colour only) | traditional (baseline) | hsv (paper 2)
+  depth_min_m: 0.1       # nearest valid depth (m)
+  depth_max_m: 1.5       # farthest valid depth (m)
+  segmentation:
+    method: ncut         # ncut = normalized cuts on the RGB-D feature | otsu = conventional binarization
+    depth_weight: 1.0    # lambda of eq 5: depth vs colour weight (unitless; paper uses 1)
+    grid_px: 8           # coarse grid cell / superpixel size for the cut graph (px)
+    feature_sigma: 0.6   # affinity width on the eq-5 feature distance (feature units)
+    spatial_radius_cells: 3   # graph edges join cells closer than this (grid cells)
+    max_ncut: 0.25       # stop splitting a segment when its best Ncut value exceeds this
+    min_mask_area_px: 200     # smaller target masks count as "not found" (px)
+  icp:
+    huber_k_m: 0.002     # Huber loss threshold k of eq 12 (m)
+    max_iterations: 30   # ICP iteration cap
+    max_correspondence_m: 0.01   # max point-to-model correspondence distance (m)
+    voxel_m: 0.002       # down-sampling voxel (m); 0 = none
+    ransac_fallback: true     # global RANSAC when the model-aware initialisation fails
+  tracking:
+    enabled: true        # reuse the previous pose + ROI when the target was seen last frame
+    roi_margin_px: 40    # margin around the previous bounding box (px)
+  hsv:
+    min_area_px: 15      # smallest connected component kept (px; paper 2)
+    samples_per_class: 100    # labelled samples per colour class (paper 2)
+    coverage: 0.97       # fraction of a class's samples its H-S circle must cover
+  planar:
+    method: pnp          # pnp | mhd_annealing (eqs 9-11)
+    anneal_maxiter: 60   # simulated-annealing global iterations
+
+servo:
+  law: pbvs              # pbvs (paper 1 eq 21) | pid (paper 2)
+  gain:
+    mode: adaptive       # constant | adaptive
+    lambda: 0.5          # constant gain (1/s), used when mode = constant
+    lambda0: 4.0         # adaptive: gain at zero error (1/s)
+    lambda_inf: 0.4      # adaptive: gain at large error (1/s); must be < lambda0
+    slope: 30.0          # adaptive: lambda'0, slope of lambda(|e|) at |e| = 0
+  pid:                   # used when law = pid; scalar or 6 values (vx vy vz wx wy wz)
+    kp: 0.5              # proportional (1/s)
+    ki: 0.0              # integral (1/s^2)
+    kd: 0.0              # derivative (unitless)
+    derivative_tau_s: 0.05    # derivative low-pass time constant (s)
+    integral_limit: 0.05 # anti-windup: max |ki * integral(e)| per component (m/s or rad/s)
+  # Desired pose of the block in the camera frame (4x4, m): 0.3 m ahead on the
+  # optical axis, block top face (+z) towards the camera: rotation Rx(pi).
+  T_cameraDesired_object:
+    - [1.0,  0.0,  0.0, 0.0]
+    - [0.0, -1.0,  0.0, 0.0]
+    - [0.0,  0.0, -1.0, 0.3]
+    - [0.0,  0.0,  0.0, 1.0]
+  translation_tol_m: 0.0005     # converged when |t| below (m) ...
+  rotation_tol_rad: 0.0087266   # ... and |theta u| below (rad; 0.5 deg)
+  v_max: 0.25            # camera linear speed cap (m/s; <= Panda's 1.7)
+  omega_max: 0.5         # camera angular speed cap (rad/s; <= Panda's 2.5)
+  joint_margin_rad: 0.05 # never command closer than this to a joint limit (rad)
+  limit_horizon_s: 0.1   # look-ahead: q + dq * horizon must stay inside the margin (s)
+  dls_damping: 0.1       # max damped-least-squares damping mu: dq = J^T (J J^T + mu^2 I)^-1 v
+  manipulability_threshold: 0.03   # damping starts below this sqrt(det J J^T) (Panda ready ~ 0.08)
+  safety_factor: 0.5     # fraction (0, 1] of the Panda's joint vel/acc/jerk limits
+  stale_frame_s: 0.1     # stop when the newest pose is older than this (s)
+  pose_jump_m: 0.05      # stop on a frame-to-frame position jump above (m)
+  pose_jump_rad: 0.5     # stop on a frame-to-frame rotation jump above (rad)
+  control_rate_hz: 1000.0     # smoother / command rate (Hz)
+  feed_forward: true     # add the estimated target velocity (moving target)
+  smooth_start_s: 0.1    # start ramp time constant tau (s): twist * (1 - exp(-t / tau)); 0 = off
+
+run:
+  clock: lockstep        # lockstep (simulated time, deterministic) | realtime
+  max_duration_s: 30.0   # stop the run after this time (s)
+  log_dir: runs          # run logs (relative to the working directory)
+  seed: 0                # random seed (noise, initial offsets)
