@@ -1338,3 +1338,17 @@ def default_config_path(name: str) -> Path:
         f"no config named {name!r} (looked in {', '.join(str(c.parent) for c in candidates)}); "
         f"known: {', '.join(known) or 'none'}"
     )
+
+
+def resolve_config_arg(arg: str | Path) -> Path:
+    """A CLI ``--config`` value: an existing file path, or a name in ``config/``.
+
+    A value that looks like a path (has a suffix or a separator) is taken as a
+    path and must exist; otherwise it is a name (``mock``, ``sim``, ``lab``).
+    """
+    p = Path(arg)
+    if p.is_file():
+        return p
+    if p.suffix or len(p.parts) > 1:
+        raise FileNotFoundError(f"config file {str(p)!r} does not exist")
+    return default_config_path(str(arg))

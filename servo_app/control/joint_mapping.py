@@ -1,0 +1,219 @@
+"""Camera twist -> joint velocities (hand-eye adjoint, damped least squares, limits).
+
+Pipeline of :meth:`JointMapper.map` for a camera twist ``V_c = [v; ω]`` (camera frame):
+
+1. **Cartesian caps**: the whole camera twist is scaled by
+   ``min(1, v_max/‖v‖, ω_max/‖ω‖)`` so its direction is kept (the flange twist
+   scales by the same factor since the adjoint is linear).
+2. **Hand-eye**: ``V_flange = Ad(T_flange_camera) V_c`` (flange frame).
+3. **Damped least squares** on the LOCAL flange Jacobian ``J`` (6x7):
+   ``dq = Jᵀ (J Jᵀ + μ² I)⁻¹ V``, with Nakamura's manipulability-based damping
+   ``μ² = μ_max² (1 - w/w0)²`` when ``w = sqrt(det J Jᵀ) < w0`` and 0 otherwise.
+   Then ``‖dq‖ <= ‖V‖/(2μ)`` stays bounded at a singularity.
+4. **Joint velocity limit**: if some ``|dq_j| > dq_max_j`` the whole ``dq`` is
+   scaled (direction kept).
+5. **Joint position limits**: with ``q_lo = q_min + margin``, ``q_hi = q_max - margin``
+   each joint may move toward a limit at most ``(q_hi - q)/horizon`` (so
+   ``q + dq·horizon`` stays inside: it slows down linearly on approach and never
+   commands past the margin; moving away is always allowed). A joint whose
+   DLS velocity is out of bounds is clamped to its bound and removed, and the
+   remaining joints re-solve the rest of the twist (the 7th DoF usually keeps
+   the twist exact); repeated until every joint is in bounds. A final clip
+   guarantees the bounds.
+
+Integrating ``q += dq·dt`` with ``dt <= horizon`` therefore never leaves
+``[q_lo, q_hi]`` once inside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.transforms import adjoint, validate_T
+from drivers.types import PANDA_LIMITS, RobotLimits
+from servo_app.control.kinematics import PandaKinematics, manipulability
+
+
+class JointMappingParams(BaseModel):
+    """Joint mapping parameters (SI units)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    v_max: float = Field(0.25, gt=0.0, description="Cap on the camera linear speed ‖v‖ (m/s).")
+    omega_max: float = Field(0.5, gt=0.0, description="Cap on the camera angular speed ‖ω‖ (rad/s).")
+    damping_max: float = Field(0.1, ge=0.0, description="DLS damping μ_max at a singularity (m-rad mixed).")
+    manipulability_threshold: float = Field(
+        0.03, gt=0.0, description="w0: DLS damping starts below this manipulability (Panda ready ≈ 0.08)."
+    )
+    limit_margin: float = Field(
+        0.05, ge=0.0, description="Never command closer than this to a joint limit (rad)."
+    )
+    limit_horizon: float = Field(
+        0.1, gt=0.0, description="Look-ahead (s): q + dq·horizon must stay inside the margin."
+    )
+    velocity_scale: float = Field(
+        0.5, gt=0.0, le=1.0, description="Fraction of the joint velocity limits dq_max the mapping may use."
+    )
+
+
+@dataclass(frozen=True)
+class MappingReport:
+    """What the mapping limited for one command.
+
+    Attributes:
+        cartesian_scale: factor (<= 1) applied to the camera twist by the caps.
+        manipulability: ``sqrt(det J Jᵀ)`` at q.
+        damping: DLS damping μ used (0 = plain pseudo-inverse).
+        velocity_scale: factor (<= 1) applied to dq for the joint velocity limits.
+        clamped_joints: indices (0-based) of joints held at a position-limit bound.
+        twist_residual: ``‖J dq - V_flange‖`` of the capped request (m/s, rad/s mixed).
+    """
+
+    cartesian_scale: float
+    manipulability: float
+    damping: float
+    velocity_scale: float
+    clamped_joints: tuple[int, ...]
+    twist_residual: float
+
+    @property
+    def limited(self) -> tuple[str, ...]:
+        """Short names of every limit that acted, e.g. ``("cartesian_cap", "joint_limit:4")``."""
+        out = []
+        if self.cartesian_scale < 1.0:
+            out.append("cartesian_cap")
+        if self.damping > 0.0:
+            out.append("damping")
+        if self.velocity_scale < 1.0:
+            out.append("joint_velocity")
+        out += [f"joint_limit:{j + 1}" for j in self.clamped_joints]
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    """Joint velocities (rad/s, length 7) and the record of what was limited."""
+
+    dq: np.ndarray
+    report: MappingReport
+    V_flange: np.ndarray  # requested flange twist after the caps (flange frame)
+
+
+def cap_twist(v_c: np.ndarray, v_max: float, omega_max: float) -> tuple[np.ndarray, float]:
+    """Scale a twist ``[v; ω]`` so that ``‖v‖ <= v_max`` and ``‖ω‖ <= omega_max``; (twist, factor)."""
+    nv, nw = float(np.linalg.norm(v_c[:3])), float(np.linalg.norm(v_c[3:]))
+    k = min(1.0, v_max / nv if nv > 0 else 1.0, omega_max / nw if nw > 0 else 1.0)
+    return v_c * k, k
+
+
+def dls(J: np.ndarray, V: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least squares ``Jᵀ (J Jᵀ + μ² I)⁻¹ V``."""
+    A = J @ J.T
+    if damping > 0.0:
+        A = A + damping**2 * np.eye(A.shape[0])
+    try:
+        return J.T @ np.linalg.solve(A, V)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(J) @ V
+
+
+class JointMapper:
+    """Maps camera twists to Panda joint velocities (see module docstring).
+
+    Args:
+        kinematics: the arm kinematics (its Data is reused; not thread-safe).
+        T_flange_camera: hand-eye transform, camera pose in the flange frame (4x4, m).
+        limits: joint limits (positions used for the margin; ``dq_max`` times
+            ``params.velocity_scale`` is the velocity bound).
+        params: mapping parameters.
+    """
+
+    def __init__(
+        self,
+        kinematics: PandaKinematics,
+        T_flange_camera: np.ndarray,
+        limits: RobotLimits = PANDA_LIMITS,
+        params: JointMappingParams | None = None,
+    ) -> None:
+        self.kin = kinematics
+        self.params = params or JointMappingParams()
+        self.T_flange_camera = validate_T(T_flange_camera, "T_flange_camera").copy()
+        self.Ad_flange_camera = adjoint(self.T_flange_camera)
+        if limits.n != kinematics.nq:
+            raise ValueError(f"limits are for {limits.n} joints, the model has {kinematics.nq}")
+        m = self.params.limit_margin
+        self.q_lo = np.asarray(limits.q_min, dtype=float) + m
+        self.q_hi = np.asarray(limits.q_max, dtype=float) - m
+        if np.any(self.q_lo >= self.q_hi):
+            raise ValueError(f"limit_margin {m} rad leaves no room between some joint limits")
+        self.dq_max = np.asarray(limits.dq_max, dtype=float) * self.params.velocity_scale
+
+    def damping_for(self, w: float) -> float:
+        """Nakamura damping μ for manipulability ``w``."""
+        w0 = self.params.manipulability_threshold
+        return 0.0 if w >= w0 else self.params.damping_max * (1.0 - w / w0)
+
+    def bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-joint (lower, upper) velocity bounds (rad/s) at ``q`` from the position margin."""
+        h = self.params.limit_horizon
+        upper = np.minimum(self.dq_max, np.maximum(0.0, (self.q_hi - q) / h))
+        lower = np.maximum(-self.dq_max, np.minimum(0.0, (self.q_lo - q) / h))
+        return lower, upper
+
+    def map(self, v_camera: np.ndarray, q: np.ndarray) -> JointCommand:
+        """Joint velocities realising the camera twist ``v_camera`` ([v; ω], camera frame) at ``q``.
+
+        Raises:
+            ValueError: wrong shapes or non-finite inputs.
+        """
+        v_camera = np.asarray(v_camera, dtype=np.float64)
+        if v_camera.shape != (6,) or not np.all(np.isfinite(v_camera)):
+            raise ValueError(f"camera twist must be 6 finite values, got {v_camera}")
+        q = np.asarray(q, dtype=np.float64)
+        p = self.params
+        v_capped, k_cart = cap_twist(v_camera, p.v_max, p.omega_max)
+        V = self.Ad_flange_camera @ v_capped
+        J = self.kin.jacobian(q, "local")  # validates q
+
+        w = manipulability(J)
+        mu = self.damping_for(w)
+        dq = dls(J, V, mu)
+
+        peak = float(np.max(np.abs(dq) / self.dq_max))
+        k_vel = 1.0 if peak <= 1.0 else 1.0 / peak
+        if k_vel < 1.0:
+            dq, V = dq * k_vel, V * k_vel
+
+        lower, upper = self.bounds(q)
+        free = np.ones(q.size, dtype=bool)
+        dq_fixed = np.zeros(q.size)
+        clamped: list[int] = []
+        for _ in range(q.size):
+            excess = np.maximum(dq - upper, lower - dq) * free
+            if np.all(excess <= 1e-12):
+                break
+            j = int(np.argmax(excess))
+            dq_fixed[j] = np.clip(dq[j], lower[j], upper[j])
+            free[j] = False
+            clamped.append(j)
+            if not free.any():
+                dq = dq_fixed.copy()
+                break
+            Jf = J[:, free]
+            V_rest = V - J @ dq_fixed
+            mu_f = max(mu, self.damping_for(manipulability(Jf)))
+            dq = dq_fixed.copy()
+            dq[free] = dls(Jf, V_rest, mu_f)
+        dq = np.clip(dq, lower, upper)
+        report = MappingReport(
+            cartesian_scale=k_cart,
+            manipulability=w,
+            damping=mu,
+            velocity_scale=k_vel,
+            clamped_joints=tuple(sorted(clamped)),
+            twist_residual=float(np.linalg.norm(J @ dq - V)),
+        )
+        return JointCommand(dq, report, V)

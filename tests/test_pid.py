@@ -1,0 +1,111 @@
+"""PID law on the pose error: equivalence with PBVS, step response, integral action, anti-windup, filter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drivers.transforms import invert, make_T
+from servo_app.control.pbvs import PBVS, PBVSParams
+from servo_app.control.pid import PID, PIDParams
+from tests.control_sim import T_CDES_OBJECT, offset_pose, run_law
+
+T0 = offset_pose(np.array([0.1, -0.06, 0.04]), np.radians([12.0, -8.0, 25.0]))
+DT = 1 / 30
+
+
+def test_p_only_equals_pbvs_constant_gain():
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.9))
+    pbvs = PBVS(T_CDES_OBJECT, PBVSParams(gain=0.9, smooth_start_tau=0.0))
+    for (_, a), (_, b) in zip(run_law(pid, T0, 1.0, DT), run_law(pbvs, T0, 1.0, DT), strict=True):
+        np.testing.assert_allclose(a.v_c, b.v_c, atol=1e-12)
+        assert a.law == "pid" and b.law == "pbvs"
+
+
+def test_step_response_converges_with_bounded_overshoot():
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=2.0, ki=0.8, kd=0.05, integral_limit=1.0))
+    e0 = None
+    hist = []
+    for _, cmd in run_law(pid, T0, 20.0, DT):
+        e0 = cmd.e if e0 is None else e0
+        hist.append(cmd.e)
+    hist = np.array(hist)
+    # every component goes to zero and overshoots by < 25 % of its initial value
+    assert np.all(np.abs(hist[-1]) < 1e-3 * np.abs(e0).max())
+    overshoot = np.max(-hist * np.sign(e0), axis=0)
+    assert np.all(overshoot < 0.25 * np.abs(e0) + 1e-9)
+
+
+def _drifting_object(v):
+    return lambda t: make_T(np.eye(3), np.asarray(v) * t)
+
+
+@pytest.mark.parametrize("ki", [0.0, 0.5])
+def test_integral_removes_steady_state_error_of_a_moving_target(ki):
+    kp, speed = 1.0, 0.02  # object drifts 2 cm/s along world x
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=kp, ki=ki, integral_limit=1.0))
+    T_start = offset_pose(np.zeros(3), np.zeros(3))
+    cmds = list(run_law(pid, T_start, 30.0, DT, _drifting_object([speed, 0, 0])))
+    final = cmds[-1][1].translation_error
+    if ki == 0.0:  # P on an integrator with a ramp input: constant lag speed/kp
+        assert final == pytest.approx(speed / kp, rel=0.05)
+    else:
+        assert final < 0.02 * speed / kp
+
+
+def test_integral_term_is_clamped():
+    lim = 0.01
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.0, ki=2.0, integral_limit=lim))
+    T_c_o = invert(T0)
+    for k in range(100):  # a constant error, the camera does not move
+        cmd = pid.compute(T_c_o, k * DT)
+    assert np.all(np.abs(2.0 * pid.integral) <= lim + 1e-15)
+    np.testing.assert_allclose(np.abs(2.0 * pid.integral), lim)  # saturated in every component
+    assert np.linalg.norm(cmd.v_c) > 0
+
+
+def test_conditional_integration_while_output_saturated():
+    u_lim = np.array([0.05, 0.05, 0.05, 0.5, 0.5, 0.5])
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=1.0, ki=1.0, integral_limit=10.0, output_limit=tuple(u_lim)))
+    T = offset_pose(np.array([0.3, 0.0, 0.0]), np.zeros(3))
+    ex, integral_of_e, windup = [], 0.0, []
+    for _, cmd in run_law(pid, T, 15.0, DT):
+        assert np.all(np.abs(cmd.v_c[:3]) <= u_lim[:3] + 1e-12)  # output limit respected
+        ex.append(cmd.e[0])
+        integral_of_e += cmd.e[0] * DT
+        windup.append((pid.integral[0], integral_of_e))
+    ex = np.array(ex)
+    # during the saturated approach (first ~4 s at 5 cm/s) the integrator does not follow ∫e
+    i_state, i_naive = windup[int(3.0 / DT)]
+    assert i_naive > 0.3 and abs(i_state) < 0.05 * i_naive
+    assert -ex.min() < 0.05 * 0.3  # overshoot below 5 % of the 30 cm step
+    assert abs(ex[-1]) < 1e-3
+
+
+def test_no_derivative_kick_and_filtered_derivative():
+    rng = np.random.default_rng(0)
+    pd = PID(T_CDES_OBJECT, PIDParams(kp=1.0, kd=0.5, derivative_tau=0.1))
+    p = PID(T_CDES_OBJECT, PIDParams(kp=1.0))
+    T_c_o = invert(T0)
+    np.testing.assert_allclose(pd.compute(T_c_o, 0.0).v_c, p.compute(T_c_o, 0.0).v_c)
+    raw, filt, e_prev = [], [], None
+    for k in range(1, 300):
+        noisy = T_c_o.copy()
+        noisy[:3, 3] += rng.normal(scale=1e-3, size=3)  # 1 mm measurement noise
+        cmd = pd.compute(noisy, k * DT)
+        if e_prev is not None:
+            raw.append((cmd.e[:3] - e_prev) / DT)
+            filt.append(pd.derivative[:3].copy())
+        e_prev = cmd.e[:3]
+    assert np.std(filt) < 0.5 * np.std(raw)
+
+
+def test_pid_rejects_negative_gains_and_vector_gains_work():
+    with pytest.raises(ValueError):
+        PIDParams(kp=-1.0)
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0)))
+    cmd = pid.compute(invert(T0), 0.0)
+    assert np.allclose(cmd.v_c[3:], 0.0) and np.linalg.norm(cmd.v_c[:3]) > 0
+    assert math.isfinite(cmd.gain)
