@@ -27,7 +27,7 @@ venv: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -e ".[realsense,basler,panda,dev]"
+	$(PIP) install -q -e ".[realsense,basler,panda,fr3,dev]"
 	touch $@
 
 demo: setup
