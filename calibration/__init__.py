@@ -1,1 +1,34 @@
-"""Hand-eye (AX = XB) calibration for rgbd-servo."""
+"""Hand-eye (AX = XB) calibration for rgbd-servo: camera on the Panda flange (eye-in-hand).
+
+Modules:
+
+* :mod:`calibration.target` -- ChArUco / ArUco grid boards, detection, ``T_camera_target`` by solvePnP;
+* :mod:`calibration.handeye` -- input checks, OpenCV solvers, consistency metric, reprojection refinement;
+* :mod:`calibration.storage` -- the hand-eye YAML file (``check_hand_eye_file`` for the servo
+  pre-flight) and crash-safe session folders;
+* :mod:`calibration.poses`, :mod:`calibration.motion` -- pose proposals (IK) and rate-limited moves;
+* :mod:`calibration.wizard` -- ``rgbd-servo calibrate`` and re-solving saved sessions;
+* :mod:`calibration.synthetic` -- rendered board views and a synthetic board camera (tests, demos).
+
+The result is ``T_flange_camera``: the pose of the camera optical frame in the flange frame
+(``panda_link8``), 4x4, metres.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__all__ = ["check_hand_eye_file", "load_hand_eye", "solve_hand_eye"]
+
+_LAZY = {
+    "check_hand_eye_file": "calibration.storage",
+    "load_hand_eye": "calibration.storage",
+    "solve_hand_eye": "calibration.handeye",
+}
+
+
+def __getattr__(name: str) -> Any:  # lazy: ``import calibration`` stays cheap (no OpenCV import)
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'calibration' has no attribute {name!r}")

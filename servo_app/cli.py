@@ -19,6 +19,7 @@ COMMANDS: tuple[str, ...] = (
     "servo_app.commands.demo",
     "servo_app.commands.devices",
     "servo_app.commands.config_cmd",
+    "servo_app.commands.calibrate",
     "servo_app.commands.bench",
 )
 

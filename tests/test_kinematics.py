@@ -75,6 +75,7 @@ def test_data_reuse_and_clone_are_consistent(kin):
     T1 = kin.fk(q)
     kin.fk(np.zeros(7))
     np.testing.assert_allclose(kin.fk(q), T1)  # reused Data does not leak state
+    kin.fk(np.zeros(7))  # fk_and_jacobian must not return the previous call's pose
     T2, J2 = kin.fk_and_jacobian(q)
     np.testing.assert_allclose(T2, T1)
     np.testing.assert_allclose(J2, kin.jacobian(q))

@@ -113,8 +113,11 @@ class PandaKinematics:
         """(``T_base_flange``, 6x7 Jacobian) from one kinematics pass."""
         q = self._q(q)
         ref = _REFERENCES[reference]
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, ref).copy()
+        # computeJointJacobians runs forward kinematics too (computeFrameJacobian
+        # does not update the joint placements that updateFramePlacement reads).
+        pin.computeJointJacobians(self.model, self.data, q)
         T = pin.updateFramePlacement(self.model, self.data, self.frame_id).homogeneous.copy()
+        J = pin.getFrameJacobian(self.model, self.data, self.frame_id, ref).copy()
         return T, J
 
 

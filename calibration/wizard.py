@@ -1,0 +1,544 @@
+"""The hand-eye calibration wizard (``rgbd-servo calibrate``) and session re-solving.
+
+:func:`run_wizard` with an open camera (on the flange) and arm:
+
+1. captures the start pose: the board must be in view (whole board, ~0.3-0.5 m);
+2. proposes ``n_poses`` well-spread poses around it (camera tilted 10-35 deg
+   about different axes around the board centre, rolled, IK-checked, board
+   predicted in view with the initial hand-eye guess; :mod:`calibration.poses`);
+3. for each: **auto** -- drives the arm there (``calibration.motion.move_to``,
+   rate-limited, through the ``Robot`` interface; mock and MuJoCo arms, or a
+   real arm after an explicit confirmation) -- or **manual** -- tells the
+   operator where to move the arm by hand (guiding mode) and waits for Enter;
+   then captures (image + q + FK pose, written to the session folder at once),
+   detects the board and shows the quality; bad captures can be retaken (manual);
+4. solves from the session folder exactly like ``rgbd-servo calibrate solve DIR``
+   (:func:`solve_session`): checks, four OpenCV methods, consistency, refinement,
+   outliers; writes ``DIR/hand_eye.yaml`` and ``DIR/report.txt``, and the output
+   file when the result passes the quality thresholds (or ``force``).
+
+All interaction goes through a :class:`Console` (``say``/``ask``), so the
+wizard is scriptable: tests pass canned answers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from calibration.handeye import (
+    DEFAULT_METHODS,
+    HandEyeError,
+    HandEyeResult,
+    HandEyeSample,
+    Thresholds,
+    solve_hand_eye,
+)
+from calibration.motion import move_to
+from calibration.poses import PlannedPose, plan_poses
+from calibration.storage import CalibrationSession, SessionSample, hand_eye_document, save_hand_eye
+from calibration.target import CalibrationTarget, Detection, TargetSpec
+from drivers.camera import Camera
+from drivers.errors import DriverError
+from drivers.robot import Robot
+from drivers.transforms import validate_T
+from drivers.types import DeviceInfo, Frame, Intrinsics
+
+__all__ = [
+    "CaptureQuality",
+    "Console",
+    "ScriptedConsole",
+    "SessionSolve",
+    "StdConsole",
+    "WizardOptions",
+    "WizardResult",
+    "judge_detection",
+    "run_wizard",
+    "solve_session",
+]
+
+
+# =============================================================================
+# Interaction
+# =============================================================================
+class Console(Protocol):
+    """Where the wizard talks to the operator."""
+
+    def say(self, text: str) -> None: ...
+
+    def ask(self, prompt: str) -> str: ...
+
+
+class StdConsole:
+    """stdout / stdin."""
+
+    def say(self, text: str) -> None:
+        print(text, flush=True)
+
+    def ask(self, prompt: str) -> str:
+        try:
+            return input(prompt)
+        except EOFError:
+            return "q"
+
+
+class ScriptedConsole:
+    """Canned answers (``""`` = Enter) for tests and scripts; records everything said."""
+
+    def __init__(self, answers: Sequence[str] = (), default: str = "") -> None:
+        self.answers = list(answers)
+        self.default = default
+        self.lines: list[str] = []
+        self.prompts: list[str] = []
+
+    def say(self, text: str) -> None:
+        self.lines.append(text)
+
+    def ask(self, prompt: str) -> str:
+        self.prompts.append(prompt)
+        return self.answers.pop(0) if self.answers else self.default
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+
+# =============================================================================
+# Options and results
+# =============================================================================
+@dataclass(frozen=True)
+class WizardOptions:
+    """Wizard settings (angles in degrees, times in seconds)."""
+
+    n_poses: int = 15
+    manual: bool = False
+    min_tilt_deg: float = 10.0
+    max_tilt_deg: float = 35.0
+    max_roll_deg: float = 30.0
+    speed_factor: float = 0.2  # fraction of the arm's velocity/acceleration/jerk limits (auto)
+    settle_s: float = 0.3  # hold still before capturing (auto)
+    seed: int = 0
+    resume: bool = False
+    return_to_start: bool = True
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    thresholds: Thresholds = field(default_factory=Thresholds)
+    force: bool = False  # write the output file even when the result misses a quality threshold
+    extra: dict[str, Any] = field(default_factory=dict)  # recorded in session.yaml
+
+
+@dataclass(frozen=True)
+class CaptureQuality:
+    """Verdict on one detection (``usable`` and why not)."""
+
+    usable: bool
+    text: str
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class SessionSolve:
+    """Result of solving a session folder."""
+
+    result: HandEyeResult
+    document: dict[str, Any]
+    used: tuple[str, ...]
+    skipped: tuple[tuple[str, str], ...]  # (sample label, why)
+    session: CalibrationSession
+    result_path: Path | None
+
+
+@dataclass
+class WizardResult:
+    """What the wizard did: the session, the solve (None if it failed: see ``error``), the output."""
+
+    session: Path
+    n_captured: int
+    solve: SessionSolve | None = None
+    error: str | None = None
+    output: Path | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.solve is not None and self.solve.result.ok and self.error is None
+
+
+#: Fewest target points a capture needs to be used.
+MIN_USABLE_POINTS = 8
+#: Largest per-image PnP reprojection RMS (px) of a usable capture.
+MAX_CAPTURE_REPROJECTION_PX = 1.5
+
+
+def judge_detection(
+    det: Detection, intrinsics: Intrinsics, total_points: int, label: str = ""
+) -> CaptureQuality:
+    """Human summary and usability of one detection."""
+    head = f"{label}: " if label else ""
+    if not det.ok:
+        return CaptureQuality(False, f"{head}board not found ({det.message})", det.message)
+    text = (
+        f"{head}{det.n_points}/{total_points} points, PnP reprojection {det.reprojection_rms_px:.2f} px, "
+        f"distance {det.distance_m():.3f} m, board tilt {det.tilt_deg():.0f} deg, "
+        f"coverage {det.coverage(intrinsics):.0%}"
+    )
+    if det.n_points < MIN_USABLE_POINTS:
+        return CaptureQuality(False, text, f"only {det.n_points} points (< {MIN_USABLE_POINTS})")
+    if not det.reprojection_rms_px <= MAX_CAPTURE_REPROJECTION_PX:
+        why = f"PnP reprojection {det.reprojection_rms_px:.2f} px (> {MAX_CAPTURE_REPROJECTION_PX} px)"
+        return CaptureQuality(False, text, why)
+    return CaptureQuality(True, text)
+
+
+# =============================================================================
+# Solving a session
+# =============================================================================
+def _device(d: Any) -> DeviceInfo | None:
+    if not isinstance(d, dict):
+        return None
+    return DeviceInfo(
+        backend=str(d.get("backend", "")),
+        model=str(d.get("model", "")),
+        serial=str(d.get("serial", "")),
+        firmware=str(d.get("firmware", "") or ""),
+    )
+
+
+def solve_session(
+    path: str | Path,
+    *,
+    thresholds: Thresholds | None = None,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    refine: bool = True,
+    drop_outliers: bool = True,
+    fk: Callable[[np.ndarray], np.ndarray] | None = None,
+    write: bool = True,
+) -> SessionSolve:
+    """Detect the board in every saved image of a session and solve the hand-eye calibration.
+
+    ``fk`` recomputes ``T_base_flange`` from the recorded joints (e.g. with a
+    corrected robot model) instead of using the recorded poses. With ``write``
+    the result goes to ``DIR/hand_eye.yaml`` and the report to ``DIR/report.txt``
+    (a failed solve writes only the report). Raises ``HandEyeError`` subclasses
+    when the data cannot give a calibration, ``FileNotFoundError``/``ValueError``
+    for a missing or corrupt session.
+    """
+    session = CalibrationSession.open(path)
+    target = CalibrationTarget(session.target)
+    intr = session.intrinsics
+    samples: list[HandEyeSample] = []
+    used: list[str] = []
+    skipped: list[tuple[str, str]] = [
+        (p.stem, "image without pose data (interrupted capture)") for p in session.incomplete()
+    ]
+    for s in session.samples():
+        try:
+            det = target.detect(session.load_image(s), intr)
+        except ValueError as exc:
+            skipped.append((s.label, str(exc)))
+            continue
+        quality = judge_detection(det, intr, len(target.points))
+        if not quality.usable:
+            skipped.append((s.label, quality.reason))
+            continue
+        T_bf = validate_T(fk(s.q), "fk(q)") if fk is not None else s.T_base_flange
+        assert det.T_camera_target is not None
+        samples.append(HandEyeSample(T_bf, det.T_camera_target, det.image_points, det.object_points, s.label))
+        used.append(s.label)
+    skipped_text = "".join(f"\nskipped {label}: {why}" for label, why in skipped)
+    try:
+        result = solve_hand_eye(
+            samples,
+            intrinsics=intr,
+            methods=methods,
+            thresholds=thresholds,
+            refine=refine,
+            drop_outliers=drop_outliers,
+        )
+    except HandEyeError as exc:
+        if write:
+            report = (
+                f"session {session.path}\nFAILED with {len(samples)} usable samples:\n{exc}{skipped_text}\n"
+            )
+            session.write_report(report)
+        raise
+    doc = hand_eye_document(
+        result,
+        intrinsics=intr,
+        camera=_device(session.meta.get("camera")),
+        robot=_device(session.meta.get("robot")),
+        target=session.target,
+        session=session.path,
+    )
+    result_path = None
+    if write:
+        report = f"session {session.path}\n{len(used)} usable samples\n{result.summary()}{skipped_text}\n"
+        result_path = session.write_result(doc, report)
+    return SessionSolve(result, doc, tuple(used), tuple(skipped), session, result_path)
+
+
+# =============================================================================
+# The wizard
+# =============================================================================
+@dataclass
+class _Capture:
+    frame: Frame
+    q: np.ndarray
+    T_base_flange: np.ndarray
+    still: bool
+
+
+def _capture(camera: Camera, robot: Robot, fk: Callable[[np.ndarray], np.ndarray]) -> _Capture:
+    """A frame taken while the arm stands still (the frame before it is discarded: it may be stale)."""
+    camera.read(timeout=2.0)
+    q_before = robot.state().q
+    frame = camera.read(timeout=2.0)
+    st = robot.state()
+    still = float(np.max(np.abs(st.q - q_before))) < 2e-4 and float(np.max(np.abs(st.dq))) < 5e-3
+    return _Capture(frame, st.q.copy(), fk(st.q), still)
+
+
+class _Wizard:
+    def __init__(
+        self,
+        camera: Camera,
+        robot: Robot,
+        fk: Callable[[np.ndarray], np.ndarray],
+        kinematics: Any,
+        target: CalibrationTarget,
+        session: CalibrationSession,
+        options: WizardOptions,
+        console: Console,
+    ) -> None:
+        self.camera, self.robot, self.fk, self.kin = camera, robot, fk, kinematics
+        self.target, self.session, self.opt, self.con = target, session, options, console
+        self.intr = camera.intrinsics
+        self.n_captured = 0
+
+    def capture_and_save(self, label_hint: str) -> tuple[SessionSample, Detection, CaptureQuality] | None:
+        """Capture until still (3 tries), save at once, detect, report. None if the arm never held still."""
+        for _ in range(3):
+            cap = _capture(self.camera, self.robot, self.fk)
+            if cap.still:
+                break
+            self.con.say("  the arm moved during the capture: hold it still")
+            if self.opt.manual:
+                self.con.ask("  press Enter when the arm is still ")
+        else:
+            return None
+        sample = self.session.add_sample(
+            cap.frame.color,
+            cap.q,
+            cap.T_base_flange,
+            {"pose": label_hint, "frame_index": cap.frame.index, "t_frame": cap.frame.t_host},
+        )
+        self.n_captured += 1
+        det = self.target.detect(cap.frame.color, self.intr)
+        quality = judge_detection(det, self.intr, len(self.target.points), sample.label)
+        self.session.annotate(sample, {"detection": _detection_meta(det, quality)})
+        self.con.say(
+            ("  " if quality.usable else "  REJECTED ")
+            + quality.text
+            + (f" ({quality.reason})" if quality.reason else "")
+        )
+        return sample, det, quality
+
+    def start_pose(self) -> Detection | None:
+        """Capture the start pose (manual: let the operator aim first)."""
+        while True:
+            if self.opt.manual:
+                answer = (
+                    self.con.ask(
+                        "Aim the camera at the board (whole board in view, 0.3-0.5 m), then press Enter "
+                        "(q = quit): "
+                    )
+                    .strip()
+                    .lower()
+                )
+                if answer == "q":
+                    return None
+            got = self.capture_and_save("start")
+            if got is not None and got[2].usable:
+                return got[1]
+            if not self.opt.manual:
+                return None
+
+    def visit(self, k: int, n: int, pose: PlannedPose) -> str:
+        """Go to one pose and capture it; returns "ok", "skipped", "rejected" or "quit"."""
+        head = f"pose {k}/{n}: tilt {pose.tilt_deg:.0f} deg"
+        if self.opt.manual:
+            self.con.say(f"{head}: {pose.hint}")
+            self.con.say("  target joints (rad): " + " ".join(f"{v:+.3f}" for v in pose.q))
+            while True:
+                answer = self.con.ask("  move the arm there by hand, then Enter (s = skip, q = finish): ")
+                answer = answer.strip().lower()
+                if answer in ("q", "s"):
+                    return "quit" if answer == "q" else "skipped"
+                got = self.capture_and_save(f"planned {k}")
+                if got is None or got[2].usable:
+                    return "ok" if got is not None else "rejected"
+                again = (
+                    self.con.ask("  retake? (Enter = retake, k = keep anyway, s = skip): ").strip().lower()
+                )
+                if again in ("k", "s"):
+                    return "ok" if again == "k" else "rejected"
+        self.con.say(head)
+        try:
+            move_to(self.robot, pose.q, speed_factor=self.opt.speed_factor, settle_s=self.opt.settle_s)
+        except (DriverError, ValueError) as exc:
+            self.con.say(f"  could not reach the pose: {exc}")
+            _recover(self.robot, self.con)
+            return "skipped"
+        got = self.capture_and_save(f"planned {k}")
+        return "ok" if got is not None and got[2].usable else "rejected"
+
+
+def _recover(robot: Robot, console: Console) -> None:
+    try:
+        if robot.error() is not None:
+            robot.recover()
+        robot.stop()
+    except DriverError as exc:  # the caller reports the failed pose; keep going if possible
+        console.say(f"  recovery failed: {exc}")
+
+
+def _detection_meta(det: Detection, quality: CaptureQuality) -> dict[str, Any]:
+    meta: dict[str, Any] = {
+        "usable": quality.usable,
+        "n_points": det.n_points,
+        "n_markers": det.n_markers,
+        "reprojection_px": round(det.reprojection_rms_px, 4) if det.ok else None,
+    }
+    if det.T_camera_target is not None:
+        meta["T_camera_target"] = [[float(v) for v in row] for row in det.T_camera_target]
+    if quality.reason:
+        meta["reason"] = quality.reason
+    return meta
+
+
+def run_wizard(
+    camera: Camera,
+    robot: Robot,
+    session_dir: str | Path,
+    *,
+    kinematics: Any,
+    T_flange_camera_guess: np.ndarray,
+    target: TargetSpec | None = None,
+    options: WizardOptions | None = None,
+    console: Console | None = None,
+    output: str | Path | None = None,
+    confirm_motion: Callable[[str], bool] | None = None,
+) -> WizardResult:
+    """Run the whole calibration (see module doc). ``camera`` and ``robot`` must be open.
+
+    Args:
+        kinematics: ``PandaKinematics`` (FK of the flange ``T_base_flange(q)`` and IK for planning).
+        T_flange_camera_guess: rough hand-eye (e.g. the CAD mount) used only to plan poses.
+        output: hand-eye file to write when the result is good (``options.force``: always).
+        confirm_motion: asked once before the arm moves by itself (auto mode); return False to
+            abort. None = no confirmation (simulation).
+    """
+    opt = options or WizardOptions()
+    con = console or StdConsole()
+    spec = target or TargetSpec()
+    tgt = CalibrationTarget(spec)
+    X_guess = validate_T(T_flange_camera_guess, "T_flange_camera_guess")
+    session = CalibrationSession.create(
+        session_dir,
+        target=spec,
+        intrinsics=camera.intrinsics,
+        camera=camera.info(),
+        robot=robot.info(),
+        extra={"mode": "manual" if opt.manual else "auto", "T_flange_camera_guess": X_guess, **opt.extra},
+        resume=opt.resume,
+    )
+    before = len(session.samples())
+    con.say(f"session {session.path} ({before} earlier samples)" if before else f"session {session.path}")
+    con.say(f"target: {spec.describe()}; camera {camera.info().model} ({camera.info().serial})")
+    intr = camera.intrinsics
+    if intr.model == "inverse_brown_conrady" and any(intr.coeffs):
+        con.say(
+            "warning: the camera reports inverse Brown-Conrady distortion; it is applied as OpenCV's "
+            "forward model (approximate): prefer a stream without distortion or OpenCV coefficients"
+        )
+    fk = kinematics.fk
+    wiz = _Wizard(camera, robot, fk, kinematics, tgt, session, opt, con)
+    result = WizardResult(session.path, 0)
+
+    det0 = wiz.start_pose()
+    if det0 is None or det0.T_camera_target is None:
+        result.error = "the board is not visible from the start pose: aim the camera at the board and retry"
+        con.say(result.error)
+        result.n_captured = wiz.n_captured
+        return result
+    q0 = robot.state().q.copy()
+    lim = robot.limits
+    rng = np.random.default_rng(opt.seed)
+    plan = plan_poses(
+        kinematics,
+        q0,
+        X_guess,
+        det0.T_camera_target,
+        tgt,
+        camera.intrinsics,
+        opt.n_poses,
+        rng,
+        q_min=lim.q_min,
+        q_max=lim.q_max,
+        min_tilt_deg=opt.min_tilt_deg,
+        max_tilt_deg=opt.max_tilt_deg,
+        max_roll_deg=opt.max_roll_deg,
+    )
+    con.say(f"planned {len(plan)} poses (asked for {opt.n_poses})")
+    if (
+        not opt.manual
+        and confirm_motion is not None
+        and not confirm_motion(
+            f"The arm will move by itself through {len(plan)} poses at {opt.speed_factor:.0%} of its limits."
+        )
+    ):
+        result.error = "motion not confirmed"
+        result.n_captured = wiz.n_captured
+        return result
+    counts = {"ok": 0, "skipped": 0, "rejected": 0}
+    for k, pose in enumerate(plan, start=1):
+        status = wiz.visit(k, len(plan), pose)
+        if status == "quit":
+            break
+        counts[status] += 1
+    if not opt.manual and opt.return_to_start:
+        try:
+            move_to(robot, q0, speed_factor=opt.speed_factor, settle_s=0.0)
+        except (DriverError, ValueError) as exc:
+            con.say(f"could not return to the start pose: {exc}")
+    result.n_captured = wiz.n_captured
+    con.say(
+        f"captured {wiz.n_captured} samples ({counts['ok']} planned poses usable, "
+        f"{counts['rejected']} rejected, {counts['skipped']} skipped); solving..."
+    )
+    try:
+        solved = solve_session(session.path, thresholds=opt.thresholds, methods=opt.methods)
+    except HandEyeError as exc:
+        result.error = str(exc)
+        con.say(f"calibration FAILED: {exc}")
+        con.say(
+            f"the samples are kept in {session.path}; add poses with --resume, or re-solve with "
+            f"'rgbd-servo calibrate solve {session.path}'"
+        )
+        return result
+    result.solve = solved
+    con.say(solved.result.summary())
+    for label, why in solved.skipped:
+        con.say(f"skipped {label}: {why}")
+    if output is not None:
+        if solved.result.ok or opt.force:
+            result.output = save_hand_eye(output, solved.document)
+            con.say(f"wrote {result.output}")
+        else:
+            con.say(
+                f"NOT writing {output}: the result misses the quality thresholds (--force writes it anyway)"
+            )
+    con.say(f"session result: {solved.result_path}")
+    return result
