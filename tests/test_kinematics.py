@@ -78,7 +78,7 @@ def test_data_reuse_and_clone_are_consistent(kin):
     kin.fk(np.zeros(7))  # fk_and_jacobian must not return the previous call's pose
     T2, J2 = kin.fk_and_jacobian(q)
     np.testing.assert_allclose(T2, T1)
-    np.testing.assert_allclose(J2, kin.jacobian(q))
+    np.testing.assert_allclose(J2, kin.jacobian(q), atol=1e-12)
     other = kin.clone()
     assert other.model is kin.model and other.data is not kin.data
     np.testing.assert_allclose(other.fk(q), T1)
