@@ -40,7 +40,7 @@ class BackendContext:
 
     def __init__(self, **values: Any) -> None:
         self._values: dict[str, Any] = dict(values)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # a factory may read the context
 
     def shared(self, key: str, factory: Callable[[], T]) -> T:
         with self._lock:

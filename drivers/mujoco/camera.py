@@ -1,0 +1,105 @@
+"""``MujocoCamera`` (backend ``mujoco``): a simulated camera of the shared ``SimWorld``.
+
+Which camera is a config key: ``sr300`` (RGB-D, eye-in-hand), ``basler``
+(planar, eye-in-hand, RGB or mono per ``sim.basler.mono``), ``stereo_left`` /
+``stereo_right`` (fixed head). ``width``/``height`` override the model's
+native resolution (intrinsics scale with ``Intrinsics.scaled``). Frame
+timing, ``read``/``latest`` semantics in lockstep and realtime: see
+``drivers.mujoco.world``. Ground truth is on ``world.truth``, not here.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from drivers.camera import Camera
+from drivers.device import BackendContext, BackendParams
+from drivers.errors import DeviceNotOpen
+from drivers.mujoco.cameras import CameraName
+from drivers.types import DeviceInfo, Frame, Intrinsics
+
+_MODELS = {
+    "sr300": "Intel RealSense SR300 (MuJoCo)",
+    "basler": "Basler acA640-90gc (MuJoCo)",
+    "stereo_left": "stereo head left (MuJoCo)",
+    "stereo_right": "stereo head right (MuJoCo)",
+}
+
+
+class MujocoCameraParams(BackendParams):
+    """Config keys of the ``mujoco`` camera."""
+
+    camera: CameraName = Field(
+        "sr300", description="sr300 (RGB-D) | basler (planar) | stereo_left | stereo_right"
+    )
+    width: int | None = Field(None, gt=0, le=1920, description="image width override (px); None = native")
+    height: int | None = Field(None, gt=0, le=1440, description="image height override (px); None = native")
+
+    @model_validator(mode="after")
+    def _both_or_none(self) -> MujocoCameraParams:
+        if (self.width is None) != (self.height is None):
+            raise ValueError("give both width and height (px) or neither")
+        return self
+
+
+class MujocoCamera(Camera):
+    """A camera of the simulated world (see module doc)."""
+
+    backend_name = "mujoco"
+    Params = MujocoCameraParams
+
+    def __init__(self, params: MujocoCameraParams | None = None, context: BackendContext | None = None):
+        super().__init__(params, context)
+        self._p: MujocoCameraParams = self.params  # type: ignore[assignment]
+        self.has_depth = self._p.camera == "sr300"
+        self._world = None
+        self._stream = None
+
+    def _open(self) -> None:
+        from drivers.mujoco.world import shared_world
+
+        world = shared_world(self.context)
+        world.attach(self)
+        try:
+            self._stream = world.open_stream(self._p.camera, self._p.width, self._p.height)
+        except BaseException:
+            world.detach(self)
+            raise
+        self._world = world
+
+    def _close(self) -> None:
+        world, stream = self._world, self._stream
+        self._world = self._stream = None
+        if world is not None:
+            if stream is not None:
+                world.close_stream(stream)
+            world.detach(self)
+
+    def info(self) -> DeviceInfo:
+        return DeviceInfo(
+            backend=self.backend_name,
+            model=_MODELS[self._p.camera],
+            serial=f"sim-{self._p.camera}",
+            firmware="mujoco",
+        )
+
+    @classmethod
+    def find(cls) -> list[DeviceInfo]:
+        return [DeviceInfo(backend=cls.backend_name, model=m, serial=f"sim-{n}") for n, m in _MODELS.items()]
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        if self._stream is None:
+            raise DeviceNotOpen("MujocoCamera is not open; intrinsics are known once open")
+        return self._stream.intrinsics
+
+    @property
+    def world(self):
+        """The shared ``SimWorld`` (valid once open)."""
+        return self._world
+
+    def _read(self, timeout: float) -> Frame:
+        return self._world.wait_frame(self._stream, timeout)
+
+    def _latest(self) -> Frame | None:
+        return self._world.take_frame(self._stream)

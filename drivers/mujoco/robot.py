@@ -1,0 +1,216 @@
+"""``MujocoRobot`` (backend ``mujoco``): the simulated Panda of the shared ``SimWorld``.
+
+``command_velocity(dq)`` is one 1 ms control sample: the world's joint servos
+track ``dq`` and its integral (see ``drivers.mujoco.world``). In lockstep it
+also advances physics by one control period; in realtime the physics thread
+holds the last sample until the next one.
+
+libfranka-style checks per sample (error names as libfranka's); a failing
+sample is not executed, the arm stops where it is and enters the error state
+(``RobotError`` on every command until ``recover()``):
+
+* ``joint_velocity_violation`` / ``non_finite_command``: base class;
+* ``joint_position_limits_violation``: the reference would leave [q_min, q_max];
+* ``joint_reflex``: the arm lags its integrated command by more than
+  ``reflex_threshold`` (a collision, or a command beyond the torque limits);
+* with ``discontinuity: raise`` (default): ``|dq_k - dq_{k-1}| / dt`` over
+  ``ddq_max`` -> ``joint_motion_generator_velocity_discontinuity``, and the
+  second difference over ``dddq_max`` ->
+  ``joint_motion_generator_acceleration_discontinuity`` (relative slack
+  ``limit_tolerance``). ``discontinuity: off`` accepts any step.
+
+``stop()`` decelerates to rest with a ruckig velocity-interface profile
+within ``stop_scale`` x the acceleration/jerk limits. Ground truth (FK, true
+q) is on ``world.truth``, not here.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from drivers.device import BackendContext, BackendParams
+from drivers.errors import LimitViolation, RobotError
+from drivers.robot import Robot
+from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, DeviceInfo, RobotLimits, RobotState
+
+POSITION_LIMITS = "joint_position_limits_violation"
+REFLEX = "joint_reflex"
+VELOCITY_DISCONTINUITY = "joint_motion_generator_velocity_discontinuity"
+ACCELERATION_DISCONTINUITY = "joint_motion_generator_acceleration_discontinuity"
+
+
+class MujocoRobotParams(BackendParams):
+    """Config keys of the ``mujoco`` robot (servo gains and q0 are in ``sim.arm``)."""
+
+    discontinuity: Literal["raise", "off"] = Field(
+        "raise", description="raise: refuse samples whose acceleration/jerk exceed the Panda's; off: accept"
+    )
+    limit_tolerance: float = Field(1e-6, ge=0, description="relative slack on the acceleration/jerk checks")
+    stop_scale: float = Field(0.9, gt=0, le=1, description="fraction of acc/jerk limits used by stop()")
+    reflex_threshold: float = Field(
+        0.05, gt=0, description="stop with joint_reflex when |q_ref - q| exceeds this (rad)"
+    )
+
+
+class MujocoRobot(Robot):
+    """The simulated Franka Panda (see module doc)."""
+
+    backend_name = "mujoco"
+    Params = MujocoRobotParams
+
+    def __init__(self, params: MujocoRobotParams | None = None, context: BackendContext | None = None):
+        super().__init__(params, context)
+        self._p: MujocoRobotParams = self.params  # type: ignore[assignment]
+        self._world = None
+        self._error: str | None = None
+        self._prev = np.zeros(7)
+        self._prev2 = np.zeros(7)
+        self._steps_per_sample = 1
+
+    # -- identity / limits -------------------------------------------------------------
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return PANDA_JOINT_NAMES
+
+    @property
+    def limits(self) -> RobotLimits:
+        return PANDA_LIMITS
+
+    def info(self) -> DeviceInfo:
+        return DeviceInfo(backend=self.backend_name, model="Franka Panda (MuJoCo)", serial="sim-panda")
+
+    @classmethod
+    def find(cls) -> list[DeviceInfo]:
+        return [DeviceInfo(backend=cls.backend_name, model="Franka Panda (MuJoCo)", serial="sim-panda")]
+
+    @property
+    def world(self):
+        """The shared ``SimWorld`` (valid once open)."""
+        return self._world
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def _open(self) -> None:
+        from drivers.mujoco.world import shared_world
+
+        world = shared_world(self.context)
+        world.attach(self)
+        self._steps_per_sample = max(1, round(self.control_period / world.dt))
+        self._world = world
+        self._prev[:] = 0.0
+        self._prev2[:] = 0.0
+
+    def _close(self) -> None:
+        world, self._world = self._world, None
+        if world is not None:
+            world.arm_hold()
+            world.detach(self)
+
+    # -- state / errors ------------------------------------------------------------------
+    def _state(self) -> RobotState:
+        q, dq = self._world.arm_state()
+        return RobotState(q=q, dq=dq, t=self._world.now(), error=self._error)
+
+    def error(self) -> str | None:
+        return self._error
+
+    def _set_error(self, name: str) -> None:
+        self._error = name
+        self._prev[:] = 0.0
+        self._prev2[:] = 0.0
+        if self._world is not None:
+            self._world.arm_hold()
+
+    def recover(self) -> None:
+        self._require_open()
+        self._error = None
+        self._prev[:] = 0.0
+        self._prev2[:] = 0.0
+        self._world.arm_hold()
+
+    # -- commands --------------------------------------------------------------------------
+    def _check(self, dq: np.ndarray) -> None:
+        lag = self._world.arm_tracking_error()
+        if lag > self._p.reflex_threshold:
+            self._set_error(REFLEX)
+            raise RobotError(
+                f"joint_reflex: the arm lags its command by {lag:.3f} rad "
+                f"(> {self._p.reflex_threshold} rad): collision or torque limit; call recover()"
+            )
+        lim, dt = self.limits, self.control_period
+        q_next = self._world.arm_reference() + dq * (self._steps_per_sample * self._world.dt)
+        bad = (q_next < lim.q_min) | (q_next > lim.q_max)
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            self._set_error(POSITION_LIMITS)
+            raise LimitViolation(
+                f"joint {self.joint_names[j]} would reach {q_next[j]:+.4f} rad, outside "
+                f"[{lim.q_min[j]:+.4f}, {lim.q_max[j]:+.4f}] rad"
+            )
+        if self._p.discontinuity == "off":
+            return
+        slack = 1.0 + self._p.limit_tolerance
+        acc = (dq - self._prev) / dt
+        over = np.abs(acc) > lim.ddq_max * slack
+        if np.any(over):
+            j = int(np.argmax(over))
+            self._set_error(VELOCITY_DISCONTINUITY)
+            raise LimitViolation(
+                f"joint {self.joint_names[j]} acceleration {acc[j]:+.2f} rad/s^2 exceeds "
+                f"{lim.ddq_max[j]:.2f} rad/s^2 (velocity step between samples)"
+            )
+        jerk = (dq - 2.0 * self._prev + self._prev2) / dt**2
+        over = np.abs(jerk) > lim.dddq_max * slack
+        if np.any(over):
+            j = int(np.argmax(over))
+            self._set_error(ACCELERATION_DISCONTINUITY)
+            raise LimitViolation(
+                f"joint {self.joint_names[j]} jerk {jerk[j]:+.1f} rad/s^3 exceeds "
+                f"{lim.dddq_max[j]:.1f} rad/s^3"
+            )
+
+    def _command_velocity(self, dq: np.ndarray) -> None:
+        self._check(dq)
+        self._send(dq)
+
+    def _send(self, dq: np.ndarray) -> None:
+        world = self._world
+        world.arm_command(dq, steps=self._steps_per_sample if world.lockstep else 0)
+        self._prev2[:] = self._prev
+        self._prev[:] = dq
+
+    def stop(self) -> None:
+        """Decelerate to rest (jerk-limited ruckig profile); returns when the command is zero."""
+        self._require_open()
+        if self._error is not None:
+            return
+        from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+        dt, lim, s = self.control_period, self.limits, self._p.stop_scale
+        otg = Ruckig(7, dt)
+        inp, out = InputParameter(7), OutputParameter(7)
+        inp.control_interface = ControlInterface.Velocity
+        inp.current_position = self._world.arm_reference().tolist()
+        inp.current_velocity = self._prev.tolist()
+        inp.current_acceleration = ((self._prev - self._prev2) / dt).tolist()
+        inp.target_velocity = [0.0] * 7
+        inp.target_acceleration = [0.0] * 7
+        inp.max_velocity = lim.dq_max.tolist()
+        inp.max_acceleration = (lim.ddq_max * s).tolist()
+        inp.max_jerk = (lim.dddq_max * s).tolist()
+        next_t = time.monotonic()
+        for _ in range(100000):
+            res = otg.update(inp, out)
+            self._send(np.asarray(out.new_velocity))
+            out.pass_to_input(inp)
+            if not self._world.lockstep:
+                next_t += dt
+                delay = next_t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if res != Result.Working:
+                break
+        self._send(np.zeros(7))
