@@ -166,6 +166,26 @@ def depth_to_metres(raw: np.ndarray, scale_m: float, min_m: float, max_m: float)
     return depth
 
 
+def _stop_pipeline(pipe: Any, playback: Any = None) -> None:
+    """Stop a pipeline; a non-real-time playback is switched to real time first.
+
+    librealsense can deadlock (and spin its reader threads at 100 % CPU) in
+    ``pipeline.stop()`` while a non-real-time playback blocks on a full queue
+    (librealsense issues #3126, #6340, #10312). Switching the playback back to
+    real-time pacing before ``stop()`` lets the reader drain (``pause()`` itself
+    can time out after 10 s in non-real-time mode, librealsense #12518).
+    """
+    if playback is not None:
+        try:
+            playback.set_real_time(True)
+        except RuntimeError as exc:
+            log.debug("sr300: playback real-time before stop: %s", exc)
+    try:
+        pipe.stop()
+    except RuntimeError as exc:  # already stopped / device gone: nothing left to release
+        log.debug("sr300: pipeline stop: %s", exc)
+
+
 def is_sr300(model: str) -> bool:
     """True for product names librealsense 2.54 drives with its SR300 class."""
     return any(m in model for m in SR300_MODELS)
@@ -309,7 +329,7 @@ class SR300Camera(Camera):
         try:
             self._configure(rs, p, profile)
         except BaseException:
-            pipe.stop()
+            _stop_pipeline(pipe, profile.get_device().as_playback() if p.playback_file else None)
             raise
         self._pipe, self._cfg = pipe, cfg
 
@@ -415,12 +435,11 @@ class SR300Camera(Camera):
 
     def _close(self) -> None:
         pipe, self._pipe, self._cfg = self._pipe, None, None
+        playback = self._playback
         self._align = self._playback = self._device = None
         try:
             if pipe is not None:
-                pipe.stop()
-        except RuntimeError as exc:  # already stopped / device gone: nothing left to release
-            log.debug("sr300: pipeline stop: %s", exc)
+                _stop_pipeline(pipe, playback)
         finally:
             self._ctx = None
 
