@@ -1,5 +1,5 @@
 # rgbd-servo build helper. Every target works on a fresh Debian 12 machine.
-#   make demo   - install everything, run the servo demo (MuJoCo sim by default)
+#   make demo   - install everything, run the servo demo (MuJoCo sim by default: rgbd-servo run)
 #   make test   - install everything, run the test suite
 VENV    ?= .venv
 PY      := $(VENV)/bin/python
@@ -31,7 +31,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 demo: setup
-	$(VENV)/bin/rgbd-servo demo
+	$(VENV)/bin/rgbd-servo run
 
 test: setup
 	$(VENV)/bin/python -m pytest -q

@@ -16,6 +16,8 @@ from servo_app import __version__
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = (
+    "servo_app.commands.run",
+    "servo_app.commands.perceive",
     "servo_app.commands.demo",
     "servo_app.commands.devices",
     "servo_app.commands.config_cmd",

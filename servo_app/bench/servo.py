@@ -1,0 +1,458 @@
+"""``rgbd-servo bench servo``: convergence, time-optimal ratio, moving target, smoother cost, 1 kHz jitter.
+
+Sections of the result:
+
+* ``static`` -- eight initial camera offsets (10-20 cm, 10-30 deg, drawn with
+  a fixed seed among the offsets that keep the whole block in view), each a
+  lockstep MuJoCo run with the RGB-D pipeline until converged to the config's
+  tolerance (0.5 mm / 0.5 deg): iterations, sim time, and the ratio of the
+  time-to-converge to the time-optimal bound -- ruckig's position interface
+  from the start to the final joint positions under the smoother's limits
+  (``servo_app.control.time_optimal``). Goal: all converge, ratio <= 2.
+* ``reference`` -- the first offset again with (a) the classic scheme: PBVS on
+  each frame's pose, held until the next frame, constant λ = 0.5 and the config's
+  caps; (b) the config's own (adaptive) gain with the predictive update. For scale.
+* ``moving`` -- the AGV carries the block across at 5 cm/s; steady-state error
+  (simulator truth and servo estimate) with velocity feed-forward and feedback only.
+  Goal: <= 5 mm with feed-forward.
+* ``smoother`` -- ``JointSmoother.update`` cost p50/p99 (goal p99 <= 200 us).
+* ``jitter`` -- period deviation of a 1 kHz loop doing the real per-cycle
+  work (servo update + smoother step + command) while the RGB-D pipeline runs
+  at camera rate on rendered frames: no perception / in a thread / in a
+  process (goal p99 <= 0.3 ms). This decides where perception runs on hardware.
+
+Settings of the static and moving runs ("fast" profile, reported in
+``settings``): predictive servo update (law at 1 kHz on FK + the target
+estimate), constant gain, Cartesian caps raised from the config's defaults,
+30 ms simulated vision latency. Override with the flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.transforms import R_from_thetau, invert, make_T, xyz_rpy_from_T
+from drivers.types import PANDA_LIMITS, Intrinsics
+from servo_app.config import AppConfig, apply_overrides, load_config, resolve_config_arg
+from servo_app.control import time_optimal
+from servo_app.loop.scene import SceneError, offset_transform, visible
+
+#: The "fast" profile of the benchmark runs (config overrides).
+FAST = {"servo.gain.mode": "constant", "servo.gain.lambda": 20.0, "servo.v_max": 0.5, "servo.omega_max": 1.0}
+#: Braking-distance cap of the fast profile: m/s², rad/s² (servo_app.loop.servo_update.ApproachCap).
+FAST_APPROACH = (1.5, 3.0)
+#: Offset of the reference runs when the static section is skipped (m, deg).
+DEFAULT_REFERENCE_OFFSET = (0.05, -0.04, -0.10, -7.0, 8.0, 20.0)
+#: Moving target: the AGV starts 0.62 m ahead facing the robot and drives towards it (block yaw stays small).
+MOVING_AGV_START = [0.62, 0.0, math.pi]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="sim", help="sim config (default: config/sim.yaml)")
+    p.add_argument("--offsets", type=int, default=8, help="number of initial offsets (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the offset draw")
+    p.add_argument("--gain", type=float, default=FAST["servo.gain.lambda"], help="constant gain λ (1/s)")
+    p.add_argument("--v-max", type=float, default=FAST["servo.v_max"], help="camera speed cap (m/s)")
+    p.add_argument("--omega-max", type=float, default=FAST["servo.omega_max"], help="camera rate cap (rad/s)")
+    p.add_argument(
+        "--approach-accel",
+        type=float,
+        nargs=2,
+        default=FAST_APPROACH,
+        metavar=("A", "ALPHA"),
+        help="braking-distance cap: linear (m/s²) and angular (rad/s²) deceleration; 0 0 = off",
+    )
+    p.add_argument("--estimator", choices=("pipeline", "truth"), default="pipeline", help="pose source")
+    p.add_argument("--latency", type=float, default=0.03, help="simulated vision latency (s)")
+    p.add_argument("--max-time", type=float, default=6.0, help="per static run time limit (s)")
+    p.add_argument("--moving-time", type=float, default=6.0, help="moving-target run length (s)")
+    p.add_argument("--jitter-s", type=float, default=4.0, help="seconds per jitter measurement")
+    p.add_argument(
+        "--skip", action="append", default=[], choices=("static", "reference", "moving", "smoother", "jitter")
+    )
+    p.add_argument("--out-dir", default="runs/bench-servo", help="run records and plots go here")
+
+
+# -- offsets ---------------------------------------------------------------------------------------
+def draw_offsets(
+    n: int,
+    seed: int,
+    intr: Intrinsics,
+    T_cdes_object: np.ndarray,
+    size,
+    *,
+    t_range=(0.10, 0.20),
+    deg=(10, 30),
+) -> list[tuple[float, ...]]:
+    """``n`` offsets (tx ty tz m, rx ry rz deg) with |t| and θ in range and the block fully in view."""
+    rng = np.random.default_rng(seed)
+    out: list[tuple[float, ...]] = []
+    for _ in range(100000):
+        if len(out) == n:
+            break
+        d = rng.normal(size=3)
+        t = d / np.linalg.norm(d) * rng.uniform(*t_range)
+        a = rng.normal(size=3)
+        tu = a / np.linalg.norm(a) * math.radians(rng.uniform(*deg))
+        _, rpy = xyz_rpy_from_T(make_T(R_from_thetau(tu), t))
+        off = (*(round(float(v), 4) for v in t), *(round(math.degrees(float(v)), 2) for v in rpy))
+        T_c_o = invert(offset_transform(off)) @ T_cdes_object
+        if visible(intr, T_c_o, size, margin_frac=0.04, z_min=0.22):
+            out.append(off)
+    return out
+
+
+def _config(args: argparse.Namespace) -> AppConfig:
+    cfg = load_config(resolve_config_arg(args.config))
+    return apply_overrides(
+        cfg,
+        {
+            "servo.gain.mode": "constant",
+            "servo.gain.lambda": args.gain,
+            "servo.v_max": args.v_max,
+            "servo.omega_max": args.omega_max,
+        },
+    )
+
+
+def _run(cfg: AppConfig, args: argparse.Namespace, **options: Any) -> dict:
+    from servo_app.devices import open_devices
+    from servo_app.loop.lockstep import run_lockstep
+    from servo_app.loop.servo_update import ApproachCap
+    from servo_app.loop.session import RunOptions, ServoSession
+
+    a, alpha = args.approach_accel
+    options.setdefault("approach", ApproachCap(linear_accel=a, angular_accel=alpha))
+
+    with open_devices(cfg) as dev:
+        session = ServoSession(cfg, dev, RunOptions(**options))
+        summary = run_lockstep(session)
+        summary["_rows"] = session.log.rows
+    return summary
+
+
+# -- static: 8 offsets ---------------------------------------------------------------------------
+def bench_static(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dict:
+    from drivers.mujoco.scene import camera_intrinsics
+    from servo_app.loop.runlog import plot_overlay
+
+    intr = camera_intrinsics(cfg.sim_params, "sr300")
+    offsets = draw_offsets(args.offsets + 4, args.seed, intr, cfg.servo.T_desired, cfg.target.size_m)
+    limits = PANDA_LIMITS.scaled(cfg.servo.safety_factor)
+    runs, overlay = [], []
+    for off in offsets:
+        if len(runs) == args.offsets:
+            break
+        k = len(runs)
+        try:
+            s = _run(
+                cfg,
+                args,
+                estimator=args.estimator,
+                offset=off,
+                max_time_s=args.max_time,
+                vision_latency_s=args.latency,
+                log_dir=out_dir / f"static-{k}",
+                name=f"static-{k}",
+            )
+        except SceneError as exc:  # unreachable start: draw the next one
+            print(f"bench servo: offset {off} skipped: {exc}", file=sys.stderr, flush=True)
+            continue
+        to = time_optimal(np.array(s["q_start"]), np.array(s["q_final"]), limits)
+        t_conv = s["time_to_converge_s"]
+        t_off, r_off = np.asarray(off[:3]), offset_transform(off)[:3, :3]
+        rec = {
+            "offset": list(off),
+            "offset_mm": round(1e3 * float(np.linalg.norm(t_off)), 1),
+            "offset_deg": round(math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r_off) - 1) / 2)))), 1),
+            "converged": s["converged"],
+            "iterations": s["iterations_to_converge"],
+            "time_to_converge_s": t_conv,
+            "time_optimal_s": round(to.duration, 4),
+            "ratio": None if t_conv is None else round(t_conv / to.duration, 3),
+            "final_error": s["final_error"],
+            "final_true_error": s["final_true_error"],
+            "stops": [st for st in s["stops"] if st["kind"] != "terminal"],
+            "limit_violations": s["stream"]["limit_violations"],
+            "wall_s": s["timing"]["wall_s"],
+            "log_dir": s["log_dir"],
+        }
+        runs.append(rec)
+        overlay.append((f"#{k} {rec['offset_mm']:.0f} mm {rec['offset_deg']:.0f}°", s["_rows"]))
+        print(
+            f"bench servo: static #{k}: {rec['offset_mm']} mm / {rec['offset_deg']} deg -> "
+            f"converged {rec['converged']} in {t_conv} s, ratio {rec['ratio']}",
+            file=sys.stderr,
+            flush=True,
+        )
+    ratios = [r["ratio"] for r in runs if r["ratio"] is not None]
+    its = [r["iterations"] for r in runs if r["iterations"] is not None]
+    plots = [str(p) for p in plot_overlay(overlay, out_dir)] if overlay else []
+    return {
+        "runs": runs,
+        "all_converged": bool(runs) and all(r["converged"] for r in runs),
+        "ratio_median": None if not ratios else round(float(np.median(ratios)), 3),
+        "ratio_max": None if not ratios else round(float(np.max(ratios)), 3),
+        "iterations_median": None if not its else float(np.median(its)),
+        "time_to_converge_median_s": None
+        if not runs
+        else round(float(np.median([r["time_to_converge_s"] or np.nan for r in runs])), 3),
+        "goal_ratio": 2.0,
+        "plots": plots,
+    }
+
+
+# -- reference: the classic scheme and the config's own gain ----------------------------------
+def bench_reference(args: argparse.Namespace, offset: tuple[float, ...], out_dir: Path) -> dict:
+    """Same first offset, (a) classic per-frame PBVS with λ = 0.5, (b) the config's gain, predictive."""
+    from servo_app.loop.servo_update import ApproachCap
+
+    base = load_config(resolve_config_arg(args.config))
+    classic = apply_overrides(base, {"servo.gain.mode": "constant", "servo.gain.lambda": 0.5})
+    out: dict[str, Any] = {"offset": list(offset)}
+    for name, cfg, mode in (
+        ("classic_per_frame_lambda_0.5", classic, "per_frame"),
+        ("config_gain_predictive", base, "predictive"),
+    ):
+        s = _run(
+            cfg,
+            args,
+            estimator=args.estimator,
+            offset=offset,
+            servo_update=mode,
+            approach=ApproachCap(),
+            max_time_s=20.0,
+            vision_latency_s=args.latency,
+            log_dir=out_dir / f"reference-{name}",
+            name=name,
+        )
+        out[name] = {
+            "servo_update": mode,
+            "gain": s["gain"],
+            "v_max": cfg.servo.v_max,
+            "omega_max": cfg.servo.omega_max,
+            "converged": s["converged"],
+            "iterations": s["iterations_to_converge"],
+            "time_to_converge_s": s["time_to_converge_s"],
+            "final_true_error": s["final_true_error"],
+            "log_dir": s["log_dir"],
+        }
+        print(
+            f"bench servo: reference {name}: {out[name]['iterations']} iterations",
+            file=sys.stderr,
+            flush=True,
+        )
+    return out
+
+
+# -- moving target ---------------------------------------------------------------------------------
+def bench_moving(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dict:
+    cfg = apply_overrides(cfg, {"sim.agv.start": MOVING_AGV_START})
+    out: dict[str, Any] = {"speed_m_s": 0.05, "goal_mm": 5.0, "window_s": None}
+    t_settle = 2.0
+    out["window_s"] = [t_settle, args.moving_time]
+    for name, ff in (("feed_forward", True), ("feedback_only", False)):
+        s = _run(
+            cfg,
+            args,
+            estimator=args.estimator,
+            offset=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            target="moving",
+            target_speed=0.05,
+            target_start_s=0.3,
+            feed_forward=ff,
+            max_time_s=args.moving_time,
+            vision_latency_s=args.latency,
+            log_dir=out_dir / f"moving-{name}",
+            name=f"moving-{name}",
+        )
+        rows = [r for r in s["_rows"] if r["t"] >= t_settle and r.get("e_t") is not None]
+        true_t = np.array([r["true_e_t"] for r in rows if r.get("true_e_t") is not None])
+        est_t = np.array([r["e_t"] for r in rows])
+        out[name] = {
+            "true_error_mm_mean": None if not true_t.size else round(1e3 * float(true_t.mean()), 3),
+            "true_error_mm_max": None if not true_t.size else round(1e3 * float(true_t.max()), 3),
+            "estimate_error_mm_mean": None if not est_t.size else round(1e3 * float(est_t.mean()), 3),
+            "estimate_error_mm_max": None if not est_t.size else round(1e3 * float(est_t.max()), 3),
+            "frames": len(rows),
+            "stops": [st for st in s["stops"] if st["kind"] != "terminal"],
+            "limit_violations": s["stream"]["limit_violations"],
+            "log_dir": s["log_dir"],
+            "plots": s["plots"],
+        }
+        print(
+            f"bench servo: moving {name}: mean true error {out[name]['true_error_mm_mean']} mm",
+            file=sys.stderr,
+            flush=True,
+        )
+    return out
+
+
+# -- jitter ----------------------------------------------------------------------------------------
+def _frames_for_jitter(cfg: AppConfig, n: int = 6) -> list:
+    from servo_app.devices import open_devices
+    from servo_app.loop.session import RunOptions, ServoSession
+
+    frames = []
+    with open_devices(cfg) as dev:
+        ServoSession(cfg, dev, RunOptions(estimator="truth", write_log=False, offset=(0.0,) * 6))
+        while len(frames) < n:
+            frames.append(dev.camera.read(1.0))
+    return frames
+
+
+def _control_step_factory(cfg: AppConfig, servo_every: int = 1):
+    """A 1 kHz step doing the loop's real work on a static target estimate (no robot I/O).
+
+    A servo update (law + mapping) every ``servo_every`` cycles, a smoother step every cycle.
+    """
+    from drivers.types import PANDA_Q_READY
+    from servo_app.control import PandaKinematics
+    from servo_app.loop.servo_update import ServoUpdate
+    from servo_app.loop.stages import (
+        hand_eye_from_config,
+        law_from_config,
+        mapper_from_config,
+        smoother_from_config,
+    )
+    from servo_app.loop.target_filter import TargetEstimate
+
+    kin = PandaKinematics()
+    X = hand_eye_from_config(cfg)
+    q = [PANDA_Q_READY.copy()]
+    T_b_c = kin.fk(q[0]) @ X
+    T_b_o = T_b_c @ invert(offset_transform((0.03, -0.02, 0.05, 5, -5, 10))) @ cfg.servo.T_desired
+    est = TargetEstimate(T_b_o, np.zeros(3), np.zeros(3), 0.0, 0.0)
+    servo = ServoUpdate(law_from_config(cfg), mapper_from_config(cfg, kin, PANDA_LIMITS, X), kin, X)
+    sm = smoother_from_config(cfg, PANDA_LIMITS, q[0])
+    t0 = time.monotonic()
+    n = [0]
+
+    def step() -> bool:
+        if n[0] % servo_every == 0:
+            sm.set_target(servo.update(q[0], time.monotonic() - t0, est).dq)
+        n[0] += 1
+        dq = sm.update(q[0])
+        q[0] = q[0] + dq * 1e-3
+        return True
+
+    return step
+
+
+def _jitter_once(cfg: AppConfig, frames: list, mode: str, seconds: float, servo_every: int) -> dict:
+    from servo_app.loop.control_thread import ControlThread
+    from servo_app.loop.realtime import SWITCH_INTERVAL_S, ProcessEstimator, estimator_factory
+    from servo_app.loop.stages import estimator_from_config
+
+    est = None
+    if mode == "thread":
+        est = estimator_from_config(cfg)
+    elif mode == "process":
+        est = ProcessEstimator(estimator_factory(cfg))
+    stop = threading.Event()
+    perception_ms: list[float] = []
+
+    def perception() -> None:
+        i = 0
+        next_t = time.perf_counter()
+        while not stop.is_set():
+            w0 = time.perf_counter()
+            est.estimate(frames[i % len(frames)])
+            perception_ms.append(1e3 * (time.perf_counter() - w0))
+            i += 1
+            next_t += 1 / 30
+            stop.wait(max(0.0, next_t - time.perf_counter()))
+
+    saved = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        worker = threading.Thread(target=perception, daemon=True) if est is not None else None
+        if worker is not None:
+            est.estimate(frames[0])  # warm-up (imports, first cold-start frame)
+            worker.start()
+        control = ControlThread(_control_step_factory(cfg, servo_every), 1e-3)
+        control.start()
+        time.sleep(seconds)
+        control.stop()
+        control.join(2.0)
+        stop.set()
+        if worker is not None:
+            worker.join(10.0)
+    finally:
+        sys.setswitchinterval(saved)
+        if mode == "process":
+            est.close()
+    out = control.timing.summary(1e-3)
+    if perception_ms:
+        out["perception_ms_p50"] = round(float(np.percentile(perception_ms, 50)), 2)
+        out["perception_frames"] = len(perception_ms)
+    return out
+
+
+def bench_jitter(cfg: AppConfig, seconds: float) -> dict:
+    """1 kHz period deviation: perception none / thread / process, servo update every 4 or 1 ms."""
+    frames = _frames_for_jitter(cfg)
+    res: dict[str, Any] = {"goal_p99_ms": 0.3, "seconds_each": seconds}
+    for every in (4, 1):
+        block: dict[str, Any] = {}
+        for mode in ("none", "thread", "process"):
+            block[mode] = _jitter_once(cfg, frames, mode, seconds, every)
+            print(
+                f"bench servo: jitter servo_every={every} {mode}: {block[mode]}", file=sys.stderr, flush=True
+            )
+        res[f"servo_every_{every}"] = block
+    b = res["servo_every_4"]
+    p99 = {m: b[m].get("period_dev_ms_p99", math.inf) for m in ("thread", "process")}
+    best = min(p99, key=p99.get)
+    other = "thread" if best == "process" else "process"
+    res["decision"] = (
+        f"servo_every=4: perception in a {best} gave p99 period deviation {p99[best]} ms vs {p99[other]} ms "
+        f"({other}); without perception {b['none'].get('period_dev_ms_p99')} ms"
+    )
+    res["load_average"] = [round(v, 2) for v in os.getloadavg()]
+    return res
+
+
+def run(args: argparse.Namespace) -> dict:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    cfg = _config(args)
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {
+        "settings": {
+            "config": cfg.source,
+            "estimator": args.estimator,
+            "servo_update": "predictive",
+            "gain": {"mode": "constant", "lambda": args.gain},
+            "v_max": args.v_max,
+            "omega_max": args.omega_max,
+            "approach_accel": list(args.approach_accel),
+            "safety_factor": cfg.servo.safety_factor,
+            "vision_latency_s": args.latency,
+            "tolerance": [cfg.servo.translation_tol_m, cfg.servo.rotation_tol_rad],
+            "load_average_start": [round(v, 2) for v in os.getloadavg()],
+        }
+    }
+    if "static" not in args.skip:
+        result["static"] = bench_static(cfg, args, out_dir)
+    if "reference" not in args.skip:
+        first = result.get("static", {}).get("runs") or [{"offset": list(DEFAULT_REFERENCE_OFFSET)}]
+        result["reference"] = bench_reference(args, tuple(first[0]["offset"]), out_dir)
+    if "moving" not in args.skip:
+        result["moving"] = bench_moving(cfg, args, out_dir)
+    if "smoother" not in args.skip:
+        from servo_app.bench.smoother_bench import bench_smoother
+
+        result["smoother"] = bench_smoother()
+    if "jitter" not in args.skip:
+        result["jitter"] = bench_jitter(cfg, args.jitter_s)
+    return result

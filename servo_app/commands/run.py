@@ -1,0 +1,344 @@
+"""``rgbd-servo run``: one visual-servo task, in the MuJoCo sim by default, or on hardware.
+
+With no arguments: ``config/sim.yaml`` (MuJoCo, SR300-like RGB-D camera,
+static block), the camera starting at ``DEFAULT_OFFSET`` from the desired
+pose, the paper's RGB-D pipeline, live progress lines and a final summary.
+Every run writes its record under ``run.log_dir`` (CSV per vision iteration,
+events, summary JSON, error/velocity plots).
+
+Real hardware (a config whose robot is ``panda``/``fr3``, e.g. ``config/lab.yaml``):
+a pre-flight check (devices, calibration file, limits, target in view) runs
+first; ``--dry-run`` then only computes and prints perception and commands;
+otherwise the operator must type ``yes`` (or pass ``--yes``) before any motion.
+
+Exit status: 0 converged (static target) / completed (moving target), 1 not
+converged or stopped by an error, 2 bad configuration or options, 3 pre-flight
+failed or motion not confirmed, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+from drivers.errors import DriverError
+from servo_app.config import (
+    AppConfig,
+    ConfigError,
+    apply_overrides,
+    load_config,
+    parse_override,
+    resolve_config_arg,
+)
+from servo_app.devices import open_devices
+from servo_app.loop.lockstep import run_lockstep
+from servo_app.loop.preflight import confirm, dry_run, preflight
+from servo_app.loop.scene import SceneError
+from servo_app.loop.session import DEFAULT_OFFSET, RunOptions, ServoSession
+from servo_app.loop.signals import StopFlag, handle_signals
+
+COLOUR_ONLY = ("basler",)
+
+
+# -- option handling --------------------------------------------------------------------------
+def parse_offset(text: str) -> tuple[float, ...]:
+    """``"tx ty tz rx ry rz"`` (m, deg; commas allowed) -> 6 floats."""
+    parts = text.replace(",", " ").split()
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--offset {text!r}: expected 6 numbers 'tx ty tz rx ry rz'"
+        ) from None
+    if len(vals) != 6 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"--offset {text!r}: expected 6 finite numbers 'tx ty tz rx ry rz'")
+    return vals
+
+
+def config_overrides(cfg: AppConfig, args: argparse.Namespace) -> dict[str, Any]:
+    """Dotted-key overrides implied by the command-line flags (re-validated by ``apply_overrides``)."""
+    o: dict[str, Any] = {}
+    for item in args.set or ():
+        key, value = parse_override(item)
+        o[key] = value
+    if args.gain is not None:
+        o["servo.gain.mode"] = "constant"
+        o["servo.gain.lambda"] = args.gain
+    if args.seed is not None:
+        o["run.seed"] = args.seed
+        if cfg.sim is not None:
+            o["sim.seed"] = args.seed
+    if args.camera == "planar":
+        backend = cfg.camera.backend
+        if backend == "mujoco":
+            o["camera.params.camera"] = "basler"
+        elif backend == "mock":
+            o["camera.params.depth"] = False
+        elif backend not in COLOUR_ONLY:
+            raise ValueError(
+                f"--camera planar: the config's camera is {backend!r} (RGB-D); give a config whose camera "
+                "section is a planar camera (e.g. the basler block of config/lab.yaml)"
+            )
+        o["perception.pipeline"] = "planar"
+    if args.target == "moving" and cfg.sim is not None:
+        # start ahead of the arm facing it, drive towards it (reachable, block yaw stays small)
+        from servo_app.bench.servo import MOVING_AGV_START
+
+        o["sim.agv.start"] = MOVING_AGV_START
+    if args.no_feed_forward:
+        o["servo.feed_forward"] = False
+    return o
+
+
+def options_from_args(cfg: AppConfig, args: argparse.Namespace) -> RunOptions:
+    kw: dict[str, Any] = {
+        "estimator": args.estimator,
+        "servo_update": args.servo_update,
+        "target": args.target,
+        "offset": None if args.no_offset else (args.offset or DEFAULT_OFFSET),
+        "name": "moving" if args.target == "moving" else "static",
+    }
+    if args.max_time is not None:
+        kw["max_time_s"] = args.max_time
+    # law + mapping every ms in lockstep; every 4 ms in real time (the smoother still runs at 1 kHz):
+    # same convergence in the sim, a quarter of the per-cycle Python work (see bench servo's jitter)
+    kw["servo_every"] = args.servo_every or (4 if cfg.run.clock == "realtime" else 1)
+    if args.latency is not None:
+        kw["vision_latency_s"] = args.latency
+    if args.log_dir is not None:
+        kw["log_dir"] = args.log_dir
+    if args.no_log:
+        kw["write_log"] = False
+    if args.speed is not None:
+        kw["target_speed"] = args.speed
+    if args.approach_accel is not None:
+        from servo_app.loop.servo_update import ApproachCap
+
+        kw["approach"] = ApproachCap(
+            linear_accel=args.approach_accel[0], angular_accel=args.approach_accel[1]
+        )
+    if cfg.run.clock == "realtime":
+        kw["vision_mode"] = args.vision_mode
+    return RunOptions(**kw)
+
+
+# -- progress ---------------------------------------------------------------------------------
+class Progress:
+    """Live lines: iteration, error, vision rate, state (every ``every`` iterations and on changes)."""
+
+    def __init__(self, out, every: int = 10) -> None:
+        self.out = out
+        self.every = every
+        self._last_state = ""
+        self._t_prev: float | None = None
+        self._it_prev = 0
+        self._wall0 = time.perf_counter()
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        it, state = row["iteration"], row["state"]
+        if it % self.every and state == self._last_state and row["status"] in ("ok", "reacquired"):
+            return
+        rate = ""
+        if self._t_prev is not None and row["t"] > self._t_prev:
+            rate = f"{(it - self._it_prev) / (row['t'] - self._t_prev):5.1f} Hz"
+        self._t_prev, self._it_prev = row["t"], it
+        err = "   -- no pose --    "
+        if row.get("e_t") is not None:
+            err = f"{1e3 * row['e_t']:8.2f} mm {math.degrees(row['e_r']):6.2f} deg"
+        wall = time.perf_counter() - self._wall0
+        extra = f"  ({row['status']}: {row['reason']})" if row["status"] not in ("ok", "reacquired") else ""
+        print(
+            f"iter {it:4d}  t {row['t']:6.2f} s  e {err}  rate {rate or '   -    '}  "
+            f"wall {wall:6.1f} s  [{state}]{extra}",
+            file=self.out,
+            flush=True,
+        )
+        self._last_state = state
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    lines = [
+        f"run summary ({s['clock']}, {s['camera']} camera, {s['estimator']}, {s['law']} {s['servo_update']})"
+    ]
+    conv = "yes" if s["converged"] else "NO"
+    if s["converged"]:
+        conv += f" after {s['time_to_converge_s']:.3f} s ({s['iterations_to_converge']} iterations)"
+    lines.append(f"  converged:   {conv}")
+    lines.append(f"  iterations:  {s['iterations']} ({s['fused']} with a pose) in {s['time_s']:.3f} s")
+    if s["final_error"]:
+        fe = s["final_error"]
+        lines.append(f"  final error: {fe['t_mm']:.3f} mm, {fe['r_deg']:.3f} deg (servo estimate)")
+    if s.get("final_true_error"):
+        te = s["final_true_error"]
+        lines.append(f"  true error:  {te['t_mm']:.3f} mm, {te['r_deg']:.3f} deg (simulator ground truth)")
+    lines.append(f"  ended by:    {s['terminal']}")
+    for st in s["stops"]:
+        if st["kind"] in ("stop", "resume", "robot_error"):
+            lines.append(f"  {st['kind']:>6} at {st['t']:.3f} s: {st['reason']}")
+    stream = s["stream"]
+    n, bad = stream["samples"], stream["limit_violations"]
+    lines.append(f"  command stream: {n} samples at 1 kHz, {bad} limit violations")
+    if s.get("log_dir"):
+        lines.append(f"  log:         {s['log_dir']}")
+    return "\n".join(lines)
+
+
+# -- the command --------------------------------------------------------------------------------
+def execute(args: argparse.Namespace, out=None, err=None, input_fn=input) -> int:
+    out = out or sys.stdout
+    err = err or sys.stderr
+    try:
+        cfg = load_config(resolve_config_arg(args.config))
+        cfg = apply_overrides(cfg, config_overrides(cfg, args))
+        options = options_from_args(cfg, args)
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=err)
+        return 2
+    progress_out = err if args.json else out
+    progress = None if args.quiet else Progress(progress_out)
+    flag = StopFlag()
+    realtime = cfg.run.clock == "realtime"
+    process_estimator = None
+    try:
+        with open_devices(cfg) as devices, handle_signals(flag):
+            estimator = None
+            if realtime and options.vision_mode == "process" and options.estimator == "pipeline":
+                from servo_app.loop.realtime import ProcessEstimator, estimator_factory
+
+                process_estimator = estimator = ProcessEstimator(estimator_factory(cfg, options.pipeline))
+            session = ServoSession(cfg, devices, options, estimator=estimator, progress=progress)
+            if cfg.real_robot or args.dry_run:
+                report = preflight(cfg, devices, session.estimator)
+                print(report.format(), file=progress_out)
+                if not report.ok:
+                    session.log.close()
+                    return 3
+                if args.dry_run:
+                    result = dry_run(session, args.dry_run_s, progress_out)
+                    session.log.close()
+                    print(json.dumps({"dry_run": result}) if args.json else f"dry run: {result}", file=out)
+                    return 0
+                if not args.yes and not confirm(
+                    f"About to servo {devices.robot.info().model} for up to {session.max_time:.0f} s.",
+                    input_fn=input_fn,
+                ):
+                    print(
+                        "motion not confirmed: nothing was moved (use --yes to skip the question)", file=err
+                    )
+                    session.log.close()
+                    return 3
+            if realtime:
+                from servo_app.loop.realtime import run_realtime
+
+                summary = run_realtime(session, stop_flag=flag)
+            else:
+                summary = run_lockstep(session, stop_flag=flag)
+    except SceneError as exc:
+        print(f"error: {exc}", file=err)
+        return 2
+    except DriverError as exc:
+        print(f"device error: {exc}", file=err)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=err)
+        return 130
+    finally:
+        if process_estimator is not None:
+            process_estimator.close()
+    if args.json:
+        print(json.dumps(summary, indent=2), file=out)
+    else:
+        print(format_summary(summary), file=out)
+    if summary["terminal"] and summary["terminal"].startswith("signal"):
+        return 130
+    ok = summary["converged"] if options.target == "static" else summary["terminal"] == "max_time"
+    return 0 if ok and summary["stream"]["limit_violations"] == 0 else 1
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="sim", help="config file or name in config/ (default: sim)")
+    p.add_argument(
+        "--camera", choices=("rgbd", "planar"), default="rgbd", help="RGB-D (default) or planar camera"
+    )
+    p.add_argument(
+        "--target", choices=("static", "moving"), default="static", help="static block or on the moving AGV"
+    )
+    p.add_argument("--speed", type=float, default=None, help="moving target speed (m/s, default 0.05)")
+    p.add_argument(
+        "--gain", type=float, default=None, help="constant PBVS gain λ (1/s) instead of the config's"
+    )
+    p.add_argument("--seed", type=int, default=None, help="random seed (run and sim)")
+    p.add_argument(
+        "--offset",
+        type=parse_offset,
+        default=None,
+        help="initial camera offset from the desired pose 'tx ty tz rx ry rz' (m, deg); sim only",
+    )
+    p.add_argument("--no-offset", action="store_true", help="start where the arm is (no set-up)")
+    p.add_argument("--max-time", type=float, default=None, help="stop after this many seconds")
+    p.add_argument(
+        "--estimator",
+        choices=("pipeline", "truth"),
+        default="pipeline",
+        help="pose source: the perception pipeline (default) or the simulator's ground truth",
+    )
+    p.add_argument(
+        "--servo-update",
+        choices=("predictive", "per_frame"),
+        default="predictive",
+        help="law at 1 kHz on FK + target estimate (default), or the classic per-frame law",
+    )
+    p.add_argument(
+        "--approach-accel",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("A", "ALPHA"),
+        help="braking-distance cap on the camera twist: deceleration m/s² and rad/s² (default off)",
+    )
+    p.add_argument(
+        "--no-feed-forward", action="store_true", help="feedback only (no target-velocity feed-forward)"
+    )
+    p.add_argument(
+        "--servo-every",
+        type=int,
+        default=None,
+        help="control ticks between servo-law updates (default 1 in lockstep, 4 in real time)",
+    )
+    p.add_argument(
+        "--latency", type=float, default=None, help="lockstep: simulated vision latency (s, default 0.03)"
+    )
+    p.add_argument(
+        "--vision-mode",
+        choices=("process", "thread"),
+        default="process",
+        help="realtime: perception in its own process (default) or a thread",
+    )
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
+    p.add_argument("--log-dir", default=None, help="write the run record here")
+    p.add_argument("--no-log", action="store_true", help="do not write a run record")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="pre-flight, then compute and show perception and commands without moving",
+    )
+    p.add_argument("--dry-run-s", type=float, default=3.0, help="dry-run duration (s)")
+    p.add_argument(
+        "--yes", action="store_true", help="do not ask for confirmation before moving a real robot"
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run a visual-servo task (MuJoCo sim by default)",
+        description=(__doc__ or "").split("\n\n")[0],
+    )
+    add_arguments(p)
+    p.set_defaults(func=execute)

@@ -1,0 +1,17 @@
+"""The servo loop: vision at camera rate, smoothing/commands at 1 kHz, decoupled.
+
+* :mod:`~servo_app.loop.stages` -- the control stages built from the config (adapters);
+* :mod:`~servo_app.loop.vision` -- ``VisionWorker``: frame -> pose -> checks -> target estimate;
+* :mod:`~servo_app.loop.servo_update` -- the law + mapping at the control rate on FK-predicted poses;
+* :mod:`~servo_app.loop.control_thread` -- ``ControlCore`` (stops, resumes, 1 kHz tick) and ``ControlThread``;
+* :mod:`~servo_app.loop.lockstep` -- deterministic single-thread driver on the sim clock;
+* :mod:`~servo_app.loop.realtime` -- threads (and a perception process) against hardware;
+* :mod:`~servo_app.loop.target_filter` -- constant-velocity Kalman filter for the moving target;
+* :mod:`~servo_app.loop.runlog` -- per-iteration CSV, events, summary JSON, plots;
+* :mod:`~servo_app.loop.preflight` -- hardware checks before any motion;
+* :mod:`~servo_app.loop.signals` -- Ctrl-C / SIGTERM -> jerk-limited stop;
+* :mod:`~servo_app.loop.session` -- one run: options, wiring, summary;
+* :mod:`~servo_app.loop.scene` -- sim/mock ground truth, initial offset (IK), moving target;
+* :mod:`~servo_app.loop.truth_estimator` -- ground-truth and fault-scripted estimators (tests, benches);
+* :mod:`~servo_app.loop.testing` -- small mock / MuJoCo configs for tests and benchmarks.
+"""

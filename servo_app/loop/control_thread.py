@@ -1,0 +1,387 @@
+"""The 1 kHz side of the servo loop: ``ControlCore`` (clock-agnostic logic) and ``ControlThread``.
+
+``ControlCore.tick(q, t) -> dq`` is called once per control period by a runner
+(the lockstep driver, or :class:`ControlThread` in real time) and returns the
+sample to send; ``ControlCore.apply(result, t)`` hands it a vision result
+when the runner makes one available. Vision never runs inside ``tick``: a
+tick costs one servo update (law + mapping, ``servo_every`` ticks apart) plus
+one smoother step, whatever the camera does.
+
+Stops. Every stop is the smoother's jerk-limited deceleration to zero (the
+stream stays within the limits on every sample); the core keeps the reasons:
+
+* recoverable *holds* -- ``lost`` (``lost_frames`` consecutive frames without a
+  pose), ``stale`` (the newest fused measurement is older than ``stale_s``),
+  ``jump`` (a measurement jumped; until re-acquired), ``camera`` (a device
+  error while reading frames). When every hold has cleared the smoother
+  resumes and the law restarts (smooth start, fresh symmetry choice);
+* *terminal* stops -- ``converged`` (static target: the measured error stayed
+  within the thresholds for ``settle_frames`` frames), ``max_time``, a signal
+  (Ctrl-C / SIGTERM), an internal error; the run ends once at rest. A robot
+  error is terminal at once (the arm refuses commands; its own reflex stops it).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from servo_app.control import JointSmoother, SmootherMode
+from servo_app.loop.servo_update import ServoOutput, ServoUpdate
+from servo_app.loop.target_filter import TargetEstimate
+from servo_app.loop.vision import VisionResult
+
+HOLD_KINDS = ("lost", "stale", "jump", "camera")
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the run log should record: a stop, a resume, a symmetry choice..."""
+
+    t: float
+    kind: str  # "stop" | "resume" | "terminal" | "note" | "converged" | "robot_error"
+    detail: str
+
+
+@dataclass
+class CoreCounters:
+    ticks: int = 0
+    servo_updates: int = 0
+    results: int = 0
+    fused: int = 0
+    lost: int = 0
+    jumps: int = 0
+    stops: int = 0
+    resumes: int = 0
+    servo_errors: int = 0
+
+
+class ControlCore:
+    """Stop/resume logic, servo updates and the smoother, one tick at a time (see module docstring).
+
+    Args:
+        smoother: the 1 kHz smoother (its limits are the limits of the stream).
+        servo: the predictive servo update; ``None`` = per_frame mode (targets come with the results).
+        stale_s: stop when the newest fused measurement is older than this (s).
+        lost_frames: stop after this many consecutive frames without a pose.
+        settle_frames: frames in a row within the thresholds to count as converged.
+        thresholds: (m, rad) convergence thresholds on the measured error.
+        stop_on_converge: end the run when converged (static target).
+        servo_every: ticks between predictive servo updates (1 = every tick).
+    """
+
+    def __init__(
+        self,
+        smoother: JointSmoother,
+        servo: ServoUpdate | None,
+        *,
+        stale_s: float = 0.1,
+        lost_frames: int = 2,
+        settle_frames: int = 3,
+        thresholds: tuple[float, float] = (5e-4, math.radians(0.5)),
+        stop_on_converge: bool = True,
+        servo_every: int = 1,
+    ) -> None:
+        if lost_frames < 1 or settle_frames < 1 or servo_every < 1:
+            raise ValueError("lost_frames, settle_frames and servo_every must be >= 1")
+        self.smoother = smoother
+        self.servo = servo
+        self.stale_s = float(stale_s)
+        self.lost_frames = int(lost_frames)
+        self.settle_frames = int(settle_frames)
+        self.thresholds = (float(thresholds[0]), float(thresholds[1]))
+        self.stop_on_converge = stop_on_converge
+        self.servo_every = int(servo_every)
+        self.events: list[Event] = []
+        self.counters = CoreCounters()
+        self.estimate: TargetEstimate | None = None
+        self.t_measurement: float | None = None
+        self.holds: dict[str, str] = {}
+        self.terminal: str | None = None
+        self.robot_failed = False
+        self.converged_at: float | None = None
+        self.last_output: ServoOutput | None = None
+        self.last_dq = np.zeros(smoother.n)
+        self.last_v_c = np.zeros(6)
+        self._lost_streak = 0
+        self._settle: list[float] = []
+        self._restart = False
+        self._per_frame_target: np.ndarray | None = None
+
+    # -- state ----------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        """True when the run is over: terminal stop reached rest, or the robot failed."""
+        return self.robot_failed or (self.terminal is not None and self.smoother.mode is SmootherMode.STOPPED)
+
+    @property
+    def state(self) -> str:
+        """``waiting`` | ``tracking`` | ``stopping:<why>`` | ``stopped:<why>`` | ``robot_error``."""
+        if self.robot_failed:
+            return "robot_error"
+        mode = self.smoother.mode
+        why = self.terminal or ",".join(self.holds) or self.smoother.stop_reason
+        if mode is SmootherMode.STOPPING:
+            return f"stopping:{why}"
+        if mode is SmootherMode.STOPPED:
+            return f"stopped:{why}"
+        return "waiting" if self.estimate is None else "tracking"
+
+    def _event(self, t: float, kind: str, detail: str) -> None:
+        self.events.append(Event(float(t), kind, detail))
+
+    # -- stops ----------------------------------------------------------------------------
+    def _hold(self, kind: str, detail: str, t: float) -> None:
+        if kind in self.holds:
+            return
+        self.holds[kind] = detail
+        if self.terminal is None:
+            self.counters.stops += 1
+            self._event(t, "stop", f"{kind}: {detail}")
+            self.smoother.stop(f"{kind}: {detail}")
+
+    def _clear(self, kind: str) -> None:
+        self.holds.pop(kind, None)
+
+    def _maybe_resume(self, t: float) -> None:
+        if self.holds or self.terminal is not None or self.smoother.mode is SmootherMode.TRACKING:
+            return
+        self.smoother.resume()
+        self._restart = True
+        self.counters.resumes += 1
+        self._event(t, "resume", "target reacquired; law restarted")
+
+    def request_stop(self, reason: str, t: float) -> None:
+        """Terminal jerk-limited stop (signal, max time, converged...); the first reason wins."""
+        if self.terminal is not None:
+            return
+        self.terminal = reason
+        self._event(t, "terminal", reason)
+        self.smoother.stop(reason)
+
+    def on_robot_error(self, message: str, t: float) -> None:
+        """The arm refused a command: it is in its error state (its reflex stopped it)."""
+        if not self.robot_failed:
+            self.robot_failed = True
+            self.terminal = self.terminal or f"robot_error: {message}"
+            self._event(t, "robot_error", message)
+
+    def on_camera_error(self, message: str, t: float) -> None:
+        """Reading frames failed (timeout, disconnect): hold until frames come back."""
+        self._hold("camera", message, t)
+
+    def on_camera_ok(self, t: float) -> None:
+        if "camera" in self.holds:
+            self._clear("camera")
+            self._maybe_resume(t)
+
+    # -- vision results ---------------------------------------------------------------------
+    def apply(self, r: VisionResult, t: float) -> None:
+        """Take a vision result into account at time ``t`` (s, when it became available)."""
+        self.counters.results += 1
+        if r.symmetry_note:
+            self._event(t, "note", r.symmetry_note)
+        if r.fused:
+            self.counters.fused += 1
+            self._lost_streak = 0
+            assert r.estimate is not None
+            self.estimate = r.estimate
+            self.t_measurement = r.t_frame
+            self._clear("lost")
+            self._clear("jump")
+            if t - r.t_frame <= self.stale_s:
+                self._clear("stale")
+            if r.status == "reacquired" and self.smoother.mode is SmootherMode.TRACKING:
+                self._restart = True
+            if r.dq_target is not None:
+                self._per_frame_target = r.dq_target
+                if r.v_c is not None:
+                    self.last_v_c = r.v_c
+            self._convergence(r)
+            self._maybe_resume(t)
+            return
+        self._settle.clear()
+        if r.status in ("lost", "error"):
+            self.counters.lost += 1
+            self._lost_streak += 1
+            if self._lost_streak >= self.lost_frames:
+                self._hold("lost", r.reason or "target not found", t)
+        elif r.status in ("jump", "reacquiring"):
+            if r.status == "jump":
+                self.counters.jumps += 1
+            self._hold("jump", r.reason, t)
+
+    def _convergence(self, r: VisionResult) -> None:
+        if r.translation_error <= self.thresholds[0] and r.rotation_error <= self.thresholds[1]:
+            self._settle.append(r.t_frame)
+        else:
+            self._settle.clear()
+        if len(self._settle) >= self.settle_frames:
+            if self.converged_at is None:
+                self.converged_at = self._settle[0]
+                self._event(
+                    r.t_frame,
+                    "converged",
+                    f"error within {1e3 * self.thresholds[0]:.2f} mm / "
+                    f"{math.degrees(self.thresholds[1]):.2f} deg for {self.settle_frames} frames "
+                    f"since t={self._settle[0]:.3f} s",
+                )
+            if self.stop_on_converge:
+                self.request_stop("converged", r.t_frame)
+
+    # -- 1 kHz ---------------------------------------------------------------------------------
+    def tick(self, q: np.ndarray, t: float) -> np.ndarray:
+        """The command sample (rad/s) for the period starting at ``t`` with the arm at ``q``."""
+        c = self.counters
+        c.ticks += 1
+        if self.t_measurement is not None and t - self.t_measurement > self.stale_s:
+            self._hold("stale", f"newest pose is {1e3 * (t - self.t_measurement):.0f} ms old", t)
+        if self.terminal is None and not self.holds and self.smoother.mode is SmootherMode.TRACKING:
+            self._update_target(q, t)
+        dq = self.smoother.update(q)
+        self.last_dq = dq
+        return dq
+
+    def _update_target(self, q: np.ndarray, t: float) -> None:
+        if self.servo is None:
+            if self._per_frame_target is not None:
+                self.smoother.set_target(self._per_frame_target)
+                self._per_frame_target = None
+            return
+        if self.estimate is None:
+            return
+        if not (self._restart or self.last_output is None or self.counters.ticks % self.servo_every == 0):
+            return
+        if self._restart:
+            self.servo.reset()
+            self._restart = False
+        try:
+            out = self.servo.update(q, t, self.estimate)
+        except Exception as exc:  # never let a numerical problem escape the 1 kHz loop
+            self.counters.servo_errors += 1
+            self.request_stop(f"internal_error: servo update raised {type(exc).__name__}: {exc}", t)
+            return
+        self.counters.servo_updates += 1
+        if out.command.symmetry:
+            self._event(t, "note", out.command.symmetry)
+        self.last_output = out
+        self.last_v_c = out.v_c
+        self.smoother.set_target(out.dq)
+
+
+# =============================================================================================
+# Real-time thread
+# =============================================================================================
+@dataclass
+class TimingStats:
+    """Wall-clock timing of a periodic loop (seconds)."""
+
+    periods: list[float] = field(default_factory=list)
+    work: list[float] = field(default_factory=list)
+
+    def summary(self, nominal: float) -> dict:
+        if not self.periods:
+            return {"cycles": 0}
+        p = np.asarray(self.periods)
+        dev = np.abs(p - nominal)
+        w = np.asarray(self.work)
+        return {
+            "cycles": int(p.size),
+            "period_ms_mean": round(1e3 * float(p.mean()), 4),
+            "period_dev_ms_p50": round(1e3 * float(np.percentile(dev, 50)), 4),
+            "period_dev_ms_p99": round(1e3 * float(np.percentile(dev, 99)), 4),
+            "period_dev_ms_max": round(1e3 * float(dev.max()), 4),
+            "work_ms_p50": round(1e3 * float(np.percentile(w, 50)), 4),
+            "work_ms_p99": round(1e3 * float(np.percentile(w, 99)), 4),
+            "overruns": int(np.count_nonzero(p > 1.5 * nominal)),
+        }
+
+
+class ControlThread(threading.Thread):
+    """Runs ``step()`` every ``period`` s on the wall clock (absolute deadlines, no drift).
+
+    ``step`` returns False to end the loop. When ``wait_cycle`` is given (a
+    robot that clocks its own 1 kHz loop, e.g. ``drivers.franka``) the thread
+    is paced by it instead of by sleeping. Timing of every cycle is recorded
+    in :attr:`timing` (period between cycle starts, work time per cycle).
+
+    Why a thread (and not a process) for the 1 kHz loop: it must own the robot
+    connection and read the joint state every cycle, and its work per cycle is
+    small (``bench servo`` measures it). What can delay it is the GIL held by
+    other Python threads -- the switch interval is lowered to 0.2 ms while it
+    runs, and the perception runner (``servo_app.loop.realtime``) can move
+    perception into its own process for that reason.
+    """
+
+    def __init__(
+        self,
+        step: Callable[[], bool],
+        period: float = 1e-3,
+        *,
+        wait_cycle: Callable[[float], bool] | None = None,
+        name: str = "servo-1kHz",
+        record: int = 200_000,
+    ) -> None:
+        super().__init__(name=name, daemon=True)
+        self._step = step
+        self.period = float(period)
+        self._wait_cycle = wait_cycle
+        self._stop_evt = threading.Event()
+        self.timing = TimingStats()
+        self._record = record
+        self.error: BaseException | None = None
+
+    def stop(self) -> None:
+        self._stop_evt.set()
+
+    def run(self) -> None:
+        period, timing = self.period, self.timing
+        deadline = time.perf_counter()
+        prev = None
+        try:
+            while not self._stop_evt.is_set():
+                if self._wait_cycle is not None:
+                    if not self._wait_cycle(0.1):
+                        continue
+                else:
+                    deadline += period
+                    delay = deadline - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                    elif delay < -0.05:  # hopelessly late (debugger, suspend): re-anchor
+                        deadline = time.perf_counter()
+                start = time.perf_counter()
+                if prev is not None and len(timing.periods) < self._record:
+                    timing.periods.append(start - prev)
+                prev = start
+                keep_going = self._step()
+                if len(timing.work) < self._record:
+                    timing.work.append(time.perf_counter() - start)
+                if not keep_going:
+                    break
+        except BaseException as exc:  # reported by the runner
+            self.error = exc
+
+
+class Mailbox:
+    """Thread-safe FIFO of vision results for the control thread (append / drain, never blocks)."""
+
+    def __init__(self, maxlen: int = 64) -> None:
+        self._q: collections.deque = collections.deque(maxlen=maxlen)
+
+    def put(self, item: object) -> None:
+        self._q.append(item)
+
+    def drain(self) -> list:
+        out = []
+        while True:
+            try:
+                out.append(self._q.popleft())
+            except IndexError:
+                return out

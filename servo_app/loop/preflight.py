@@ -1,0 +1,264 @@
+"""Checks before a real robot moves, a dry run, and the explicit confirmation.
+
+:func:`preflight` (devices open, nothing commanded) returns a :class:`PreflightReport`:
+
+* **devices reachable** -- the camera delivers a frame within a timeout, the
+  arm reports its state and no error, the AGV link (if any) is up;
+* **calibration** -- a configured hand-eye file exists and is sane
+  (``calibration.storage.check_hand_eye_file`` when that module is present,
+  else a rigid-transform check here); "not a real calibration" is a warning;
+* **limits** -- the arm's limits are within the Panda's documented ones, the
+  servo's caps and safety factor are within them, the arm is inside its joint
+  limits with the configured margin;
+* **target** -- perception finds the block in a frame (no motion without a target).
+
+:func:`dry_run` then computes perception, the servo law, the joint mapping and
+the smoother stream on live frames and prints them, without sending a single
+command; :func:`confirm` asks the operator to type ``yes`` before any motion.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from drivers.errors import DriverError
+from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS
+from servo_app.config import AppConfig, rigid_transform_problem
+from servo_app.devices import Devices
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    level: str  # "ok" | "warning" | "error"
+    detail: str
+
+
+@dataclass
+class PreflightReport:
+    checks: list[Check] = field(default_factory=list)
+
+    def add(self, name: str, level: str, detail: str) -> None:
+        self.checks.append(Check(name, level, detail))
+
+    @property
+    def ok(self) -> bool:
+        return not any(c.level == "error" for c in self.checks)
+
+    @property
+    def errors(self) -> list[Check]:
+        return [c for c in self.checks if c.level == "error"]
+
+    def as_dict(self) -> dict:
+        return {"ok": self.ok, "checks": [c.__dict__ for c in self.checks]}
+
+    def format(self) -> str:
+        mark = {"ok": "  ok  ", "warning": " WARN ", "error": " FAIL "}
+        lines = [f"[{mark[c.level]}] {c.name}: {c.detail}" for c in self.checks]
+        lines.append("pre-flight: " + ("passed" if self.ok else f"FAILED ({len(self.errors)} error(s))"))
+        return "\n".join(lines)
+
+
+def _hand_eye_problems(path: Path, intrinsics) -> tuple[list[str], list[str]]:
+    """(errors, warnings) about a hand-eye file."""
+    try:
+        from calibration.storage import check_hand_eye_file
+    except ImportError:
+        check_hand_eye_file = None
+    if check_hand_eye_file is None:
+        from servo_app.config import load_hand_eye_file
+
+        try:
+            T, _ = load_hand_eye_file(path)
+        except Exception as exc:
+            return [f"{path}: {exc}"], []
+        why = rigid_transform_problem(T, 0.5)
+        return ([f"{path}: {why}"] if why else []), [
+            "calibration.storage not available: only a rigidity check"
+        ]
+    errors = check_hand_eye_file(path, require_calibrated=False)
+    if errors:
+        return errors, []
+    strict = check_hand_eye_file(path, require_calibrated=True, intrinsics=intrinsics)
+    return [], strict
+
+
+def preflight(
+    cfg: AppConfig,
+    devices: Devices,
+    estimator=None,
+    *,
+    frame_timeout_s: float = 2.0,
+) -> PreflightReport:
+    """Run every check (see module docstring); never moves anything."""
+    rep = PreflightReport()
+    # -- devices ------------------------------------------------------------------------
+    frame = None
+    try:
+        frame = devices.camera.read(timeout=frame_timeout_s)
+        rep.add(
+            "camera",
+            "ok",
+            f"{devices.camera.info().model}: frame {frame.index} "
+            f"{frame.color.shape[1]}x{frame.color.shape[0]}{' + depth' if frame.depth is not None else ''}",
+        )
+    except (DriverError, ValueError) as exc:
+        rep.add("camera", "error", f"no frame within {frame_timeout_s} s: {exc}")
+    q = None
+    try:
+        st = devices.robot.state()
+        q = st.q
+        if st.error:
+            rep.add("robot", "error", f"arm is in error state {st.error!r}: recover it first")
+        else:
+            rep.add("robot", "ok", f"{devices.robot.info().model}: q = {np.round(q, 3).tolist()} rad")
+    except DriverError as exc:
+        rep.add("robot", "error", f"cannot read the arm state: {exc}")
+    if devices.agv is not None:
+        try:
+            status = devices.agv.status()
+            rep.add(
+                "agv",
+                "ok" if status.link_ok else "error",
+                "link up" if status.link_ok else f"link down (faults {status.faults})",
+            )
+        except DriverError as exc:
+            rep.add("agv", "error", f"no status: {exc}")
+    # -- calibration ----------------------------------------------------------------------
+    he = cfg.hand_eye
+    if he is None:
+        level = "error" if cfg.real_robot else "warning"
+        rep.add("calibration", level, "no hand_eye section: the camera-to-flange transform is unknown")
+    elif he.file is not None:
+        if not Path(he.file).is_file():
+            rep.add("calibration", "error", f"hand-eye file {he.file} does not exist")
+        else:
+            intr = None
+            with contextlib.suppress(DriverError):
+                intr = devices.camera.intrinsics
+            errors, warnings = _hand_eye_problems(Path(he.file), intr)
+            for e in errors:
+                rep.add("calibration", "error", e)
+            for w in warnings:
+                rep.add("calibration", "warning", w)
+            if not errors and not warnings:
+                rep.add("calibration", "ok", f"{he.file}: calibrated and within thresholds")
+    else:
+        rep.add("calibration", "warning", "inline T_flange_camera (not a calibration file)")
+    # -- limits ---------------------------------------------------------------------------
+    lim = devices.robot.limits
+    P = PANDA_LIMITS
+    over = [
+        name
+        for name in ("dq_max", "ddq_max", "dddq_max")
+        if np.any(np.asarray(getattr(lim, name)) > np.asarray(getattr(P, name)) * (1 + 1e-9))
+    ]
+    if np.any(lim.q_min < P.q_min - 1e-9) or np.any(lim.q_max > P.q_max + 1e-9):
+        over.append("q range")
+    if over:
+        rep.add("limits", "error", f"arm limits exceed the Panda's: {', '.join(over)}")
+    else:
+        rep.add("limits", "ok", "arm limits within the Panda's (Franka docs)")
+    s = cfg.servo
+    caps = []
+    if s.v_max > PANDA_CARTESIAN_LIMITS["v_max"]:
+        caps.append(f"v_max {s.v_max} > {PANDA_CARTESIAN_LIMITS['v_max']} m/s")
+    if s.omega_max > PANDA_CARTESIAN_LIMITS["omega_max"]:
+        caps.append(f"omega_max {s.omega_max} > {PANDA_CARTESIAN_LIMITS['omega_max']} rad/s")
+    if not 0 < s.safety_factor <= 1:
+        caps.append(f"safety_factor {s.safety_factor} outside (0, 1]")
+    rep.add(
+        "servo caps",
+        "error" if caps else "ok",
+        "; ".join(caps) or f"v_max {s.v_max} m/s, omega_max {s.omega_max} rad/s, safety {s.safety_factor}",
+    )
+    if q is not None:
+        m = s.joint_margin_rad
+        bad = [i + 1 for i in range(len(q)) if not (lim.q_min[i] + m <= q[i] <= lim.q_max[i] - m)]
+        rep.add(
+            "joint margin",
+            "error" if bad else "ok",
+            f"joints {bad} within {m} rad of a limit: move them away first"
+            if bad
+            else f"all joints at least {m} rad inside their limits",
+        )
+    # -- target -----------------------------------------------------------------------------
+    if estimator is not None and frame is not None:
+        pose = estimator.estimate(frame)
+        if pose.found:
+            t = pose.T_camera_object[:3, 3]
+            rep.add("target", "ok", f"block found at {np.round(t, 3).tolist()} m (camera frame)")
+        else:
+            rep.add("target", "error", f"block not found in the first frame ({pose.quality.reason})")
+        estimator.reset()
+    return rep
+
+
+def dry_run(session, duration_s: float = 3.0, out: TextIO = sys.stdout) -> dict:
+    """Perception + law + mapping + smoother on live frames for ``duration_s``; nothing is commanded."""
+    from servo_app.control import check_stream
+
+    s = session
+    cam, robot, worker = s.devices.camera, s.devices.robot, s.worker
+    t0 = time.monotonic()
+    frames = found = 0
+    stream = []
+    smoother = s.smoother
+    while time.monotonic() - t0 < duration_s:
+        try:
+            frame = cam.read(timeout=1.0)
+        except DriverError as exc:
+            print(f"dry-run: camera: {exc}", file=out)
+            continue
+        st = robot.state()
+        frames += 1
+        r = worker.process(frame, st.q, frame.t_host)
+        if not r.fused:
+            print(f"dry-run frame {r.index}: {r.status} ({r.reason})", file=out)
+            continue
+        found += 1
+        line = (
+            f"dry-run frame {r.index}: e = {1e3 * r.translation_error:.1f} mm "
+            f"{math.degrees(r.rotation_error):.2f} deg"
+        )
+        if s.servo is not None and r.estimate is not None:
+            out_ = s.servo.update(st.q, r.t_frame, r.estimate)
+            smoother.set_target(out_.dq)
+            for _ in range(33):
+                stream.append(smoother.update(st.q))  # computed, never sent
+            line += (
+                f"  v_c = {np.round(out_.v_c, 3).tolist()}  dq = {np.round(out_.dq, 3).tolist()} rad/s"
+                f"  limited: {','.join(out_.joint.report.limited) or '-'}"
+            )
+        elif r.dq_target is not None:
+            line += f"  dq = {np.round(r.dq_target, 3).tolist()} rad/s"
+        print(line, file=out)
+    violations = check_stream(np.array(stream), smoother.limits, smoother.dt) if stream else []
+    return {
+        "frames": frames,
+        "found": found,
+        "stream_samples": len(stream),
+        "limit_violations": len(violations),
+        "commands_sent": 0,
+    }
+
+
+def confirm(prompt: str, *, input_fn: Callable[[str], str] = input, interactive: bool | None = None) -> bool:
+    """Ask the operator to type ``yes``; refuses without a terminal."""
+    if interactive is None:
+        interactive = sys.stdin.isatty()
+    if not interactive:
+        return False
+    try:
+        return input_fn(f"{prompt} Type 'yes' to move the robot: ").strip().lower() == "yes"
+    except EOFError:
+        return False

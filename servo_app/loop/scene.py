@@ -1,0 +1,273 @@
+"""What the loop may know about the world besides the drivers: ground truth and set-up (sim/mock only).
+
+A :class:`Scene` gives the runners three optional services:
+
+* ``truth(frame)`` -- the true ``T_camera_object`` of a frame (for the truth
+  estimator and for the true-error columns of the log); None on hardware;
+* ``place_camera(T_base_camera)`` -- set up the initial offset: the MuJoCo arm
+  is moved there by inverse kinematics (teleport before the run); the mock
+  scene instead moves the box so the camera sees it as from that pose;
+* ``start_target_motion(speed)`` -- the moving-target task (the MuJoCo AGV
+  drives the block; the mock box slides in a straight line).
+
+Frames: base = ``panda_link0``; object = block centre; camera = optical frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from drivers.transforms import T_from_xyz_rpy, invert, log6
+from drivers.types import Frame, Intrinsics
+from servo_app.control import PandaKinematics, pose_features
+from servo_app.devices import Devices
+
+
+class SceneError(RuntimeError):
+    """The requested set-up is impossible (unreachable offset, target not visible...)."""
+
+
+# -- inverse kinematics ------------------------------------------------------------------------
+def solve_ik(
+    kin: PandaKinematics,
+    T_base_flange: np.ndarray,
+    q_seed: np.ndarray,
+    *,
+    margin: float = 0.05,
+    tol: float = 1e-7,
+    max_iter: int = 300,
+    damping: float = 1e-3,
+) -> tuple[np.ndarray, float]:
+    """Joint positions reaching ``T_base_flange`` (damped Newton from ``q_seed``); (q, residual norm).
+
+    The solution is kept ``margin`` rad inside the joint limits.
+    """
+    lo, hi = kin.q_min + margin, kin.q_max - margin
+    q = np.clip(np.asarray(q_seed, dtype=np.float64).copy(), lo, hi)
+    goal = np.asarray(T_base_flange, dtype=np.float64)
+    err = np.full(6, np.inf)
+    for _ in range(max_iter):
+        err = log6(invert(kin.fk(q)) @ goal)  # LOCAL twist from the current to the goal flange pose
+        if float(np.linalg.norm(err)) < tol:
+            break
+        J = kin.jacobian(q, "local")
+        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), err)
+        step = float(np.max(np.abs(dq)))
+        if step > 0.3:
+            dq *= 0.3 / step
+        q = np.clip(q + dq, lo, hi)
+    return q, float(np.linalg.norm(err))
+
+
+def offset_transform(offset: Sequence[float]) -> np.ndarray:
+    """``T_cameraDesired_camera`` from ``(tx, ty, tz, rx, ry, rz)`` in m and degrees (R = Rz Ry Rx)."""
+    o = np.asarray(offset, dtype=np.float64)
+    if o.shape != (6,) or not np.all(np.isfinite(o)):
+        raise ValueError(f"offset must be 6 finite numbers 'tx ty tz rx ry rz' (m, deg), got {offset}")
+    return T_from_xyz_rpy(o[:3], np.radians(o[3:]))
+
+
+def visible(
+    intr: Intrinsics,
+    T_camera_object: np.ndarray,
+    size: Sequence[float],
+    margin_frac: float = 0.025,
+    z_min: float = 0.2,
+) -> bool:
+    """True when all 8 block corners project inside the image at depth >= ``z_min`` (m).
+
+    The margin is ``margin_frac`` of the image width (16 px at 640 px).
+    """
+    margin_px = margin_frac * intr.width
+    h = np.asarray(size, dtype=float) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    p = corners @ np.asarray(T_camera_object)[:3, :3].T + np.asarray(T_camera_object)[:3, 3]
+    if np.any(p[:, 2] < z_min):
+        return False
+    uv = intr.project(p)
+    return bool(
+        np.all(uv[:, 0] >= margin_px)
+        and np.all(uv[:, 0] <= intr.width - 1 - margin_px)
+        and np.all(uv[:, 1] >= margin_px)
+        and np.all(uv[:, 1] <= intr.height - 1 - margin_px)
+    )
+
+
+def true_error(
+    T_cdes_object: np.ndarray, T_camera_object: np.ndarray, group: Sequence[np.ndarray]
+) -> tuple[float, float]:
+    """PBVS error norms (m, rad) of a true pose, minimised over the block's symmetric desired poses."""
+    best = (math.inf, math.inf)
+    for S in group:
+        T_des = np.array(T_cdes_object, dtype=float)
+        T_des[:3, :3] = T_des[:3, :3] @ np.asarray(S).T
+        f = pose_features(T_des, T_camera_object)
+        if f.translation_error + 0.1 * f.rotation_error < best[0] + 0.1 * best[1]:
+            best = (f.translation_error, f.rotation_error)
+    return best
+
+
+# -- scenes ----------------------------------------------------------------------------------------
+class Scene:
+    """No knowledge beyond the drivers (hardware)."""
+
+    name = "hardware"
+    has_truth = False
+
+    def sync(self, t: float) -> None:
+        """Called by the lockstep driver every tick before it polls the camera."""
+
+    def truth(self, frame: Frame) -> np.ndarray | None:
+        return None
+
+    def capture_time(self, frame: Frame) -> float | None:
+        """Capture time of ``frame`` on the run clock when the backend knows it (else None)."""
+        return None
+
+    def T_base_object(self) -> np.ndarray | None:
+        return None
+
+    def place_camera(self, T_base_camera: np.ndarray, kin: PandaKinematics, X: np.ndarray) -> np.ndarray:
+        raise SceneError("the initial offset can only be set up in simulation")
+
+    def start_target_motion(self, speed: float) -> None:
+        raise SceneError("the target can only be moved in simulation")
+
+    def stop_target_motion(self) -> None:
+        pass
+
+
+class MujocoScene(Scene):
+    """The MuJoCo world of the devices (``drivers.mujoco``): truth, IK set-up, the AGV."""
+
+    name = "mujoco"
+    has_truth = True
+
+    def __init__(self, devices: Devices) -> None:
+        self.devices = devices
+        self.world = devices.robot.world  # type: ignore[attr-defined]
+        self.camera_name = devices.camera.params.camera  # type: ignore[attr-defined]
+
+    def truth(self, frame: Frame) -> np.ndarray | None:
+        try:
+            return self.world.truth.frame(self.camera_name, frame.index).T_camera_object
+        except KeyError:
+            return None
+
+    def T_base_object(self) -> np.ndarray:
+        return self.world.truth.T_base_object()
+
+    def capture_time(self, frame: Frame) -> float | None:
+        """``t_device`` is the sim time of the rendered state; map it to the run clock."""
+        w = self.world
+        with w.lock:
+            offset = w.now() - w.time  # 0 in lockstep; the wall-clock origin of sim time in realtime
+        return frame.t_device + offset
+
+    def place_camera(self, T_base_camera: np.ndarray, kin: PandaKinematics, X: np.ndarray) -> np.ndarray:
+        q_seed = self.world.truth.q()
+        q, res = solve_ik(kin, T_base_camera @ invert(X), q_seed)
+        if res > 1e-5:
+            raise SceneError(f"initial camera pose is not reachable (IK residual {res:.2e})")
+        self.world.set_arm_q(q)
+        return q
+
+    def start_target_motion(self, speed: float) -> None:
+        if self.devices.agv is None:
+            raise SceneError("a moving target needs the AGV (agv section of the config)")
+        self.devices.agv.command(speed, 0.0)
+
+    def stop_target_motion(self) -> None:
+        if self.devices.agv is not None:
+            self.devices.agv.stop()
+
+
+class MockScene(Scene):
+    """Mock camera + mock robot: the box is kept where it is in the base frame as the arm moves.
+
+    The mock camera renders the box at a pose given in the *camera* frame; this
+    scene keeps a base-frame box pose (initially where the camera param puts it
+    at the robot's start) and re-places the box before every camera poll, so
+    the mock camera sees what an eye-in-hand camera on the moving arm would.
+    """
+
+    name = "mock"
+    has_truth = True
+
+    def __init__(self, devices: Devices, kin: PandaKinematics, T_flange_camera: np.ndarray) -> None:
+        self.devices = devices
+        self.kin = kin.clone()
+        self.X = np.asarray(T_flange_camera, dtype=float)
+        cam = devices.camera
+        self.T_base_box0 = self._T_base_camera() @ cam.T_camera_box  # type: ignore[attr-defined]
+        self.velocity = np.zeros(3)
+        self.t_motion = 0.0
+        self._t = 0.0
+
+    def _T_base_camera(self) -> np.ndarray:
+        return self.kin.fk(self.devices.robot.state().q) @ self.X
+
+    def T_base_object(self, t: float | None = None) -> np.ndarray:
+        t = self._t if t is None else t
+        T = self.T_base_box0.copy()
+        T[:3, 3] += self.velocity * max(0.0, t - self.t_motion)
+        return T
+
+    def sync(self, t: float) -> None:
+        self._t = t
+        self.devices.camera.set_box_pose(invert(self._T_base_camera()) @ self.T_base_object(t))  # type: ignore[attr-defined]
+
+    def truth(self, frame: Frame) -> np.ndarray | None:
+        return self.devices.camera.T_camera_box  # type: ignore[attr-defined]
+
+    def place_camera(self, T_base_camera: np.ndarray, kin: PandaKinematics, X: np.ndarray) -> np.ndarray:
+        T_camera_box = invert(T_base_camera) @ self.T_base_object()
+        self.T_base_box0 = self._T_base_camera() @ T_camera_box
+        self.sync(self._t)
+        return self.devices.robot.state().q
+
+    def start_target_motion(self, speed: float, direction: Sequence[float] = (0.0, 1.0, 0.0)) -> None:
+        d = np.asarray(direction, dtype=float)
+        self.T_base_box0 = self.T_base_object()
+        self.t_motion = self._t
+        self.velocity = speed * d / np.linalg.norm(d)
+
+
+def make_scene(devices: Devices, kin: PandaKinematics, T_flange_camera: np.ndarray) -> Scene:
+    """The scene matching the device backends (mujoco, mock, else hardware)."""
+    cam, rob = devices.camera.backend_name, devices.robot.backend_name
+    if cam == "mujoco" and rob == "mujoco":
+        return MujocoScene(devices)
+    if cam == "mock" and rob == "mock":
+        return MockScene(devices, kin, T_flange_camera)
+    return Scene()
+
+
+def setup_offset(
+    scene: Scene,
+    kin: PandaKinematics,
+    T_flange_camera: np.ndarray,
+    T_cdes_object: np.ndarray,
+    offset: Sequence[float],
+    intrinsics: Intrinsics | None = None,
+    box_size: Sequence[float] | None = None,
+) -> dict:
+    """Put the camera at ``offset`` (tx ty tz m, rx ry rz deg) from the desired pose; returns a record.
+
+    Raises:
+        SceneError: no truth in this scene, unreachable, or the block would not be fully in view.
+    """
+    T_base_object = scene.T_base_object()
+    if T_base_object is None:
+        raise SceneError("the initial offset can only be set up in simulation")
+    T_off = offset_transform(offset)
+    T_base_camera = T_base_object @ invert(T_cdes_object) @ T_off
+    if intrinsics is not None and box_size is not None:
+        T_c_o = invert(T_base_camera) @ T_base_object
+        if not visible(intrinsics, T_c_o, box_size):
+            raise SceneError(f"with offset {list(offset)} the block would not be fully in the image")
+    q = scene.place_camera(T_base_camera, kin, T_flange_camera)
+    return {"offset": [float(v) for v in offset], "q_start": [float(v) for v in q]}

@@ -1,0 +1,336 @@
+"""One servo run: options, the stages built from the config, the record, and the summary.
+
+``ServoSession(cfg, devices, options)`` wires everything a runner needs
+(:mod:`servo_app.loop.lockstep` for the sim clock, :mod:`servo_app.loop.realtime`
+for hardware): kinematics, law, mapping, smoother, target filter, perception,
+the vision worker, the control core, the scene (truth / set-up in sim), the
+run log. Runners then call :meth:`ServoSession.record_result` for each
+applied vision result and :meth:`ServoSession.finish` at the end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from servo_app.config import AppConfig
+from servo_app.control import PandaKinematics, check_stream
+from servo_app.devices import Devices
+from servo_app.loop.control_thread import ControlCore, Event
+from servo_app.loop.runlog import RunLog, make_run_dir
+from servo_app.loop.scene import Scene, make_scene, setup_offset, true_error
+from servo_app.loop.servo_update import ApproachCap, ServoUpdate
+from servo_app.loop.stages import (
+    PoseEstimator,
+    default_filter_params,
+    estimator_from_config,
+    filter_from_config,
+    hand_eye_from_config,
+    law_from_config,
+    mapper_from_config,
+    smoother_from_config,
+    symmetry_group_from_config,
+)
+from servo_app.loop.target_filter import FilterParams
+from servo_app.loop.truth_estimator import TruthEstimator
+from servo_app.loop.vision import VisionResult, VisionWorker
+
+#: Default initial camera offset from the desired pose: tx ty tz (m), rx ry rz (deg).
+DEFAULT_OFFSET = (0.05, -0.04, -0.10, -7.0, 8.0, 20.0)
+
+Offset6 = tuple[float, float, float, float, float, float]
+
+
+class RunOptions(BaseModel):
+    """How to run (what the config does not say). Units: m, deg (offset only), s."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    estimator: Literal["pipeline", "truth"] = Field(
+        "pipeline", description="pipeline = perception.pipeline of the config; truth = simulator ground truth"
+    )
+    truth_noise: tuple[float, float] = Field(
+        (0.0, 0.0), description="truth estimator noise std: translation (m), rotation (rad)"
+    )
+    pipeline: Literal["rgbd", "planar"] | None = Field(None, description="override perception.pipeline")
+    servo_update: Literal["predictive", "per_frame"] = Field(
+        "predictive",
+        description="predictive = law at the control rate on FK + target estimate; per_frame = classic "
+        "law once per frame, held",
+    )
+    servo_every: int = Field(1, ge=1, le=100, description="control ticks between predictive servo updates")
+    vision_latency_s: float = Field(
+        0.03, ge=0, le=1.0, description="lockstep: sim time between a frame's capture and its result"
+    )
+    latency_from_wall: bool = Field(
+        False, description="lockstep: use the measured wall time of each vision step as its latency"
+    )
+    lost_frames: int = Field(2, ge=1, description="consecutive frames without a pose before a stop")
+    settle_frames: int = Field(
+        3, ge=1, description="consecutive frames within tolerance to call it converged"
+    )
+    stop_on_converge: bool | None = Field(
+        None, description="end when converged (default: static target only)"
+    )
+    offset: Offset6 | None = Field(
+        DEFAULT_OFFSET,
+        description="initial camera offset from the desired pose (sim only): m, m, m, deg, deg, deg",
+    )
+    target: Literal["static", "moving"] = Field("static", description="moving = the AGV drives the block")
+    target_speed: float = Field(0.05, ge=0, le=0.5, description="moving target speed (m/s)")
+    target_start_s: float = Field(0.0, ge=0, description="moving target: start driving at this time (s)")
+    max_time_s: float | None = Field(None, gt=0, description="override run.max_duration_s")
+    feed_forward: bool | None = Field(None, description="override servo.feed_forward")
+    approach: ApproachCap = Field(default_factory=ApproachCap, description="braking-distance cap")
+    filter: FilterParams | None = Field(
+        None, description="target filter noise model (default: per perception pipeline)"
+    )
+    log_dir: Path | None = Field(None, description="run directory (default run.log_dir/<stamp>-<name>)")
+    write_log: bool = Field(True, description="write CSV/JSON/plots (False: keep in memory only)")
+    plots: bool = Field(True, description="write PNG plots at the end")
+    name: str = Field("servo", description="run name (directory suffix)")
+    vision_mode: Literal["thread", "process"] = Field(
+        "process", description="realtime: perception in a thread of this process or in its own process"
+    )
+    record_samples: bool = Field(True, description="keep every command sample (for check_stream)")
+
+
+class ServoSession:
+    """Everything one run needs, built from the config (see module docstring)."""
+
+    def __init__(
+        self,
+        cfg: AppConfig,
+        devices: Devices,
+        options: RunOptions | None = None,
+        *,
+        estimator: PoseEstimator | None = None,
+        scene: Scene | None = None,
+        progress: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.devices = devices
+        self.options = o = options or RunOptions()
+        self.progress = progress
+        s = cfg.servo
+        self.kin = PandaKinematics()
+        self.X = hand_eye_from_config(cfg)
+        self.group = symmetry_group_from_config(cfg)
+        self.scene = scene if scene is not None else make_scene(devices, self.kin, self.X)
+        self.setup: dict[str, Any] = {}
+        if o.offset is not None and self.scene.has_truth:
+            self.setup = setup_offset(
+                self.scene,
+                self.kin,
+                self.X,
+                s.T_desired,
+                o.offset,
+                devices.camera.intrinsics,
+                cfg.target.size_m,
+            )
+            self.scene.sync(devices.robot.state().t)
+        self.q_start = devices.robot.state().q.copy()
+        limits = devices.robot.limits
+        self.smoother = smoother_from_config(cfg, limits, self.q_start)
+        ff = s.feed_forward if o.feed_forward is None else o.feed_forward
+        self.feed_forward = ff
+        fparams = (
+            o.filter if o.filter is not None else default_filter_params(o.pipeline or cfg.perception.pipeline)
+        )
+        target_filter = filter_from_config(cfg, fparams, ff)
+        if estimator is None:
+            if o.estimator == "truth":
+                if not self.scene.has_truth:
+                    raise ValueError("the truth estimator needs a simulated scene (mujoco or mock backends)")
+                estimator = TruthEstimator(
+                    self.scene.truth,
+                    translation_noise=o.truth_noise[0],
+                    rotation_noise=o.truth_noise[1],
+                    seed=cfg.run.seed,
+                )
+            else:
+                estimator = estimator_from_config(cfg, o.pipeline)
+        self.estimator = estimator
+        law_args = {}
+        servo = None
+        if o.servo_update == "per_frame":
+            law_args = {
+                "law": law_from_config(cfg),
+                "mapper": mapper_from_config(cfg, self.kin.clone(), limits, self.X),
+            }
+        else:
+            servo = ServoUpdate(
+                law_from_config(cfg),
+                mapper_from_config(cfg, self.kin, limits, self.X),
+                self.kin,
+                self.X,
+                feed_forward=ff,
+                approach=o.approach,
+            )
+        self.servo = servo
+        self.worker = VisionWorker(
+            estimator,
+            self.kin.clone(),
+            self.X,
+            target_filter,
+            s.T_desired,
+            self.group,
+            pose_jump_m=s.pose_jump_m,
+            pose_jump_rad=s.pose_jump_rad,
+            **law_args,
+        )
+        stop_on_converge = o.stop_on_converge if o.stop_on_converge is not None else o.target == "static"
+        self.core = ControlCore(
+            self.smoother,
+            servo,
+            stale_s=s.stale_frame_s,
+            lost_frames=o.lost_frames,
+            settle_frames=o.settle_frames,
+            thresholds=(s.translation_tol_m, s.rotation_tol_rad),
+            stop_on_converge=stop_on_converge,
+            servo_every=o.servo_every,
+        )
+        self.max_time = o.max_time_s if o.max_time_s is not None else cfg.run.max_duration_s
+        run_dir = None
+        if o.write_log:
+            run_dir = o.log_dir if o.log_dir is not None else make_run_dir(cfg.run.log_dir, o.name)
+        self.log = RunLog(run_dir)
+        self.samples: list[np.ndarray] = []
+        self.t0 = 0.0
+        self.t_end = 0.0
+        self._n_events = 0
+        self.timing: dict[str, Any] = {}
+        self.notes: list[str] = []
+        self._truth_cache: dict[int, np.ndarray] = {}
+
+    # -- during the run ------------------------------------------------------------------
+    def record_result(self, r: VisionResult, t_applied: float, q: np.ndarray) -> dict[str, Any]:
+        """Log one applied vision result (after ``core.apply``)."""
+        core = self.core
+        true = None
+        if self.scene.has_truth and r.index >= 0:
+            T_true = self._truth_of(r)
+            if T_true is not None:
+                true = true_error(self.cfg.servo.T_desired, T_true, self.group)
+        row = self.log.iteration(
+            t=t_applied - self.t0,
+            frame=r.index,
+            status=r.status,
+            state=core.state,
+            e=r.e,
+            v_c=core.last_v_c,
+            q=q,
+            dq=core.last_dq,
+            latency=t_applied - r.t_frame,
+            processing=r.processing_s,
+            reason=r.reason,
+            true_error=true,
+            raw_error=r.raw_errors,
+        )
+        self.flush_events()
+        if self.progress is not None:
+            self.progress(row)
+        return row
+
+    def remember_truth(self, index: int, frame) -> None:
+        """Keep the truth of a frame (mock scenes only know it at delivery time)."""
+        if self.scene.has_truth:
+            T = self.scene.truth(frame)
+            if T is not None:
+                self._truth_cache[index] = np.array(T)
+                if len(self._truth_cache) > 64:
+                    self._truth_cache.pop(min(self._truth_cache))
+
+    def _truth_of(self, r: VisionResult) -> np.ndarray | None:
+        return self._truth_cache.get(r.index)
+
+    def flush_events(self) -> None:
+        evs: list[Event] = self.core.events
+        for ev in evs[self._n_events :]:
+            self.log.event(ev.t - self.t0, ev.kind, ev.detail)
+        self._n_events = len(evs)
+
+    # -- end of run ------------------------------------------------------------------------
+    def stream(self) -> np.ndarray:
+        return np.array(self.samples) if self.samples else np.zeros((0, self.smoother.n))
+
+    def finish(self, clock: str) -> dict[str, Any]:
+        """Write summary and plots, close the log; returns the summary."""
+        self.flush_events()
+        core, cfg, o = self.core, self.cfg, self.options
+        rows = self.log.rows
+        stream = self.stream()
+        violations = (
+            check_stream(stream, self.smoother.limits, self.smoother.dt, q0=self.q_start)
+            if len(stream)
+            else []
+        )
+        last_fused = next((r for r in reversed(rows) if r["status"] in ("ok", "reacquired")), None)
+        conv_t = None if core.converged_at is None else core.converged_at - self.t0
+        conv_it = None
+        if conv_t is not None:
+            conv_it = next((r["iteration"] for r in rows if r["t"] >= conv_t - 1e-9), None)
+        final = None
+        if last_fused is not None:
+            final = {"t_mm": 1e3 * last_fused["e_t"], "r_deg": math.degrees(last_fused["e_r"])}
+        final_true = None
+        if last_fused is not None and last_fused.get("true_e_t") is not None:
+            final_true = {"t_mm": 1e3 * last_fused["true_e_t"], "r_deg": math.degrees(last_fused["true_e_r"])}
+        stops = [
+            {"t": round(e.t - self.t0, 4), "kind": e.kind, "reason": e.detail}
+            for e in core.events
+            if e.kind in ("stop", "terminal", "robot_error", "resume")
+        ]
+        s = cfg.servo
+        summary: dict[str, Any] = {
+            "config": cfg.source,
+            "clock": clock,
+            "camera": self.devices.camera.backend_name,
+            "robot": self.devices.robot.backend_name,
+            "estimator": type(self.estimator).__name__,
+            "servo_update": o.servo_update,
+            "law": s.law,
+            "gain": s.gain.model_dump(by_alias=True) if s.law == "pbvs" else s.pid.model_dump(),
+            "feed_forward": self.feed_forward,
+            "target": o.target,
+            "setup": self.setup,
+            "iterations": len(rows),
+            "fused": core.counters.fused,
+            "lost": core.counters.lost,
+            "time_s": round(self.t_end - self.t0, 4),
+            "converged": core.converged_at is not None,
+            "time_to_converge_s": None if conv_t is None else round(conv_t, 4),
+            "iterations_to_converge": conv_it,
+            "final_error": final,
+            "final_true_error": final_true,
+            "terminal": core.terminal,
+            "stops": stops,
+            "resumes": core.counters.resumes,
+            "stream": {
+                "samples": len(stream),
+                "limit_violations": len(violations),
+                "first_violation": None if not violations else violations[0].__dict__,
+                "max_abs_dq": None if not len(stream) else np.abs(stream).max(axis=0).round(4).tolist(),
+            },
+            "q_start": self.q_start.round(6).tolist(),
+            "q_final": self.devices.robot.state().q.round(6).tolist(),
+            "timing": self.timing,
+            "notes": self.notes,
+            "log_dir": None if self.log.dir is None else str(self.log.dir),
+        }
+        plots: list[Path] = []
+        if o.plots and self.log.dir is not None:
+            try:
+                plots = self.log.plot(f"{s.law} {o.servo_update} {self.devices.camera.backend_name}")
+            except Exception as exc:  # plots must never lose the run record
+                summary["notes"].append(f"plotting failed: {type(exc).__name__}: {exc}")
+        summary["plots"] = [str(p) for p in plots]
+        self.log.write_summary(summary)
+        self.log.close()
+        self.summary = summary
+        return summary

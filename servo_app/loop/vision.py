@@ -1,0 +1,339 @@
+"""Vision side of the servo loop: frame -> pose -> checks -> target estimate (-> law -> joints).
+
+``VisionWorker.process(frame, q_frame, t_frame)`` runs once per camera frame,
+in whatever thread or process the runner chose, and returns an immutable
+:class:`VisionResult` for the 1 kHz side. Its explicit state:
+
+* the perception pipeline (tracking mode: previous pose, ROI);
+* the target estimate in the base frame (``target_filter``), fed with
+  ``T_base_object = FK(q_frame) · T_flange_camera · T_camera_object``;
+* the acquisition state machine::
+
+      INIT --found--> TRACKING --jump--> REACQUIRING --2 consistent frames--> TRACKING
+                         |  ^                 ^
+                  not found  found, consistent with the prediction
+                         v  |                 |
+                        LOST --found, inconsistent (the target moved meanwhile)
+
+  A measurement farther than (``pose_jump_m``, ``pose_jump_rad``) from the
+  estimate's prediction at the frame time (base frame, so the camera's own
+  motion does not count, and symmetry-aware) is never fused: it is reported
+  as ``"jump"``; the target is re-acquired once two consecutive measurements
+  agree with each other, and the estimate restarts from the newest one.
+
+* in ``per_frame`` mode (the classic scheme, kept for comparison), its own law
+  and joint mapping: the joint-velocity target is computed from this frame's
+  pose and held by the control side until the next frame.
+
+Statuses of a result: ``ok`` (fused), ``reacquired`` (fused after a reset of
+the estimate: the control side restarts the law), ``lost`` (no pose),
+``jump`` (rejected), ``reacquiring`` (a candidate after a jump, not fused yet),
+``outlier`` (inside the jump limits but outside the target filter's gate: not
+fused, no stop), ``error`` (the estimator raised or returned garbage; treated like lost).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from drivers.transforms import invert, pose_error, validate_T
+from drivers.types import Frame
+from servo_app.control import JointMapper, PandaKinematics, PoseServoLaw, pose_features
+from servo_app.control.symmetry import align_to_reference, choose_desired
+from servo_app.loop.stages import PoseEstimator
+from servo_app.loop.target_filter import TargetEstimate, TargetFilter
+from servo_app.perception.types import ObjectPose
+
+
+class Acquisition(str, Enum):
+    INIT = "init"
+    TRACKING = "tracking"
+    LOST = "lost"
+    REACQUIRING = "reacquiring"
+
+
+@dataclass(frozen=True)
+class VisionResult:
+    """What one frame produced (all poses 4x4 in metres, times in s on the run clock).
+
+    Attributes:
+        index: frame index.
+        t_frame: capture time of the frame.
+        status: ``ok`` | ``reacquired`` | ``lost`` | ``jump`` | ``reacquiring`` | ``error``.
+        reason: why not ``ok`` (estimator reason, jump size...).
+        T_camera_object: the measurement (symmetry-aligned with the estimate), or None.
+        T_base_object: the same in the base frame, or None.
+        estimate: target estimate after fusing (state at ``t_frame``), or None when not fused.
+        e: PBVS error (6,: m, rad) of the target *estimate* at the frame time against the desired
+            pose (what the servo drives to zero; convergence is judged on it), or None.
+        e_raw: the same for this frame's raw measurement, or None.
+        dq_target: per_frame mode only: joint-velocity target (rad/s) for this frame.
+        v_c: per_frame mode only: camera twist (camera frame) for this frame.
+        processing_s: wall time spent in :meth:`VisionWorker.process`.
+        timings_ms: the estimator's own stage timings.
+        symmetry_note: the per_frame law's symmetry message, if any (the estimator's own note
+            is in its ``PoseQuality.symmetry``, not repeated here).
+    """
+
+    index: int
+    t_frame: float
+    status: str
+    reason: str = ""
+    T_camera_object: np.ndarray | None = None
+    T_base_object: np.ndarray | None = None
+    estimate: TargetEstimate | None = None
+    e: np.ndarray | None = None
+    e_raw: np.ndarray | None = None
+    dq_target: np.ndarray | None = None
+    v_c: np.ndarray | None = None
+    processing_s: float = 0.0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    symmetry_note: str = ""
+
+    @property
+    def fused(self) -> bool:
+        return self.status in ("ok", "reacquired")
+
+    @property
+    def translation_error(self) -> float:
+        return float("nan") if self.e is None else float(np.linalg.norm(self.e[:3]))
+
+    @property
+    def rotation_error(self) -> float:
+        return float("nan") if self.e is None else float(np.linalg.norm(self.e[3:]))
+
+    @property
+    def raw_errors(self) -> tuple[float, float] | None:
+        """(m, rad) norms of the raw measurement's error, or None."""
+        if self.e_raw is None:
+            return None
+        return float(np.linalg.norm(self.e_raw[:3])), float(np.linalg.norm(self.e_raw[3:]))
+
+
+class VisionWorker:
+    """Per-frame processing with explicit state (see module docstring).
+
+    Args:
+        estimator: perception pipeline (``estimate(frame) -> ObjectPose``, ``reset()``).
+        kin: kinematics for ``FK(q_frame)`` (this worker's own instance: pinocchio Data is not shared).
+        T_flange_camera: hand-eye transform (4x4, m).
+        target_filter: the base-frame target estimate (owned by this worker).
+        T_cdes_object: desired object pose in the camera frame, for the logged error.
+        symmetry_group: proper rotations of the block.
+        pose_jump_m, pose_jump_rad: rejection thresholds.
+        law, mapper: given -> per_frame mode (the classic loop): the law runs here on each frame.
+    """
+
+    def __init__(
+        self,
+        estimator: PoseEstimator,
+        kin: PandaKinematics,
+        T_flange_camera: np.ndarray,
+        target_filter: TargetFilter,
+        T_cdes_object: np.ndarray,
+        symmetry_group: tuple[np.ndarray, ...] = (np.eye(3),),
+        *,
+        pose_jump_m: float = 0.05,
+        pose_jump_rad: float = 0.5,
+        law: PoseServoLaw | None = None,
+        mapper: JointMapper | None = None,
+    ) -> None:
+        self.estimator = estimator
+        self.kin = kin
+        self.X = validate_T(T_flange_camera, "T_flange_camera").copy()
+        self.filter = target_filter
+        self.T_cdes_object = validate_T(T_cdes_object, "T_cdes_object").copy()
+        self.group = tuple(symmetry_group)
+        self.pose_jump_m = float(pose_jump_m)
+        self.pose_jump_rad = float(pose_jump_rad)
+        if (law is None) != (mapper is None):
+            raise ValueError("per_frame mode needs both a law and a mapper")
+        self.law = law
+        self.mapper = mapper
+        self.state = Acquisition.INIT
+        self._candidate: np.ndarray | None = None
+        self._T_cdes: np.ndarray | None = None  # equivalent desired pose chosen at (re)acquisition
+        self._q_frame = np.zeros(kin.nq)
+        self.n_frames = 0
+
+    @property
+    def per_frame(self) -> bool:
+        return self.law is not None
+
+    def reset(self) -> None:
+        """Forget the target (next frame is a cold start)."""
+        self.estimator.reset()
+        self.filter.reset()
+        if self.law is not None:
+            self.law.reset()
+        self.state = Acquisition.INIT
+        self._candidate = None
+        self._T_cdes = None
+
+    # -- main entry -----------------------------------------------------------------------
+    def process(self, frame: Frame, q_frame: np.ndarray, t_frame: float) -> VisionResult:
+        """Process one frame captured at ``t_frame`` (s) with the arm at ``q_frame`` (rad). Never raises."""
+        t0 = time.perf_counter()
+        self.n_frames += 1
+        self._q_frame = np.asarray(q_frame, dtype=np.float64)
+        index = int(getattr(frame, "index", -1))
+        try:
+            pose = self.estimator.estimate(frame)
+        except Exception as exc:  # a broken estimator must not take the loop down
+            return self._lost(
+                index, t_frame, f"error: estimator raised {type(exc).__name__}: {exc}", t0, "error"
+            )
+        if not isinstance(pose, ObjectPose):
+            return self._lost(index, t_frame, f"error: estimator returned {type(pose).__name__}", t0, "error")
+        timings = dict(pose.quality.timings_ms)
+        if not pose.found:
+            return self._lost(index, t_frame, pose.quality.reason or "not_found", t0, "lost", timings)
+        try:
+            T_c_o = validate_T(pose.T_camera_object, "T_camera_object")
+            T_b_c = self.kin.fk(q_frame) @ self.X
+        except ValueError as exc:
+            return self._lost(index, t_frame, f"error: {exc}", t0, "error", timings)
+        return self._measured(index, t_frame, T_c_o, T_b_c, t0, timings)
+
+    # -- helpers --------------------------------------------------------------------------
+    def _lost(
+        self, index: int, t: float, reason: str, t0: float, status: str, timings: dict | None = None
+    ) -> VisionResult:
+        if self.state is Acquisition.TRACKING:
+            self.state = Acquisition.LOST
+        return VisionResult(
+            index, t, status, reason, processing_s=time.perf_counter() - t0, timings_ms=timings or {}
+        )
+
+    def _jump(self, T_a: np.ndarray, T_b: np.ndarray) -> tuple[bool, float, float]:
+        dt, dr = pose_error(T_a, T_b)
+        return (dt > self.pose_jump_m or dr > self.pose_jump_rad), dt, dr
+
+    def _measured(
+        self,
+        index: int,
+        t: float,
+        T_c_o: np.ndarray,
+        T_b_c: np.ndarray,
+        t0: float,
+        timings: dict,
+    ) -> VisionResult:
+        T_b_o = T_b_c @ T_c_o
+        status, reason = "ok", ""
+        if self.state is Acquisition.INIT:
+            self.filter.reset(T_b_o, t)
+            status = "reacquired"
+        elif self.state is Acquisition.REACQUIRING:
+            assert self._candidate is not None
+            T_pred = self.filter.predict(t).T_base_object
+            T_f = self._align(T_b_o, T_pred)
+            if not self._jump(T_pred, T_f)[0]:
+                # the jump was a one-frame outlier: back on the estimate
+                T_b_o = T_f
+                self.filter.update(T_b_o, t)
+            else:
+                T_b_o = self._align(T_b_o, self._candidate)
+                jumped, dt, dr = self._jump(self._candidate, T_b_o)
+                if jumped:
+                    self._candidate = T_b_o
+                    return self._reject(index, t, T_c_o, T_b_o, t0, timings, "reacquiring", dt, dr)
+                self.filter.reset(T_b_o, t)
+                status = "reacquired"
+        else:  # TRACKING or LOST: compare with the estimate's prediction
+            T_pred = self.filter.predict(t).T_base_object
+            T_b_o = self._align(T_b_o, T_pred)
+            jumped, dt, dr = self._jump(T_pred, T_b_o)
+            if jumped:
+                self._candidate = T_b_o
+                self.state = Acquisition.REACQUIRING
+                return self._reject(index, t, T_c_o, T_b_o, t0, timings, "jump", dt, dr)
+            if not self.filter.update(T_b_o, t):
+                if getattr(self.filter, "last_outcome", "") == "outlier":
+                    self.state = Acquisition.TRACKING
+                    return VisionResult(
+                        index,
+                        t,
+                        "outlier",
+                        "innovation beyond the target filter's gate: not fused",
+                        invert(T_b_c) @ T_b_o,
+                        T_b_o,
+                        processing_s=time.perf_counter() - t0,
+                        timings_ms=timings,
+                    )
+                reason = "out_of_order: measurement older than the estimate"
+        self.state = Acquisition.TRACKING
+        self._candidate = None
+        T_c_o = invert(T_b_c) @ T_b_o  # the symmetry-aligned measurement in the camera frame
+        est = self.filter.predict(t)
+        T_c_o_est = invert(T_b_c) @ est.T_base_object  # what the servo sees at the frame time
+        e_raw, e, dq, v_c, law_note = self._error_and_law(T_c_o, T_c_o_est, t, status == "reacquired")
+        return VisionResult(
+            index,
+            t,
+            status,
+            reason,
+            T_c_o,
+            T_b_o,
+            est,
+            e,
+            e_raw,
+            dq,
+            v_c,
+            time.perf_counter() - t0,
+            timings,
+            law_note,
+        )
+
+    def _align(self, T: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        if len(self.group) < 2:
+            return T
+        return align_to_reference(T, ref, self.group)[0]
+
+    def _reject(
+        self,
+        index: int,
+        t: float,
+        T_c_o: np.ndarray,
+        T_b_o: np.ndarray,
+        t0: float,
+        timings: dict,
+        status: str,
+        dt: float,
+        dr: float,
+    ) -> VisionResult:
+        reason = (
+            f"pose jump {1e3 * dt:.1f} mm / {np.degrees(dr):.1f} deg "
+            f"(limits {1e3 * self.pose_jump_m:.0f} mm / {np.degrees(self.pose_jump_rad):.0f} deg)"
+        )
+        return VisionResult(
+            index,
+            t,
+            status,
+            reason,
+            T_c_o,
+            T_b_o,
+            None,
+            None,
+            processing_s=time.perf_counter() - t0,
+            timings_ms=timings,
+        )
+
+    def _error_and_law(
+        self, T_c_o: np.ndarray, T_c_o_est: np.ndarray, t: float, restart: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, str]:
+        if restart or self._T_cdes is None:
+            # the equivalent desired pose the law will choose (it logs its own choice)
+            self._T_cdes = choose_desired(self.T_cdes_object, T_c_o, self.group).T_cdes_object
+        e_raw = pose_features(self._T_cdes, T_c_o).e
+        e = pose_features(self._T_cdes, T_c_o_est).e
+        if self.law is None or self.mapper is None:
+            return e_raw, e, None, None, ""
+        if restart:
+            self.law.reset()
+        cmd = self.law.compute(T_c_o_est, t)
+        joint = self.mapper.map(cmd.v_c, self._q_frame)
+        return e_raw, cmd.e, joint.dq, cmd.v_c, cmd.symmetry

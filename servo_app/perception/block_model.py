@@ -1,0 +1,124 @@
+"""Point model of the target block and its symmetry group.
+
+The object frame is the block's centre with axes along its edges (see
+``drivers.types.BoxTarget``); all model points are in that frame, metres.
+Faces are numbered by their outward normal: 0:+x 1:-x 2:+y 3:-y 4:+z 5:-z.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.types import BoxTarget
+
+#: Outward unit normals of the six faces, in the order of the face ids.
+FACE_NORMALS = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64
+)
+
+
+def box_symmetries(size: tuple[float, float, float], rel_tol: float = 0.02) -> list[np.ndarray]:
+    """All proper rotations (3x3) mapping the box onto itself.
+
+    4 for three distinct edge lengths (identity and the three half-turns), 8 when
+    two edges are equal, 24 for a cube. The identity comes first.
+    """
+    s = np.asarray(size, dtype=float)
+    out: list[np.ndarray] = []
+    for perm in itertools.permutations(range(3)):
+        P = np.eye(3)[list(perm)]
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            R = np.diag(signs) @ P
+            if np.linalg.det(R) < 0:
+                continue
+            if np.all(np.abs(np.abs(R) @ s - s) <= rel_tol * s.max()):
+                out.append(R)
+    out.sort(key=lambda R: -np.trace(R))  # identity (trace 3) first
+    return out
+
+
+@dataclass(frozen=True)
+class BlockModel:
+    """Surface samples of a ``BoxTarget`` with exact normals.
+
+    Attributes:
+        target: the block.
+        spacing: sample spacing on the faces (m).
+        points: (N, 3) surface points in the object frame (m).
+        normals: (N, 3) outward unit normals.
+        face: (N,) face id of every point (see module docstring).
+        symmetries: list of 3x3 rotations of the block's symmetry group.
+    """
+
+    target: BoxTarget
+    spacing: float = 0.003
+    points: np.ndarray = field(init=False, repr=False)
+    normals: np.ndarray = field(init=False, repr=False)
+    face: np.ndarray = field(init=False, repr=False)
+    symmetries: list[np.ndarray] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.spacing > 0:
+            raise ValueError(f"spacing must be > 0 m, got {self.spacing}")
+        h = np.asarray(self.target.size, dtype=float) / 2
+        pts, nrm, fid = [], [], []
+        for k, n in enumerate(FACE_NORMALS):
+            ax = int(np.argmax(np.abs(n)))
+            u_ax, v_ax = [a for a in range(3) if a != ax]
+            nu = max(2, round(2 * h[u_ax] / self.spacing) + 1)
+            nv = max(2, round(2 * h[v_ax] / self.spacing) + 1)
+            uu, vv = np.meshgrid(np.linspace(-h[u_ax], h[u_ax], nu), np.linspace(-h[v_ax], h[v_ax], nv))
+            p = np.zeros((uu.size, 3))
+            p[:, u_ax] = uu.ravel()
+            p[:, v_ax] = vv.ravel()
+            p[:, ax] = n[ax] * h[ax]
+            pts.append(p)
+            nrm.append(np.repeat(n[None], len(p), axis=0))
+            fid.append(np.full(len(p), k))
+        object.__setattr__(self, "points", np.concatenate(pts))
+        object.__setattr__(self, "normals", np.concatenate(nrm))
+        object.__setattr__(self, "face", np.concatenate(fid))
+        object.__setattr__(self, "symmetries", box_symmetries(self.target.size))
+
+    @property
+    def half(self) -> np.ndarray:
+        """Half edge lengths (m) along object x, y, z."""
+        return np.asarray(self.target.size, dtype=float) / 2
+
+    def face_dims(self, face_id: int) -> tuple[float, float]:
+        """Edge lengths (m) of a face: (along the lower-index in-plane axis, the other)."""
+        ax = int(np.argmax(np.abs(FACE_NORMALS[face_id])))
+        u_ax, v_ax = [a for a in range(3) if a != ax]
+        s = self.target.size
+        return float(s[u_ax]), float(s[v_ax])
+
+    def visible_faces(self, T_camera_object: np.ndarray, cos_min: float = 0.05) -> np.ndarray:
+        """Bool (6,) of faces whose outward normal points toward the camera origin.
+
+        A face is visible when the cosine between its normal and the direction to
+        the camera exceeds ``cos_min`` (use a small negative value to keep grazing faces).
+        """
+        R, t = T_camera_object[:3, :3], T_camera_object[:3, 3]
+        centres = FACE_NORMALS * self.half  # face centres in the object frame
+        c_cam = centres @ R.T + t
+        n_cam = FACE_NORMALS @ R.T
+        view = -c_cam / np.linalg.norm(c_cam, axis=1, keepdims=True)
+        return np.sum(n_cam * view, axis=1) > cos_min
+
+    def visible_points(
+        self, T_camera_object: np.ndarray, cos_min: float = 0.05
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(points, normals) of the faces visible from the camera (see ``visible_faces``), object frame."""
+        vis = self.visible_faces(T_camera_object, cos_min)
+        if not np.any(vis):
+            vis = np.ones(6, dtype=bool)
+        keep = vis[self.face]
+        return self.points[keep], self.normals[keep]
+
+    def silhouette_corners(self, T_camera_object: np.ndarray) -> np.ndarray:
+        """8x3 block corners in the camera frame (m), for projecting the silhouette."""
+        c = self.target.corners()
+        return c @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]

@@ -1,0 +1,556 @@
+"""Pose of the block from its segmented point cloud (paper 000, section 3.4).
+
+Pipeline, all points in the camera optical frame (metres):
+
+1. **Model-aware initialisation** (replaces the paper's RANSAC as the first
+   choice, see ../shared/FACTS.md): fit the dominant plane of the segment
+   (open3d ``segment_plane``), take the minimum-area rectangle of its inliers in
+   the plane (in metres), match the rectangle to the block's three face types,
+   and place the block behind that face. Several hypotheses (face type,
+   long-edge assignment) are returned, best match first.
+2. **ICP with a Huber loss** (eqs. 12-13): point-to-plane ICP of the scene
+   points (source) onto the visible faces of the block model (target, exact
+   normals), with ``open3d.pipelines.registration.HuberLoss(k)``. Note eq. 12
+   in the paper has a typo in the outer branch; the Huber loss used is
+   ``n^2/2`` for ``|n| <= k`` and ``k (|n| - k/2)`` otherwise, k in metres.
+3. **Global fallback**: FPFH features + RANSAC (open3d) when every
+   model-aware hypothesis fails validation.
+4. **Symmetry**: among the block's equivalent poses (its rotation symmetry
+   group), choose the one nearest a reference pose (the previous estimate or
+   the desired pose), else a canonical one; the choice is reported.
+
+Validation uses the silhouette IoU of the fitted block against the mask
+(ICP fitness alone does not flag wrong minima).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from drivers.transforms import invert
+from drivers.types import Intrinsics
+from servo_app.perception.block_model import BlockModel
+from servo_app.perception.cloud import to_o3d, voxel_down, with_normals
+
+reg = o3d.pipelines.registration
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+
+
+@dataclass(frozen=True)
+class ICPParams:
+    """ICP settings: distances in metres."""
+
+    huber_k: float = 0.002
+    coarse_max_corr: float = 0.012
+    fine_max_corr: float = 0.004
+    coarse_iterations: int = 12
+    fine_iterations: int = 12
+    visible_cos: float = -0.1
+
+
+@dataclass(frozen=True)
+class Fit:
+    """One registration result: ``T_camera_object``, open3d fitness and inlier RMSE (m)."""
+
+    T_camera_object: np.ndarray
+    fitness: float
+    rmse: float
+    inliers: int
+    source: str = ""
+
+
+# ---------------------------------------------------------------------------
+# plane + rectangle initialisation
+def fit_plane(points: np.ndarray, dist: float = 0.002, iterations: int = 60, seed: int = 0):
+    """Dominant plane of ``points`` by RANSAC: (unit normal toward the camera, offset d, inlier idx).
+
+    The plane is ``n . p + d = 0`` with ``n`` pointing toward the camera origin.
+    Returns None if there are too few points.
+    """
+    if len(points) < 10:
+        return None
+    o3d.utility.random.seed(seed)
+    model, inl = to_o3d(points).segment_plane(dist, 3, iterations)
+    n = np.asarray(model[:3], dtype=float)
+    d = float(model[3])
+    norm = np.linalg.norm(n)
+    if not np.isfinite(norm) or norm < 1e-9:
+        return None
+    n, d = n / norm, d / norm
+    if d < 0:  # origin side: n . 0 + d > 0 means n points toward the camera
+        n, d = -n, -d
+    return n, d, np.asarray(inl, dtype=np.int64)
+
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def face_hypotheses(points: np.ndarray, model: BlockModel, plane_dist: float = 0.002) -> list[np.ndarray]:
+    """Initial ``T_camera_object`` guesses from the dominant face of a block segment.
+
+    The inliers of the dominant plane are projected onto it; their minimum-area
+    rectangle (cv2.minAreaRect, in metres) gives the face centre, its in-plane
+    orientation and its edge lengths, which are matched to the block's three face
+    types (ordered by dimension mismatch). For each face type the block's centre
+    lies half an edge behind the face, along the plane normal (away from the camera).
+    """
+    fp = fit_plane(points, plane_dist)
+    if fp is None or len(fp[2]) < 10:
+        return []
+    n, _, inl = fp
+    P = points[inl]
+    e1, e2 = _plane_basis(n)
+    c0 = P.mean(axis=0)
+    uv = np.stack([(P - c0) @ e1, (P - c0) @ e2], axis=1).astype(np.float32)
+    (cu, cv_), (w, h), ang = cv2.minAreaRect(uv)
+    a = np.deg2rad(ang)
+    d1 = np.cos(a) * e1 + np.sin(a) * e2  # rectangle side of length w
+    d2 = np.cross(n, d1)  # side of length h
+    if w < h:
+        w, h, d1, d2 = h, w, d2, -d1  # d1 = long side
+    centre_face = c0 + cu * e1 + cv_ * e2
+    size = np.asarray(model.target.size, dtype=float)
+    out: list[tuple[float, np.ndarray]] = []
+    for ax in range(3):  # object axis along the face normal (its + face is the visible one)
+        a1, a2 = [k for k in range(3) if k != ax]
+        for la, sa in ((a1, a2), (a2, a1)):  # object axes along the long / short rectangle side
+            R = np.zeros((3, 3))
+            R[:, ax] = n
+            R[:, la] = d1
+            R[:, sa] = d2
+            if np.linalg.det(R) < 0:
+                R[:, sa] = -d2
+            T = np.eye(4)
+            T[:3, :3] = R
+            T[:3, 3] = centre_face - n * size[ax] / 2
+            out.append((abs(w - size[la]) + abs(h - size[sa]), T))
+    out.sort(key=lambda x: x[0])
+    return [T for _, T in out]
+
+
+def recentre(T_camera_object: np.ndarray, points: np.ndarray, model: BlockModel) -> np.ndarray:
+    """``T_camera_object`` translated so that its visible surface's centroid meets the scene cloud's.
+
+    A cheap motion prediction for tracking: between frames the block moves by
+    roughly a translation; the centroid of the voxel-sampled scene surface and of
+    the model's visible face samples (both uniform per area) move with it.
+    """
+    vis, _ = model.visible_points(T_camera_object)
+    c_model = vis.mean(axis=0) @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    T = T_camera_object.copy()
+    T[:3, 3] += np.asarray(points, dtype=np.float64).mean(axis=0) - c_model
+    return T
+
+
+# ---------------------------------------------------------------------------
+# ICP
+def _model_cloud(model: BlockModel, T_camera_object: np.ndarray, cos_min: float) -> o3d.geometry.PointCloud:
+    pts, nrm = model.visible_points(T_camera_object, cos_min)
+    return to_o3d(pts, nrm)
+
+
+def icp(
+    scene: np.ndarray | o3d.geometry.PointCloud,
+    model: BlockModel,
+    T_init: np.ndarray,
+    params: ICPParams,
+    coarse: bool = True,
+) -> Fit:
+    """Point-to-plane ICP with a Huber kernel, scene (camera frame) onto the block's visible faces.
+
+    Runs a coarse stage (skipped when ``coarse`` is False, e.g. when tracking from
+    the previous pose) then a fine stage (correspondence distances from ``params``);
+    the visible faces are re-selected between stages. Returns the fit of the fine
+    stage (fitness = fraction of scene points within ``fine_max_corr``).
+    """
+    src = scene if isinstance(scene, o3d.geometry.PointCloud) else to_o3d(scene)
+    est = reg.TransformationEstimationPointToPlane(reg.HuberLoss(k=params.huber_k))
+    T_oc = invert(T_init)
+    stages = [(params.fine_max_corr, params.fine_iterations)]
+    if coarse:
+        stages.insert(0, (params.coarse_max_corr, params.coarse_iterations))
+    res = None
+    for max_corr, iters in stages:
+        target = _model_cloud(model, invert(T_oc), params.visible_cos)
+        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=iters)
+        res = reg.registration_icp(src, target, max_corr, T_oc, est, crit)
+        T_oc = np.asarray(res.transformation)
+    assert res is not None
+    return Fit(invert(T_oc), float(res.fitness), float(res.inlier_rmse), len(res.correspondence_set), "icp")
+
+
+# ---------------------------------------------------------------------------
+# global fallback: FPFH + RANSAC
+def _fpfh(pc: o3d.geometry.PointCloud, voxel: float):
+    return reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+
+
+def global_ransac(
+    scene: np.ndarray,
+    model: BlockModel,
+    voxel: float = 0.004,
+    iterations: int = 20000,
+    seed: int = 0,
+    mutual_filter: bool = False,
+) -> np.ndarray | None:
+    """FPFH + RANSAC registration of the block's full surface to the scene: ``T_camera_object`` or None."""
+    src_pts = voxel_down(model.points, voxel)
+    dst_pts = voxel_down(scene, voxel)
+    if len(dst_pts) < 20:
+        return None
+    src = with_normals(src_pts, 2.5 * voxel)
+    # model normals must point outward (orient away from the centre)
+    n = np.asarray(src.normals)
+    flip = np.sum(n * src_pts, axis=1) < 0
+    n[flip] *= -1
+    src.normals = o3d.utility.Vector3dVector(n)
+    dst = with_normals(dst_pts, 2.5 * voxel)
+    o3d.utility.random.seed(seed)
+    res = reg.registration_ransac_based_on_feature_matching(
+        src,
+        dst,
+        _fpfh(src, voxel),
+        _fpfh(dst, voxel),
+        mutual_filter,
+        1.5 * voxel,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [
+            reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+            reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel),
+        ],
+        reg.RANSACConvergenceCriteria(iterations, 0.999),
+    )
+    T = np.asarray(res.transformation)
+    if res.fitness <= 0 or not np.all(np.isfinite(T)):
+        return None
+    return T.copy()
+
+
+# ---------------------------------------------------------------------------
+# validation
+def silhouette_mask(
+    model: BlockModel, T_camera_object: np.ndarray, K: Intrinsics, shape: tuple[int, int], offset=(0, 0)
+) -> np.ndarray:
+    """Bool mask of the block's projected silhouette (convex hull of its corners).
+
+    ``shape`` (h, w) and ``offset`` (x0, y0) describe an image window (ROI).
+    """
+    c = model.silhouette_corners(T_camera_object)
+    m = np.zeros(shape, dtype=np.uint8)
+    if np.any(c[:, 2] <= 1e-3):
+        return m.astype(bool)
+    uv = K.project(c) - np.asarray(offset, dtype=float)
+    hull = cv2.convexHull(np.round(uv * 4).astype(np.int32))
+    cv2.fillConvexPoly(m, hull, 1, lineType=cv2.LINE_8, shift=2)
+    return m.astype(bool)
+
+
+def silhouette_iou(
+    model: BlockModel,
+    T_camera_object: np.ndarray,
+    K: Intrinsics,
+    mask: np.ndarray,
+    offset=(0, 0),
+    depth: np.ndarray | None = None,
+    step: float = 0.01,
+) -> float:
+    """IoU of the block's silhouette with ``mask``; see ``silhouette_scores``."""
+    return silhouette_scores(model, T_camera_object, K, mask, offset, depth, step)[0]
+
+
+def silhouette_scores(
+    model: BlockModel,
+    T_camera_object: np.ndarray,
+    K: Intrinsics,
+    mask: np.ndarray,
+    offset=(0, 0),
+    depth: np.ndarray | None = None,
+    step: float = 0.01,
+) -> tuple[float, float]:
+    """IoU of the block's silhouette at ``T_camera_object`` with ``mask`` (a window at ``offset``).
+
+    The silhouette is rasterised over the union of its own bounding box and the
+    mask window, so parts outside the window count against the fit. With the
+    full-frame ``depth`` (m), silhouette pixels outside the mask whose measured
+    depth is nearer than the block's nearest corner by ``step`` are occluded by
+    something in front: they count neither for nor against.
+
+    Returns (IoU, visible fraction = |silhouette & mask| / |silhouette|).
+    """
+    c = model.silhouette_corners(T_camera_object)
+    if np.any(c[:, 2] <= 1e-3):
+        return 0.0, 0.0
+    uv = K.project(c)
+    ox, oy = offset
+    h, w = mask.shape
+    lo = np.floor(np.minimum(uv.min(axis=0), [ox, oy])).astype(int)
+    hi = np.ceil(np.maximum(uv.max(axis=0), [ox + w, oy + h])).astype(int)
+    if np.any(hi - lo > 8 * max(K.width, K.height)):
+        return 0.0, 0.0  # absurd silhouette (behind the camera / far off)
+    canvas = silhouette_mask(model, T_camera_object, K, (hi[1] - lo[1], hi[0] - lo[0]), lo)
+    m = np.zeros_like(canvas)
+    m[oy - lo[1] : oy - lo[1] + h, ox - lo[0] : ox - lo[0] + w] = mask
+    if depth is not None:
+        H, W = depth.shape
+        x0, y0 = max(lo[0], 0), max(lo[1], 0)
+        x1, y1 = min(hi[0], W), min(hi[1], H)
+        if x1 > x0 and y1 > y0:
+            zc = np.full(canvas.shape, np.inf, dtype=np.float32)
+            zc[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = np.nan_to_num(
+                depth[y0:y1, x0:x1], nan=np.inf
+            )
+            occluded = canvas & ~m & (zc < c[:, 2].min() - step)
+            visible = np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1)
+            return mask_iou(canvas & ~occluded, m), float(visible)
+    return mask_iou(canvas, m), float(np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1))
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two bool masks (0 if both empty)."""
+    u = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / u) if u else 0.0
+
+
+# ---------------------------------------------------------------------------
+# symmetry
+def rotation_distance(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Geodesic angle (rad) between two rotations."""
+    c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def resolve_symmetry(
+    T_camera_object: np.ndarray, model: BlockModel, T_ref: np.ndarray | None, ref_name: str = "reference"
+) -> tuple[np.ndarray, str]:
+    """Pick the symmetry-equivalent pose nearest ``T_ref`` (or a canonical one).
+
+    Canonical (no reference): object +z as close as possible to pointing at the
+    camera (-z_camera), then object +x as close as possible to +x_camera.
+    Returns (pose, description), e.g. ``"2/4 nearest previous (12.3 deg)"``.
+    """
+    R = T_camera_object[:3, :3]
+    cands = [R @ S for S in model.symmetries]
+    if T_ref is not None:
+        dists = [rotation_distance(Rc, T_ref[:3, :3]) for Rc in cands]
+        k = int(np.argmin(dists))
+        label = f"{k + 1}/{len(cands)} nearest {ref_name} ({np.rad2deg(dists[k]):.1f} deg)"
+    else:
+        score = [(-Rc[2, 2], Rc[0, 0]) for Rc in cands]
+        k = max(range(len(cands)), key=lambda i: score[i])
+        label = f"{k + 1}/{len(cands)} canonical (+z toward camera)"
+    T = T_camera_object.copy()
+    T[:3, :3] = cands[k]
+    return T, label
+
+
+# ---------------------------------------------------------------------------
+# joint depth + silhouette refinement
+@dataclass(frozen=True)
+class RefineParams:
+    """Gauss-Newton refinement on depth (box distance, Huber) and silhouette (eqs. 10-11 style) residuals."""
+
+    iterations: int = 6
+    huber_k: float = 0.002  # m, depth residuals (eq. 12)
+    sigma_depth: float = 0.001  # m, depth residual scale
+    sigma_px: float = 0.75  # px, silhouette residual scale
+    huber_px: float = 2.0  # px, silhouette Huber threshold
+    max_boundary: int = 240  # silhouette points used (subsampled)
+    max_points: int = 600  # depth points used (subsampled)
+
+
+def box_sdf(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance (m, > 0 outside) of object-frame points to the box surface, and its gradient."""
+    q = np.abs(p) - half
+    qp = np.maximum(q, 0.0)
+    out = np.linalg.norm(qp, axis=1)
+    k = np.argmax(q, axis=1)
+    inside = np.minimum(q[np.arange(len(p)), k], 0.0)
+    sd = out + inside
+    g = np.zeros_like(p)
+    o = out > 1e-12
+    g[o] = qp[o] / out[o, None]
+    g[~o, k[~o]] = 1.0
+    return sd, g * np.where(p >= 0, 1.0, -1.0)
+
+
+def _hull_order(uv: np.ndarray) -> np.ndarray:
+    """Indices of the convex hull of ``uv`` (N, 2), counter-clockwise in (u, v)."""
+    idx = cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()
+    h = uv[idx]
+    nxt = (np.arange(len(h)) + 1) % len(h)
+    area = np.sum(h[:, 0] * h[nxt, 1] - h[nxt, 0] * h[:, 1])
+    return idx if area > 0 else idx[::-1]
+
+
+def polygon_signed_distance(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Signed distance (px) of points to the boundary of convex CCW polygon(s), < 0 inside.
+
+    ``poly`` is (H, 2) or (P, H, 2); the result is (M,) or (M, P). It is the max
+    over the edge lines, exact inside and on the edges' outer side (corners excluded).
+    """
+    polys = poly[None] if poly.ndim == 2 else poly
+    nxt = (np.arange(polys.shape[1]) + 1) % polys.shape[1]
+    e = polys[:, nxt] - polys
+    n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    c = np.sum(n * polys, axis=-1)  # (P, H)
+    P, H = c.shape
+    d = (pts @ n.reshape(P * H, 2).T - c.reshape(-1)).reshape(len(pts), P, H).max(axis=2)
+    return d[:, 0] if poly.ndim == 2 else d
+
+
+def _retract(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """``T @ [R(w), v]`` for delta = (v, w): right update in the object frame.
+
+    R(w) is Rodrigues' formula (the same rotation as ``R_from_thetau``, inlined:
+    this runs ~40 times per refinement).
+    """
+    w = delta[3:]
+    th = float(np.sqrt(w @ w))
+    Kx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    D = np.zeros((4, 4))
+    D[3, 3] = 1.0
+    D[0, 0] = D[1, 1] = D[2, 2] = 1.0
+    if th < 1e-9:
+        D[:3, :3] += Kx
+    else:
+        D[:3, :3] += np.sin(th) / th * Kx + (1.0 - np.cos(th)) / th**2 * (Kx @ Kx)
+    D[:3, 3] = delta[:3]
+    return T @ D
+
+
+def _project_corners(T: np.ndarray, corners: np.ndarray, K: Intrinsics) -> np.ndarray:
+    c = corners @ T[:3, :3].T + T[:3, 3]
+    return K.project(c)
+
+
+def refine_pose(
+    points: np.ndarray,
+    model: BlockModel,
+    T_init: np.ndarray,
+    K: Intrinsics,
+    contour_px: np.ndarray,
+    params: RefineParams = RefineParams(),
+) -> np.ndarray:
+    """``T_camera_object`` minimising depth-to-box and contour-to-silhouette residuals (Gauss-Newton).
+
+    * depth: signed distance of every scene point to the block surface (exact box
+      distance, no correspondences), Huber loss with k = ``huber_k`` (eq. 12-13);
+    * silhouette: signed distance of the mask's outer contour pixels to the block's
+      projected silhouette (convex hull of the corners), + 0.5 px because contour
+      pixel centres lie half a pixel inside the true edge; Huber ``huber_px``.
+
+    The silhouette residuals fix the in-plane position and rotation that depth alone
+    leaves weak when one or two faces are visible (their edges lose depth pixels).
+    The pose is updated on the right, ``T <- T [R(w), v]`` with delta = (v, w) in the
+    object frame (a first-order retraction of SE(3), exact enough for these small steps).
+    """
+    T = np.asarray(T_init, dtype=np.float64).copy()
+    half = model.half
+    corners = model.target.corners()
+    b = np.asarray(contour_px, dtype=np.float64)
+    if len(b) > params.max_boundary:
+        b = b[:: int(np.ceil(len(b) / params.max_boundary))]
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) > params.max_points:
+        pts = pts[:: int(np.ceil(len(pts) / params.max_points))]
+    eps = 1e-5
+    steps = eps * np.eye(6)
+    for _ in range(params.iterations):
+        Tinv = invert(T)
+        p = pts @ Tinv[:3, :3].T + Tinv[:3, 3]
+        sd, g = box_sdf(p, half)
+        Jd = np.concatenate([-g, np.cross(g, p)], axis=1)
+        rd = sd / params.sigma_depth
+        Jd /= params.sigma_depth
+        wd = np.minimum(1.0, (params.huber_k / params.sigma_depth) / np.maximum(np.abs(rd), 1e-12))
+        H = (Jd * wd[:, None]).T @ Jd
+        grad = (Jd * wd[:, None]).T @ rd
+        if len(b) >= 6:
+            Ts = [T] + [_retract(T, steps[k]) for k in range(6)]
+            uv = np.stack([_project_corners(Tk, corners, K) for Tk in Ts])  # (7, 8, 2)
+            order = _hull_order(uv[0])
+            sd_all = (polygon_signed_distance(uv[:, order], b) + 0.5) / params.sigma_px  # (M, 7)
+            rs = sd_all[:, 0]
+            Js = (sd_all[:, 1:] - rs[:, None]) / eps
+            ws = np.minimum(1.0, (params.huber_px / params.sigma_px) / np.maximum(np.abs(rs), 1e-12))
+            H += (Js * ws[:, None]).T @ Js
+            grad += (Js * ws[:, None]).T @ rs
+        H += 1e-6 * np.trace(H) / 6 * np.eye(6)
+        try:
+            delta = -np.linalg.solve(H, grad)
+        except np.linalg.LinAlgError:
+            break
+        if not np.all(np.isfinite(delta)):
+            break
+        T = _retract(T, delta)
+        if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:]) < 1e-5:
+            break
+    return T
+
+
+def surface_fit(points: np.ndarray, model: BlockModel, T_camera_object: np.ndarray, max_dist: float) -> Fit:
+    """Fitness/RMSE of ``points`` against the block surface at a pose (exact box distance, m)."""
+    Tinv = invert(T_camera_object)
+    p = np.asarray(points, dtype=np.float64) @ Tinv[:3, :3].T + Tinv[:3, 3]
+    sd, _ = box_sdf(p, model.half)
+    inl = np.abs(sd) < max_dist
+    n = int(inl.sum())
+    rmse = float(np.sqrt(np.mean(sd[inl] ** 2))) if n else float("nan")
+    return Fit(T_camera_object, n / max(len(p), 1), rmse, n, "refine")
+
+
+def outer_contour(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """(N, 2) float64 (u, v) pixels of the external contour of the largest blob of ``mask`` (+ ``offset``)."""
+    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cs:
+        return np.zeros((0, 2))
+    c = max(cs, key=len).reshape(-1, 2).astype(np.float64)
+    return c + np.asarray(offset, dtype=np.float64)
+
+
+def depth_support(
+    model: BlockModel,
+    T_camera_object: np.ndarray,
+    K: Intrinsics,
+    depth: np.ndarray,
+    tol: float = 0.008,
+    inset: float = 0.003,
+) -> tuple[float, int]:
+    """Fraction of the block's visible surface that the measured depth confirms, and how many were checked.
+
+    Every sample of the faces visible at ``T_camera_object`` is projected into
+    ``depth`` (full frame, metres, NaN invalid); it is confirmed when the
+    measured depth there is within ``tol`` of the model's. Samples outside the
+    image or on invalid depth are not counted. A fit of the block to a smaller
+    or flatter object (a cube, a plate) leaves part of its faces over the table
+    behind: those samples are not confirmed. Samples closer than ``inset`` (m)
+    to a face edge are skipped (they project onto the silhouette's mixed pixels).
+    """
+    pts, nrm = model.visible_points(T_camera_object, cos_min=0.05)
+    in_face = np.abs(pts) <= model.half - inset
+    keep = np.all(in_face | (np.abs(nrm) > 0.5), axis=1)  # the normal axis is at the face, not an edge
+    pts = pts[keep]
+    p = pts @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    p = p[p[:, 2] > 1e-3]
+    if len(p) == 0:
+        return 0.0, 0
+    uv = np.round(K.project(p)).astype(np.int64)
+    h, w = depth.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    uv, p = uv[inside], p[inside]
+    zm = depth[uv[:, 1], uv[:, 0]]
+    ok = np.isfinite(zm)
+    n = int(ok.sum())
+    if n == 0:
+        return 0.0, 0
+    return float(np.count_nonzero(np.abs(zm[ok] - p[ok, 2]) < tol) / n), n

@@ -1,0 +1,757 @@
+"""The paper-000 RGB-D pipeline as one object with explicit state.
+
+``RGBDPipeline(target, params).estimate(frame) -> ObjectPose`` runs, per frame:
+
+1. regions of interest: in **tracking mode** (the target was found in the
+   previous frame) the projection of the previous pose, grown by a margin;
+   otherwise (**cold start**) the connected regions of target-coloured cells of
+   a coarse colour-prior grid;
+2. per region, the eq.-5 cell features and the guided recursive normalized cut
+   (``segment``), then full-resolution refinement of each candidate mask;
+3. gray restoration + histogram equalisation of the target (eqs. 6-8) and its
+   boundary (kept for debugging and for the planar matcher);
+4. the segmented depth as a point cloud (camera frame, metres, voxel down-sampled);
+5. cold start: model-aware face hypotheses (dominant plane + minimum-area
+   rectangle), point-to-plane ICP with a Huber kernel (eqs. 12-13, open3d),
+   FPFH+RANSAC only as a fallback when every candidate fails; then, in both
+   modes, Gauss-Newton steps on the exact point-to-box distance with the Huber
+   loss (a correspondence-free point-to-surface ICP) plus the mask contour's
+   distance to the projected block outline (the point-to-segment idea of eqs.
+   10-11), which fixes the in-plane position and rotation that depth alone
+   leaves weak (one visible face). Tracking starts these steps from the previous
+   pose re-centred on the cloud and skips the open3d ICP (whose point-to-plane
+   system is singular when only the top face is seen);
+6. validation (silhouette IoU against the mask, fitness, RMSE, and how much of
+   the block's visible surface the depth confirms: a similar-coloured cube or
+   plate is rejected), symmetry resolution (nearest the previous estimate,
+   else the reference/desired pose, else canonical).
+
+It never raises for a bad frame and never returns a NaN pose: anything wrong
+gives ``ObjectPose.not_found(reason)``. Reasons (prefix before ":"):
+``no_depth``, ``needs_color``, ``no_valid_depth``, ``empty_mask``,
+``partial_mask``, ``target_leaving_image``, ``size_mismatch``,
+``too_few_points``, ``poor_fit``, ``ambiguous_target``, ``internal_error``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.types import DEFAULT_TARGET, BoxTarget, Frame, Intrinsics
+from servo_app.perception import enhance
+from servo_app.perception.block_model import BlockModel
+from servo_app.perception.cloud import backproject, to_o3d, voxel_down
+from servo_app.perception.ncut import NcutParams
+from servo_app.perception.register import (
+    Fit,
+    ICPParams,
+    RefineParams,
+    depth_support,
+    face_hypotheses,
+    global_ransac,
+    icp,
+    outer_contour,
+    recentre,
+    refine_pose,
+    resolve_symmetry,
+    silhouette_iou,
+    silhouette_mask,
+    silhouette_scores,
+    surface_fit,
+)
+from servo_app.perception.segment import (
+    Candidate,
+    ColorModel,
+    SegmentParams,
+    depth_components,
+    occluded_contour,
+    refine_mask,
+    segment,
+    spatial_extent,
+)
+from servo_app.perception.types import ObjectPose, PoseQuality
+
+log = logging.getLogger(__name__)
+
+Roi = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), pixels of the full frame
+
+
+class RGBDParams(BaseModel):
+    """Parameters of ``RGBDPipeline`` (SI units; pixels where stated)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    lam: float = Field(1.0, gt=0, description="λ of eq. 5: weight of the normalised depth against colour")
+    max_nodes: int = Field(
+        600, ge=50, description="target number of grid cells (graph nodes) per ncut region"
+    )
+    min_cell_px: int = Field(4, ge=1, description="smallest ncut cell edge (px)")
+    sigma_feature: float = Field(0.6, gt=0, description="ncut affinity scale in eq.-5 feature units")
+    sigma_space: float = Field(3.0, gt=0, description="ncut affinity spatial scale (cells)")
+    radius: int = Field(3, ge=1, description="ncut neighbourhood radius (cells)")
+    max_ncut: float = Field(
+        0.25, gt=0, description="stop splitting a segment when its best Ncut exceeds this"
+    )
+    max_segments: int = Field(10, ge=2, description="at most this many ncut leaves per region")
+    color_tol: float = Field(0.1, gt=0, description="target colour test: rg-chromaticity distance")
+    color_min_level: float = Field(20.0, ge=0, description="target colour test: minimum mean grey level")
+    prior_cell_px: int = Field(8, ge=2, description="cold start: colour-prior grid cell (px)")
+    roi_margin: float = Field(
+        0.2, ge=0, description="tracking ROI margin, fraction of the previous pose's projected size"
+    )
+    roi_margin_px: int = Field(10, ge=0, description="extra tracking ROI margin (px)")
+    prior_margin: float = Field(
+        0.35, ge=0, description="cold-start ROI margin, fraction of the colour region"
+    )
+    prior_margin_px: int = Field(12, ge=0, description="extra cold-start ROI margin (px)")
+    max_rois: int = Field(4, ge=1, description="cold start: at most this many colour-prior regions")
+    max_candidates: int = Field(3, ge=1, description="at most this many candidates evaluated per region")
+    voxel_m: float = Field(0.003, gt=0, description="voxel size of the scene cloud (m)")
+    huber_k_m: float = Field(0.002, gt=0, description="Huber threshold k of eq. 12 (m)")
+    coarse_max_corr_m: float = Field(0.012, gt=0, description="ICP correspondence distance, coarse stage (m)")
+    fine_max_corr_m: float = Field(0.004, gt=0, description="ICP correspondence distance, fine stage (m)")
+    icp_iterations: int = Field(12, ge=1, description="ICP iterations per stage (two stages)")
+    icp_max_points: int = Field(700, ge=50, description="scene points used by ICP (evenly subsampled)")
+    n_hypotheses: int = Field(4, ge=1, description="cold start: face hypotheses refined by ICP")
+    refine_iterations: int = Field(
+        6, ge=0, description="Gauss-Newton iterations on depth + silhouette residuals after ICP (0 = off)"
+    )
+    tracking_refine_iterations: int = Field(
+        5, ge=1, description="tracking: Gauss-Newton iterations from the re-centred previous pose"
+    )
+    sigma_px: float = Field(0.75, gt=0, description="silhouette residual scale (px) in the refinement")
+    sigma_depth_m: float = Field(0.001, gt=0, description="depth residual scale (m) in the refinement")
+    min_iou: float = Field(0.85, ge=0, le=1, description="minimum silhouette IoU of the fit against the mask")
+    min_fitness: float = Field(
+        0.8, ge=0, le=1, description="minimum fitness (fraction of scene points on the block)"
+    )
+    min_visible: float = Field(
+        0.6, ge=0, le=1, description="minimum visible fraction of the fitted silhouette (occlusion)"
+    )
+    min_support: float = Field(
+        0.85, ge=0, le=1, description="minimum fraction of the visible model faces confirmed by the depth"
+    )
+    support_tol_m: float = Field(0.008, gt=0, description="depth agreement for the support test (m)")
+    max_rmse_m: float = Field(0.004, gt=0, description="maximum ICP inlier RMSE (m)")
+    min_mask_px: int = Field(40, ge=1, description="smaller masks are 'empty'")
+    min_points: int = Field(30, ge=4, description="fewer cloud points: 'too_few_points'")
+    border_px: int = Field(
+        2, ge=0, description="a mask this close to the image border is 'target_leaving_image'"
+    )
+    z_min_m: float = Field(0.1, gt=0, description="nearest valid depth (m)")
+    z_max_m: float = Field(2.0, gt=0, description="farthest valid depth (m)")
+    min_valid_depth: float = Field(0.01, ge=0, le=1, description="fraction of valid depth pixels required")
+    tracking: bool = Field(True, description="use the previous pose and an ROI when the target was just seen")
+    global_fallback: bool = Field(True, description="try FPFH+RANSAC when the model-aware start fails")
+    global_iterations: int = Field(5000, ge=100, description="RANSAC iterations of the global fallback")
+    duplicate_m: float = Field(0.015, gt=0, description="two fits closer than this are the same block (m)")
+    depth_step_m: float = Field(
+        0.01, gt=0, description="neighbour pixels farther apart in depth are on different surfaces (m)"
+    )
+
+
+@dataclass
+class Debug:
+    """What the last ``estimate`` saw (full-frame coordinates), for ``--debug-dir``."""
+
+    mask: np.ndarray | None = None
+    boundary: np.ndarray | None = None  # (N, 2) u, v
+    equalized: np.ndarray | None = None  # uint8 full frame, 0 outside the target
+    rois: list[Roi] = field(default_factory=list)
+    mode: str = ""
+
+
+@dataclass
+class _Result:
+    pose: ObjectPose | None = None  # found pose
+    reason: str = ""
+    rank: int = 0  # how far the candidate got (to report the most informative failure)
+    fit: Fit | None = None
+    iou: float = 0.0
+    mask: np.ndarray | None = None
+    roi: Roi | None = None
+    boundary: np.ndarray | None = None
+    equalized: np.ndarray | None = None
+    mask_area: int = 0
+    retry: Callable[[], _Result] | None = None
+
+
+def _add(t: dict[str, float], key: str, t0: float) -> float:
+    now = time.perf_counter()
+    t[key] = t.get(key, 0.0) + (now - t0) * 1e3
+    return now
+
+
+class RGBDPipeline:
+    """Segmentation + registration of the target block in RGB-D frames, with tracking state."""
+
+    def __init__(
+        self,
+        target: BoxTarget = DEFAULT_TARGET,
+        params: RGBDParams | None = None,
+        reference_T: np.ndarray | None = None,
+        keep_debug: bool = False,
+    ) -> None:
+        """
+        Args:
+            target: the block (size, colour).
+            params: pipeline parameters (defaults if None).
+            reference_T: desired ``T_camera_object`` used to resolve the block's
+                symmetry when there is no previous estimate (None: canonical).
+            keep_debug: store masks etc. of the last frame in ``self.debug``.
+        """
+        self.target = target
+        self.params = params or RGBDParams()
+        p = self.params
+        self.model = BlockModel(target, spacing=min(0.003, p.voxel_m))
+        self.colour = ColorModel(target.color_rgb, p.color_tol, p.color_min_level)
+        self.seg_params = SegmentParams(
+            ncut=NcutParams(
+                sigma_feature=p.sigma_feature,
+                sigma_space=p.sigma_space,
+                radius=p.radius,
+                max_ncut=p.max_ncut,
+                max_segments=p.max_segments,
+            ),
+            lam=p.lam,
+        )
+        self.icp_params = ICPParams(
+            huber_k=p.huber_k_m,
+            coarse_max_corr=p.coarse_max_corr_m,
+            fine_max_corr=p.fine_max_corr_m,
+            coarse_iterations=p.icp_iterations,
+            fine_iterations=p.icp_iterations,
+        )
+        self.refine_params = RefineParams(
+            iterations=p.refine_iterations,
+            huber_k=p.huber_k_m,
+            sigma_depth=p.sigma_depth_m,
+            sigma_px=p.sigma_px,
+        )
+        self.refine_params_tracking = replace(self.refine_params, iterations=p.tracking_refine_iterations)
+        self.reference_T = None if reference_T is None else np.asarray(reference_T, dtype=np.float64)
+        self.keep_debug = keep_debug
+        self.debug = Debug()
+        self._prev: np.ndarray | None = None
+
+    # -- state ---------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the previous pose: the next frame is a cold start."""
+        self._prev = None
+
+    @property
+    def tracking(self) -> bool:
+        """True when the next frame will be processed in tracking mode."""
+        return self.params.tracking and self._prev is not None
+
+    @property
+    def previous(self) -> np.ndarray | None:
+        """The last found ``T_camera_object`` (None after a miss or ``reset``)."""
+        return None if self._prev is None else self._prev.copy()
+
+    # -- main entry ----------------------------------------------------------
+    def estimate(self, frame: Frame) -> ObjectPose:
+        """Pose of the block in ``frame`` (camera optical frame), or not found with a reason."""
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        try:
+            pose = self._estimate(frame, timings)
+        except Exception as exc:  # never let a bad frame escape into a control loop
+            log.exception("RGB-D pipeline failed on frame %s", getattr(frame, "index", "?"))
+            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        return self._finish(frame, pose, timings, t_start)
+
+    def estimate_with_mask(self, frame: Frame, mask: np.ndarray) -> ObjectPose:
+        """Pose from a given target mask (e.g. the HSV classifier's), skipping the normalized cut.
+
+        Runs enhancement, cloud, registration and validation as ``estimate`` does;
+        tracking state is used and updated the same way. Never raises.
+        """
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        try:
+            pose = self._estimate_masked(frame, np.asarray(mask, dtype=bool), timings)
+        except Exception as exc:
+            log.exception("RGB-D pipeline (given mask) failed on frame %s", getattr(frame, "index", "?"))
+            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        return self._finish(frame, pose, timings, t_start)
+
+    def _estimate_masked(self, frame: Frame, mask: np.ndarray, timings: dict[str, float]) -> ObjectPose:
+        p = self.params
+        if frame.depth is None:
+            return ObjectPose.not_found("no_depth: this pipeline needs an RGB-D frame")
+        if mask.shape != frame.depth.shape:
+            return ObjectPose.not_found(f"bad_mask: mask shape {mask.shape} != image {frame.depth.shape}")
+        ys, xs = np.nonzero(mask)
+        if len(ys) < p.min_mask_px:
+            return ObjectPose.not_found(f"empty_mask: {len(ys)} px")
+        x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+        depth = frame.depth[y0:y1, x0:x1]
+        depth = np.where((depth > p.z_min_m) & (depth < p.z_max_m), depth, np.nan).astype(np.float32)
+        T_track = self._prev if self.tracking else None
+        r = self._pose_from_mask(
+            frame, mask[y0:y1, x0:x1], (int(x0), int(y0)), frame.color[y0:y1, x0:x1], depth, T_track, timings
+        )
+        self._store_debug(r, [(int(x0), int(y0), int(x1), int(y1))], "mask", frame.color.shape[:2])
+        return r.pose if r.pose is not None else ObjectPose.not_found(r.reason, mask_area=r.mask_area)
+
+    def _finish(
+        self, frame: Frame, pose: ObjectPose, timings: dict[str, float], t_start: float
+    ) -> ObjectPose:
+        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        q = pose.quality
+        quality = PoseQuality(
+            found=q.found,
+            reason=q.reason,
+            inliers=q.inliers,
+            fitness=q.fitness,
+            rmse=q.rmse,
+            mask_area=q.mask_area,
+            symmetry=q.symmetry,
+            timings_ms={k: round(v, 3) for k, v in timings.items()},
+        )
+        self._prev = pose.T_camera_object.copy() if pose.found else None
+        return ObjectPose(pose.T_camera_object, quality, getattr(frame, "t_host", 0.0))
+
+    def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
+        p = self.params
+        t0 = time.perf_counter()
+        if frame.depth is None:
+            return ObjectPose.not_found("no_depth: this pipeline needs an RGB-D frame")
+        if frame.color.ndim != 3:
+            return ObjectPose.not_found("needs_color: the RGB-D pipeline segments on colour")
+        d_sub = frame.depth[::4, ::4]
+        frac = float(np.count_nonzero((d_sub > p.z_min_m) & (d_sub < p.z_max_m)) / d_sub.size)
+        if frac < p.min_valid_depth:
+            return ObjectPose.not_found(f"no_valid_depth: {100 * frac:.1f}% valid pixels")
+        t0 = _add(timings, "check", t0)
+        if self.tracking:
+            assert self._prev is not None
+            roi = self._roi_from_pose(self._prev, frame.intrinsics)
+            if roi is not None:
+                res = self._estimate_rois(frame, [roi], self._prev, timings, mode="tracking")
+                if res.pose is not None:
+                    return res.pose
+            t0 = time.perf_counter()
+        rois = self._colour_rois(frame)
+        t0 = _add(timings, "prior", t0)
+        if not rois:
+            self._store_debug(None, [], "cold", frame.color.shape[:2])
+            return ObjectPose.not_found("empty_mask: no target-coloured region in the image")
+        res = self._estimate_rois(frame, rois, None, timings, mode="cold")
+        if res.pose is not None:
+            return res.pose
+        return ObjectPose.not_found(res.reason or "empty_mask", mask_area=res.mask_area)
+
+    # -- regions of interest -------------------------------------------------
+    def _roi_from_pose(self, T: np.ndarray, K: Intrinsics) -> Roi | None:
+        c = self.model.silhouette_corners(T)
+        if np.any(c[:, 2] <= 0.02):
+            return None
+        uv = K.project(c)
+        x0, y0 = uv.min(axis=0)
+        x1, y1 = uv.max(axis=0)
+        return self._grow((x0, y0, x1, y1), K, self.params.roi_margin, self.params.roi_margin_px)
+
+    def _grow(
+        self, box: tuple[float, float, float, float], K: Intrinsics, frac: float, px: int
+    ) -> Roi | None:
+        """``box`` (x0, y0, x1, y1) grown by ``frac`` of its size + ``px`` each side, clipped to the image."""
+        x0, y0, x1, y1 = box
+        mx = frac * (x1 - x0) + px
+        my = frac * (y1 - y0) + px
+        X0, Y0 = max(0, math.floor(x0 - mx)), max(0, math.floor(y0 - my))
+        X1, Y1 = min(K.width, math.ceil(x1 + mx)), min(K.height, math.ceil(y1 + my))
+        if X1 - X0 < 8 or Y1 - Y0 < 8:
+            return None
+        return X0, Y0, X1, Y1
+
+    def _colour_rois(self, frame: Frame) -> list[Roi]:
+        """Cold start: boxes around connected target-coloured regions of a coarse grid."""
+        p = self.params
+        K = frame.intrinsics
+        c = p.prior_cell_px
+        gh, gw = K.height // c, K.width // c
+        small = cv2.resize(frame.color[: gh * c, : gw * c], (gw, gh), interpolation=cv2.INTER_AREA)
+        hit = self.colour.matches(small).astype(np.uint8)
+        _, _, stats, _ = cv2.connectedComponentsWithStats(
+            cv2.dilate(hit, np.ones((3, 3), np.uint8)), connectivity=8
+        )
+        comps = [s for s in stats[1:] if s[cv2.CC_STAT_AREA] >= 6]
+        comps.sort(key=lambda s: -s[cv2.CC_STAT_AREA])
+        boxes: list[list[float]] = []
+        for s in comps[: 2 * p.max_rois]:
+            x, y, w, h = (int(v) for v in s[:4])
+            boxes.append([x * c, y * c, (x + w) * c, (y + h) * c])
+        rois = [
+            r
+            for b in boxes
+            if (r := self._grow(tuple(b), K, p.prior_margin, p.prior_margin_px)) is not None  # type: ignore[arg-type]
+        ]
+        return _merge_overlapping(rois)[: p.max_rois]
+
+    # -- per region ----------------------------------------------------------
+    def _cell_for(self, roi: Roi) -> int:
+        area = (roi[2] - roi[0]) * (roi[3] - roi[1])
+        return max(self.params.min_cell_px, math.ceil(math.sqrt(area / self.params.max_nodes)))
+
+    def _estimate_rois(
+        self, frame: Frame, rois: list[Roi], T_track: np.ndarray | None, timings: dict[str, float], mode: str
+    ) -> _Result:
+        p = self.params
+        K = frame.intrinsics
+        found: list[_Result] = []
+        failures: list[_Result] = []
+        for roi in rois:
+            x0, y0, x1, y1 = roi
+            color = frame.color[y0:y1, x0:x1]
+            depth = frame.depth[y0:y1, x0:x1]  # type: ignore[index]
+            depth = np.where((depth > p.z_min_m) & (depth < p.z_max_m), depth, np.nan).astype(np.float32)
+            cell = self._cell_for(roi)
+            if min(x1 - x0, y1 - y0) < 3 * cell:
+                failures.append(_Result(reason="empty_mask: region too small", rank=0))
+                continue
+            focus = None if T_track is None else self._focus(T_track, K, roi)
+            seg = segment(
+                color,
+                depth,
+                K,
+                self.colour,
+                self.target.size,
+                cell,
+                self.seg_params,
+                (x0, y0),
+                timings,
+                focus,
+            )
+            if not seg.candidates:
+                failures.append(self._no_candidate(seg, K))
+            for cand in seg.candidates[: p.max_candidates]:
+                r = self._pose_from_candidate(frame, roi, cand, color, depth, T_track, timings)
+                (found if r.pose is not None else failures).append(r)
+        if not found and T_track is None and p.global_fallback:
+            # the candidate that looked most like the block but did not fit: FPFH + RANSAC
+            fitted = [r for r in failures if r.rank == 6 and r.retry is not None]
+            if fitted:
+                r = max(fitted, key=lambda r: r.iou).retry()  # type: ignore[misc]
+                (found if r.pose is not None else failures).append(r)
+        t0 = time.perf_counter()
+        found = _dedupe(found, p.duplicate_m)
+        if len(found) > 1 and T_track is not None:
+            found.sort(key=lambda r: float(np.linalg.norm(r.pose.T_camera_object[:3, 3] - T_track[:3, 3])))  # type: ignore[union-attr]
+            found = found[:1]
+        _add(timings, "select", t0)
+        if len(found) == 1:
+            r = found[0]
+            self._store_debug(r, rois, mode, frame.color.shape[:2])
+            return r
+        if len(found) > 1:
+            self._store_debug(found[0], rois, mode, frame.color.shape[:2])
+            return _Result(reason=f"ambiguous_target: {len(found)} blocks match the target", rank=9)
+        best = max(failures, key=lambda r: r.rank) if failures else _Result(reason="empty_mask")
+        self._store_debug(best, rois, mode, frame.color.shape[:2])
+        return best
+
+    def _focus(self, T: np.ndarray, K: Intrinsics, roi: Roi) -> np.ndarray:
+        """Tracking: the previous pose's silhouette in ``roi``, grown by the ROI margin (bool, ROI pixels)."""
+        x0, y0, x1, y1 = roi
+        sil = silhouette_mask(self.model, T, K, (y1 - y0, x1 - x0), (x0, y0))
+        ys, xs = np.nonzero(sil)
+        if len(ys) == 0:
+            return np.ones_like(sil)
+        size = max(xs.max() - xs.min(), ys.max() - ys.min())
+        r = int(self.params.roi_margin * size / 2 + self.params.roi_margin_px)
+        return cv2.dilate(sil.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+
+    def _no_candidate(self, seg, K: Intrinsics) -> _Result:
+        """Why a region gave no candidate: target colour at the image border, else nothing block-like."""
+        ys, xs = np.nonzero(seg.target_cells)
+        if len(ys):
+            c = seg.grid.cell
+            ox, oy = seg.grid.origin
+            b = self.params.border_px + c
+            if (
+                ox + xs.min() * c <= b
+                or oy + ys.min() * c <= b
+                or ox + (xs.max() + 1) * c >= K.width - b
+                or oy + (ys.max() + 1) * c >= K.height - b
+            ):
+                return _Result(
+                    reason="target_leaving_image: target-coloured region at the image border", rank=2
+                )
+        return _Result(reason="empty_mask: no target-coloured segment", rank=0)
+
+    def _pose_from_candidate(
+        self,
+        frame: Frame,
+        roi: Roi,
+        cand: Candidate,
+        color: np.ndarray,
+        depth: np.ndarray,
+        T_track: np.ndarray | None,
+        timings: dict[str, float],
+    ) -> _Result:
+        t0 = time.perf_counter()
+        mask, (wx, wy) = refine_mask(cand, color, depth, self.colour, self.seg_params.depth_jump)
+        h, w = mask.shape
+        _add(timings, "refine", t0)
+        return self._pose_from_mask(
+            frame,
+            mask,
+            (roi[0] + wx, roi[1] + wy),
+            color[wy : wy + h, wx : wx + w],
+            depth[wy : wy + h, wx : wx + w],
+            T_track,
+            timings,
+        )
+
+    def _pose_from_mask(
+        self,
+        frame: Frame,
+        mask: np.ndarray,
+        origin: tuple[int, int],
+        wcolor: np.ndarray,
+        wdepth: np.ndarray,
+        T_track: np.ndarray | None,
+        timings: dict[str, float],
+        allow_global: bool = False,
+        split: bool = True,
+    ) -> _Result:
+        """Everything after segmentation, on a window (``mask``, colour, depth) at ``origin`` (x, y).
+
+        ``allow_global``: try FPFH+RANSAC when the model-aware starts fail validation.
+        ``split``: when the mask spans more than one block, split it at depth steps
+        and try the pieces (once).
+        """
+        p = self.params
+        K = frame.intrinsics
+        ox, oy = origin
+        h, w = mask.shape
+        t0 = time.perf_counter()
+        area = int(np.count_nonzero(mask))
+        res = _Result(mask=mask, roi=(ox, oy, ox + w, oy + h), mask_area=area)
+        res.retry = lambda: self._pose_from_mask(  # the global fallback, if every candidate fails
+            frame, mask, origin, wcolor, wdepth, T_track, timings, allow_global=True
+        )
+        if area < p.min_mask_px:
+            res.reason = f"empty_mask: {area} px"
+            return res
+        ys, xs = np.nonzero(mask)
+        b = p.border_px
+        if (
+            xs.min() + ox <= b
+            or ys.min() + oy <= b
+            or xs.max() + ox >= K.width - 1 - b
+            or ys.max() + oy >= K.height - 1 - b
+        ):
+            res.reason, res.rank = "target_leaving_image: mask touches the image border", 2
+            return res
+        zs = wdepth[ys, xs]
+        zs = zs[np.isfinite(zs)]
+        if len(zs) < p.min_points:
+            res.reason, res.rank = f"too_few_points: {len(zs)} depth pixels in the mask", 1
+            return res
+        z_med = float(np.median(zs))
+        s = sorted(self.target.size)
+        px_per_m2 = K.fx * K.fy / z_med**2
+        a_min = 0.5 * s[0] * s[1] * px_per_m2
+        a_max = 1.4 * (s[0] * s[1] + s[0] * s[2] + s[1] * s[2]) * px_per_m2
+        if area < a_min:
+            res.reason, res.rank = f"partial_mask: {area} px < {a_min:.0f} px expected at {z_med:.2f} m", 3
+            return res
+        if area > a_max:
+            res.reason, res.rank = (
+                f"size_mismatch: {area} px > {a_max:.0f} px for the block at {z_med:.2f} m",
+                3,
+            )
+            return res
+        # gray restoration + equalisation + boundary (eqs. 6-8)
+        bx0, by0, bx1, by1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+        sub = mask[by0:by1, bx0:bx1]
+        res.equalized = enhance.equalize_region(enhance.gray(wcolor[by0:by1, bx0:bx1]), sub)
+        res.boundary = enhance.boundary_pixels(sub, (ox + bx0, oy + by0))
+        t0 = _add(timings, "enhance", t0)
+        # cloud
+        step = max(1, int(p.voxel_m * K.fx / z_med / 2))
+        pts = backproject(wdepth, K, mask, (p.z_min_m, p.z_max_m), step=step, offset=(ox, oy))
+        pts = voxel_down(pts, p.voxel_m)
+        t0 = _add(timings, "cloud", t0)
+        if len(pts) < p.min_points:
+            res.reason, res.rank = f"too_few_points: {len(pts)} cloud points", 4
+            return res
+        ext = spatial_extent(pts)
+        if ext > self.seg_params.extent_factor * float(np.linalg.norm(self.target.size)):
+            res.reason, res.rank = f"size_mismatch: segment spans {1000 * ext:.0f} mm", 4
+            if split:  # e.g. a similar-coloured object in front of the block: split at depth steps
+                return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
+            return res
+        # initial poses
+        if T_track is not None:
+            hyps = [recentre(T_track, pts, self.model)]
+        else:
+            hyps = face_hypotheses(pts, self.model)[: p.n_hypotheses]
+        t0 = _add(timings, "init", t0)
+        best: tuple[float, Fit, float] | None = None
+        src = to_o3d(pts[:: max(1, math.ceil(len(pts) / p.icp_max_points))])
+        for T0 in hyps:
+            if T_track is None:
+                fit = icp(src, self.model, T0, self.icp_params)
+            else:  # tracking: the refinement below registers from the re-centred previous pose
+                f0 = surface_fit(pts, self.model, T0, p.coarse_max_corr_m)
+                fit = Fit(T0, f0.fitness, f0.rmse, f0.inliers, "track")
+            iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
+            score = iou * fit.fitness / (1.0 + fit.rmse / p.huber_k_m)
+            if best is None or score > best[0]:
+                best = (score, fit, iou)
+            if iou > 0.9 and fit.fitness > 0.9:
+                break
+        t0 = _add(timings, "icp" if T_track is None else "init", t0)
+        if (best is None or not self._acceptable(best[1], best[2])) and allow_global:
+            T_g = global_ransac(pts, self.model, voxel=max(p.voxel_m, 0.004), iterations=p.global_iterations)
+            if T_g is not None:
+                fit = icp(src, self.model, T_g, self.icp_params)
+                fit = Fit(fit.T_camera_object, fit.fitness, fit.rmse, fit.inliers, "ransac+icp")
+                iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
+                score = iou * fit.fitness / (1.0 + fit.rmse / p.huber_k_m)
+                if best is None or score > best[0]:
+                    best = (score, fit, iou)
+            t0 = _add(timings, "global", t0)
+        if best is None:
+            res.reason, res.rank = "poor_fit: no initial pose", 5
+            return res
+        _, fit, iou = best
+        if p.refine_iterations > 0 or T_track is not None:
+            contour = outer_contour(mask, (ox, oy))
+            contour = contour[~occluded_contour(contour - (ox, oy), mask, wdepth, p.depth_step_m)]
+            rp = self.refine_params if T_track is None else self.refine_params_tracking
+            T_r = refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp)
+            if np.all(np.isfinite(T_r)):
+                fit_r = surface_fit(pts, self.model, T_r, p.fine_max_corr_m)
+                fit = Fit(T_r, fit_r.fitness, fit_r.rmse, fit_r.inliers, fit.source)
+                iou = silhouette_iou(self.model, T_r, K, mask, (ox, oy), frame.depth)
+            t0 = _add(timings, "refine_pose", t0)
+        res.fit, res.iou = fit, iou
+        if not np.all(np.isfinite(fit.T_camera_object)):
+            res.reason, res.rank = "poor_fit: non-finite pose", 5
+            return res
+        if not self._acceptable(fit, iou):
+            kind = "partial_mask" if iou < p.min_iou and fit.fitness >= p.min_fitness else "poor_fit"
+            res.reason = (
+                f"{kind}: silhouette IoU {iou:.2f}, fitness {fit.fitness:.2f}, rmse {1000 * fit.rmse:.1f} mm"
+            )
+            res.rank = 6
+            if split and kind == "partial_mask":  # the mask may hold a similar-coloured neighbour too
+                return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
+            return res
+        _, visible = silhouette_scores(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
+        if visible < p.min_visible:
+            res.reason = f"partial_mask: {100 * visible:.0f}% of the block's silhouette is visible"
+            res.rank = 6
+            return res
+        support, n_checked = depth_support(self.model, fit.T_camera_object, K, frame.depth, p.support_tol_m)
+        if support < p.min_support:
+            res.reason = (
+                f"size_mismatch: depth confirms {100 * support:.0f}% of the block's visible faces "
+                f"({n_checked} samples): another object"
+            )
+            res.rank = 7
+            return res
+        ref = T_track if T_track is not None else self.reference_T
+        ref_name = "previous" if T_track is not None else "reference"
+        T, sym = resolve_symmetry(fit.T_camera_object, self.model, ref, ref_name)
+        _add(timings, "validate", t0)
+        res.pose = ObjectPose(
+            T,
+            PoseQuality(
+                found=True,
+                inliers=fit.inliers,
+                fitness=fit.fitness,
+                rmse=fit.rmse,
+                mask_area=area,
+                symmetry=sym + ("" if fit.source in ("icp", "track") else f"; init {fit.source}"),
+            ),
+            frame.t_host,
+        )
+        return res
+
+    def _split_and_retry(
+        self,
+        frame: Frame,
+        mask: np.ndarray,
+        origin: tuple[int, int],
+        wcolor: np.ndarray,
+        wdepth: np.ndarray,
+        T_track: np.ndarray | None,
+        timings: dict[str, float],
+        failed: _Result,
+    ) -> _Result:
+        """Pose from the depth-continuous pieces of a mask that covers more than one object."""
+        t0 = time.perf_counter()
+        pieces = depth_components(mask, wdepth, self.params.depth_step_m, self.params.min_mask_px)
+        _add(timings, "split", t0)
+        results = [
+            self._pose_from_mask(frame, m, origin, wcolor, wdepth, T_track, timings, split=False)
+            for m in pieces[:3]
+        ]
+        found = [r for r in results if r.pose is not None]
+        if found:
+            return max(found, key=lambda r: r.iou)
+        return max([failed, *results], key=lambda r: r.rank)
+
+    def _acceptable(self, fit: Fit, iou: float) -> bool:
+        p = self.params
+        return iou >= p.min_iou and fit.fitness >= p.min_fitness and fit.rmse <= p.max_rmse_m
+
+    def _store_debug(self, r: _Result | None, rois: list[Roi], mode: str, shape: tuple[int, int]) -> None:
+        if not self.keep_debug:
+            return
+        dbg = Debug(rois=list(rois), mode=mode)
+        if r is not None and r.mask is not None and r.roi is not None:
+            x0, y0, _, _ = r.roi
+            h, w = r.mask.shape
+            dbg.mask = np.zeros(shape, dtype=bool)
+            dbg.mask[y0 : y0 + h, x0 : x0 + w] = r.mask
+            dbg.boundary = r.boundary
+            if r.equalized is not None and r.boundary is not None and len(r.boundary):
+                dbg.equalized = np.zeros(shape, dtype=np.uint8)
+                ex0, ey0 = (int(v) for v in r.boundary.min(axis=0))
+                eh, ew = r.equalized.shape
+                dbg.equalized[ey0 : ey0 + eh, ex0 : ex0 + ew] = r.equalized
+        self.debug = dbg
+
+
+def _merge_overlapping(rois: list[Roi]) -> list[Roi]:
+    """Union of overlapping rectangles (keeps the order of first appearance)."""
+    out = [list(r) for r in rois]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    out[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [tuple(r) for r in out]  # type: ignore[misc]
+
+
+def _dedupe(results: list[_Result], dist: float) -> list[_Result]:
+    """Drop fits of the same block found twice (translations closer than ``dist``)."""
+    out: list[_Result] = []
+    for r in sorted(results, key=lambda r: -r.iou):
+        t = r.pose.T_camera_object[:3, 3]  # type: ignore[union-attr]
+        if all(np.linalg.norm(t - o.pose.T_camera_object[:3, 3]) > dist for o in out):  # type: ignore[union-attr]
+            out.append(r)
+    return out

@@ -1,0 +1,597 @@
+"""Target segmentation: normalized cuts on eq.-5 cell features, guided by the block's colour.
+
+Steps (all image coordinates are pixels of the full frame unless a crop
+``origin`` is given):
+
+1. Cell grid of mean eq.-5 features over the region (``features.cell_grid``).
+2. Affinity graph + recursive Shi-Malik 2-way cuts (``ncut``). The recursion is
+   *guided*: a segment is split further only while it mixes target-coloured
+   cells with other cells, or while its target-coloured cells span more than
+   one block in 3D (similar-coloured objects at other depths). Pure background
+   segments are not split, which keeps the number of eigen-solves small.
+3. Candidates: groups of target-coloured leaf segments, merged when they touch
+   with continuous depth (the faces of one block have different shading, so
+   the cut may separate them).
+4. Full-resolution refinement of a candidate: pixels in the boundary band of
+   the coarse mask are assigned to the nearest segment prototype (mean eq.-5
+   feature) inside or outside the candidate; then the largest connected
+   component is kept.
+
+"Target-coloured" is a test in rg-chromaticity (R, G over R+G+B), which does
+not change with the shading of the faces.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from drivers.types import Intrinsics
+from servo_app.perception.features import CellGrid, FeatureScales, cell_grid, feature_scales, pixel_features
+from servo_app.perception.ncut import NcutParams, grid_graph, recursive_ncut
+
+
+@dataclass(frozen=True)
+class ColorModel:
+    """Target colour test: rg-chromaticity within ``tol`` of the target's, brightness >= ``min_level``."""
+
+    rgb: tuple[int, int, int]
+    tol: float = 0.06
+    min_level: float = 20.0
+
+    @property
+    def chroma(self) -> np.ndarray:
+        return chromaticity(np.asarray(self.rgb, dtype=np.float32))
+
+    def matches(self, rgb: np.ndarray) -> np.ndarray:
+        """Bool array over ``rgb[..., 3]`` (0..255 floats or uint8)."""
+        rgb = np.asarray(rgb, dtype=np.float32)
+        d = np.linalg.norm(chromaticity(rgb) - self.chroma, axis=-1)
+        return (d < self.tol) & (rgb.mean(axis=-1) >= self.min_level)
+
+
+def chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """(r, g) = (R, G) / (R + G + B) over the last axis; (1/3, 1/3) for black."""
+    rgb = np.asarray(rgb, dtype=np.float32)
+    s = rgb.sum(axis=-1, keepdims=True)
+    safe = np.where(s > 0, s, 1.0)
+    out = rgb[..., :2] / safe
+    return np.where(s > 0, out, 1.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Parameters of the guided segmentation (cells in pixels, depths in metres)."""
+
+    ncut: NcutParams = field(default_factory=NcutParams)
+    min_valid_frac: float = 0.5
+    pure_frac: float = 0.85
+    min_target_cells: int = 2
+    min_block_frac: float = 0.7
+    candidate_frac: float = 0.5
+    depth_jump: float = 0.012
+    depth_break: float = 0.02
+    extent_factor: float = 1.35
+    grow_steps: int = 8
+    lam: float = 1.0
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A target-coloured region: coarse cell mask (grid coords) and its grid."""
+
+    cells: np.ndarray  # (gh, gw) bool
+    leaves: tuple[int, ...]
+    grid: CellGrid
+    labels: np.ndarray  # (gh, gw) leaf label per cell, -1 non-node
+    scales: FeatureScales
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cells.sum())
+
+    def bbox_px(self) -> tuple[int, int, int, int]:
+        """(x0, y0, x1, y1) pixel box of the candidate cells in the full frame (x1, y1 exclusive)."""
+        ys, xs = np.nonzero(self.cells)
+        c = self.grid.cell
+        ox, oy = self.grid.origin
+        return ox + xs.min() * c, oy + ys.min() * c, ox + (xs.max() + 1) * c, oy + (ys.max() + 1) * c
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Result of ``segment``: the leaf labels, the candidates and the number of cuts."""
+
+    grid: CellGrid
+    labels: np.ndarray
+    candidates: list[Candidate]
+    n_cuts: int
+    n_nodes: int
+    target_cells: np.ndarray  # (gh, gw) bool: cells passing the colour test
+
+
+def _cell_points(grid: CellGrid, K: Intrinsics) -> np.ndarray:
+    """(gh, gw, 3) back-projected cell centres (m), NaN where no depth."""
+    gh, gw = grid.shape
+    c = grid.cell
+    u = grid.origin[0] + (np.arange(gw) + 0.5) * c - 0.5
+    v = grid.origin[1] + (np.arange(gh) + 0.5) * c - 0.5
+    uu, vv = np.meshgrid(u, v)
+    z = grid.z.astype(np.float64)
+    return np.stack([(uu - K.cx) / K.fx * z, (vv - K.cy) / K.fy * z, z], axis=-1)
+
+
+def spatial_extent(p: np.ndarray, trim: float = 5.0) -> float:
+    """Largest spread (m) of 3D points along their principal axes (``trim``-percentile to 100 - ``trim``)."""
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) < 3:
+        return 0.0
+    q = p - p.mean(axis=0)
+    _, _, vt = np.linalg.svd(q, full_matrices=False)
+    proj = q @ vt.T
+    lo, hi = np.percentile(proj, [trim, 100.0 - trim], axis=0)
+    return float(np.max(hi - lo))
+
+
+class _UnionFind:
+    def __init__(self, n: int) -> None:
+        self.p = list(range(n))
+
+    def find(self, a: int) -> int:
+        while self.p[a] != a:
+            self.p[a] = self.p[self.p[a]]
+            a = self.p[a]
+        return a
+
+    def union(self, a: int, b: int) -> None:
+        self.p[self.find(a)] = self.find(b)
+
+
+def segment(
+    color: np.ndarray,
+    depth: np.ndarray,
+    K: Intrinsics,
+    colour: ColorModel,
+    block_size: tuple[float, float, float],
+    cell: int,
+    params: SegmentParams,
+    origin: tuple[int, int] = (0, 0),
+    timings: dict[str, float] | None = None,
+    focus: np.ndarray | None = None,
+) -> Segmentation:
+    """Guided recursive normalized cut of a region; returns leaves and target candidates.
+
+    Args:
+        color, depth: the region (a crop of the frame starting at ``origin``).
+        K: intrinsics of the full frame.
+        colour: the target colour test.
+        block_size: the block's edge lengths (m): its space diagonal bounds the extent of
+            one block, its smallest face the area of a block worth splitting for.
+        cell: cell size (px).
+        timings: if given, "features" and "ncut" wall times (ms) are added to it.
+        focus: optional (h, w) bool pixel mask of the region (e.g. the previous pose's
+            silhouette, grown): segments with no target-coloured cell in it are not
+            split further and give no candidate (tracking: ignore the rest).
+    """
+    t0 = time.perf_counter()
+    scales = feature_scales(color, depth, params.lam)
+    grid = cell_grid(color, depth, scales, cell, origin)
+    nodes = grid.valid_frac >= params.min_valid_frac
+    t1 = time.perf_counter()
+    g, _ = grid_graph(grid.feat, nodes, params.ncut)
+    tl_cell = colour.matches(grid.rgb) & nodes
+    tl = tl_cell[nodes]
+    pts_grid = _cell_points(grid, K)
+    pts = pts_grid[nodes]
+    z = grid.z[nodes]
+    diag = float(np.linalg.norm(block_size))
+    max_extent = params.extent_factor * diag
+    s_sorted = sorted(block_size)
+    min_face_px = s_sorted[0] * s_sorted[1] * K.fx * K.fy  # times 1/z^2
+
+    in_focus = np.ones(len(tl), dtype=bool)
+    if focus is not None:
+        gh, gw = grid.shape
+        fc = cv2.resize(
+            focus[: gh * cell, : gw * cell].astype(np.uint8), (gw, gh), interpolation=cv2.INTER_AREA
+        )
+        in_focus = (fc > 0)[nodes]
+
+    def should_split(idx: np.ndarray) -> bool:
+        t_idx = idx[tl[idx]]
+        if not np.any(in_focus[t_idx]):
+            return False
+        n_t = len(t_idx)
+        if n_t < params.min_target_cells:
+            return False
+        z_t = float(np.median(z[t_idx]))
+        expected = min_face_px / max(z_t, 1e-3) ** 2 / cell**2
+        if n_t < params.min_block_frac * expected:
+            return False  # a few stray target-coloured cells, not a block
+        if n_t < params.pure_frac * len(idx):
+            return True  # target mixed with other things: cut again
+        return spatial_extent(pts[t_idx]) > max_extent  # pure, but more than one block's worth
+
+    leaf, cuts = recursive_ncut(g, params.ncut, should_split, hint=tl.astype(np.float64))
+    labels = np.full(grid.shape, -1, dtype=np.int64)
+    labels[nodes] = leaf
+    jh, jv = border_jumps(depth, cell, grid.shape)
+    labels = _split_disconnected(labels, jh, jv, params.depth_break)
+    leaf = labels[nodes]
+    n_leaves = int(leaf.max()) + 1 if len(leaf) else 0
+    # target-coloured leaves
+    frac = np.zeros(n_leaves)
+    cnt = np.bincount(leaf, minlength=n_leaves)
+    if n_leaves:
+        frac = np.bincount(leaf, weights=tl.astype(float), minlength=n_leaves) / np.maximum(cnt, 1)
+    focus_hits = (
+        np.bincount(leaf, weights=(tl & in_focus).astype(float), minlength=n_leaves) if n_leaves else []
+    )
+    good = [
+        k
+        for k in range(n_leaves)
+        if frac[k] >= params.candidate_frac and cnt[k] * frac[k] >= 1 and focus_hits[k] > 0
+    ]
+    uf = _UnionFind(n_leaves)
+    if len(good) > 1:
+        # adjacent target-coloured leaves (differently lit faces of one block) are one
+        # candidate when depth is continuous across their shared border
+        pa = np.concatenate([labels[:, :-1].ravel(), labels[:-1, :].ravel()])
+        pb = np.concatenate([labels[:, 1:].ravel(), labels[1:, :].ravel()])
+        jall = np.concatenate([jh.ravel(), jv.ravel()])
+        cross = (pa != pb) & np.isin(pa, good) & np.isin(pb, good)
+        if np.any(cross):
+            jump = jall[cross]
+            pairs = np.sort(np.stack([pa[cross], pb[cross]], axis=1), axis=1)
+            for a, b in sorted({(int(x), int(y)) for x, y in pairs.tolist()}):
+                if np.median(jump[(pairs[:, 0] == a) & (pairs[:, 1] == b)]) < params.depth_break:
+                    uf.union(a, b)
+    groups: dict[int, list[int]] = {}
+    for k in good:
+        groups.setdefault(uf.find(k), []).append(k)
+    cands = []
+    tl_grid = np.zeros(grid.shape, dtype=bool)
+    tl_grid[nodes] = tl
+    for members in groups.values():
+        cells = np.isin(labels, members) & (labels >= 0)
+        cells = _grow(cells, tl_grid, pts_grid, jh, jv, diag, params.depth_break, params.grow_steps)
+        cands.append(Candidate(cells, tuple(members), grid, labels, scales))
+    cands.sort(key=lambda c: -c.n_cells)
+    if timings is not None:
+        t2 = time.perf_counter()
+        timings["features"] = timings.get("features", 0.0) + (t1 - t0) * 1e3
+        timings["ncut"] = timings.get("ncut", 0.0) + (t2 - t1) * 1e3
+    return Segmentation(grid, labels, cands, len(cuts), int(nodes.sum()), tl_grid)
+
+
+def border_jumps(depth: np.ndarray, cell: int, grid_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Depth step (m) across the shared edge of each pair of 4-neighbour cells, at the pixel level.
+
+    For every edge, the median over its ``cell`` pixel pairs of |z(left/top pixel) -
+    z(right/bottom pixel)|; ``inf`` when most pairs have no depth (a structured-light
+    sensor invalidates depth discontinuities). A steep face changes depth a little
+    per pixel, an occlusion boundary jumps: cell means cannot tell them apart, the
+    pixels at the edge can. Returns (horizontal (gh, gw-1), vertical (gh-1, gw)).
+    """
+    gh, gw = grid_shape
+    d = depth[: gh * cell, : gw * cell].astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        dh = np.abs(d[:, cell - 1 : (gw - 1) * cell : cell] - d[:, cell : gw * cell : cell])
+        dv = np.abs(d[cell - 1 : (gh - 1) * cell : cell, :] - d[cell : gh * cell : cell, :])
+    out = []
+    for a, shape, axis in (
+        (dh.reshape(gh, cell, gw - 1), (gh, gw - 1), 1),
+        (dv.reshape(gh - 1, gw, cell), (gh - 1, gw), 2),
+    ):
+        valid = np.isfinite(a)
+        filled = np.where(valid, a, np.inf)
+        med = np.sort(filled, axis=axis).take(cell // 2, axis=axis)  # NaNs sort last: majority NaN -> inf
+        out.append(med.reshape(shape))
+    return out[0], out[1]
+
+
+def _split_disconnected(labels: np.ndarray, jh: np.ndarray, jv: np.ndarray, depth_break: float) -> np.ndarray:
+    """Relabel so that every leaf is one region connected without depth breaks (-1 stays -1).
+
+    Two cells of a leaf are connected when they are 4-neighbours whose shared edge
+    has a pixel-level depth step (``border_jumps``) below ``depth_break`` (m). A
+    normalized cut may keep spatially separate pieces (two similar objects with
+    background between them) on one side, or a similar-coloured object in front
+    of the block together with it (same colour, overlapping in the image, a depth
+    step between): those are different segments. (This is the exact Ncut = 0
+    partition of the leaf's graph once the depth-break edges are removed.)
+    """
+    gh, gw = labels.shape
+    idx = np.arange(gh * gw).reshape(gh, gw)
+    ia = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
+    ib = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
+    la, lb = labels.ravel()[ia], labels.ravel()[ib]
+    ok = (la == lb) & (la >= 0) & (np.concatenate([jh.ravel(), jv.ravel()]) < depth_break)
+    A = sp.coo_matrix((np.ones(int(ok.sum())), (ia[ok], ib[ok])), shape=(gh * gw, gh * gw))
+    _, comp = connected_components(A, directed=False)
+    comp = comp.reshape(gh, gw)
+    out = np.full(labels.shape, -1, dtype=np.int64)
+    valid = labels >= 0
+    _, out[valid] = np.unique(comp[valid], return_inverse=True)
+    return out
+
+
+def _grow(
+    cells: np.ndarray,
+    target_like: np.ndarray,
+    pts: np.ndarray,
+    jh: np.ndarray,
+    jv: np.ndarray,
+    diag: float,
+    depth_break: float,
+    steps: int,
+) -> np.ndarray:
+    """Region growing of a candidate over target-coloured cells, depth-continuous and bounded in 3D.
+
+    A cell joins when it is target-coloured, shares an edge without a depth step
+    (``border_jumps`` < ``depth_break``) with a cell of the candidate, and its
+    back-projected centre lies within ``diag`` (the block's space diagonal) of
+    the candidate's centroid: a large, dark side face that the cut put with a dark
+    background comes back, a similar-coloured object in front of the block or
+    further away does not. At most ``steps`` rings are added.
+    """
+    if steps <= 0 or not np.any(cells):
+        return cells
+    centre = np.nanmean(pts[cells], axis=0)
+    if not np.all(np.isfinite(centre)):
+        return cells
+    near = np.linalg.norm(np.nan_to_num(pts - centre, nan=1e3), axis=-1) < diag
+    ok = target_like & near
+    cont_h, cont_v = jh < depth_break, jv < depth_break
+    out = cells.copy()
+    for _ in range(steps):
+        reach = np.zeros_like(out)
+        reach[:, 1:] |= out[:, :-1] & cont_h  # from the left neighbour
+        reach[:, :-1] |= out[:, 1:] & cont_h  # from the right
+        reach[1:, :] |= out[:-1, :] & cont_v  # from above
+        reach[:-1, :] |= out[1:, :] & cont_v  # from below
+        grown = reach & ok & ~out
+        if not np.any(grown):
+            break
+        out |= grown
+    return out
+
+
+def _prototypes(feat: np.ndarray, labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """(K, 4) mean feature of each leaf over its cells in ``keep`` (leaves without such cells omitted)."""
+    sel = keep & (labels >= 0)
+    lab = labels[sel]
+    if lab.size == 0:
+        return np.zeros((0, feat.shape[-1]), dtype=np.float32)
+    f = feat[sel].astype(np.float64)
+    ok = np.isfinite(f).all(axis=1)
+    lab, f = lab[ok], f[ok]
+    if lab.size == 0:
+        return np.zeros((0, feat.shape[-1]), dtype=np.float32)
+    n = int(lab.max()) + 1
+    cnt = np.bincount(lab, minlength=n)
+    sums = np.stack([np.bincount(lab, weights=f[:, k], minlength=n) for k in range(f.shape[1])], axis=1)
+    return (sums[cnt > 0] / cnt[cnt > 0, None]).astype(np.float32)
+
+
+def _upsample(cells: np.ndarray, c: int, shape: tuple[int, int]) -> np.ndarray:
+    """Cell mask (gh, gw) -> pixel bool mask of ``shape`` (cells are c x c px from the top-left)."""
+    gh, gw = cells.shape
+    big = cv2.resize(cells.astype(np.uint8), (gw * c, gh * c), interpolation=cv2.INTER_NEAREST) > 0
+    out = np.zeros(shape, dtype=bool)
+    h, w = min(shape[0], gh * c), min(shape[1], gw * c)
+    out[:h, :w] = big[:h, :w]
+    return out
+
+
+def _upsample_u8(cells: np.ndarray, c: int, shape: tuple[int, int]) -> np.ndarray:
+    gh, gw = cells.shape
+    big = cv2.resize(cells, (gw * c, gh * c), interpolation=cv2.INTER_NEAREST)
+    out = np.zeros(shape, dtype=np.uint8)
+    h, w = min(shape[0], gh * c), min(shape[1], gw * c)
+    out[:h, :w] = big[:h, :w]
+    return out
+
+
+def _cell_color_std(color: np.ndarray, c: int, grid_shape: tuple[int, int]) -> np.ndarray:
+    """(gh, gw) RMS over R, G, B of the per-cell standard deviation (grey levels)."""
+    gh, gw = grid_shape
+    h, w = min(color.shape[0], gh * c), min(color.shape[1], gw * c)
+    x = np.zeros((gh * c, gw * c, 3), np.float32)
+    x[:h, :w] = color[:h, :w]
+    m = cv2.resize(x, (gw, gh), interpolation=cv2.INTER_AREA)
+    m2 = cv2.resize(x * x, (gw, gh), interpolation=cv2.INTER_AREA)
+    return np.sqrt(np.maximum(m2 - m * m, 0.0).mean(axis=-1))
+
+
+def refine_mask(
+    cand: Candidate,
+    color: np.ndarray,
+    depth: np.ndarray,
+    colour: ColorModel | None = None,
+    depth_jump: float = 0.012,
+    mixed_std: float = 6.0,
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """Full-resolution mask of a candidate, over a window of the crop ``color``/``depth``.
+
+    Cells well inside (outside) the candidate keep their coarse label; pixels of
+    the cells on the candidate's boundary (one cell either side) go to the target
+    when they pass the ``colour`` test (chromaticity, which shading does not
+    change) and their depth is in the candidate's range (+- ``depth_jump``) or
+    invalid -- a similar-coloured object in front of the block fails the depth
+    test; without ``colour``, when they are nearer an inside leaf prototype in
+    eq.-5 feature space (colour only where depth is NaN). Cells whose colour standard deviation is below
+    ``mixed_std`` grey levels contain no boundary and are decided as a whole from
+    their mean; uniform candidate cells that fail the colour test are dropped.
+    The largest 4-connected component is kept, then grown by the target-coloured
+    pixels connected to it within one cell whose depth is invalid or within the
+    candidate's depth range (+- ``depth_jump``).
+    """
+    grid = cand.grid
+    c = grid.cell
+    h, w = depth.shape
+    k3 = np.ones((3, 3), np.uint8)
+    cm_full = cand.cells.astype(np.uint8)
+    gy, gx = np.nonzero(cv2.dilate(cm_full, np.ones((5, 5), np.uint8)))
+    cy0, cy1, cx0, cx1 = gy.min(), gy.max() + 1, gx.min(), gx.max() + 1
+    wx0, wy0 = int(cx0 * c), int(cy0 * c)
+    wx1, wy1 = min(w, int(cx1 * c)), min(h, int(cy1 * c))
+    col = color[wy0:wy1, wx0:wx1]
+    dep = depth[wy0:wy1, wx0:wx1]
+    shape = dep.shape
+    cm = cm_full[cy0:cy1, cx0:cx1]
+    labels = cand.labels[cy0:cy1, cx0:cx1]
+    feat = grid.feat[cy0:cy1, cx0:cx1]
+    band = (cv2.dilate(cm, k3) - cv2.erode(cm, k3, borderValue=0)).astype(bool)
+    coarse = _upsample(cm, c, shape)
+    interior = ~band & (grid.valid_frac[cy0:cy1, cx0:cx1] > 0)
+    cells = cm.astype(bool)
+    in_means = _prototypes(feat, labels, interior & cells)
+    if len(in_means) == 0:  # thin candidate: use all its cells
+        in_means = _prototypes(feat, labels, cells)
+    # prototypes of the neighbouring leaves, from the full grid around the candidate
+    near = cv2.dilate(cm_full, np.ones((5, 5), np.uint8)).astype(bool) & ~cand.cells
+    full_interior = grid.valid_frac > 0
+    out_means = _prototypes(grid.feat, cand.labels, near & full_interior)
+    mask = coarse.copy()
+    zc = grid.z[cand.cells]
+    zc = zc[np.isfinite(zc)]
+    z_lo, z_hi = (zc.min() - depth_jump, zc.max() + depth_jump) if len(zc) else (-np.inf, np.inf)
+    uniform = _cell_color_std(col, c, band.shape) <= mixed_std
+    rgb_w = grid.rgb[cy0:cy1, cx0:cx1]
+    cell_ok = colour.matches(rgb_w) if colour is not None else np.ones(band.shape, dtype=bool)
+    if colour is not None:
+        # a uniform cell whose colour is not the target's holds no target pixel
+        drop = cells & uniform & ~cell_ok
+        if np.any(drop):
+            mask[_upsample(drop, c, shape)] = False
+    if len(in_means) and len(out_means):
+        protos = np.concatenate([in_means, out_means]).astype(np.float32)
+        n_in = len(in_means)
+        # band cells whose colour is uniform are classified as a whole from their mean
+        # feature; only the mixed ones (the boundary runs through them) pixel by pixel
+        bcells = band & (grid.valid_frac[cy0:cy1, cx0:cx1] > 0)
+        mixed = bcells & ~uniform
+        whole = bcells & uniform
+        if np.any(whole):
+            fw = feat[whole]
+            dw = np.sum((fw[:, None, :3] - protos[None, :, :3]) ** 2, axis=-1)
+            dw += np.nan_to_num((fw[:, None, 3] - protos[None, :, 3]) ** 2)
+            inside_w = np.argmin(dw, axis=1) < n_in
+            if colour is not None:  # the target's colour, at the candidate's depth (or none)
+                zw = grid.z[cy0:cy1, cx0:cx1][whole]
+                inside_w = cell_ok[whole] & (((zw > z_lo) & (zw < z_hi)) | ~np.isfinite(zw))
+            cls = np.zeros(band.shape, dtype=np.uint8)
+            cls[whole] = np.where(inside_w, 2, 1)
+            up = _upsample_u8(cls, c, shape)
+            mask[up == 2] = True
+            mask[up == 1] = False
+        ys, xs = np.nonzero(_upsample(mixed, c, shape))
+        if len(ys):
+            cpx = col[ys, xs]
+            zpx = dep[ys, xs]
+            f = pixel_features(cpx[None], zpx[None], cand.scales)[0]
+            d = np.sum((f[:, None, :3] - protos[None, :, :3]) ** 2, axis=-1)
+            d += np.nan_to_num((f[:, None, 3] - protos[None, :, 3]) ** 2)
+            inside = np.argmin(d, axis=1) < n_in
+            if colour is not None:
+                inside = colour.matches(cpx) & (((zpx > z_lo) & (zpx < z_hi)) | ~np.isfinite(zpx))
+            mask[ys, xs] = inside
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
+    if n > 2:
+        mask = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if colour is not None and len(zc) and np.any(mask):
+        mask = _grow_pixels(mask, col, dep, colour, (zc.min() - depth_jump, zc.max() + depth_jump), c)
+    return mask, (wx0, wy0)
+
+
+def _grow_pixels(
+    mask: np.ndarray,
+    col: np.ndarray,
+    dep: np.ndarray,
+    colour: ColorModel,
+    z_range: tuple[float, float],
+    reach: int,
+) -> np.ndarray:
+    """Add target-coloured pixels connected to ``mask`` within ``reach`` px (depth in range or invalid).
+
+    Dark, steep side faces of the block are thin, often lose their depth at the
+    silhouette edge (sensor edge invalidation) and get merged with a dark
+    background by the cell-level cut; their chromaticity still says "target".
+    """
+    k = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)  # square: separable, fast
+    ring = (cv2.dilate(mask.astype(np.uint8), k) > 0) & ~mask
+    ys, xs = np.nonzero(ring)
+    if len(ys) == 0:
+        return mask
+    z = dep[ys, xs]
+    ok = colour.matches(col[ys, xs]) & (~np.isfinite(z) | ((z > z_range[0]) & (z < z_range[1])))
+    if not np.any(ok):
+        return mask
+    grown = mask.copy()
+    grown[ys[ok], xs[ok]] = True
+    _, lab = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+    keep = np.unique(lab[mask])
+    return np.isin(lab, keep[keep > 0])
+
+
+def depth_components(mask: np.ndarray, depth: np.ndarray, step: float, min_px: int) -> list[np.ndarray]:
+    """Pieces of ``mask`` that are connected without a depth step, largest first.
+
+    4-neighbour mask pixels are connected when both have depth and their depths
+    differ by less than ``step`` (m). Mask pixels without depth join the piece
+    of a labelled pixel within 2 px. Pieces smaller than ``min_px`` are dropped.
+    """
+    h, w = mask.shape
+    z = np.where(mask, depth, np.nan).astype(np.float64)
+    idx = np.arange(h * w).reshape(h, w)
+    pairs = []
+    for a, b, za, zb in (
+        (idx[:, :-1], idx[:, 1:], z[:, :-1], z[:, 1:]),
+        (idx[:-1, :], idx[1:, :], z[:-1, :], z[1:, :]),
+    ):
+        with np.errstate(invalid="ignore"):
+            ok = np.abs(za - zb) < step
+        pairs.append((a[ok], b[ok]))
+    ia = np.concatenate([p[0] for p in pairs])
+    ib = np.concatenate([p[1] for p in pairs])
+    A = sp.coo_matrix((np.ones(len(ia)), (ia, ib)), shape=(h * w, h * w))
+    _, comp = connected_components(A, directed=False)
+    comp = comp.reshape(h, w)
+    labelled = mask & np.isfinite(z)
+    ids, counts = np.unique(comp[labelled], return_counts=True)
+    order = ids[np.argsort(-counts)]
+    k5 = np.ones((5, 5), np.uint8)
+    no_depth = mask & ~np.isfinite(z)
+    out = []
+    for c in order:
+        piece = labelled & (comp == c)
+        if np.count_nonzero(piece) < min_px:
+            break
+        piece |= (cv2.dilate(piece.astype(np.uint8), k5) > 0) & no_depth
+        out.append(piece)
+    return out
+
+
+def occluded_contour(contour: np.ndarray, mask: np.ndarray, depth: np.ndarray, step: float) -> np.ndarray:
+    """Bool per contour pixel (u, v in ``mask`` coordinates): something nearer lies just outside it.
+
+    The mask outline there is an occluding object's edge, not the block's
+    silhouette; the silhouette refinement must not pull the block onto it.
+    """
+    if len(contour) == 0:
+        return np.zeros(0, dtype=bool)
+    outside = np.where(~mask & np.isfinite(depth), depth, np.inf).astype(np.float32)
+    nearest = cv2.erode(outside, np.ones((7, 7), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    inside = np.where(mask & np.isfinite(depth), depth, -np.inf).astype(np.float32)
+    local = cv2.dilate(
+        inside, np.ones((7, 7), np.uint8), borderType=cv2.BORDER_REPLICATE
+    )  # block depth nearby
+    u = np.clip(np.round(contour[:, 0]).astype(int), 0, mask.shape[1] - 1)
+    v = np.clip(np.round(contour[:, 1]).astype(int), 0, mask.shape[0] - 1)
+    return nearest[v, u] < local[v, u] - step

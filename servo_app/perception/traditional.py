@@ -1,0 +1,135 @@
+"""The "traditional RGB-D" baseline of paper 000 (section 4.2): no image segmentation.
+
+Per frame: the whole depth image -> point cloud (camera frame, metres) ->
+voxel down-sampling -> removal of up to ``max_planes`` support planes much
+larger than a block face (RANSAC; the table, the AGV deck: without it global
+registration of an 8 cm block in a table-sized cloud hardly ever succeeds)
+-> FPFH features + RANSAC feature matching of the block's full surface model
+against the scene -> point-to-plane ICP with a Huber kernel.
+No colour, no ROI, no tracking. Its latency and accuracy are measured in the
+same benchmark run as ``RGBDPipeline`` for the speed ratio.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import open3d as o3d
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
+from servo_app.perception.block_model import BlockModel
+from servo_app.perception.cloud import backproject, to_o3d
+from servo_app.perception.register import ICPParams, global_ransac, icp
+from servo_app.perception.types import ObjectPose, PoseQuality
+
+
+class TraditionalParams(BaseModel):
+    """Parameters of the baseline (metres)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    voxel_m: float = Field(0.005, gt=0, description="voxel size of the scene cloud (m)")
+    z_min_m: float = Field(0.1, gt=0, description="nearest depth used (m)")
+    z_max_m: float = Field(1.0, gt=0, description="farthest depth used (m)")
+    remove_plane: bool = Field(True, description="remove the dominant plane before registration")
+    plane_dist_m: float = Field(0.004, gt=0, description="plane inlier distance (m)")
+    max_planes: int = Field(
+        2, ge=0, description="remove up to this many support planes (larger than the block)"
+    )
+    ransac_iterations: int = Field(5000, ge=100, description="RANSAC iterations (open3d)")
+    huber_k_m: float = Field(0.002, gt=0, description="Huber k of the ICP (m)")
+    min_fitness: float = Field(0.2, ge=0, le=1, description="fraction of model points matched to accept")
+    seed: int = Field(0, description="open3d RANSAC seed (reproducible runs)")
+
+
+class TraditionalPipeline:
+    """Full-scene global registration + ICP (see module docstring)."""
+
+    def __init__(self, target: BoxTarget = DEFAULT_TARGET, params: TraditionalParams | None = None) -> None:
+        self.target = target
+        self.params = params or TraditionalParams()
+        self.model = BlockModel(target, spacing=0.003)
+        p = self.params
+        self.icp_params = ICPParams(
+            huber_k=p.huber_k_m, coarse_max_corr=2 * p.voxel_m, fine_max_corr=p.voxel_m
+        )
+
+    def reset(self) -> None:
+        """No state (present for interface parity with ``RGBDPipeline``)."""
+
+    def estimate(self, frame: Frame) -> ObjectPose:
+        """``T_camera_object`` or not found with a reason; never raises for a bad frame."""
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        try:
+            pose = self._estimate(frame, timings)
+        except Exception as exc:  # a control loop must never see an exception from a frame
+            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        q = pose.quality
+        return ObjectPose(
+            pose.T_camera_object,
+            PoseQuality(
+                found=q.found,
+                reason=q.reason,
+                inliers=q.inliers,
+                fitness=q.fitness,
+                rmse=q.rmse,
+                mask_area=q.mask_area,
+                symmetry=q.symmetry,
+                timings_ms={k: round(v, 3) for k, v in timings.items()},
+            ),
+            frame.t_host,
+        )
+
+    def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
+        p = self.params
+        if frame.depth is None:
+            return ObjectPose.not_found("no_depth: the traditional RGB-D baseline needs depth")
+        t = time.perf_counter()
+        pts = backproject(frame.depth, frame.intrinsics, None, (p.z_min_m, p.z_max_m))
+        timings["cloud"] = (time.perf_counter() - t) * 1e3
+        if len(pts) < 100:
+            return ObjectPose.not_found(f"no_valid_depth: {len(pts)} points")
+        t = time.perf_counter()
+        pc = to_o3d(pts).voxel_down_sample(p.voxel_m)
+        timings["voxel"] = (time.perf_counter() - t) * 1e3
+        if p.remove_plane and len(pc.points) > 50:
+            t = time.perf_counter()
+            o3d.utility.random.seed(p.seed)
+            block_face = max(s * t for s, t in ((a, b) for a in self.target.size for b in self.target.size))
+            for _ in range(p.max_planes):
+                if len(pc.points) < 50:
+                    break
+                _, inl = pc.segment_plane(p.plane_dist_m, 3, 200)
+                # a plane much larger than any block face is support (table, AGV deck), not the block
+                if len(inl) * p.voxel_m**2 < 2.0 * block_face:
+                    break
+                pc = pc.select_by_index(inl, invert=True)
+            timings["plane"] = (time.perf_counter() - t) * 1e3
+        scene = np.asarray(pc.points)
+        if len(scene) < 30:
+            return ObjectPose.not_found(f"too_few_points: {len(scene)} after plane removal")
+        t = time.perf_counter()
+        T0 = global_ransac(scene, self.model, voxel=p.voxel_m, iterations=p.ransac_iterations, seed=p.seed)
+        timings["global"] = (time.perf_counter() - t) * 1e3
+        if T0 is None:
+            return ObjectPose.not_found("poor_fit: global registration found nothing")
+        t = time.perf_counter()
+        # ICP of the scene onto the model near the RANSAC pose: keep scene points within
+        # the block's reach so the rest of the scene does not drag it.
+        c = T0[:3, 3]
+        near = scene[np.linalg.norm(scene - c, axis=1) < 0.75 * float(np.linalg.norm(self.target.size))]
+        if len(near) < 20:
+            return ObjectPose.not_found("poor_fit: no scene points near the global estimate")
+        fit = icp(near, self.model, T0, self.icp_params)
+        timings["icp"] = (time.perf_counter() - t) * 1e3
+        if not np.all(np.isfinite(fit.T_camera_object)) or fit.fitness < p.min_fitness:
+            return ObjectPose.not_found(f"poor_fit: ICP fitness {fit.fitness:.2f}")
+        return ObjectPose(
+            fit.T_camera_object,
+            PoseQuality(found=True, inliers=fit.inliers, fitness=fit.fitness, rmse=fit.rmse, symmetry="none"),
+            frame.t_host,
+        )
