@@ -130,13 +130,22 @@ def test_target_leaving_the_image(pipe: RGBDPipeline) -> None:
 
 def test_partially_hidden_target(pipe: RGBDPipeline) -> None:
     T = box_pose(0.4, (0.0, 0.0), 0.0)
-    occluder = SceneBox(
-        (0.05, 0.12, 0.01), (90, 140, 90), compose(table_under(T, SIZE), make_T(np.eye(3), [0.02, 0, 0.08]))
-    )
-    frame, mask = render_frame(T, distractors=(occluder,), seed=9)
-    assert 0.2 < mask.sum() / render_frame(T, seed=9)[1].sum() < 0.7
+    full = render_frame(T, seed=9)[1].sum()
+
+    def occluded(offset: float):
+        plank = make_T(np.eye(3), [offset, 0.0, 0.08])  # a green plank 4 cm above the block's top
+        occluder = SceneBox((0.05, 0.12, 0.01), (90, 140, 90), compose(table_under(T, SIZE), plank))
+        return render_frame(T, distractors=(occluder,), seed=9)
+
+    frame, mask = occluded(0.02)  # more than half hidden: the visible part fits other poses too
+    assert mask.sum() / full < 0.5
     pose = _bad(pipe, frame, "")
     assert pose.quality.reason.split(":")[0] in ("partial_mask", "poor_fit", "size_mismatch")
+    frame, mask = occluded(0.05)  # a corner hidden: still a good pose
+    assert 0.75 < mask.sum() / full < 0.95
+    pipe.reset()
+    et, er = _err(pipe.estimate(frame), T)
+    assert et < 1.5 and er < 1.0
 
 
 def test_two_identical_blocks_are_ambiguous_on_a_cold_start(pipe: RGBDPipeline) -> None:

@@ -16,7 +16,8 @@
   colour read noise and exposure wander), and the truth: ``T_camera_object``
   from ``world.truth`` and the target mask from a segmentation render.
 
-Frames whose target is not entirely inside the image are re-drawn.
+Frames whose target is not entirely inside the image, or less than 85 % visible
+(hidden by the arm or a distractor), are re-drawn.
 
 Entry points: ``rgbd_sequences`` (SR300, sequences for the tracking mode: each
 following frame moves the camera by ``step_mm`` and ``step_deg``, a servo step
@@ -32,7 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.transforms import R_from_thetau, compose, invert, log6, make_T
-from drivers.types import PANDA_Q_READY, Frame
+from drivers.types import PANDA_Q_READY, BoxTarget, Frame
+from servo_app.perception.block_model import BlockModel
+from servo_app.perception.register import silhouette_mask
 
 #: Names of the similar-colour distractor geoms of ``drivers.mujoco.scene``.
 SIMILAR_GEOMS = ("pink_cube", "magenta_box", "stand_plate", "far_salmon_box")
@@ -92,13 +95,15 @@ class ArmIK:
 class SceneGenerator:
     """Places the block, aims a camera at it and captures frames with truth (see module doc)."""
 
-    def __init__(self, seed: int = 0, world_params=None) -> None:
+    def __init__(self, seed: int = 0, world_params=None, min_visible: float = 0.85) -> None:
         os.environ.setdefault("MUJOCO_GL", "egl")
         from drivers.mujoco.depth_noise import ColorNoiseParams, DepthNoiseParams
         from drivers.mujoco.world import SimWorld, WorldParams
 
         self.rng = np.random.default_rng(seed)
         self.world = SimWorld(world_params or WorldParams(seed=seed))
+        self.min_visible = min_visible
+        self.model = BlockModel(BoxTarget(self.world.params.target.size, self.world.params.target.color_rgb))
         self.ik = ArmIK()
         self.q = PANDA_Q_READY.copy()
         self.depth_noise = DepthNoiseParams()
@@ -185,13 +190,16 @@ class SceneGenerator:
         b = 3
         if mask.sum() < 50 or mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any():
             return None
+        K = w.truth.intrinsics(camera)
+        T_co = w.truth.T_camera_object(camera)
+        if mask.sum() < self.min_visible * silhouette_mask(self.model, T_co, K, mask.shape).sum():
+            return None  # mostly hidden (by the arm, a distractor): not what is benchmarked
         rgb, depth = w.render_now(camera)
         color = apply_color_noise(np.ascontiguousarray(rgb), self.color_noise, self.rng)
         z = apply_depth_noise(depth, self.depth_noise, self.rng) if depth is not None else None
-        K = w.truth.intrinsics(camera)
         frame = Frame(color=color, depth=z, intrinsics=K, index=index, t_host=float(index))
         n_similar = int(np.isin(seg, self.similar).sum()) if self.similar else 0
-        return TruthFrame(frame, w.truth.T_camera_object(camera), mask, sequence, step, n_similar)
+        return TruthFrame(frame, T_co, mask, sequence, step, n_similar)
 
 
 def _step(T: np.ndarray, rng: np.random.Generator, step_mm: float, step_deg: float) -> np.ndarray:

@@ -136,6 +136,9 @@ class RGBDParams(BaseModel):
     min_visible: float = Field(
         0.6, ge=0, le=1, description="minimum visible fraction of the fitted silhouette (occlusion)"
     )
+    max_occluded_outline: float = Field(
+        0.28, ge=0, le=1, description="largest fraction of the mask outline that may border a nearer occluder"
+    )
     min_support: float = Field(
         0.85, ge=0, le=1, description="minimum fraction of the visible model faces confirmed by the depth"
     )
@@ -154,7 +157,7 @@ class RGBDParams(BaseModel):
     global_iterations: int = Field(5000, ge=100, description="RANSAC iterations of the global fallback")
     duplicate_m: float = Field(0.015, gt=0, description="two fits closer than this are the same block (m)")
     depth_step_m: float = Field(
-        0.01, gt=0, description="neighbour pixels farther apart in depth are on different surfaces (m)"
+        0.02, gt=0, description="neighbour pixels farther apart in depth are on different surfaces (m)"
     )
 
 
@@ -182,6 +185,7 @@ class _Result:
     equalized: np.ndarray | None = None
     mask_area: int = 0
     retry: Callable[[], _Result] | None = None
+    occluded: float = 0.0  # fraction of the mask outline next to something nearer
 
 
 def _add(t: dict[str, float], key: str, t0: float) -> float:
@@ -630,7 +634,9 @@ class RGBDPipeline:
         _, fit, iou = best
         if p.refine_iterations > 0 or T_track is not None:
             contour = outer_contour(mask, (ox, oy))
-            contour = contour[~occluded_contour(contour - (ox, oy), mask, wdepth, p.depth_step_m)]
+            occ = occluded_contour(contour - (ox, oy), mask, wdepth, p.depth_step_m)
+            res.occluded = float(occ.mean()) if len(occ) else 0.0
+            contour = contour[~occ]
             rp = self.refine_params if T_track is None else self.refine_params_tracking
             T_r = refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp)
             if np.all(np.isfinite(T_r)):
@@ -652,8 +658,11 @@ class RGBDPipeline:
                 return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
             return res
         _, visible = silhouette_scores(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
-        if visible < p.min_visible:
-            res.reason = f"partial_mask: {100 * visible:.0f}% of the block's silhouette is visible"
+        if visible < p.min_visible or res.occluded > p.max_occluded_outline:
+            res.reason = (
+                f"partial_mask: {100 * visible:.0f}% of the fitted silhouette visible, "
+                f"{100 * res.occluded:.0f}% of the outline behind something nearer"
+            )
             res.rank = 6
             return res
         support, n_checked = depth_support(self.model, fit.T_camera_object, K, frame.depth, p.support_tol_m)
