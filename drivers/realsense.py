@@ -343,7 +343,13 @@ class SR300Camera(Camera):
         """
         p: SR300Camera.Params = self.params  # type: ignore[assignment]
         if p.playback_file is not None:
-            pre = cfg.resolve(rs.pipeline_wrapper(pipe)).get_device().as_playback()
+            dev = cfg.resolve(rs.pipeline_wrapper(pipe)).get_device()
+            # Reject a non-SR300 recording before the pipeline starts: stopping a
+            # started non-real-time playback can leave librealsense threads spinning.
+            info = _device_info(rs, dev)
+            if not p.allow_other_models and not is_sr300(info.model):
+                raise DeviceNotFound(_not_sr300_message(info.model, info.serial, p.playback_file))
+            pre = dev.as_playback()
             pre.set_real_time(p.playback_real_time)
         profile = pipe.start(cfg)
         if p.playback_file is not None:
