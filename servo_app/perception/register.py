@@ -525,16 +525,22 @@ def depth_support(
     depth: np.ndarray,
     tol: float = 0.008,
     inset: float = 0.003,
+    mask: np.ndarray | None = None,
+    offset: tuple[int, int] = (0, 0),
 ) -> tuple[float, int]:
     """Fraction of the block's visible surface that the measured depth confirms, and how many were checked.
 
     Every sample of the faces visible at ``T_camera_object`` is projected into
     ``depth`` (full frame, metres, NaN invalid); it is confirmed when the
-    measured depth there is within ``tol`` of the model's. Samples outside the
-    image or on invalid depth are not counted. A fit of the block to a smaller
-    or flatter object (a cube, a plate) leaves part of its faces over the table
-    behind: those samples are not confirmed. Samples closer than ``inset`` (m)
-    to a face edge are skipped (they project onto the silhouette's mixed pixels).
+    measured depth there is within ``tol`` of the model's, refuted when the
+    measured surface is farther (free space where the model is solid) or, with
+    the object's ``mask`` (a window at ``offset``), when the segmented object
+    itself is nearer (the object hides faces the block would show). Samples
+    outside the image, on invalid depth, or behind another, nearer surface
+    (an occluder) are not counted. A fit of the block to a smaller or flatter
+    object (a cube, a plate) leaves part of its faces over the table behind or
+    behind the object's own surface: those are refuted. Samples closer than
+    ``inset`` (m) to a face edge are skipped (they project onto mixed pixels).
     """
     pts, nrm = model.visible_points(T_camera_object, cos_min=0.05)
     in_face = np.abs(pts) <= model.half - inset
@@ -548,9 +554,25 @@ def depth_support(
     h, w = depth.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     uv, p = uv[inside], p[inside]
-    zm = depth[uv[:, 1], uv[:, 0]]
-    ok = np.isfinite(zm)
-    n = int(ok.sum())
+    # the 3x3 neighbourhood of each sample's pixel: a thin face seen at a grazing angle
+    # projects within a pixel of the silhouette edge
+    offs = np.array([(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1)])
+    uu = np.clip(uv[:, None, 0] + offs[None, :, 0], 0, w - 1)
+    vv = np.clip(uv[:, None, 1] + offs[None, :, 1], 0, h - 1)
+    znb = depth[vv, uu] - p[:, 2:3]  # (N, 9) measured minus model depth
+    ok = np.isfinite(znb).any(axis=1)
+    znb = znb[ok]
+    near_model = np.nanmin(np.abs(znb), axis=1) < tol
+    dz = np.where(np.isfinite(znb[:, 4]), znb[:, 4], np.nanmedian(znb, axis=1))  # the pixel itself
+    confirmed = np.count_nonzero(near_model)
+    refuted = ~near_model & (np.nanmin(znb, axis=1) >= tol)  # free space where the model says "solid"
+    if mask is not None:  # the segmented object itself in front of the model's faces: a bigger object
+        u, v = uv[ok, 0] - offset[0], uv[ok, 1] - offset[1]
+        inside = (u >= 0) & (u < mask.shape[1]) & (v >= 0) & (v < mask.shape[0])
+        own = np.zeros(len(dz), dtype=bool)
+        own[inside] = mask[v[inside], u[inside]]
+        refuted |= ~near_model & (dz <= -tol) & own
+    n = int(confirmed + np.count_nonzero(refuted))  # other nearer surfaces (occluders) do not count
     if n == 0:
         return 0.0, 0
-    return float(np.count_nonzero(np.abs(zm[ok] - p[ok, 2]) < tol) / n), n
+    return float(confirmed / n), n

@@ -91,7 +91,7 @@ class RGBDParams(BaseModel):
 
     lam: float = Field(1.0, gt=0, description="λ of eq. 5: weight of the normalised depth against colour")
     max_nodes: int = Field(
-        600, ge=50, description="target number of grid cells (graph nodes) per ncut region"
+        500, ge=50, description="target number of grid cells (graph nodes) per ncut region"
     )
     min_cell_px: int = Field(4, ge=1, description="smallest ncut cell edge (px)")
     sigma_feature: float = Field(0.6, gt=0, description="ncut affinity scale in eq.-5 feature units")
@@ -125,7 +125,7 @@ class RGBDParams(BaseModel):
         6, ge=0, description="Gauss-Newton iterations on depth + silhouette residuals after ICP (0 = off)"
     )
     tracking_refine_iterations: int = Field(
-        5, ge=1, description="tracking: Gauss-Newton iterations from the re-centred previous pose"
+        4, ge=1, description="tracking: Gauss-Newton iterations from the re-centred previous pose"
     )
     sigma_px: float = Field(0.75, gt=0, description="silhouette residual scale (px) in the refinement")
     sigma_depth_m: float = Field(0.001, gt=0, description="depth residual scale (m) in the refinement")
@@ -610,7 +610,8 @@ class RGBDPipeline:
                 fit = icp(src, self.model, T0, self.icp_params)
             else:  # tracking: the refinement below registers from the re-centred previous pose
                 f0 = surface_fit(pts, self.model, T0, p.coarse_max_corr_m)
-                fit = Fit(T0, f0.fitness, f0.rmse, f0.inliers, "track")
+                best = (1.0, Fit(T0, f0.fitness, f0.rmse, f0.inliers, "track"), 1.0)  # scored after refining
+                break
             iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
             score = iou * fit.fitness / (1.0 + fit.rmse / p.huber_k_m)
             if best is None or score > best[0]:
@@ -642,22 +643,21 @@ class RGBDPipeline:
             if np.all(np.isfinite(T_r)):
                 fit_r = surface_fit(pts, self.model, T_r, p.fine_max_corr_m)
                 fit = Fit(T_r, fit_r.fitness, fit_r.rmse, fit_r.inliers, fit.source)
-                iou = silhouette_iou(self.model, T_r, K, mask, (ox, oy), frame.depth)
             t0 = _add(timings, "refine_pose", t0)
-        res.fit, res.iou = fit, iou
         if not np.all(np.isfinite(fit.T_camera_object)):
             res.reason, res.rank = "poor_fit: non-finite pose", 5
             return res
+        iou, visible = silhouette_scores(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
+        res.fit, res.iou = fit, iou
         if not self._acceptable(fit, iou):
             kind = "partial_mask" if iou < p.min_iou and fit.fitness >= p.min_fitness else "poor_fit"
             res.reason = (
                 f"{kind}: silhouette IoU {iou:.2f}, fitness {fit.fitness:.2f}, rmse {1000 * fit.rmse:.1f} mm"
             )
             res.rank = 6
-            if split and kind == "partial_mask":  # the mask may hold a similar-coloured neighbour too
+            if split:  # the mask may hold a similar-coloured neighbour too: split at depth steps
                 return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
             return res
-        _, visible = silhouette_scores(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
         if visible < p.min_visible or res.occluded > p.max_occluded_outline:
             res.reason = (
                 f"partial_mask: {100 * visible:.0f}% of the fitted silhouette visible, "
@@ -665,7 +665,9 @@ class RGBDPipeline:
             )
             res.rank = 6
             return res
-        support, n_checked = depth_support(self.model, fit.T_camera_object, K, frame.depth, p.support_tol_m)
+        support, n_checked = depth_support(
+            self.model, fit.T_camera_object, K, frame.depth, p.support_tol_m, mask=mask, offset=(ox, oy)
+        )
         if support < p.min_support:
             res.reason = (
                 f"size_mismatch: depth confirms {100 * support:.0f}% of the block's visible faces "
