@@ -54,6 +54,7 @@ issue #35: holding an exact zero velocity triggered communication errors).
 
 from __future__ import annotations
 
+import abc
 import re
 import sys
 import threading
@@ -273,19 +274,23 @@ class _FrankaArm(Robot):
         self._saved_switch: float | None = None
         self._server_version: int | None = None
 
-    # -- to implement per vendor ------------------------------------------------------------------
+    # -- to implement per vendor (PandaRobot, FR3Robot) -------------------------------------------
+    @abc.abstractmethod
     def _base_limits(self) -> RobotLimits:
-        raise NotImplementedError
+        """The vendor's joint limits before ``safety_factor``."""
 
+    @abc.abstractmethod
     def _connect(self, lib: ModuleType) -> Any:
-        raise NotImplementedError
+        """Connect to the control box and return the vendor robot object."""
 
     def _read_once(self) -> tuple[Any, Any]:
-        raise NotImplementedError
+        """One state read outside motion: measured (q, dq); both vendors' ``read_once``."""
+        s = self._robot.read_once()
+        return s.q, s.dq
 
+    @abc.abstractmethod
     def _run_motion(self) -> None:
         """Run the 1 kHz loop, calling ``self._on_cycle`` each cycle, until it reports finished."""
-        raise NotImplementedError
 
     def _vendor_recover(self) -> None:
         self._robot.automatic_error_recovery()
@@ -526,10 +531,6 @@ class PandaRobot(_FrankaArm):
         self._server_version = int(robot.server_version())
         return robot
 
-    def _read_once(self) -> tuple[Any, Any]:
-        s = self._robot.read_once()
-        return s.q, s.dq
-
     def _run_motion(self) -> None:
         lf = self._libfranka()
         mode = (
@@ -573,10 +574,6 @@ class FR3Robot(_FrankaArm):
 
     def _connect(self, lib: ModuleType) -> Any:
         return lib.Robot(self.params.ip, _realtime(lib, self.params.realtime_config))
-
-    def _read_once(self) -> tuple[Any, Any]:
-        s = self._robot.read_once()
-        return s.q, s.dq
 
     def _run_motion(self) -> None:
         lib = self._lib
