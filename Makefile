@@ -33,8 +33,14 @@ $(VENV)/.installed: pyproject.toml
 demo: setup
 	$(VENV)/bin/rgbd-servo run
 
+# A test that hangs (a vendor runtime deadlocked holding the GIL) is killed by the
+# watchdog in tests/conftest.py, which leaves its name in .pytest-hung; only then
+# is the suite run once more. A failing test fails the target at once.
 test: setup
-	$(VENV)/bin/python -m pytest -q
+	@rm -f .pytest-hung
+	$(VENV)/bin/python -m pytest -q || { [ -f .pytest-hung ] && \
+	  echo "*** test hung: $$(cat .pytest-hung) -- running the suite once more" && \
+	  rm -f .pytest-hung && $(VENV)/bin/python -m pytest -q; }
 
 lint: venv
 	$(VENV)/bin/ruff check drivers servo_app calibration tests

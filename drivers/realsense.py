@@ -178,6 +178,8 @@ def _stop_pipeline(pipe: Any, playback: Any = None) -> None:
     if playback is not None:
         try:
             playback.set_real_time(True)
+            while pipe.poll_for_frames():  # release what the reader already queued
+                pass
         except RuntimeError as exc:
             log.debug("sr300: playback real-time before stop: %s", exc)
     try:
@@ -343,12 +345,19 @@ class SR300Camera(Camera):
         """
         p: SR300Camera.Params = self.params  # type: ignore[assignment]
         if p.playback_file is not None:
-            dev = cfg.resolve(rs.pipeline_wrapper(pipe)).get_device()
-            # Reject a non-SR300 recording before the pipeline starts: stopping a
-            # started non-real-time playback can leave librealsense threads spinning.
+            resolved = cfg.resolve(rs.pipeline_wrapper(pipe))
+            dev = resolved.get_device()
+            # Everything that can reject a file is checked before the pipeline starts:
+            # stopping a non-real-time playback right after start can deadlock inside
+            # librealsense while holding the GIL (seen here: a non-SR300 file, a size mismatch).
             info = _device_info(rs, dev)
             if not p.allow_other_models and not is_sr300(info.model):
                 raise DeviceNotFound(_not_sr300_message(info.model, info.serial, p.playback_file))
+            self._check_file_modes(
+                p,
+                resolved.get_stream(rs.stream.color).as_video_stream_profile(),
+                resolved.get_stream(rs.stream.depth).as_video_stream_profile(),
+            )
             pre = dev.as_playback()
             pre.set_real_time(p.playback_real_time)
         profile = pipe.start(cfg)
@@ -372,9 +381,8 @@ class SR300Camera(Camera):
         self._device = device
         if p.playback_file is not None:
             self._playback = device.as_playback()
+            # model and modes were checked before start (_start)
             self._info = _device_info(rs, device, playback_file=str(Path(p.playback_file).resolve()))
-            if not p.allow_other_models and not is_sr300(self._info.model):
-                raise DeviceNotFound(_not_sr300_message(self._info.model, self._info.serial, p.playback_file))
         else:
             self._playback = None
             self._info = _device_info(rs, device)
@@ -383,8 +391,6 @@ class SR300Camera(Camera):
         self._depth_scale = float(device.first_depth_sensor().get_depth_scale())
         color = profile.get_stream(rs.stream.color).as_video_stream_profile()
         depth = profile.get_stream(rs.stream.depth).as_video_stream_profile()
-        if p.playback_file is not None:
-            self._check_file_modes(p, color, depth)
         target = color if p.align_to_color else depth
         self._intrinsics = intrinsics_from_rs(target.get_intrinsics())
         self._align = rs.align(rs.stream.color if p.align_to_color else rs.stream.depth)
