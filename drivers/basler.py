@@ -40,7 +40,7 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from drivers._lazy import require
-from drivers.camera import Camera
+from drivers.camera import DeviceReportedCamera
 from drivers.device import BackendParams
 from drivers.device_select import describe, select_device
 from drivers.errors import DeviceDisconnected, DeviceNotFound, DriverError, FrameTimeout
@@ -107,7 +107,7 @@ def _device_info(di: Any) -> DeviceInfo:
     )
 
 
-class BaslerCamera(Camera):
+class BaslerCamera(DeviceReportedCamera):
     """Basler GigE/USB3 planar colour or mono camera (or pylon's emulator)."""
 
     backend_name: ClassVar[str] = "basler"
@@ -402,17 +402,6 @@ class BaslerCamera(Camera):
         return out
 
     # -- information ---------------------------------------------------------------------------
-    def info(self) -> DeviceInfo:
-        self._require_open()
-        assert self._info is not None
-        return self._info
-
-    @property
-    def intrinsics(self) -> Intrinsics:
-        self._require_open()
-        assert self._intrinsics is not None
-        return self._intrinsics
-
     @property
     def calibrated(self) -> bool:
         """True when the intrinsics come from ``intrinsics_file``."""

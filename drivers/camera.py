@@ -12,7 +12,7 @@ import abc
 
 from drivers.device import Device
 from drivers.errors import FrameTimeout
-from drivers.types import Frame, Intrinsics
+from drivers.types import DeviceInfo, Frame, Intrinsics
 
 
 class Camera(Device):
@@ -51,3 +51,26 @@ class Camera(Device):
             return self._read(1e-3)
         except FrameTimeout:
             return None
+
+
+class DeviceReportedCamera(Camera):
+    """Base of hardware cameras whose identity and intrinsics are read from the device in ``_open``.
+
+    The backend's ``_open`` stores ``self._info`` and ``self._intrinsics``
+    (pixels, of the stream frames are delivered in); ``info()`` and
+    ``intrinsics`` then serve them while the camera is open.
+    """
+
+    _info: DeviceInfo | None = None
+    _intrinsics: Intrinsics | None = None
+
+    def info(self) -> DeviceInfo:
+        self._require_open()
+        assert self._info is not None, f"{type(self).__name__}._open did not set _info"
+        return self._info
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        self._require_open()
+        assert self._intrinsics is not None, f"{type(self).__name__}._open did not set _intrinsics"
+        return self._intrinsics

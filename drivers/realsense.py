@@ -43,7 +43,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from drivers._lazy import require
-from drivers.camera import Camera
+from drivers.camera import DeviceReportedCamera
 from drivers.device import BackendParams
 from drivers.device_select import select_device
 from drivers.errors import (
@@ -226,7 +226,7 @@ class _MonotonicIndex:
         return index
 
 
-class SR300Camera(Camera):
+class SR300Camera(DeviceReportedCamera):
     """Intel RealSense SR300: aligned colour + metric depth, factory intrinsics.
 
     Call ``read()``/``latest()`` from one thread (librealsense buffers in its own).
@@ -456,17 +456,6 @@ class SR300Camera(Camera):
             self._ctx = None
 
     # -- information ---------------------------------------------------------------------------
-    def info(self) -> DeviceInfo:
-        self._require_open()
-        assert self._info is not None
-        return self._info
-
-    @property
-    def intrinsics(self) -> Intrinsics:
-        self._require_open()
-        assert self._intrinsics is not None
-        return self._intrinsics
-
     @property
     def depth_scale(self) -> float:
         """Metres per Z16 unit reported by the device (valid once open)."""
