@@ -200,43 +200,48 @@ def plot_rows(rows: Sequence[dict[str, Any]], out_dir: Path, title: str = "") ->
     import matplotlib.pyplot as plt
 
     it = _column(rows, "iteration")
-    paths = []
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for k, lab in zip(ERR[:3], ("Δx", "Δy", "Δz"), strict=True):
-        ax[0].plot(it, 1e3 * _column(rows, k), label=lab)
-    for k, lab in zip(ERR[3:], ("θux", "θuy", "θuz"), strict=True):
-        ax[1].plot(it, np.degrees(_column(rows, k)), label=lab)
-    ax[0].set_ylabel("translation error (mm)")
-    ax[1].set_ylabel("rotation error θu (deg)")
-    ax[1].set_xlabel("iteration")
-    for a in ax:
-        a.grid(True, alpha=0.3)
-        a.legend(loc="upper right", fontsize=8)
-    fig.suptitle(title or "PBVS error per vision iteration")
-    fig.tight_layout()
-    p = out_dir / "error.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    paths.append(p)
 
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for k in VEL[:3]:
-        ax[0].plot(it, _column(rows, k), label=k)
-    for k in VEL[3:]:
-        ax[1].plot(it, _column(rows, k), label=k)
-    ax[0].set_ylabel("camera linear velocity (m/s)")
-    ax[1].set_ylabel("camera angular velocity (rad/s)")
-    ax[1].set_xlabel("iteration")
-    for a in ax:
-        a.grid(True, alpha=0.3)
-        a.legend(loc="upper right", fontsize=8)
-    fig.suptitle(title or "camera velocity command per vision iteration")
-    fig.tight_layout()
-    p = out_dir / "velocity.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    def two_panels(
+        name: str,
+        keys: Sequence[str],
+        labels: Sequence[str],
+        scale: tuple[Any, Any],
+        ylabels: tuple[str, str],
+        default_title: str,
+    ) -> Path:
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for panel, sl in enumerate((slice(0, 3), slice(3, 6))):
+            for k, lab in zip(keys[sl], labels[sl], strict=True):
+                ax[panel].plot(it, scale[panel](_column(rows, k)), label=lab)
+            ax[panel].set_ylabel(ylabels[panel])
+            ax[panel].grid(True, alpha=0.3)
+            ax[panel].legend(loc="upper right", fontsize=8)
+        ax[1].set_xlabel("iteration")
+        fig.suptitle(title or default_title)
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        return path
+
+    return [
+        two_panels(
+            "error.png",
+            ERR,
+            ("Δx", "Δy", "Δz", "θux", "θuy", "θuz"),
+            (lambda v: 1e3 * v, np.degrees),
+            ("translation error (mm)", "rotation error θu (deg)"),
+            "PBVS error per vision iteration",
+        ),
+        two_panels(
+            "velocity.png",
+            VEL,
+            VEL,
+            (lambda v: v, lambda v: v),
+            ("camera linear velocity (m/s)", "camera angular velocity (rad/s)"),
+            "camera velocity command per vision iteration",
+        ),
+    ]
 
 
 def plot_overlay(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_dir: Path) -> list[Path]:
