@@ -1340,6 +1340,21 @@ def default_config_path(name: str) -> Path:
     )
 
 
+def config_path_or_name(arg: str | Path) -> Path:
+    """A file path, or the name of a shipped config (``mock`` -> ``config/mock.yaml``).
+
+    Unlike :func:`resolve_config_arg` it never raises: a missing file is returned
+    as given, so ``load_config`` reports it with its own message.
+    """
+    path = Path(arg)
+    if path.exists() or path.suffix or len(path.parts) > 1:
+        return path
+    try:
+        return default_config_path(str(arg))
+    except FileNotFoundError:
+        return path
+
+
 def resolve_config_arg(arg: str | Path) -> Path:
     """A CLI ``--config`` value: an existing file path, or a name in ``config/``.
 

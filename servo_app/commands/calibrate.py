@@ -104,18 +104,6 @@ def _add_quality_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _config_path(arg: str) -> Path:
-    from servo_app.config import default_config_path
-
-    path = Path(arg)
-    if path.exists() or path.suffix or len(path.parts) > 1:
-        return path
-    try:
-        return default_config_path(arg)
-    except FileNotFoundError:
-        return path
-
-
 # -- wizard --------------------------------------------------------------------
 def _run_wizard(args: argparse.Namespace) -> int:
     from calibration.storage import CalibrationSession
@@ -124,13 +112,13 @@ def _run_wizard(args: argparse.Namespace) -> int:
     from calibration.wizard import StdConsole, WizardOptions, run_wizard
     from drivers.errors import DriverError
     from drivers.transforms import T_from_xyz_rpy, compose, pose_error
-    from servo_app.config import REAL_ROBOT_BACKENDS, ConfigError, load_config
+    from servo_app.config import REAL_ROBOT_BACKENDS, ConfigError, config_path_or_name, load_config
     from servo_app.control.kinematics import PandaKinematics
     from servo_app.devices import make_context
 
     spec = _spec(args)
     try:
-        cfg = load_config(_config_path(args.config))
+        cfg = load_config(config_path_or_name(args.config))
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 2

@@ -23,22 +23,11 @@ from servo_app.config import (
     AppConfig,
     ConfigError,
     apply_overrides,
-    default_config_path,
+    config_path_or_name,
     dump_config,
     load_config,
     parse_override,
 )
-
-
-def _path(arg: str) -> Path:
-    """A file path, or the name of a shipped config (``mock`` -> config/mock.yaml)."""
-    path = Path(arg)
-    if path.exists() or path.suffix or len(path.parts) > 1:
-        return path
-    try:
-        return default_config_path(arg)
-    except FileNotFoundError:
-        return path
 
 
 def summary(cfg: AppConfig) -> str:
@@ -105,7 +94,7 @@ def _override(text: str) -> tuple[str, object]:
 def _check(args: argparse.Namespace) -> int:
     status = 0
     for arg in args.files:
-        path = _path(arg)
+        path = config_path_or_name(arg)
         try:
             cfg = _load(path, args)
         except ConfigError as exc:
@@ -118,7 +107,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    path = _path(args.file)
+    path = config_path_or_name(args.file)
     try:
         cfg = _load(path, args)
     except ConfigError as exc:
