@@ -21,6 +21,7 @@ from servo_app.perception.hsv import (
     HSClassifier,
     MonoImageError,
     circular_mean_hue,
+    draw_samples,
     hs_distance,
     rgb_to_hs,
     sample_pixels,
@@ -131,6 +132,129 @@ def test_sample_pixels_draws_from_the_mask():
     s = sample_pixels(img, mask, n=100, seed=0)
     assert len(s) == 25 and (s == PINK).all()  # fewer pixels than n: all of them
     assert len(sample_pixels(img, np.zeros_like(mask))) == 0
+
+
+def _shaded_block(rng, sigma=2.0):
+    """A pink block with a lit face (V ~ 150) and a shaded face (V ~ 47), read noise ``sigma``
+    (MuJoCo's colour noise), and a magenta box 3 px to its right (H-S distance ~ 28).
+
+    Returns (RGB, truth mask, shaded-face mask, magenta mask)."""
+    img = np.empty((60, 90, 3))
+    img[:] = (40, 40, 45)
+    truth = np.zeros((60, 90), bool)
+    truth[10:50, 10:70] = True
+    shaded = np.zeros_like(truth)
+    shaded[10:50, 60:70] = True
+    magenta = np.zeros_like(truth)
+    magenta[10:50, 73:88] = True
+    img[truth] = np.array(PINK) * 0.64
+    img[shaded] = np.array(PINK) * 0.2
+    img[magenta] = np.array((220, 80, 160)) * 0.9
+    img += rng.normal(0.0, sigma, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), truth, shaded, magenta
+
+
+def test_closing_recovers_noise_scattered_dim_face_without_taking_neighbours():
+    """Issue 4: on a dim face the read noise throws isolated pixels out of the H-S circle."""
+    img, truth, shaded, magenta = _shaded_block(np.random.default_rng(0))
+    h, s, _ = rgb_to_hs(np.array([PINK], np.uint8))
+    circle = [ColourClass("target", float(h[0]), float(s[0]), 18.0)]  # r as learned in the bench
+    raw_clf, closed_clf = HSClassifier(close_px=0), HSClassifier(close_px=1)
+    raw_clf.set_classes(circle)
+    closed_clf.set_classes(circle)
+    raw = raw_clf.predict_mask(img, "target")
+    assert raw[truth & ~shaded].all() and raw[shaded].mean() < 0.9  # the lit face is fine
+    closed = closed_clf.predict_mask(img, "target")
+    assert closed[shaded].mean() > 0.97 and not closed[magenta].any()
+    blob = largest_component(closed, 15)
+    assert (blob & truth).sum() / truth.sum() > 0.99 and not (blob & ~truth).any()
+    # the alternative, a circle wide enough for the dim scatter, takes in the magenta box
+    wide = HSClassifier(close_px=0)
+    wide.set_classes([ColourClass("target", float(h[0]), float(s[0]), 32.0)])
+    assert wide.predict_mask(img, "target")[magenta].mean() > 0.5
+    assert np.array_equal(closed_clf.predict_labels(img), raw_clf.predict_labels(img))  # labels: per pixel
+    with pytest.raises(ValueError):
+        HSClassifier(close_px=-1)
+
+
+def test_draw_samples_stratifies_over_brightness():
+    rng = np.random.default_rng(5)
+    pix = np.concatenate([_noisy(PINK, 950, rng, scale=(0.9, 1.0)), _noisy(PINK, 50, rng, scale=(0.2, 0.25))])
+    _, _, v = rgb_to_hs(pix)
+    uniform = draw_samples(pix, 100, seed=1)
+    strat = draw_samples(pix, 100, seed=1, value_bins=4, min_value=25)
+    assert len(uniform) == len(strat) == 100
+    _, _, vu = rgb_to_hs(uniform)
+    _, _, vs = rgb_to_hs(strat)
+    assert (vu < 80).sum() < 15 and (vs < 80).sum() >= 40  # the rare dark pixels get their band's share
+    dark = np.zeros((30, 3), np.uint8) + 5  # V < min_value: never drawn when stratified
+    assert len(draw_samples(dark, 10, value_bins=4, min_value=25)) == 0
+    assert len(draw_samples(pix[:20], 100, value_bins=4)) == 20  # fewer than n: all of them
+    assert (v < 80).sum() == 50
+
+
+def test_mixture_learns_one_circle_per_cluster():
+    rng = np.random.default_rng(6)
+    lit = _noisy(PINK, 70, rng, sigma=2.0, scale=(0.6, 0.7))
+    clipped = _noisy((250, 162, 247), 30, rng, sigma=2.0, scale=(1.0, 1.0))  # clipped face: H 151, S 90
+    one = HSClassifier(max_circles=1).fit({"pink": np.concatenate([lit, clipped])})
+    two = HSClassifier(max_circles=3).fit({"pink": np.concatenate([lit, clipped])})
+    assert len(one.circles["pink"]) == 1 and len(two.circles["pink"]) == 2
+    assert sum(c.radius**2 for c in two.circles["pink"]) < one.classes["pink"].radius ** 2
+    for samples in (lit, clipped):  # every cluster is covered by the mixture...
+        assert (two.predict_labels(samples.reshape(-1, 1, 3)) == 0).mean() > 0.95
+    h, _, _ = rgb_to_hs(np.concatenate([lit, clipped]))
+    mid = cv2.cvtColor(np.array([[[int(np.median(h)), 95, 200]]], np.uint8), cv2.COLOR_HSV2RGB)
+    assert one.predict_labels(mid)[0, 0] == 0 and two.predict_labels(mid)[0, 0] == -1  # ...not between
+    compact = HSClassifier(max_circles=3).fit({"pink": lit})  # one cluster stays one circle
+    assert len(compact.circles["pink"]) == 1
+    old = {"classes": [{"name": "pink", "h": 166.0, "s": 136.0, "radius": 18.0}]}  # saved before mixtures
+    assert HSClassifier.from_dict(old).circles["pink"] == [ColourClass("pink", 166.0, 136.0, 18.0)]
+    clone = HSClassifier.from_dict(two.to_dict())  # several same-name entries = one class
+    assert clone.names == ["pink"] and len(clone.circles["pink"]) == 2 and clone.close_px == two.close_px
+    img = np.concatenate([lit, clipped]).reshape(10, 10, 3)
+    assert np.array_equal(clone.predict_labels(img), two.predict_labels(img))
+
+
+def test_hue_wrap_cluster_is_one_circle():
+    hsv = np.zeros((100, 1, 3), np.uint8)
+    hsv[:, 0, 0] = np.r_[np.full(50, 178), np.full(50, 2)]
+    hsv[:, 0, 1], hsv[:, 0, 2] = 200, 200
+    rgb = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB).reshape(-1, 3)
+    clf = HSClassifier(max_circles=3).fit({"red": rgb})
+    (c,) = clf.circles["red"]
+    assert min(c.h, 180.0 - c.h) < 1.0 and c.radius < 10.0
+
+
+def test_bench_training_frames_are_not_scored():
+    from servo_app.bench.perception_planar import StereoSample, _precision_recall, train_classifier
+
+    rng = np.random.default_rng(7)
+    intr = Intrinsics(100.0, 100.0, 44.5, 29.5, 90, 60)
+    samples = []
+    for i, cond in enumerate(["nominal", "dim", "bright"] * 2):
+        img, truth, _, _ = _shaded_block(rng)
+        if cond == "dim":
+            img = (img * 0.6).astype(np.uint8)
+        f = Frame(img, None, intr, i, float(i))
+        samples.append(StereoSample(f, f, np.eye(4), np.eye(4), cond, {"target": truth}))
+    clf, picked = train_classifier(samples, conditions=("dim",))
+    assert picked == [1, 4]  # only frames lit by a training condition
+    clf, picked = train_classifier(samples, conditions=None, n_frames=6)
+    assert picked == [0, 1, 2]  # at most half of the samples are used for training
+    res = _precision_recall(clf, samples, "target", picked)
+    assert sum(v["n"] for v in res.values()) == 3 and set(res) == {"nominal", "dim", "bright"}
+    for v in res.values():
+        assert v["precision_min"] > 0.99 and v["recall_min"] > 0.99
+    # a same-colour object touching the target: counted against precision, but not in the "excl" one
+    s = samples[3]
+    img, same = s.left.color.copy(), np.zeros_like(s.masks_left["target"])
+    same[20:40, 3:10] = True
+    img[same] = (np.array(PINK) * 0.64).astype(np.uint8)
+    f = Frame(img, None, intr, 3, 3.0)
+    touching = StereoSample(f, f, np.eye(4), np.eye(4), "nominal", s.masks_left, ignore_left=same)
+    (v,) = _precision_recall(clf, [touching], "target", []).values()
+    assert v["precision_min"] < 0.96 and v["precision_excl_same_colour_min"] > 0.99
 
 
 # --- segmentation of a rendered frame -----------------------------------------------------------

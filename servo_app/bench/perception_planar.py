@@ -36,7 +36,7 @@ import numpy as np
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame, Intrinsics
 from servo_app.perception.components import centroid, largest_component
-from servo_app.perception.hsv import HSClassifier
+from servo_app.perception.hsv import HSClassifier, draw_samples
 from servo_app.perception.planar import PlanarParams, estimate_planar_mhd, estimate_planar_pnp
 from servo_app.perception.stereo import StereoCentroidLocator, projection_matrices, triangulate_points
 from servo_app.perception.synthetic import Lighting, SceneBox, look_at_box_pose, render_scene
@@ -467,14 +467,19 @@ def train_classifier(
     seed: int = 0,
     conditions: tuple[str, ...] | None = None,
     n_frames: int = 6,
+    value_bins: int = 0,
     **classifier_kw: float,
 ) -> tuple[HSClassifier, list[int]]:
     """Fit the HS classifier on ``n`` random pixels per class (paper 001: n = 100).
 
     The pixels are drawn from the left truth masks (eroded by 1 px: no mixed edge
     pixels) of the first ``n_frames`` samples lit by one of ``conditions`` (None:
-    any) -- "representative samples" spanning the working illumination. Returns the
-    classifier and the indices of the training samples (exclude them from tests).
+    any) -- "representative samples" spanning the working illumination. The draw
+    is uniform over the pooled pixels, or with ``value_bins`` > 0 stratified over
+    brightness bands (``hsv.draw_samples``; wider circles, see
+    ``servo_app.perception.hsv``). ``classifier_kw`` go to ``HSClassifier``.
+    Returns the classifier and the indices of the training samples (exclude them
+    from tests).
     """
     import cv2
 
@@ -488,13 +493,13 @@ def train_classifier(
             core = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
             if core.any():
                 pools.setdefault(name, []).append(s.left.color[core])
-    rng = np.random.default_rng(seed)
+    clf = HSClassifier(**classifier_kw)
     by_class = {}
-    for name, parts in pools.items():
-        pix = np.concatenate(parts)
+    for k, (name, parts) in enumerate(pools.items()):
+        pix = draw_samples(np.concatenate(parts), n, seed + k, value_bins, clf.min_value)
         if len(pix) >= 10:
-            by_class[name] = pix[rng.choice(len(pix), size=min(n, len(pix)), replace=False)]
-    return HSClassifier(**classifier_kw).fit(by_class), picked
+            by_class[name] = pix
+    return clf.fit(by_class), picked
 
 
 def _roi_crop(
@@ -516,27 +521,31 @@ def _precision_recall(
 ) -> dict:
     """Per condition: precision/recall of the largest-component class mask vs the truth mask.
 
-    Also the per-pixel precision of the raw classifier output over all pixels
-    except same-colour objects (``StereoSample.ignore_left``).
+    Only samples not in ``skip`` (the training frames) are scored. Also: the same
+    precision not counting pixels of same-colour objects (``StereoSample.ignore_left``,
+    which no colour classifier can tell apart; equal to the precision when the
+    sample has none marked), and the per-pixel precision of the classifier mask
+    over all pixels except same-colour objects.
     """
     per: dict[str, dict[str, list[float]]] = {}
     for k, s in enumerate(samples):
         truth = s.masks_left.get(class_name)
         if truth is None or k in skip:
             continue
-        pred = largest_component(clf.predict_mask(s.left.color, class_name), 15)
-        tp = float((pred & truth).sum())
-        c = per.setdefault(s.condition, {"precision": [], "recall": [], "sep": []})
-        c["precision"].append(tp / max(float(pred.sum()), 1.0))
-        c["recall"].append(tp / max(float(truth.sum()), 1.0))
-        # per pixel over everything except same-colour objects (what colour can separate at all)
         raw = clf.predict_mask(s.left.color, class_name)
+        pred = largest_component(raw, 15)
         keep = ~s.ignore_left if s.ignore_left is not None else np.ones_like(raw)
+        tp = float((pred & truth).sum())
+        c = per.setdefault(s.condition, {"precision": [], "recall": [], "sep": [], "excl": []})
+        c["precision"].append(tp / max(float(pred.sum()), 1.0))
+        c["excl"].append(tp / max(float((pred & keep).sum()), 1.0))
+        c["recall"].append(tp / max(float(truth.sum()), 1.0))
         c["sep"].append(float((raw & truth).sum()) / max(float((raw & keep).sum()), 1.0))
     return {
         cond: {
             "precision_mean": float(np.mean(v["precision"])),
             "precision_min": float(np.min(v["precision"])),
+            "precision_excl_same_colour_min": float(np.min(v["excl"])),
             "recall_mean": float(np.mean(v["recall"])),
             "recall_min": float(np.min(v["recall"])),
             "pixel_precision_excl_same_colour_min": float(np.min(v["sep"])),
@@ -559,11 +568,17 @@ def bench_hsv_stereo(
     """HS-classifier precision/recall per lighting condition and stereo centroid accuracy/latency.
 
     The classifier (unless given) is trained on 100 px per class drawn from the
-    first frames lit by ``train_conditions`` (None: any) and scored on all other
-    frames, so the remaining conditions are *unseen* illumination. With
-    ``compare_all_conditions`` a second classifier trained on frames of every
-    condition is scored too (``hsv_trained_on_all_conditions``): wider circles,
-    e.g. around clipped colours, trade precision for recall.
+    first frames lit by ``train_conditions`` (None: any; see ``train_classifier``;
+    its class masks are closed with a 3x3 disc before the largest component, see
+    ``servo_app.perception.hsv``) and scored on all other frames, so the remaining
+    conditions are *unseen* illumination. The stereo sections use every pair
+    (``stereo_centroid.error_non_training_pairs_mm``: without the classifier's
+    training pairs). With ``compare_all_conditions`` a second classifier
+    is scored too (``hsv_trained_on_all_conditions``): trained on frames of every
+    condition, up to two H-S circles per class (k-means mixture) and *no*
+    over-exposure metric (``clip_value=256``), i.e. V only as the dark-pixel
+    validity gate -- the paper's model with the clipped colour learned as a
+    second circle instead of handled by a V-dependent metric.
 
     ``roi``: crop both images to this (w, h) around the target's truth projection
     before locating (paper 001 processes a 320x240 region of interest); None = full frames.
@@ -576,9 +591,9 @@ def bench_hsv_stereo(
     clf = classifier
     unseen = None
     if compare_all_conditions and train_conditions is not None:
-        clf_h, idx_h = train_classifier(samples, conditions=None)
+        clf_h, idx_h = train_classifier(samples, conditions=None, max_circles=2, clip_value=256)
         unseen = {
-            "trained_on": "frames of all conditions",
+            "trained_on": "frames of all conditions; <= 2 circles per class, no over-exposure metric",
             "classifier": clf_h.to_dict(),
             "per_condition": _precision_recall(clf_h, samples, class_name, idx_h),
         }
@@ -589,7 +604,8 @@ def bench_hsv_stereo(
     err_clear: list[float] = []
     n_touch = fails_clear = 0
     lat_cpu: list[float] = []
-    for s in samples:
+    err_test: list[float] = []  # pairs not used for training the classifier
+    for k_s, s in enumerate(samples):
         truth = s.masks_left.get(class_name)
 
         with _Clock() as clk:
@@ -637,6 +653,8 @@ def bench_hsv_stereo(
                 P1f, P2f, np.array([centroid(truth)]), np.array([centroid(s.masks_right[class_name])])
             )[0]
             err.append(float(np.linalg.norm(obs.p_left - p_true_masks)))
+            if k_s not in train_idx:
+                err_test.append(err[-1])
             if not touching:
                 err_clear.append(err[-1])
             if truth_p is not None:
@@ -648,6 +666,7 @@ def bench_hsv_stereo(
     i = samples[0].left.intrinsics
     return {
         "pairs": len(samples),
+        "hsv_training_pairs": sorted(train_idx),
         "image": f"{i.width}x{i.height}",
         "roi": f"{roi[0]}x{roi[1]}" if roi else "full",
         "baseline_m": float(np.linalg.norm(samples[0].T_right_left[:3, 3])),
@@ -667,6 +686,7 @@ def bench_hsv_stereo(
             "truth": "the same triangulation of the exact (rendered truth) silhouettes' area centroids",
             "success_rate": 1.0 - len(fails) / max(len(samples), 1),
             "error_mm": _stats(err, 1e3),
+            "error_non_training_pairs_mm": _stats(err_test, 1e3),
             "pairs_touching_same_colour_object": n_touch,
             "success_rate_not_touching": 1.0 - fails_clear / max(len(samples) - n_touch, 1),
             "error_not_touching_mm": _stats(err_clear, 1e3),

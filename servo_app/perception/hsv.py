@@ -11,6 +11,32 @@ Training (paper 001): n = 100 random labelled samples per colour; the class
 centre is the mean (circular mean for H); the radius covers most samples -- here
 the ``coverage`` quantile of the sample distances times ``radius_margin``.
 
+Dim light (measured on the MuJoCo stereo frames, issue 4): camera read noise is
+additive in RGB, so the H-S scatter of one colour grows like 1 / V -- on the
+block's shaded faces in dim light (V = 40-60) the S spread is ~12 against ~4 on
+lit faces (V = 130-160), around the same centre. The circle learned from 100
+samples (mostly lit-face pixels) has r ~ 18, and ~5 % of the dim-face pixels
+scatter outside it: per-pixel *isolated* misses (recall 0.93). A circle wide
+enough for that scatter (r ~ 30) also takes in the scene's magenta box
+(H-S distance ~ 27 from the block colour), so the fix is spatial, not a wider
+circle: the class masks are morphologically closed (``close_px`` = 1, a 3x3
+disc) before the connected-component step; the noise is independent per pixel
+and the object is contiguous, so the holes fill and nothing new is added
+(dim recall >= 0.998, precision 1.0). ``draw_samples(value_bins=...)`` can draw
+the samples with equal quotas over brightness bands instead (V only picks
+*which* labelled pixels to learn from); it raises dim recall by widening the
+circle, at the cost of per-pixel precision against nearby colours.
+
+Mixture (``max_circles`` > 1): when one colour shows up as separate H-S
+clusters (e.g. a face with a clipped channel, or two illuminants), its samples
+are split by k-means in the (wrapped) H-S plane into k <= ``max_circles``
+circles, each with its own centre and quantile radius; a split into more circles
+is kept only when it cuts the total circle area (sum of r^2) at least
+``1 / MIXTURE_AREA_GAIN``-fold, so one cluster -- even an elongated one -- stays one
+circle.
+A pixel belongs to the class when it is inside any of its circles (still the
+Euclidean H-S distance).
+
 Classification: a pixel belongs to a class when its H-S distance to the centre
 is <= the radius; with ``exclusive=True`` a pixel inside several circles goes
 to the one with the smallest distance/radius. One practical addition, off by
@@ -38,6 +64,8 @@ from drivers.types import BoxTarget, Frame
 from servo_app.perception.components import largest_component
 
 H_PERIOD = 180.0  # OpenCV 8-bit hue period
+#: a k-circle mixture replaces fewer circles only if it covers <= 1/3 of their H-S area
+MIXTURE_AREA_GAIN = 3.0
 
 
 class MonoImageError(ValueError):
@@ -46,7 +74,10 @@ class MonoImageError(ValueError):
 
 @dataclass(frozen=True)
 class ColourClass:
-    """One colour cluster: centre (H in [0, 180), S in [0, 255]) and radius in the H-S plane."""
+    """One H-S circle: centre (H in [0, 180), S in [0, 255]) and radius of colour class ``name``.
+
+    Several circles with the same ``name`` form one class (a mixture).
+    """
 
     name: str
     h: float
@@ -86,17 +117,84 @@ def circular_mean_hue(h: np.ndarray) -> float:
     return float((m * H_PERIOD / (2 * np.pi)) % H_PERIOD)
 
 
-def sample_pixels(rgb: np.ndarray, mask: np.ndarray, n: int = 100, seed: int = 0) -> np.ndarray:
-    """``n`` random RGB samples (Nx3 uint8) from the pixels of ``mask`` (fewer if it is smaller)."""
-    idx = np.flatnonzero(np.asarray(mask).reshape(-1) != 0)
-    if len(idx) == 0:
+def draw_samples(
+    pixels: np.ndarray, n: int = 100, seed: int = 0, value_bins: int = 0, min_value: int = 0
+) -> np.ndarray:
+    """``n`` random rows of the Nx3 uint8 RGB ``pixels`` (all of them when there are fewer).
+
+    ``value_bins`` = 0: uniform draw. ``value_bins`` = B > 0: stratified over
+    brightness -- V in [``min_value``, 256) is cut into B equal bands and every
+    non-empty band gets an equal share of ``n`` (a band with too few pixels gives
+    all it has and the rest is shared by the others), so rare dark or bright
+    pixels, whose H-S scatter differs, are represented (see the module doc).
+    Pixels with V < ``min_value`` (no meaningful hue) are never drawn when B > 0.
+    """
+    a = np.asarray(pixels).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    if value_bins <= 0:
+        if len(a) <= n:
+            return a.copy()
+        return a[rng.choice(len(a), size=n, replace=False)]
+    _, _, v = rgb_to_hs(a.astype(np.uint8, copy=False))
+    edges = np.linspace(float(min_value), 256.0, int(value_bins) + 1)
+    band = np.digitize(v.astype(np.float64), edges) - 1  # -1: below min_value
+    groups = [np.flatnonzero(band == b) for b in range(int(value_bins))]
+    groups = [g for g in groups if len(g)]
+    if not groups or n <= 0:
+        return np.zeros((0, 3), dtype=a.dtype)
+    quota = np.zeros(len(groups), dtype=int)
+    left = min(n, sum(len(g) for g in groups))
+    while left > 0:  # water-filling: equal shares, capped by each band's size
+        open_ = [i for i, g in enumerate(groups) if quota[i] < len(g)]
+        share = max(left // len(open_), 1)
+        for i in open_:
+            take = min(share, len(groups[i]) - quota[i], left)
+            quota[i] += take
+            left -= take
+            if left == 0:
+                break
+    pick = np.concatenate(
+        [rng.choice(g, size=q, replace=False) for g, q in zip(groups, quota, strict=True) if q > 0]
+    )
+    return a[np.sort(pick)]
+
+
+def sample_pixels(
+    rgb: np.ndarray, mask: np.ndarray, n: int = 100, seed: int = 0, value_bins: int = 0
+) -> np.ndarray:
+    """``n`` random RGB samples (Nx3 uint8) from the pixels of ``mask`` (fewer if it is smaller).
+
+    ``value_bins`` > 0 stratifies the draw over brightness (``draw_samples``).
+    """
+    pix = np.asarray(rgb).reshape(-1, 3)[np.asarray(mask).reshape(-1) != 0]
+    if len(pix) == 0:
         return np.zeros((0, 3), dtype=np.uint8)
-    pick = np.random.default_rng(seed).choice(idx, size=min(n, len(idx)), replace=False)
-    return np.asarray(rgb).reshape(-1, 3)[pick]
+    return draw_samples(pix, n, seed, value_bins)
+
+
+def _kmeans_hs(dh: np.ndarray, s: np.ndarray, k: int, iters: int = 30) -> np.ndarray:
+    """Deterministic k-means labels of points (dh, s) in the H-S plane (farthest-point start)."""
+    X = np.column_stack([dh, s]).astype(np.float64)
+    centres = [X[np.argmin(np.hypot(*(X - X.mean(0)).T))]]
+    for _ in range(1, k):
+        d = np.min([np.hypot(*(X - c).T) for c in centres], axis=0)
+        centres.append(X[int(np.argmax(d))])
+    C = np.array(centres)
+    lab = np.zeros(len(X), dtype=int)
+    for _ in range(iters):
+        lab = np.argmin(np.linalg.norm(X[:, None, :] - C[None], axis=2), axis=1)
+        new = np.array([X[lab == j].mean(0) if np.any(lab == j) else C[j] for j in range(k)])
+        if np.allclose(new, C):
+            break
+        C = new
+    return lab
 
 
 class HSClassifier:
-    """Per-class centre + radius in the H-S plane, learned from labelled samples.
+    """Per-class centre(s) + radius in the H-S plane, learned from labelled samples.
+
+    ``circles[name]`` lists a class's circles; ``classes[name]`` is its first (the
+    only one unless ``max_circles`` > 1).
 
     Args:
         coverage: fraction of training samples the radius must cover (0, 1].
@@ -109,6 +207,12 @@ class HSClassifier:
             which lowers S and drags H towards the unclipped channels; for them the H
             difference and a *negative* S difference are scaled by ``clip_hs_scale``
             (an ellipse stretched towards the clipping direction). 256 disables.
+        max_circles: most H-S circles per class (k-means mixture, see the module doc); 1 = paper.
+        min_circle_samples: a mixture circle needs at least this many training samples.
+        close_px: the class masks of ``predict_mask(s)`` are morphologically closed with a
+            disc of this radius (px) before any connected-component step; 0 disables.
+            Fills the isolated pixels that sensor noise throws out of the circle on dim
+            faces (see the module doc). ``predict_labels`` stays per pixel.
     """
 
     def __init__(
@@ -121,11 +225,18 @@ class HSClassifier:
         exclusive: bool = True,
         clip_value: int = 240,
         clip_hs_scale: tuple[float, float] = (0.5, 0.3),
+        max_circles: int = 1,
+        min_circle_samples: int = 10,
+        close_px: int = 1,
     ) -> None:
         if not 0.0 < coverage <= 1.0:
             raise ValueError(f"coverage must be in (0, 1], got {coverage}")
         if radius_margin <= 0 or min_radius < 0:
             raise ValueError("radius_margin must be > 0 and min_radius >= 0")
+        if max_circles < 1 or min_circle_samples < 1:
+            raise ValueError("max_circles and min_circle_samples must be >= 1")
+        if close_px < 0:
+            raise ValueError(f"close_px must be >= 0, got {close_px}")
         self.coverage = float(coverage)
         self.radius_margin = float(radius_margin)
         self.min_radius = float(min_radius)
@@ -134,33 +245,65 @@ class HSClassifier:
         self.exclusive = bool(exclusive)
         self.clip_value = int(clip_value)
         self.clip_hs_scale = (float(clip_hs_scale[0]), float(clip_hs_scale[1]))
-        self.classes: dict[str, ColourClass] = {}
+        self.max_circles = int(max_circles)
+        self.min_circle_samples = int(min_circle_samples)
+        self.close_px = int(close_px)
+        self._close_kernel = cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * self.close_px + 1, 2 * self.close_px + 1)
+        )
+        self.classes: dict[str, ColourClass] = {}  # first circle of each class (one-circle API)
+        self.circles: dict[str, list[ColourClass]] = {}  # all circles of each class
         self._lut: np.ndarray | None = None  # 180 x 256 int16 label, -1 = none
         self._lut_clipped: np.ndarray | None = None  # the same for clipped (V >= clip_value) pixels
 
     # -- training -----------------------------------------------------------------
+    def _circle(self, name: str, h: np.ndarray, s: np.ndarray) -> ColourClass:
+        """Paper circle of samples (h, s): mean centre, ``coverage``-quantile radius x margin."""
+        hc = circular_mean_hue(h)
+        sc = float(np.mean(s))
+        d = hs_distance(h, s, ColourClass(name, hc, sc, 0.0))
+        r = max(float(np.quantile(d, self.coverage)) * self.radius_margin, self.min_radius)
+        return ColourClass(name, hc, sc, r, len(h))
+
+    def _fit_class(self, name: str, h: np.ndarray, s: np.ndarray) -> list[ColourClass]:
+        """1..``max_circles`` circles: more only when they cut sum(r^2) ``MIXTURE_AREA_GAIN``-fold."""
+        best = [self._circle(name, h, s)]
+        if self.max_circles == 1 or len(h) < 2 * self.min_circle_samples:
+            return best
+        dh = hue_diff(h, best[0].h)  # local chart around the class mean: no wrap inside it
+        for k in range(2, self.max_circles + 1):
+            lab = _kmeans_hs(dh, s, k)
+            counts = np.bincount(lab, minlength=k)
+            if counts.min() < self.min_circle_samples:
+                break
+            cand = [self._circle(name, h[lab == j], s[lab == j]) for j in np.argsort(-counts)]
+            if MIXTURE_AREA_GAIN * sum(c.radius**2 for c in cand) <= sum(c.radius**2 for c in best):
+                best = cand
+        return best
+
     def fit(self, samples_by_class: Mapping[str, np.ndarray]) -> HSClassifier:
-        """Learn one circle per class from Nx3 uint8 RGB samples (paper: n = 100 per class)."""
+        """Learn each class's circle(s) from Nx3 uint8 RGB samples (paper: n = 100 per class)."""
         if not samples_by_class:
             raise ValueError("need at least one colour class")
-        classes = {}
+        circles: list[ColourClass] = []
         for name, samples in samples_by_class.items():
             a = np.asarray(samples)
             if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0:
                 raise ValueError(f"class {name!r}: samples must be a non-empty Nx3 uint8 RGB array")
             h, s, _ = rgb_to_hs(a.astype(np.uint8))
-            hc = circular_mean_hue(h)
-            sc = float(np.mean(s))
-            cls = ColourClass(name, hc, sc, 0.0, len(a))
-            d = hs_distance(h, s, cls)
-            r = max(float(np.quantile(d, self.coverage)) * self.radius_margin, self.min_radius)
-            classes[name] = ColourClass(name, hc, sc, r, len(a))
-        self.set_classes(classes.values())
+            circles.extend(self._fit_class(name, h.astype(np.float64), s.astype(np.float64)))
+        self.set_classes(circles)
         return self
 
     def set_classes(self, classes: object) -> None:
-        """Use given ``ColourClass`` circles (e.g. loaded from a config) and rebuild the table."""
-        self.classes = {c.name: c for c in classes}  # type: ignore[attr-defined]
+        """Use given ``ColourClass`` circles (e.g. loaded from a config) and rebuild the table.
+
+        Several circles with the same ``name`` form one class (a mixture).
+        """
+        self.circles = {}
+        for c in classes:  # type: ignore[attr-defined]
+            self.circles.setdefault(c.name, []).append(c)
+        self.classes = {name: cs[0] for name, cs in self.circles.items()}
         self._build_lut()
 
     def _build_lut(self) -> None:
@@ -172,17 +315,18 @@ class HSClassifier:
         hh, ss = np.meshgrid(np.arange(180), np.arange(256), indexing="ij")
         best = np.full(hh.shape, np.inf)
         lut = np.full(hh.shape, -1, dtype=np.int16)
-        for k, cls in enumerate(self.classes.values()):
-            dh = hue_diff(hh, cls.h)
-            ds = ss - cls.s
-            if clipped:  # a saturated channel lowers S and drags H: shrink those differences
-                dh = dh * self.clip_hs_scale[0]
-                ds = np.where(ds < 0, ds * self.clip_hs_scale[1], ds)
-            rel = np.hypot(dh, ds) / max(cls.radius, 1e-9)
-            inside = rel <= 1.0
-            take = inside & (rel < best) if self.exclusive else inside & (lut < 0)
-            lut[take] = k
-            best[take] = rel[take]
+        for k, circles in enumerate(self.circles.values()):
+            for cls in circles:
+                dh = hue_diff(hh, cls.h)
+                ds = ss - cls.s
+                if clipped:  # a saturated channel lowers S and drags H: shrink those differences
+                    dh = dh * self.clip_hs_scale[0]
+                    ds = np.where(ds < 0, ds * self.clip_hs_scale[1], ds)
+                rel = np.hypot(dh, ds) / max(cls.radius, 1e-9)
+                inside = rel <= 1.0
+                take = inside & (rel < best) if self.exclusive else inside & ((lut < 0) | (lut == k))
+                lut[take] = k
+                best[take] = np.minimum(best[take], rel[take])
         if self.min_saturation > 0:
             lut[:, : self.min_saturation] = -1
         return lut
@@ -190,7 +334,7 @@ class HSClassifier:
     # -- inference ----------------------------------------------------------------
     @property
     def names(self) -> list[str]:
-        return list(self.classes)
+        return list(self.circles)
 
     def predict_labels(self, rgb: np.ndarray) -> np.ndarray:
         """``H x W`` int16 class index (order of ``names``), -1 for unclassified pixels.
@@ -209,29 +353,40 @@ class HSClassifier:
             labels = np.where(v >= self.min_value, labels, -1).astype(np.int16)
         return labels
 
+    def _close(self, mask: np.ndarray) -> np.ndarray:
+        if self.close_px <= 0:
+            return mask
+        m = np.ascontiguousarray(mask).view(np.uint8)
+        return cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._close_kernel) > 0
+
     def predict_masks(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
-        """One boolean ``H x W`` mask per class name (see ``predict_labels``)."""
+        """One boolean ``H x W`` mask per class name (``predict_labels``, then closed)."""
         labels = self.predict_labels(rgb)
-        return {name: labels == k for k, name in enumerate(self.classes)}
+        return {name: self._close(labels == k) for k, name in enumerate(self.circles)}
 
     def predict_mask(self, rgb: np.ndarray, name: str) -> np.ndarray:
-        """Boolean mask of one class."""
-        if name not in self.classes:
+        """Boolean mask of one class (closed with ``close_px``)."""
+        if name not in self.circles:
             raise KeyError(f"unknown colour class {name!r}; known: {self.names}")
-        return self.predict_labels(rgb) == self.names.index(name)
+        return self._close(self.predict_labels(rgb) == self.names.index(name))
 
     # -- persistence --------------------------------------------------------------
     def to_dict(self) -> dict:
-        """Plain-data form (H in OpenCV units [0, 180), S and radius in [0, 255] units)."""
+        """Plain-data form (H in OpenCV units [0, 180), S and radius in [0, 255] units).
+
+        ``classes`` lists every circle; circles sharing a ``name`` are one class.
+        """
         return {
             "min_value": self.min_value,
             "min_saturation": self.min_saturation,
             "exclusive": self.exclusive,
             "clip_value": self.clip_value,
             "clip_hs_scale": list(self.clip_hs_scale),
+            "close_px": self.close_px,
             "classes": [
                 {"name": c.name, "h": c.h, "s": c.s, "radius": c.radius, "n_samples": c.n_samples}
-                for c in self.classes.values()
+                for cs in self.circles.values()
+                for c in cs
             ],
         }
 
@@ -243,6 +398,7 @@ class HSClassifier:
             exclusive=bool(data.get("exclusive", True)),
             clip_value=int(data.get("clip_value", 240)),
             clip_hs_scale=tuple(data.get("clip_hs_scale", (0.5, 0.3))),
+            close_px=int(data.get("close_px", 1)),
         )
         out.set_classes(ColourClass(**c) for c in data["classes"])
         return out
@@ -271,7 +427,7 @@ def segment_target_with_reason(
     min_area: int = 15,
     threshold_radius: float = 28.0,
 ) -> tuple[np.ndarray, str]:
-    """Target mask (largest component >= ``min_area`` px) and ``""`` or a failure reason.
+    """Target mask (largest component >= ``min_area`` px of the closed class mask) and ``""`` or a reason.
 
     ``method="hsv"`` uses ``classifier`` (class ``class_name``, default its first
     class); ``"threshold"`` a circle around ``target.color_rgb`` in H-S;
