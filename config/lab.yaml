@@ -101,3 +101,9 @@ run:
   max_duration_s: 60.0           # stop after (s)
   log_dir: runs/lab              # relative to the working directory
   seed: 0                        # random seed
+  realtime_priority: 80          # SCHED_FIFO priority of the 1 kHz control thread (1..99, below libfranka's 99);
+                                 # null = normal scheduling. Needs root, CAP_SYS_NICE or an rtprio limit
+                                 # (/etc/security/limits.conf), else one warning and the run goes on without it
+  control_spin_s: 0.00025        # busy-wait this long before each control deadline instead of sleeping (s); 0 = sleep only
+  control_cpu: null              # pin the control thread to this CPU id, perception to the others; null = no pinning
+  freeze_gc: true                # keep the objects alive at the start out of the garbage collector's scans

@@ -131,3 +131,8 @@ run:
   max_duration_s: 30.0   # stop the run after this time (s)
   log_dir: runs          # run logs (relative to the working directory)
   seed: 0                # random seed (noise, initial offsets)
+  # realtime clock only (ignored in lockstep):
+  realtime_priority: null  # SCHED_FIFO priority of the 1 kHz control thread (1..99); null = normal scheduling
+  control_spin_s: 0.00025  # busy-wait this long before each control deadline instead of sleeping (s)
+  control_cpu: null        # pin the control thread to this CPU, perception to the others; null = no pinning
+  freeze_gc: true          # gc.freeze() start-up objects so a collection cannot stall the control loop

@@ -763,6 +763,32 @@ class RunConfig(_Model):
     max_duration_s: Float = Field(30.0, gt=0, le=3600, description="stop the run after this time, s")
     log_dir: Path = Field(Path("runs"), description="where run logs go (relative to the working directory)")
     seed: Int = Field(0, ge=0, description="random seed (noise, initial offsets)")
+    realtime_priority: Int | None = Field(
+        None,
+        ge=1,
+        le=99,
+        description="realtime clock: SCHED_FIFO priority (1..99) of the 1 kHz control thread; null = normal "
+        "scheduling. Best effort: without root, CAP_SYS_NICE or an rtprio limit a warning is logged once "
+        "and the run continues unprivileged",
+    )
+    control_spin_s: Float = Field(
+        2.5e-4,
+        ge=0,
+        le=5e-4,
+        description="realtime clock: sleep until this long before each control deadline, then busy-wait "
+        "(a plain sleep wakes 50-100 us late, more under load), s; 0 = sleep only",
+    )
+    control_cpu: Int | None = Field(
+        None,
+        ge=0,
+        description="realtime clock: pin the control thread to this CPU id and the perception process to "
+        "the other CPUs; null = no pinning (best effort, like realtime_priority)",
+    )
+    freeze_gc: StrictBool = Field(
+        True,
+        description="realtime clock: exclude the objects alive at the start from the garbage collector's "
+        "scans during the run (gc.freeze; a full collection of a loaded session holds the GIL ~30 ms)",
+    )
 
 
 # -- top level ----------------------------------------------------------------

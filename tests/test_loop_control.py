@@ -1,15 +1,28 @@
-"""ControlCore: holds, resumes, staleness, convergence and terminal stops, tick by tick (no devices)."""
+"""ControlCore (holds, resumes, staleness, convergence, terminal stops, tick by tick, no devices) and
+the real-time side: ControlThread, its wait and scheduling (servo_app.loop.rt_tuning), timing stats.
+
+No test asserts a timing threshold (the machine is shared and noisy): they check orders (never
+before a deadline), counts, and what the scheduling calls did.
+"""
 
 from __future__ import annotations
 
+import gc
+import logging
 import math
+import os
+import sys
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from drivers.types import PANDA_LIMITS, PANDA_Q_READY
 from servo_app.control import JointSmoother, SmootherMode, check_stream
-from servo_app.loop.control_thread import ControlCore, ControlThread, Mailbox
+from servo_app.loop import rt_tuning
+from servo_app.loop.control_thread import ControlCore, ControlThread, Mailbox, TimingStats
+from servo_app.loop.rt_tuning import GcWatch, LoopTuning, configure_current_thread, wait_until
 from servo_app.loop.target_filter import TargetEstimate
 from servo_app.loop.vision import VisionResult
 
@@ -137,3 +150,174 @@ def test_control_thread_runs_at_its_period_and_mailbox_is_fifo():
     assert n[0] == 50 and th.error is None
     s = th.timing.summary(2e-3)
     assert s["cycles"] == 49 and s["period_ms_mean"] > 1.0
+
+
+def test_control_thread_default_tuning_spins_and_never_starts_a_cycle_early():
+    n = [0]
+
+    def step():
+        n[0] += 1
+        return n[0] < 40
+
+    th = ControlThread(step, 2e-3)  # default tuning: hybrid sleep + spin
+    assert th.tuning.spin_s > 0
+    th.start()
+    th.join(5.0)
+    assert n[0] == 40 and th.error is None
+    late = np.array(th.timing.lateness)
+    assert late.size == 40 and np.all(late >= 0.0)  # a cycle never starts before its deadline
+    s = th.timing.summary(2e-3)
+    assert s["cycles"] == 39 and "late_ms_p99" in s and "period_dev_ms_p999" in s
+
+
+def test_timing_summary_while_the_loop_runs_does_not_disturb_it():
+    n = [0]
+    half = threading.Event()
+
+    def step():
+        n[0] += 1
+        if n[0] == 20:
+            half.set()
+        return n[0] < 60
+
+    th = ControlThread(step, 1e-3)
+    th.start()
+    assert half.wait(5.0)
+    mid = th.timing.summary(1e-3)  # e.g. live progress
+    th.join(5.0)
+    assert th.error is None and n[0] == 60 and mid["cycles"] >= 19
+    assert th.timing.summary(1e-3)["cycles"] == 59
+
+
+@pytest.mark.parametrize("spin", [0.0, 2e-4, 5e-3])
+def test_wait_until_returns_at_or_after_the_deadline_in_order(spin):
+    t = time.perf_counter()
+    deadlines = [t + k * 1e-3 for k in range(1, 6)]
+    returned = []
+    for d in deadlines:
+        wait_until(d, spin)
+        returned.append(time.perf_counter())
+    assert all(r >= d for r, d in zip(returned, deadlines, strict=True))
+    assert returned == sorted(returned)
+    past = time.perf_counter() - 1.0
+    wait_until(past, spin)  # a past deadline: returns without sleeping (no exception, no hang)
+
+
+def test_timing_stats_deviation_lateness_and_budget_counts():
+    st = TimingStats()
+    periods = [1e-3] * 96 + [1.2e-3, 0.8e-3, 1.7e-3, 0.3e-3]  # two cycles beyond the 0.5 ms budget
+    st.periods.extend(periods)
+    st.lateness.extend([0.0] * 97 + [0.2e-3, 0.7e-3, 0.0])
+    st.work.extend([1e-4] * 100)
+    s = st.summary(1e-3)
+    assert s["cycles"] == 100
+    assert s["period_dev_ms_p50"] == 0.0
+    assert s["period_dev_ms_max"] == pytest.approx(0.7)
+    assert s["cycles_over_0_5ms"] == 2 and s["overruns"] == 1  # only 1.7 ms > 1.5 x nominal
+    assert s["late_over_0_5ms"] == 1 and s["late_ms_max"] == pytest.approx(0.7)
+    assert (
+        s["period_dev_ms_p50"] <= s["period_dev_ms_p99"] <= s["period_dev_ms_p999"] <= s["period_dev_ms_max"]
+    )
+    assert TimingStats().summary(1e-3) == {"cycles": 0}
+
+
+def test_loop_tuning_validation():
+    with pytest.raises(ValueError, match="realtime_priority"):
+        LoopTuning(realtime_priority=0)
+    with pytest.raises(ValueError, match="realtime_priority"):
+        LoopTuning(realtime_priority=100)
+    with pytest.raises(ValueError, match="spin_s"):
+        LoopTuning(spin_s=-1e-4)
+    with pytest.raises(ValueError, match="cpus"):
+        LoopTuning(cpus=())
+    with pytest.raises(ValueError, match="shorter than the period"):
+        ControlThread(lambda: False, 1e-3, tuning=LoopTuning(spin_s=2e-3))
+    plain = LoopTuning.plain()
+    assert plain.spin_s == 0 and plain.realtime_priority is None and not plain.freeze_gc
+
+
+def _fail_setscheduler(*args, **kwargs):
+    raise PermissionError(1, "Operation not permitted")
+
+
+def test_fifo_request_refused_is_a_warning_once_and_the_loop_runs(monkeypatch, caplog):
+    monkeypatch.setattr(os, "sched_setscheduler", _fail_setscheduler, raising=False)  # unprivileged user
+    monkeypatch.setattr(rt_tuning, "_warned", set())
+    caplog.set_level(logging.WARNING, logger="servo_app.loop.rt_tuning")
+    threads = []
+    for _ in range(2):
+        n = [0]
+
+        def step(n=n):
+            n[0] += 1
+            return n[0] < 10
+
+        th = ControlThread(step, 1e-3, tuning=LoopTuning(realtime_priority=50))
+        th.start()
+        th.join(5.0)
+        assert n[0] == 10 and th.error is None
+        threads.append(th)
+    for th in threads:
+        assert th.scheduling is not None and not th.scheduling.realtime
+        assert th.scheduling.requested["realtime_priority"] == 50
+        assert any("not permitted" in w for w in th.scheduling.warnings)
+    fifo_logs = [r for r in caplog.records if "SCHED_FIFO" in r.getMessage()]
+    assert len(fifo_logs) == 1  # logged once per process, reported per thread
+
+
+def _in_thread(fn):
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:  # surfaced to the test
+            out["error"] = exc
+
+    th = threading.Thread(target=run)
+    th.start()
+    th.join(5.0)
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux scheduling API")
+def test_fifo_and_pinning_apply_to_the_calling_thread_only():
+    before = (os.sched_getscheduler(0), sorted(os.sched_getaffinity(0)))
+    cpu = max(os.sched_getaffinity(0))
+    state = _in_thread(lambda: configure_current_thread(LoopTuning(realtime_priority=10, cpus=(cpu,))))
+    assert state.cpus == [cpu]
+    if state.warnings and any("SCHED_FIFO" in w for w in state.warnings):
+        assert not state.realtime  # unprivileged here: refused, reported, normal scheduling
+    else:
+        assert state.realtime and state.policy == "SCHED_FIFO" and state.priority == 10
+    assert (os.sched_getscheduler(0), sorted(os.sched_getaffinity(0))) == before
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl timer slack")
+def test_timer_slack_is_set_for_the_thread():
+    def set_and_read():
+        configure_current_thread(LoopTuning(timer_slack_ns=1000))
+        return rt_tuning.get_timer_slack()
+
+    before = rt_tuning.get_timer_slack()
+    assert _in_thread(set_and_read) == 1000
+    assert rt_tuning.get_timer_slack() == before  # this thread's slack is untouched
+
+
+def test_gc_watch_freezes_for_the_run_and_times_collections():
+    assert gc.get_freeze_count() == 0
+    with GcWatch(freeze=True) as w:
+        assert gc.get_freeze_count() > 0
+        gc.collect(0)
+        gc.collect(1)
+    assert gc.get_freeze_count() == 0
+    s = w.summary()
+    assert s["freeze"] and s["frozen_objects"] > 0
+    assert s["collections"][0] >= 1 and s["collections"][1] >= 1
+    assert all(p >= 0 for p in s["pause_ms_max"])
+    n_before = len(gc.callbacks)
+    with GcWatch(freeze=False) as w2:
+        assert gc.get_freeze_count() == 0
+    assert len(gc.callbacks) == n_before and w2.summary()["frozen_objects"] == 0

@@ -3,23 +3,35 @@
 from __future__ import annotations
 
 import functools
+import os
+import sys
+import time
 
 import numpy as np
+import pytest
 
 from drivers.types import Frame, Intrinsics
-from servo_app.config import parse_config
+from servo_app.config import ConfigError, parse_config
 from servo_app.control import PandaKinematics, check_stream
 from servo_app.devices import open_devices
-from servo_app.loop.realtime import ProcessEstimator, run_realtime
+from servo_app.loop import rt_tuning
+from servo_app.loop.realtime import ProcessEstimator, loop_tuning_from_config, run_realtime
 from servo_app.loop.scene import make_scene
 from servo_app.loop.session import RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag
 from servo_app.loop.stages import hand_eye_from_config
 from servo_app.loop.testing import FixedPoseEstimator, mock_config_data, with_updates
 from servo_app.loop.truth_estimator import TruthEstimator
+from servo_app.perception.types import ObjectPose, PoseQuality
 
 
-def test_realtime_run_on_the_wall_clock_tracks_and_stops_cleanly():
+def _refuse(*args, **kwargs):
+    raise PermissionError(1, "Operation not permitted")
+
+
+def test_realtime_run_on_the_wall_clock_tracks_and_stops_cleanly(monkeypatch):
+    # FIFO requested on a machine that refuses it (an unprivileged user): warned, and the run goes on
+    monkeypatch.setattr(os, "sched_setscheduler", _refuse, raising=False)
     data = with_updates(
         mock_config_data(),
         {
@@ -29,6 +41,7 @@ def test_realtime_run_on_the_wall_clock_tracks_and_stops_cleanly():
             "servo.gain.lambda": 6.0,
             "servo.v_max": 0.5,
             "servo.omega_max": 1.0,
+            "run.realtime_priority": 70,
         },
     )
     cfg = parse_config(data, "<rt>")
@@ -54,6 +67,10 @@ def test_realtime_run_on_the_wall_clock_tracks_and_stops_cleanly():
     np.testing.assert_array_equal(executed.dq[executed.kind == "command"], samples)
     assert np.all(samples[-1] == 0.0)
     assert s["timing"]["control"]["cycles"] > 100 and s["timing"]["vision_frames"] >= 10
+    sched = s["timing"]["control_scheduling"]
+    assert sched["requested"]["realtime_priority"] == 70 and not sched["realtime"]
+    assert any("SCHED_FIFO" in w for w in sched["warnings"])
+    assert s["timing"]["gc"]["freeze"] and s["timing"]["gc"]["frozen_objects"] > 0
     # it moved towards the goal: the error shrank
     rows = session.log.rows
     assert rows[-1]["e_t"] < 0.5 * rows[0]["e_t"]
@@ -73,3 +90,113 @@ def test_process_estimator_round_trip():
     finally:
         est.close()
     assert not est._proc.is_alive()
+
+
+class DigestEstimator:
+    """Test estimator (runs in the child): reports what it received, to check the frame transfer."""
+
+    def __init__(self, sleep_first_s: float = 0.0) -> None:
+        self.sleep_first_s = sleep_first_s
+        self.calls = 0
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    def estimate(self, frame: Frame) -> ObjectPose:
+        self.calls += 1
+        if self.calls == 1 and self.sleep_first_s:
+            time.sleep(self.sleep_first_s)
+        T = np.eye(4)
+        T[0, 3] = float(frame.color.astype(np.int64).sum())
+        T[1, 3] = -1.0 if frame.depth is None else float(np.nansum(frame.depth.astype(np.float64)))
+        T[2, 3] = float(frame.index)
+        T[0, 0] = float(frame.color.flags.writeable and (frame.depth is None or frame.depth.flags.writeable))
+        n_nan = 0 if frame.depth is None else int(np.isnan(frame.depth).sum())
+        return ObjectPose(T, PoseQuality(found=True, inliers=n_nan), frame.t_host)
+
+
+def _frame(rng, index, mono=False, depth=True, sliced=False):
+    h, w = 24, 32
+    intr = Intrinsics(50.0, 50.0, 15.5, 11.5, w, h)
+    color = rng.integers(0, 256, size=(h, w) if mono else (h, w, 3), dtype=np.uint8)
+    if sliced:  # a non-contiguous view (e.g. a crop of a wider buffer)
+        color = np.ascontiguousarray(np.repeat(color, 2, axis=1))[:, ::2]
+        assert not color.flags.c_contiguous
+    d = None
+    if depth:
+        d = rng.uniform(0.2, 1.5, size=(h, w)).astype(np.float32)
+        d[0, :3] = np.nan
+    return Frame(color, d, intr, index, 100.0 + index, 7.0)
+
+
+def test_process_estimator_transfers_frames_exactly():
+    rng = np.random.default_rng(3)
+    est = ProcessEstimator(DigestEstimator)
+    try:
+        for k, kw in enumerate(({}, {"mono": True, "depth": False}, {"sliced": True}, {})):
+            f = _frame(rng, 10 + k, **kw)
+            pose = est.estimate(f)
+            assert pose.found and pose.t_frame == f.t_host
+            T = pose.T_camera_object
+            assert T[0, 3] == float(f.color.astype(np.int64).sum())
+            expected_depth = -1.0 if f.depth is None else float(np.nansum(f.depth.astype(np.float64)))
+            assert T[1, 3] == pytest.approx(expected_depth, rel=1e-12)
+            assert T[2, 3] == f.index and T[0, 0] == 1.0  # writable arrays in the child
+            assert pose.quality.inliers == (3 if f.depth is not None else 0)  # the NaNs arrived as NaN
+    finally:
+        est.close()
+
+
+def test_process_estimator_drops_the_late_answer_to_a_timed_out_request():
+    rng = np.random.default_rng(4)
+    est = ProcessEstimator(functools.partial(DigestEstimator, sleep_first_s=0.8), timeout_s=0.3)
+    try:
+        first = est.estimate(_frame(rng, 1))
+        assert not first.found and "no answer" in first.quality.reason
+        est.timeout_s = 5.0
+        second = est.estimate(_frame(rng, 2))
+        assert second.found and second.T_camera_object[2, 3] == 2.0  # not frame 1's late answer
+    finally:
+        est.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux CPU affinity")
+def test_process_estimator_pins_every_thread_of_the_child():
+    cpu = min(os.sched_getaffinity(0))
+    est = ProcessEstimator(DigestEstimator)
+    try:
+        assert est.set_cpus([cpu]) == [cpu]
+        for tid in os.listdir(f"/proc/{est.pid}/task"):
+            assert os.sched_getaffinity(int(tid)) == {cpu}
+        assert est.estimate(_frame(np.random.default_rng(5), 3)).found  # still works when pinned
+    finally:
+        est.close()
+    assert est.set_cpus([cpu]) is None  # the process is gone: reported, not raised
+
+
+def test_loop_tuning_from_config_and_validation():
+    cfg = parse_config(mock_config_data(), "<t>")
+    t = loop_tuning_from_config(cfg)
+    assert t.realtime_priority is None and t.cpus is None and t.spin_s == cfg.run.control_spin_s > 0
+    cfg = parse_config(
+        with_updates(
+            mock_config_data(),
+            {
+                "run.realtime_priority": 80,
+                "run.control_cpu": 1,
+                "run.control_spin_s": 0.0,
+                "run.freeze_gc": False,
+            },
+        ),
+        "<t>",
+    )
+    t = loop_tuning_from_config(cfg)
+    assert (t.realtime_priority, t.cpus, t.spin_s, t.freeze_gc) == (80, (1,), 0.0, False)
+    for key, bad in (
+        ("run.realtime_priority", 0),
+        ("run.realtime_priority", 100),
+        ("run.control_spin_s", 1e-3),
+    ):
+        with pytest.raises(ConfigError, match=key.split(".")[1]):
+            parse_config(with_updates(mock_config_data(), {key: bad}), "<t>")
+    assert rt_tuning.LoopTuning().as_dict()["spin_s"] == type(cfg.run).model_fields["control_spin_s"].default

@@ -16,10 +16,17 @@ Sections of the result:
   (simulator truth and servo estimate) with velocity feed-forward and feedback only.
   Goal: <= 5 mm with feed-forward.
 * ``smoother`` -- ``JointSmoother.update`` cost p50/p99 (goal p99 <= 200 us).
-* ``jitter`` -- period deviation of a 1 kHz loop doing the real per-cycle
-  work (servo update + smoother step + command) while the RGB-D pipeline runs
-  at camera rate on rendered frames: no perception / in a thread / in a
-  process (goal p99 <= 0.3 ms). This decides where perception runs on hardware.
+* ``jitter`` -- timing of a 1 kHz loop doing the real per-cycle work (servo
+  update + smoother step) while the RGB-D pipeline runs at camera rate on
+  rendered frames: perception none / in a thread / in a process, each with
+  the loop variants of :func:`jitter_variants` back to back (plain sleep;
+  sleep + spin + GC freeze; + SCHED_FIFO; + CPU pinning), so that their
+  ratios are measured under the same load. Reported per measurement: period
+  deviation |period - 1 ms| and deadline lateness p50/p99/p99.9/max (ms), the
+  cycles beyond 0.5 ms, work per cycle, the scheduling actually in effect,
+  GC collections, and the CPU time the hypervisor stole meanwhile (goal p99
+  deviation <= 0.3 ms). This decides where perception runs on hardware and
+  whether the real-time priority is needed.
 
 Settings of the static and moving runs ("fast" profile, reported in
 ``settings``): predictive servo update (law at 1 kHz on FK + the target
@@ -76,6 +83,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-time", type=float, default=6.0, help="per static run time limit (s)")
     p.add_argument("--moving-time", type=float, default=6.0, help="moving-target run length (s)")
     p.add_argument("--jitter-s", type=float, default=4.0, help="seconds per jitter measurement")
+    p.add_argument(
+        "--jitter-variants",
+        nargs="+",
+        choices=JITTER_VARIANTS,
+        default=list(JITTER_VARIANTS),
+        help="control-loop variants of the jitter section (default: all; see jitter_variants())",
+    )
+    p.add_argument(
+        "--jitter-priority", type=int, default=80, help="SCHED_FIFO priority of the fifo variants (1..99)"
+    )
+    p.add_argument(
+        "--jitter-servo-every",
+        type=int,
+        nargs="+",
+        default=[4, 1],
+        help="control ticks between servo updates in the jitter loop (default: 4 1)",
+    )
     p.add_argument(
         "--skip", action="append", default=[], choices=("static", "reference", "moving", "smoother", "jitter")
     )
@@ -298,6 +322,41 @@ def bench_moving(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dic
 
 
 # -- jitter ----------------------------------------------------------------------------------------
+#: Loop variants of the jitter section (``--jitter-variants``), each measured in the same run.
+JITTER_VARIANTS = ("plain", "tuned", "fifo", "fifo_pinned")
+#: What the jitter numbers mean (copied into the JSON).
+JITTER_MEASURE = (
+    "period_dev = |t_start[k] - t_start[k-1] - 1 ms| between consecutive cycle starts (a late cycle "
+    "counts twice: its long period and the short catch-up one); late = t_start[k] - deadline[k] on "
+    "the absolute 1 ms grid (includes the constant wake-up delay); cycles_over_0_5ms / late_over_0_5ms "
+    "count cycles beyond about a libfranka cycle's slack; work = time in step()"
+)
+
+
+def jitter_variants(priority: int, ncpu: int | None = None) -> dict[str, tuple[Any, list[int] | None]]:
+    """Name -> (LoopTuning of the control thread, CPUs of perception or None) for the jitter section.
+
+    * ``plain``: sleep-only wait, normal scheduling, kernel timer slack, no GC freeze (the untuned loop);
+    * ``tuned``: hybrid sleep/spin wait, 1 us timer slack, GC freeze -- what an unprivileged user gets;
+    * ``fifo``: ``tuned`` + SCHED_FIFO ``priority`` for the control thread (needs the privilege);
+    * ``fifo_pinned``: ``fifo`` + the control thread on the last CPU, perception on the others.
+    """
+    from servo_app.loop.rt_tuning import LoopTuning
+
+    n = ncpu or os.cpu_count() or 1
+    last = n - 1
+    others = [c for c in range(n) if c != last] or None
+    return {
+        "plain": (LoopTuning.plain(), None),
+        "tuned": (LoopTuning(), None),
+        "fifo": (LoopTuning(realtime_priority=priority), None),
+        "fifo_pinned": (
+            LoopTuning(realtime_priority=priority, cpus=(last,) if others else None),
+            others,
+        ),
+    }
+
+
 def _frames_for_jitter(cfg: AppConfig, n: int = 6) -> list:
     from servo_app.devices import open_devices
     from servo_app.loop.session import RunOptions, ServoSession
@@ -348,78 +407,191 @@ def _control_step_factory(cfg: AppConfig, servo_every: int = 1):
     return step
 
 
-def _jitter_once(cfg: AppConfig, frames: list, mode: str, seconds: float, servo_every: int) -> dict:
-    from servo_app.loop.control_thread import ControlThread
-    from servo_app.loop.realtime import SWITCH_INTERVAL_S, ProcessEstimator, estimator_factory
-    from servo_app.loop.stages import estimator_from_config
+class _Perception:
+    """The RGB-D pipeline at camera rate (30 Hz) on rendered frames, in a thread or a child process."""
 
-    est = None
-    if mode == "thread":
-        est = estimator_from_config(cfg)
-    elif mode == "process":
-        est = ProcessEstimator(estimator_factory(cfg))
-    stop = threading.Event()
-    perception_ms: list[float] = []
+    def __init__(self, cfg: AppConfig, frames: list, mode: str) -> None:
+        from servo_app.loop.realtime import ProcessEstimator, estimator_factory
+        from servo_app.loop.stages import estimator_from_config
 
-    def perception() -> None:
+        self.frames, self.mode = frames, mode
+        self.est: Any = None
+        if mode == "thread":
+            self.est = estimator_from_config(cfg)
+        elif mode == "process":
+            self.est = ProcessEstimator(estimator_factory(cfg))
+        if self.est is not None:
+            self.est.estimate(frames[0])  # warm-up (imports, first cold-start frame)
+        self.cpus: list[int] | None = None
+        self.ms: list[float] = []
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+
+    def start(self, cpus: list[int] | None) -> list[int] | None:
+        """Start producing poses at 30 Hz; perception pinned to ``cpus`` (None = all CPUs)."""
+        if self.est is None:
+            return None
+        all_cpus = list(range(os.cpu_count() or 1))
+        self.cpus = None
+        if self.mode == "process":
+            self.cpus = self.est.set_cpus(cpus or all_cpus)
+        self._stop.clear()
+        self.ms = []
+        self._worker = threading.Thread(target=self._run, args=(cpus,), daemon=True)
+        self._worker.start()
+        return self.cpus
+
+    def _run(self, cpus: list[int] | None) -> None:
+        if self.mode == "thread" and cpus is not None and hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, cpus)  # this thread only
+            self.cpus = sorted(os.sched_getaffinity(0))
         i = 0
         next_t = time.perf_counter()
-        while not stop.is_set():
+        while not self._stop.is_set():
             w0 = time.perf_counter()
-            est.estimate(frames[i % len(frames)])
-            perception_ms.append(1e3 * (time.perf_counter() - w0))
+            self.est.estimate(self.frames[i % len(self.frames)])
+            self.ms.append(1e3 * (time.perf_counter() - w0))
             i += 1
             next_t += 1 / 30
-            stop.wait(max(0.0, next_t - time.perf_counter()))
+            self._stop.wait(max(0.0, next_t - time.perf_counter()))
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join(10.0)
+            self._worker = None
+
+    def close(self) -> None:
+        self.stop()
+        if self.mode == "process":
+            self.est.close()
+
+
+def _cpu_steal_s() -> float | None:
+    """Time stolen from this VM's CPUs by the hypervisor so far (s, all CPUs), None if unknown."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _jitter_once(
+    cfg: AppConfig,
+    perception: _Perception,
+    seconds: float,
+    servo_every: int,
+    tuning: Any,
+    perception_cpus: list[int] | None,
+) -> dict:
+    """One measurement: the control thread with ``tuning`` for ``seconds`` while ``perception`` runs."""
+    from servo_app.loop.control_thread import ControlThread
+    from servo_app.loop.realtime import SWITCH_INTERVAL_S
+    from servo_app.loop.rt_tuning import GcWatch
 
     saved = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    control = ControlThread(_control_step_factory(cfg, servo_every), 1e-3, tuning=tuning)
+    steal0 = _cpu_steal_s()
     try:
-        worker = threading.Thread(target=perception, daemon=True) if est is not None else None
-        if worker is not None:
-            est.estimate(frames[0])  # warm-up (imports, first cold-start frame)
-            worker.start()
-        control = ControlThread(_control_step_factory(cfg, servo_every), 1e-3)
-        control.start()
-        time.sleep(seconds)
-        control.stop()
-        control.join(2.0)
-        stop.set()
-        if worker is not None:
-            worker.join(10.0)
+        with GcWatch(tuning.freeze_gc) as gcw:
+            pinned = perception.start(perception_cpus)
+            control.start()
+            time.sleep(seconds)
+            control.stop()
+            control.join(2.0)
+            perception.stop()
     finally:
         sys.setswitchinterval(saved)
-        if mode == "process":
-            est.close()
+        perception.stop()
+    if control.error is not None:
+        raise RuntimeError(f"jitter: control thread raised {control.error!r}")
+    steal1 = _cpu_steal_s()
     out = control.timing.summary(1e-3)
-    if perception_ms:
-        out["perception_ms_p50"] = round(float(np.percentile(perception_ms, 50)), 2)
-        out["perception_frames"] = len(perception_ms)
+    out["steal_ms"] = None if steal0 is None or steal1 is None else round(1e3 * (steal1 - steal0), 1)
+    sched = control.scheduling.as_dict() if control.scheduling is not None else {}
+    out["scheduling"] = {
+        k: sched.get(k) for k in ("policy", "priority", "realtime", "cpus", "timer_slack_ns")
+    }
+    if sched.get("warnings"):
+        out["scheduling"]["warnings"] = sched["warnings"]
+    out["gc"] = gcw.summary()
+    if perception.ms:
+        out["perception_ms_p50"] = round(float(np.percentile(perception.ms, 50)), 2)
+        out["perception_frames"] = len(perception.ms)
+        out["perception_cpus"] = pinned if perception.mode == "process" else perception.cpus
     return out
 
 
-def bench_jitter(cfg: AppConfig, seconds: float) -> dict:
-    """1 kHz period deviation: perception none / thread / process, servo update every 4 or 1 ms."""
+def bench_jitter(
+    cfg: AppConfig,
+    seconds: float,
+    *,
+    variants: tuple[str, ...] = JITTER_VARIANTS,
+    priority: int = 80,
+    servo_every: tuple[int, ...] = (4, 1),
+) -> dict:
+    """1 kHz period deviation and lateness: perception none / thread / process x loop variants.
+
+    For each perception mode the variants run back to back (same perception instance),
+    so their ratios are measured under the same machine load.
+    """
+    table = jitter_variants(priority)
     frames = _frames_for_jitter(cfg)
-    res: dict[str, Any] = {"goal_p99_ms": 0.3, "seconds_each": seconds}
-    for every in (4, 1):
-        block: dict[str, Any] = {}
-        for mode in ("none", "thread", "process"):
-            block[mode] = _jitter_once(cfg, frames, mode, seconds, every)
-            print(
-                f"bench servo: jitter servo_every={every} {mode}: {block[mode]}", file=sys.stderr, flush=True
-            )
-        res[f"servo_every_{every}"] = block
-    b = res["servo_every_4"]
-    p99 = {m: b[m].get("period_dev_ms_p99", math.inf) for m in ("thread", "process")}
-    best = min(p99, key=p99.get)
-    other = "thread" if best == "process" else "process"
-    res["decision"] = (
-        f"servo_every=4: perception in a {best} gave p99 period deviation {p99[best]} ms vs {p99[other]} ms "
-        f"({other}); without perception {b['none'].get('period_dev_ms_p99')} ms"
-    )
+    res: dict[str, Any] = {
+        "goal_p99_ms": 0.3,
+        "seconds_each": seconds,
+        "measure": JITTER_MEASURE,
+        "variants": {v: {**table[v][0].as_dict(), "perception_cpus": table[v][1]} for v in variants},
+        "load_average_start": [round(v, 2) for v in os.getloadavg()],
+    }
+    for every in servo_every:
+        res[f"servo_every_{every}"] = {}
+    for mode in ("none", "thread", "process"):
+        perception = _Perception(cfg, frames, mode)
+        try:
+            for every in servo_every:
+                block: dict[str, Any] = {}
+                for v in variants:
+                    tuning, pcpus = table[v]
+                    block[v] = r = _jitter_once(cfg, perception, seconds, every, tuning, pcpus)
+                    print(
+                        f"bench servo: jitter servo_every={every} perception={mode} {v}: "
+                        f"dev p50/p99/p99.9/max {r['period_dev_ms_p50']}/{r['period_dev_ms_p99']}/"
+                        f"{r['period_dev_ms_p999']}/{r['period_dev_ms_max']} ms, late p99 "
+                        f"{r.get('late_ms_p99')} ms, >0.5 ms {r['cycles_over_0_5ms']}, "
+                        f"{r['scheduling']['policy']}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                res[f"servo_every_{every}"][mode] = block
+        finally:
+            perception.close()
     res["load_average"] = [round(v, 2) for v in os.getloadavg()]
+    res["decision"] = _jitter_decision(res, variants, servo_every)
     return res
+
+
+def _jitter_decision(res: dict, variants: tuple[str, ...], servo_every: tuple[int, ...]) -> list[str]:
+    """Per servo_every: p99 period deviation of every variant per perception mode, and the verdict."""
+    goal = res["goal_p99_ms"]
+    lines = []
+    for every in servo_every:
+        b = res[f"servo_every_{every}"]
+        p99 = {(m, v): b[m][v].get("period_dev_ms_p99", math.inf) for m in b for v in variants}
+        parts = [f"{m}: " + ", ".join(f"{v} {p99[(m, v)]}" for v in variants) for m in b]
+        modes = [m for m in ("thread", "process") if m in b]
+        verdict = ""
+        if modes:
+            best = min(((m, v) for m in modes for v in variants), key=p99.get)
+            met = [v for v in variants if p99[(best[0], v)] <= goal]
+            verdict = (
+                f" -> perception in a {best[0]} (best: {best[1]} {p99[best]} ms); goal p99 <= {goal} ms "
+                + (f"met with: {', '.join(met)}" if met else "missed by every variant")
+            )
+        lines.append(f"servo_every={every}, p99 period deviation (ms) -- {'; '.join(parts)}{verdict}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -454,5 +626,11 @@ def run(args: argparse.Namespace) -> dict:
 
         result["smoother"] = bench_smoother()
     if "jitter" not in args.skip:
-        result["jitter"] = bench_jitter(cfg, args.jitter_s)
+        result["jitter"] = bench_jitter(
+            cfg,
+            args.jitter_s,
+            variants=tuple(args.jitter_variants),
+            priority=args.jitter_priority,
+            servo_every=tuple(args.jitter_servo_every),
+        )
     return result

@@ -27,12 +27,14 @@ import collections
 import math
 import threading
 import time
+from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from servo_app.control import JointSmoother, SmootherMode
+from servo_app.loop.rt_tuning import LoopTuning, ThreadScheduling, configure_current_thread, wait_until
 from servo_app.loop.servo_update import ServoOutput, ServoUpdate
 from servo_app.loop.target_filter import TargetEstimate
 from servo_app.loop.vision import VisionResult
@@ -278,29 +280,65 @@ class ControlCore:
 # =============================================================================================
 # Real-time thread
 # =============================================================================================
-@dataclass
-class TimingStats:
-    """Wall-clock timing of a periodic loop (seconds)."""
+#: Period deviations / lateness above this count as "over budget": about the slack of a libfranka cycle (s).
+CYCLE_BUDGET_S = 5e-4
 
-    periods: list[float] = field(default_factory=list)
-    work: list[float] = field(default_factory=list)
+
+def _ms(x: float) -> float:
+    return round(1e3 * float(x), 4)
+
+
+class TimingStats:
+    """Wall-clock timing of a periodic loop (seconds), recorded without per-cycle allocation.
+
+    * ``periods``: time between consecutive cycle starts; its *deviation* is
+      ``|period - nominal|`` (a late cycle counts twice: its long period and the
+      short one that catches up);
+    * ``lateness``: cycle start minus its absolute deadline (sleep-paced loops
+      only; includes the constant part of the wake-up delay that the deviation
+      cancels out);
+    * ``work``: time spent in ``step()``.
+    """
+
+    def __init__(self) -> None:
+        self.periods = array("d")
+        self.lateness = array("d")
+        self.work = array("d")
 
     def summary(self, nominal: float) -> dict:
-        if not self.periods:
+        if not len(self.periods):
             return {"cycles": 0}
-        p = np.asarray(self.periods)
+        # copies (a view would pin the arrays' buffers: a running loop could no longer append)
+        p = np.array(self.periods, dtype=np.float64)
         dev = np.abs(p - nominal)
-        w = np.asarray(self.work)
-        return {
+        w = np.array(self.work, dtype=np.float64) if len(self.work) else np.zeros(1)
+        q = np.percentile(dev, [50, 99, 99.9])
+        out: dict = {
             "cycles": int(p.size),
-            "period_ms_mean": round(1e3 * float(p.mean()), 4),
-            "period_dev_ms_p50": round(1e3 * float(np.percentile(dev, 50)), 4),
-            "period_dev_ms_p99": round(1e3 * float(np.percentile(dev, 99)), 4),
-            "period_dev_ms_max": round(1e3 * float(dev.max()), 4),
-            "work_ms_p50": round(1e3 * float(np.percentile(w, 50)), 4),
-            "work_ms_p99": round(1e3 * float(np.percentile(w, 99)), 4),
+            "period_ms_mean": _ms(p.mean()),
+            "period_dev_ms_p50": _ms(q[0]),
+            "period_dev_ms_p99": _ms(q[1]),
+            "period_dev_ms_p999": _ms(q[2]),
+            "period_dev_ms_max": _ms(dev.max()),
+            "cycles_over_0_5ms": int(np.count_nonzero(dev > CYCLE_BUDGET_S)),
+            "work_ms_p50": _ms(np.percentile(w, 50)),
+            "work_ms_p99": _ms(np.percentile(w, 99)),
+            "work_ms_max": _ms(w.max()),
             "overruns": int(np.count_nonzero(p > 1.5 * nominal)),
         }
+        if len(self.lateness):
+            la = np.array(self.lateness, dtype=np.float64)
+            ql = np.percentile(la, [50, 99, 99.9])
+            out.update(
+                {
+                    "late_ms_p50": _ms(ql[0]),
+                    "late_ms_p99": _ms(ql[1]),
+                    "late_ms_p999": _ms(ql[2]),
+                    "late_ms_max": _ms(la.max()),
+                    "late_over_0_5ms": int(np.count_nonzero(la > CYCLE_BUDGET_S)),
+                }
+            )
+        return out
 
 
 class ControlThread(threading.Thread):
@@ -309,7 +347,15 @@ class ControlThread(threading.Thread):
     ``step`` returns False to end the loop. When ``wait_cycle`` is given (a
     robot that clocks its own 1 kHz loop, e.g. ``drivers.franka``) the thread
     is paced by it instead of by sleeping. Timing of every cycle is recorded
-    in :attr:`timing` (period between cycle starts, work time per cycle).
+    in :attr:`timing` (see :class:`TimingStats`). A cycle that starts more than
+    50 ms late (debugger, suspend) re-anchors the deadlines; smaller delays are
+    caught up with back-to-back cycles, so the number of commands per second
+    stays the robot's.
+
+    ``tuning`` (:class:`~servo_app.loop.rt_tuning.LoopTuning`) sets the wait
+    (sleep, then busy-wait the last ``spin_s``), the timer slack, and optionally
+    SCHED_FIFO and CPU pinning; they are applied from inside the thread when it
+    starts, best effort, and what was in effect is in :attr:`scheduling`.
 
     Why a thread (and not a process) for the 1 kHz loop: it must own the robot
     connection and read the joint state every cycle, and its work per cycle is
@@ -327,6 +373,7 @@ class ControlThread(threading.Thread):
         wait_cycle: Callable[[float], bool] | None = None,
         name: str = "servo-1kHz",
         record: int = 200_000,
+        tuning: LoopTuning | None = None,
     ) -> None:
         super().__init__(name=name, daemon=True)
         self._step = step
@@ -335,38 +382,60 @@ class ControlThread(threading.Thread):
         self._stop_evt = threading.Event()
         self.timing = TimingStats()
         self._record = record
+        self.tuning = tuning if tuning is not None else LoopTuning()
+        if self.tuning.spin_s >= self.period:
+            raise ValueError(
+                f"spin_s ({self.tuning.spin_s} s) must be shorter than the period ({self.period} s)"
+            )
+        self.scheduling: ThreadScheduling | None = None
         self.error: BaseException | None = None
 
     def stop(self) -> None:
         self._stop_evt.set()
 
     def run(self) -> None:
-        period, timing = self.period, self.timing
-        deadline = time.perf_counter()
-        prev = None
         try:
-            while not self._stop_evt.is_set():
-                if self._wait_cycle is not None:
-                    if not self._wait_cycle(0.1):
-                        continue
-                else:
-                    deadline += period
-                    delay = deadline - time.perf_counter()
-                    if delay > 0:
-                        time.sleep(delay)
-                    elif delay < -0.05:  # hopelessly late (debugger, suspend): re-anchor
-                        deadline = time.perf_counter()
-                start = time.perf_counter()
-                if prev is not None and len(timing.periods) < self._record:
-                    timing.periods.append(start - prev)
-                prev = start
-                keep_going = self._step()
-                if len(timing.work) < self._record:
-                    timing.work.append(time.perf_counter() - start)
-                if not keep_going:
-                    break
+            self.scheduling = configure_current_thread(self.tuning)
+            self._loop()
         except BaseException as exc:  # reported by the runner
             self.error = exc
+
+    def _loop(self) -> None:
+        period, spin, record = self.period, self.tuning.spin_s, self._record
+        periods, lateness, work = self.timing.periods, self.timing.lateness, self.timing.work
+        perf, stopped, wait_cycle, step = (
+            time.perf_counter,
+            self._stop_evt.is_set,
+            self._wait_cycle,
+            self._step,
+        )
+        deadline = perf()
+        prev = None
+        while not stopped():
+            if wait_cycle is not None:
+                if not wait_cycle(0.1):
+                    continue
+                start = perf()
+            else:
+                deadline += period
+                if deadline - perf() < -0.05:  # hopelessly late (debugger, suspend): re-anchor
+                    start = perf()
+                    late = start - deadline
+                    deadline = start
+                else:
+                    wait_until(deadline, spin)
+                    start = perf()
+                    late = start - deadline
+                if len(lateness) < record:
+                    lateness.append(late)
+            if prev is not None and len(periods) < record:
+                periods.append(start - prev)
+            prev = start
+            keep_going = step()
+            if len(work) < record:
+                work.append(perf() - start)
+            if not keep_going:
+                break
 
 
 class Mailbox:

@@ -28,6 +28,19 @@ of the 1 kHz loop with perception at camera rate in a thread and in a
 process; its result (see the benchmark JSON / the report) is why perception
 runs in its own process by default on hardware. The switch interval is lowered
 to 0.2 ms for the run in both modes.
+
+Scheduling (``run.*`` config keys, :mod:`servo_app.loop.rt_tuning`): the control
+thread sleeps until ``control_spin_s`` before each deadline and busy-waits the
+rest; with ``realtime_priority`` it asks for SCHED_FIFO (best effort: refused ->
+one warning, normal scheduling; what it got is ``timing.control_scheduling`` of
+the summary); with ``control_cpu`` it is pinned to that CPU and the perception
+process to the others. The objects alive at the start are frozen out of the
+garbage collector for the run (``freeze_gc``; collections are in ``timing.gc``).
+Frames reach the perception process as raw array bytes, not pickles (pickling a
+640x480 RGB-D frame holds the GIL ~0.6 ms). Measured on a loaded 2-core VM
+(``bench servo``, jitter section): SCHED_FIFO is what takes the p99 period
+deviation from milliseconds to microseconds; without it the other tasks of the
+machine decide.
 """
 
 from __future__ import annotations
@@ -40,7 +53,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -49,6 +62,7 @@ from drivers.errors import DriverError, RobotError
 from drivers.types import Frame
 from servo_app.config import AppConfig, dump_config, parse_config
 from servo_app.loop.control_thread import ControlThread, Mailbox
+from servo_app.loop.rt_tuning import GcWatch, LoopTuning, warn_once
 from servo_app.loop.session import ServoSession
 from servo_app.loop.signals import StopFlag
 from servo_app.loop.stages import PoseEstimator, estimator_from_config
@@ -72,6 +86,34 @@ def estimator_factory(cfg: AppConfig, pipeline: str | None = None) -> Callable[[
     return functools.partial(build_estimator, dump_config(cfg), cfg.source, pipeline)
 
 
+# Wire format of a frame (parent -> child): ("estimate", seq, meta) with
+# meta = (intrinsics, index, t_host, t_device, [(shape, dtype), ...]), then one raw
+# ``send_bytes`` per image array (colour, then depth if any). The arrays go through
+# the pipe straight from their buffers: pickling a 640x480 RGB-D frame (2.2 MB)
+# instead would hold the parent's GIL ~0.6 ms per frame, i.e. stall the 1 kHz thread.
+# Every request carries a sequence number echoed by the reply, so a late answer to a
+# request that timed out is recognised and dropped.
+def _send_frame(conn: Any, seq: int, frame: Frame) -> None:
+    arrays = [np.ascontiguousarray(frame.color)]
+    if frame.depth is not None:
+        arrays.append(np.ascontiguousarray(frame.depth))
+    specs = [(a.shape, a.dtype.str) for a in arrays]
+    conn.send(("estimate", seq, (frame.intrinsics, frame.index, frame.t_host, frame.t_device, specs)))
+    for a in arrays:
+        conn.send_bytes(a.reshape(-1).view(np.uint8))  # itemsize 1: no copy in send_bytes
+
+
+def _recv_frame(conn: Any, meta: tuple) -> Frame:
+    intrinsics, index, t_host, t_device, specs = meta
+    arrays = []
+    for shape, dtype in specs:
+        a = np.empty(shape, np.dtype(dtype))
+        conn.recv_bytes_into(memoryview(a).cast("B"))
+        arrays.append(a)
+    depth = arrays[1] if len(arrays) > 1 else None
+    return Frame(arrays[0], depth, intrinsics, index, t_host, t_device)
+
+
 def _child_main(conn: Any, factory: Callable[[], PoseEstimator], nice: int, threads: int | None) -> None:
     # Lower priority and (optionally) single-threaded numerics, set before the perception
     # libraries are imported: the child must not starve the 1 kHz thread of the parent.
@@ -83,9 +125,9 @@ def _child_main(conn: Any, factory: Callable[[], PoseEstimator], nice: int, thre
             os.nice(nice)
     try:
         est = factory()
-        conn.send(("ready", None))
+        conn.send(("ready", 0, None))
     except Exception as exc:
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        conn.send(("error", 0, f"{type(exc).__name__}: {exc}"))
         return
     while True:
         try:
@@ -94,22 +136,22 @@ def _child_main(conn: Any, factory: Callable[[], PoseEstimator], nice: int, thre
             return
         if msg is None:
             return
-        kind, payload = msg
+        kind, seq, payload = msg
         try:
             if kind == "reset":
                 est.reset()
-                conn.send(("ok", None))
+                conn.send(("ok", seq, None))
                 continue
-            pose = est.estimate(payload)
+            frame = _recv_frame(conn, payload)
+        except (EOFError, OSError):
+            return
+        try:
+            pose = est.estimate(frame)
             T = None if pose.T_camera_object is None else np.asarray(pose.T_camera_object)
-            conn.send(("pose", (T, pose.quality.__dict__, pose.t_frame)))
+            conn.send(("pose", seq, (T, pose.quality.__dict__, pose.t_frame)))
         except Exception as exc:  # reported to the parent as a not-found result
-            conn.send(
-                (
-                    "pose",
-                    (None, {"found": False, "reason": f"internal_error: {type(exc).__name__}: {exc}"}, 0.0),
-                )
-            )
+            reason = f"internal_error: {type(exc).__name__}: {exc}"
+            conn.send(("pose", seq, (None, {"found": False, "reason": reason}, 0.0)))
 
 
 class ProcessEstimator:
@@ -118,8 +160,10 @@ class ProcessEstimator:
     The child runs at a lower priority (``nice``) with ``threads`` numeric threads
     (OpenMP/BLAS), so that it cannot starve the control thread of this process.
 
-    ``estimate(frame)`` sends the frame through a pipe and blocks (without the
-    GIL) until the pose comes back, or ``timeout_s`` passes (then "not found").
+    ``estimate(frame)`` sends the frame through a pipe (its arrays as raw bytes,
+    see ``_send_frame``) and blocks (without the GIL) until the pose comes back,
+    or ``timeout_s`` passes (then "not found"; the late answer is discarded when
+    it arrives). :meth:`set_cpus` pins the child's threads.
     """
 
     def __init__(
@@ -139,10 +183,11 @@ class ProcessEstimator:
         self._proc.start()
         child.close()
         self.timeout_s = timeout_s
+        self._seq = 0
         try:
             if not self._conn.poll(start_timeout_s):
                 raise RuntimeError("the perception process did not start in time")
-            kind, detail = self._conn.recv()
+            kind, _, detail = self._conn.recv()
         except (EOFError, OSError, RuntimeError) as exc:
             self.close()
             raise RuntimeError(f"the perception process failed to start: {exc!r}") from exc
@@ -150,21 +195,63 @@ class ProcessEstimator:
             self.close()
             raise RuntimeError(f"the perception process failed to start: {detail}")
 
+    @property
+    def pid(self) -> int | None:
+        """Process id of the perception process."""
+        return self._proc.pid
+
+    def set_cpus(self, cpus: Iterable[int]) -> list[int] | None:
+        """Pin every thread of the perception process to ``cpus`` (Linux; best effort).
+
+        Returns the CPU set now in effect for its main thread, or None when it could
+        not be set (a warning is logged once).
+        """
+        cpus = sorted(set(cpus))
+        pid = self._proc.pid
+        if pid is None:
+            return None
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            tids = [pid]
+        try:
+            for tid in tids:
+                with contextlib.suppress(ProcessLookupError):  # a thread that just ended
+                    os.sched_setaffinity(tid, cpus)
+            return sorted(os.sched_getaffinity(pid))
+        except (AttributeError, OSError, ValueError, TypeError) as exc:
+            warn_once(f"perception process: pinning to CPUs {cpus} failed ({exc}); not pinned")
+            return None
+
+    def _reply(self, seq: int) -> Any | None:
+        """The payload of the reply to request ``seq``, None on timeout (stale replies are dropped)."""
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self._conn.poll(remaining):
+                return None
+            _, rseq, payload = self._conn.recv()
+            if rseq == seq:
+                return payload
+
     def reset(self) -> None:
-        self._conn.send(("reset", None))
-        if self._conn.poll(self.timeout_s):
-            self._conn.recv()
+        self._seq += 1
+        with contextlib.suppress(EOFError, OSError):
+            self._conn.send(("reset", self._seq, None))
+            self._reply(self._seq)
 
     def estimate(self, frame: Frame) -> ObjectPose:
+        self._seq += 1
         try:
-            self._conn.send(("estimate", frame))
-            if not self._conn.poll(self.timeout_s):
-                return ObjectPose.not_found(
-                    f"internal_error: perception process gave no answer in {self.timeout_s} s"
-                )
-            _, (T, quality, t_frame) = self._conn.recv()
-        except (EOFError, OSError, BrokenPipeError) as exc:
+            _send_frame(self._conn, self._seq, frame)
+            reply = self._reply(self._seq)
+        except (EOFError, OSError) as exc:
             return ObjectPose.not_found(f"internal_error: perception process is gone ({exc})")
+        if reply is None:
+            return ObjectPose.not_found(
+                f"internal_error: perception process gave no answer in {self.timeout_s} s"
+            )
+        T, quality, t_frame = reply
         q = PoseQuality(**quality)
         return ObjectPose(None if not q.found else T, q, t_frame or frame.t_host)
 
@@ -198,6 +285,34 @@ class _QHistory:
             if ti <= t:
                 return qi
         return items[0][1]
+
+
+def loop_tuning_from_config(cfg: AppConfig) -> LoopTuning:
+    """The control thread's :class:`~servo_app.loop.rt_tuning.LoopTuning` from the ``run`` section."""
+    r = cfg.run
+    return LoopTuning(
+        spin_s=r.control_spin_s,
+        realtime_priority=r.realtime_priority,
+        cpus=None if r.control_cpu is None else (r.control_cpu,),
+        freeze_gc=r.freeze_gc,
+    )
+
+
+def _pin_perception(estimator: object, tuning: LoopTuning) -> list[int] | None:
+    """Keep a perception process off the control thread's CPUs (when the control thread is pinned)."""
+    if (
+        tuning.cpus is None
+        or not isinstance(estimator, ProcessEstimator)
+        or not hasattr(os, "sched_getaffinity")
+    ):
+        return None
+    others = sorted(set(os.sched_getaffinity(0)) - set(tuning.cpus))
+    if not others:
+        warn_once(
+            f"perception process: no CPU left besides the control thread's {list(tuning.cpus)}; not pinned"
+        )
+        return None
+    return estimator.set_cpus(others)
 
 
 def run_realtime(
@@ -287,10 +402,14 @@ def run_realtime(
             results.put(("result", res))
 
     period = 1.0 / s.cfg.servo.control_rate_hz
+    tuning = loop_tuning_from_config(s.cfg)
     # Paced on the wall clock: the Franka backends run their own robot-clocked 1 kHz loop and
     # bridge the two clocks with a small queue (drivers.velocity_follower).
-    control = ControlThread(step, period)
+    control = ControlThread(step, period, tuning=tuning)
     vision = threading.Thread(target=vision_loop, name="servo-vision", daemon=True)
+    perception_cpus = _pin_perception(s.estimator, tuning)
+    run_scope = contextlib.ExitStack()
+    gc_watch = run_scope.enter_context(GcWatch(tuning.freeze_gc))
     try:
         vision.start()
         control.start()
@@ -310,6 +429,7 @@ def run_realtime(
         control.stop()
         control.join(2.0)
         _drain_log(s, log_rows)
+        run_scope.close()
         sys.setswitchinterval(saved_switch)
         s.t_end = now()
         if s.options.target == "moving":
@@ -322,6 +442,9 @@ def run_realtime(
             "vision_ms_p99": round(1e3 * float(np.percentile(vt, 99)), 2),
             "vision_frames": len(vision_times),
             "vision_mode": s.options.vision_mode,
+            "control_scheduling": None if control.scheduling is None else control.scheduling.as_dict(),
+            "perception_cpus": perception_cpus,
+            "gc": gc_watch.summary(),
         }
         if control.error is not None:
             s.notes.append(f"control thread raised {type(control.error).__name__}: {control.error}")
