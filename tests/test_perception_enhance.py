@@ -24,6 +24,12 @@ def test_histogram_of_the_target_region_is_a_density() -> None:
     assert p.shape == (256,) and abs(p.sum() - 1.0) < 1e-12  # eq. 7
     np.testing.assert_allclose(p, np.bincount(g[mask], minlength=256) / mask.sum())  # eq. 6
     assert target_histogram(g, np.zeros_like(mask)).sum() == 0.0
+    # views of a larger image (strided, as the pipeline passes ROI windows) give the same density
+    big = rng.integers(0, 256, (80, 100), dtype=np.uint8)
+    big[::2, ::2] = g
+    np.testing.assert_array_equal(target_histogram(big[::2, ::2], mask), p)
+    out = equalize_region(big[::2, ::2], mask)
+    np.testing.assert_array_equal(out, equalize_region(g, mask))
 
 
 def test_equalisation_maps_through_the_cumulative_density_eq_8() -> None:
@@ -61,6 +67,9 @@ def test_boundary_is_the_inner_outline() -> None:
     pts = boundary_pixels(mask, offset=(100, 200))
     assert pts.shape == (b.sum(), 2)
     assert pts[:, 0].min() == 108 and pts[:, 1].max() == 214
+    v, u = np.nonzero(b)  # raster order, (u, v) + offset
+    np.testing.assert_array_equal(pts, np.stack([u + 100, v + 200], axis=1))
+    assert boundary_pixels(np.zeros((4, 4), bool)).shape == (0, 2)
 
 
 def test_otsu_binarisation_separates_the_target_colour_but_not_a_similar_one() -> None:

@@ -13,7 +13,15 @@ from servo_app.perception.ncut import (
     partition_vectors,
     recursive_ncut,
 )
-from servo_app.perception.segment import ColorModel, SegmentParams, segment
+from servo_app.perception.segment import (
+    ColorModel,
+    SegmentParams,
+    _split_disconnected,
+    chromaticity,
+    depth_components,
+    segment,
+    spatial_extent,
+)
 from tests.perception_synth import box_pose, distractor_beside, render_frame
 
 
@@ -46,6 +54,137 @@ def test_partition_vectors_solve_the_generalized_eigenproblem() -> None:
         assert abs(col @ D @ np.ones(g.n)) < 1e-6 * np.linalg.norm(D @ col) * np.sqrt(
             g.n
         )  # D-orthogonal to 1
+
+
+def _assert_generalized_eigenvectors(g, y: np.ndarray, rtol: float) -> None:
+    W = g.W.toarray()
+    D = np.diag(W.sum(axis=1))
+    for col in y.T:
+        lam = col @ (D - W) @ col / (col @ D @ col)
+        np.testing.assert_allclose((D - W) @ col, lam * D @ col, atol=rtol * np.abs(D @ col).max())
+
+
+def test_wide_band_graph_is_reordered_and_matches_the_dense_solution() -> None:
+    """A wide, flat grid in raster order has a wide band: the solver reorders it (RCM), same eigenvectors."""
+    rng = np.random.default_rng(3)
+    f = rng.normal(0.0, 0.05, (9, 130, 4)).astype(np.float32)
+    f[:, :35] += 0.6  # a vertical stripe at one end, weakly connected to the rest
+    g, _ = grid_graph(f, np.ones(f.shape[:2], bool), NcutParams())
+    assert (g.j - g.i).max() > 300  # the band of the raster order
+    y = partition_vectors(g, 2, tol=1e-9)
+    assert y is not None
+    _assert_generalized_eigenvectors(g, y, 1e-6)
+    W = g.W.toarray()
+    d = W.sum(axis=1)
+    L = np.diag(d) - W
+    dm = 1.0 / np.sqrt(d)
+    lam, v = np.linalg.eigh(dm[:, None] * L * dm[None, :])
+    ref = v[:, 1] * dm  # the dense Fiedler vector
+    c = abs(ref @ (d * y[:, 0])) / np.sqrt((ref @ (d * ref)) * (y[:, 0] @ (d * y[:, 0])))
+    assert c > 1 - 1e-6 and lam[2] - lam[1] > 1e-3
+
+
+def test_grid_graph_weights_are_the_affinity_of_eq_11() -> None:
+    rng = np.random.default_rng(4)
+    f = rng.normal(0.0, 0.5, (7, 9, 4)).astype(np.float32)
+    nodes = rng.random((7, 9)) < 0.8
+    params = NcutParams(radius=2, sigma_feature=0.7, sigma_space=2.0)
+    g, idx = grid_graph(f, nodes, params)
+    assert g.n == nodes.sum() and np.all(g.i < g.j)
+    got = {(int(a), int(b)): float(w) for a, b, w in zip(g.i, g.j, g.w, strict=True)}
+    want = {}
+    ys, xs = np.nonzero(nodes)
+    for a in range(len(ys)):
+        for b in range(a + 1, len(ys)):
+            dy, dx = ys[b] - ys[a], xs[b] - xs[a]
+            if dx * dx + dy * dy <= params.radius**2:
+                fa, fb = f[ys[a], xs[a]].astype(float), f[ys[b], xs[b]].astype(float)
+                want[(idx[ys[a], xs[a]], idx[ys[b], xs[b]])] = np.exp(
+                    -np.sum((fa - fb) ** 2) / params.sigma_feature**2
+                    - (dx * dx + dy * dy) / params.sigma_space**2
+                )
+    assert set(got) == set(want)
+    assert all(abs(got[k] - want[k]) < 1e-9 for k in want)
+    np.testing.assert_allclose(g.degree, g.W.toarray().sum(axis=1))
+
+
+def test_colour_test_is_the_chromaticity_distance() -> None:
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 256, (50, 60, 3), dtype=np.uint8)
+    rgb[:5] = 0
+    rgb[5:20] = (np.array([235, 110, 170]) * rng.uniform(0.1, 1.1, (15, 60, 1))).clip(0, 255).astype(np.uint8)
+    for model in (ColorModel((235, 110, 170), 0.1, 20.0), ColorModel((90, 90, 90), 0.05, 0.0)):
+        d = np.linalg.norm(chromaticity(rgb) - model.chroma, axis=-1)
+        want = (d < model.tol) & (rgb.astype(np.float32).mean(axis=-1) >= model.min_level)
+        assert want.any() and not want.all()
+        np.testing.assert_array_equal(model.matches(rgb), want)
+        np.testing.assert_array_equal(model.matches(rgb[:, ::2]), want[:, ::2])  # strided
+        np.testing.assert_array_equal(model.matches(rgb.reshape(-1, 3).astype(float)), want.ravel())
+
+
+def test_leaves_are_split_into_depth_connected_regions() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        gh, gw = rng.integers(1, 12, 2)
+        labels = rng.integers(-1, 3, (gh, gw))
+        jh = rng.exponential(0.02, (gh, gw - 1))
+        jv = rng.exponential(0.02, (gh - 1, gw))
+        out = _split_disconnected(labels, jh, jv, 0.02)
+        assert np.array_equal(out < 0, labels < 0)
+        # brute force: flood fill over 4-neighbours of the same label without a depth break
+        ref = np.full(labels.shape, -1)
+        k = 0
+        for y0, x0 in zip(*np.nonzero(labels >= 0), strict=True):
+            if ref[y0, x0] >= 0:
+                continue
+            stack = [(y0, x0)]
+            ref[y0, x0] = k
+            while stack:
+                y, x = stack.pop()
+                for ny, nx, jump in (
+                    (y, x + 1, jh[y, x] if x + 1 < gw else np.inf),
+                    (y, x - 1, jh[y, x - 1] if x > 0 else np.inf),
+                    (y + 1, x, jv[y, x] if y + 1 < gh else np.inf),
+                    (y - 1, x, jv[y - 1, x] if y > 0 else np.inf),
+                ):
+                    if jump < 0.02 and ref[ny, nx] < 0 and labels[ny, nx] == labels[y, x]:
+                        ref[ny, nx] = k
+                        stack.append((ny, nx))
+            k += 1
+        valid = labels >= 0
+        pairs = set(zip(out[valid].tolist(), ref[valid].tolist(), strict=True))
+        assert len(pairs) == len({a for a, _ in pairs}) == len({b for _, b in pairs}) == k
+
+
+def test_depth_components_split_a_mask_at_depth_steps() -> None:
+    mask = np.zeros((30, 40), bool)
+    mask[5:25, 5:35] = True
+    depth = np.full(mask.shape, 0.40, np.float32)
+    depth[:, 22:] = 0.45  # a 5 cm step: a nearer and a farther piece
+    depth[10, 10] = depth[12, 30] = np.nan  # no depth: joins the piece around it
+    depth[0, 0] = np.inf
+    pieces = depth_components(mask, depth, 0.02, 10)
+    assert len(pieces) == 2
+    big, small = pieces
+    assert big[10, 10] and big[5:25, 5:22].all() and not big[:, 22:].any()
+    assert small[12, 30] and small[5:25, 22:35].all() and not small[:, :22].any()
+    assert not (big | small)[~mask].any()
+    assert depth_components(mask, depth, 0.1, 10)[0].sum() == mask.sum()  # no step at 10 cm
+    kept = depth_components(mask, depth, 0.02, 300)  # 339 and 259 px with depth: the small one goes
+    assert len(kept) == 1 and np.array_equal(kept[0], big)
+
+
+def test_spatial_extent_is_the_trimmed_spread_along_the_principal_axes() -> None:
+    rng = np.random.default_rng(7)
+    p = rng.normal(0.0, 1.0, (400, 3)) * [0.03, 0.01, 0.002]
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    p = p @ R.T + [0.1, -0.2, 0.5]
+    q = p - p.mean(axis=0)
+    proj = q @ np.linalg.svd(q, full_matrices=False)[2].T
+    lo, hi = np.percentile(proj, [5.0, 95.0], axis=0)
+    assert abs(spatial_extent(p) - np.max(hi - lo)) < 1e-12
+    assert spatial_extent(np.vstack([p, [[np.nan, 0.0, 0.0]]])) == spatial_extent(p)
+    assert spatial_extent(p[:2]) == 0.0
 
 
 def test_threshold_search_is_the_brute_force_minimum_and_finds_the_rectangle() -> None:

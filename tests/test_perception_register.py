@@ -56,6 +56,21 @@ def test_block_model_samples_its_faces_with_outward_normals() -> None:
     assert vis[4] and not vis[5]  # +z toward the camera, -z hidden
 
 
+def test_cached_face_statistics_match_the_samples() -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        T = make_T(R_from_thetau(rng.normal(0.0, 1.5, 3)), [0.0, 0.0, 0.4])
+        vis, _ = MODEL.visible_points(T)
+        np.testing.assert_allclose(MODEL.visible_centroid(T), vis.mean(axis=0), atol=1e-12)
+    inset = 0.004
+    keep = MODEL.interior(inset)
+    assert keep is MODEL.interior(inset)  # cached
+    tangential = np.abs(MODEL.points) * (np.abs(MODEL.normals) < 0.5)  # coordinates within the face
+    far = np.all(tangential <= MODEL.half - inset + 1e-12, axis=1)
+    np.testing.assert_array_equal(keep, far)
+    assert 0.3 < keep.mean() < 1.0
+
+
 def test_box_sdf_is_the_euclidean_distance_to_the_surface() -> None:
     h = np.array([0.04, 0.025, 0.02])
     p = np.array([[0.0, 0.0, 0.03], [0.05, 0.0, 0.0], [0.05, 0.035, 0.0], [0.0, 0.0, 0.0], [0.03, 0.0, 0.0]])

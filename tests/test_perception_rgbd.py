@@ -56,8 +56,38 @@ def test_cold_start_then_tracking_is_accurate(pipe: RGBDPipeline, z, yaw, tilt) 
     et2, er2 = _err(pose2, T2)
     assert et2 < 1.0 and er2 < 0.8
     assert "prior" not in pose2.quality.timings_ms  # the ROI from the previous pose was enough
+    # tracking makes the paper's stages cheaper, it does not skip them: normalized cut,
+    # equalisation, cloud, Huber refinement and validation all ran
+    assert {"features", "ncut", "refine", "enhance", "cloud", "refine_pose", "validate"} <= set(
+        pose2.quality.timings_ms
+    )
     assert "nearest previous" in pose2.quality.symmetry
     assert np.allclose(pipe.previous, pose2.T_camera_object)
+
+
+def test_tracking_graph_covers_only_the_focus_and_a_jump_beyond_it_falls_back_to_a_cold_start() -> None:
+    """Tracking segments the grown previous silhouette; a jump far beyond it still finds the block."""
+    T = box_pose(0.4, (0.0, 0.0), 0.6, (0.1, 0.0))
+    frame, _ = render_frame(T, seed=40)
+    pipe = RGBDPipeline(DEFAULT_TARGET, keep_debug=True)
+    assert pipe.estimate(frame).found
+    x0, y0, x1, y1 = pipe._roi_from_pose(pipe.previous, K)  # the tracking ROI of the next frame
+    focus = pipe._focus(pipe.previous, K, (x0, y0, x1, y1))
+    assert 0.3 < focus.mean() < 1.0  # the corners of the ROI are outside the focus
+    step = make_T(np.eye(3), [0.003, 0.002, 0.0])
+    frame2, mask2 = render_frame(compose(step, T), seed=41)
+    pose2 = pipe.estimate(frame2)
+    assert pose2.found and "prior" not in pose2.quality.timings_ms
+    assert pipe.debug.mode == "tracking"
+    m = pipe.debug.mask
+    assert np.count_nonzero(m & mask2) / np.count_nonzero(m | mask2) > 0.9
+    # the block jumps far beyond the focus margin: tracking fails, the cold start finds it
+    T3 = compose(make_T(np.eye(3), [0.06, 0.03, 0.0]), T)
+    frame3, _ = render_frame(T3, seed=42)
+    pose3 = pipe.estimate(frame3)
+    et, er = _err(pose3, T3)
+    assert et < 1.0 and er < 1.0
+    assert "prior" in pose3.quality.timings_ms
 
 
 def test_similar_colour_objects_at_other_depths_and_sizes_are_not_the_target(pipe: RGBDPipeline) -> None:
@@ -159,6 +189,39 @@ def test_two_identical_blocks_are_ambiguous_on_a_cold_start(pipe: RGBDPipeline) 
     assert pipe.estimate(single).found
     et, er = _err(pipe.estimate(frame), T)
     assert et < 1.0 and er < 1.0
+
+
+def test_bad_frames_while_tracking_are_not_found_and_end_tracking() -> None:
+    """Each bad frame arriving in tracking mode: not found with its reason, then a cold start."""
+    T = box_pose(0.4, (0.0, 0.0), 0.4)
+    good, _ = render_frame(T, seed=50)
+    depth_of_good = good.depth
+    bad = {
+        "no_valid_depth": Frame(good.color, np.full_like(depth_of_good, np.nan), K, 1, 1.0),
+        "empty_mask": Frame(np.zeros_like(good.color), depth_of_good, K, 2, 2.0),
+        "target_leaving_image": render_frame(box_pose(0.35, (0.2, 0.0), 0.3), seed=51)[0],
+    }
+    pipe = RGBDPipeline(DEFAULT_TARGET)
+    for prefix, frame in bad.items():
+        pipe.reset()
+        assert pipe.estimate(good).found and pipe.tracking
+        pose = pipe.estimate(frame)
+        assert not pose.found and pose.T_camera_object is None
+        assert pose.quality.reason.startswith(prefix), (prefix, pose.quality.reason)
+        assert not pipe.tracking
+    # a frame of zeros, and a partial mask (most of the block hidden) while tracking
+    pipe.reset()
+    assert pipe.estimate(good).found
+    zeros = Frame(np.zeros_like(good.color), np.zeros_like(depth_of_good), K, 3, 3.0)
+    assert pipe.estimate(zeros).quality.reason.startswith("no_valid_depth")
+    pipe.reset()
+    assert pipe.estimate(good).found
+    plank = make_T(np.eye(3), [0.02, 0.0, 0.08])
+    occluder = SceneBox((0.05, 0.12, 0.01), (90, 140, 90), compose(table_under(T, SIZE), plank))
+    hidden, _ = render_frame(T, distractors=(occluder,), seed=52)
+    pose = pipe.estimate(hidden)
+    assert not pose.found
+    assert pose.quality.reason.split(":")[0] in ("partial_mask", "poor_fit", "size_mismatch")
 
 
 def test_missing_depth_and_mono_frames(pipe: RGBDPipeline) -> None:

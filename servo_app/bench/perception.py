@@ -12,7 +12,9 @@ Sections of the JSON result:
   medians per mode and per stage, measured with the process pinned to one CPU
   core (``os.sched_setaffinity``) so that open3d/BLAS threads cannot use a
   second one; the CPU time of the calls is reported too (less sensitive to
-  other processes on a shared machine).
+  other processes on a shared machine), and ``--repeat N`` pools the latency
+  of N passes over the frames (with each pass's medians, and the load average
+  before and after).
 * ``traditional``: the full-scene FPFH+RANSAC+ICP baseline on the same
   frames, in the same run, and the latency ratios.
 * ``segmentation`` (paper Fig. 4): IoU / precision / recall against the truth
@@ -62,6 +64,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sequence-length", type=int, default=3, help="frames per sequence (1 cold + tracking)"
     )
     parser.add_argument("--source", choices=["auto", "mujoco", "mock"], default="auto", help="frame renderer")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="timing passes over the RGB-D frames (accuracy from the first; latency over all passes)",
+    )
     parser.add_argument("--planar-frames", type=int, default=30, help="Basler frames for the planar section")
     parser.add_argument(
         "--stereo-pairs", type=int, default=30, help="stereo pairs for the HSV/stereo section"
@@ -219,8 +227,13 @@ def _timed(fn, frame):
     return pose, (time.perf_counter() - w0) * 1e3, (time.thread_time() - c0) * 1e3
 
 
-def bench_rgbd(frames, target: BoxTarget, params: RGBDParams | None = None) -> dict:
-    """RGB-D pipeline over the sequences (cold start on the first frame of each)."""
+def bench_rgbd(frames, target: BoxTarget, params: RGBDParams | None = None, repeat: int = 1) -> dict:
+    """RGB-D pipeline over the sequences (cold start on the first frame of each).
+
+    Accuracy and failures come from the first pass; the latency statistics pool
+    ``repeat`` passes over the same frames (a shared machine's load varies between
+    passes; ``pass_median_ms`` lists each pass's tracking and cold medians).
+    """
     pipe = RGBDPipeline(target, params)
     warm = frames[0].frame
     for _ in range(2):  # imports, first-call allocations (not a "cold start" of the pipeline)
@@ -229,27 +242,34 @@ def bench_rgbd(frames, target: BoxTarget, params: RGBDParams | None = None) -> d
     acc = {m: {"wall": [], "cpu": [], "stages": defaultdict(list)} for m in ("cold", "tracking")}
     et, er, fails, found = [], [], defaultdict(int), 0
     succ = 0
-    for tf in frames:
-        if tf.step == 0:
-            pipe.reset()
-        mode = "tracking" if pipe.tracking else "cold"
-        pose, wall, cpu = _timed(pipe.estimate, tf.frame)
-        a = acc[mode]
-        a["wall"].append(wall)
-        a["cpu"].append(cpu)
-        for k, v in pose.quality.timings_ms.items():
-            a["stages"][k].append(v)
-        if not pose.found:
-            fails[pose.quality.reason.split(":")[0]] += 1
-            continue
-        found += 1
-        t, r = symmetric_error(pose.T_camera_object, tf.T_camera_object, target.size)
-        et.append(t)
-        er.append(r)
-        if t * 1e3 <= SUCCESS_MM and np.degrees(r) <= SUCCESS_DEG:
-            succ += 1
-        else:
-            fails["wrong_pose"] += 1
+    pass_medians: list[dict[str, float]] = []
+    for k in range(max(1, repeat)):
+        walls: dict[str, list[float]] = {"cold": [], "tracking": []}
+        for tf in frames:
+            if tf.step == 0:
+                pipe.reset()
+            mode = "tracking" if pipe.tracking else "cold"
+            pose, wall, cpu = _timed(pipe.estimate, tf.frame)
+            a = acc[mode]
+            a["wall"].append(wall)
+            a["cpu"].append(cpu)
+            walls[mode].append(wall)
+            for key, v in pose.quality.timings_ms.items():
+                a["stages"][key].append(v)
+            if k > 0:
+                continue
+            if not pose.found:
+                fails[pose.quality.reason.split(":")[0]] += 1
+                continue
+            found += 1
+            t, r = symmetric_error(pose.T_camera_object, tf.T_camera_object, target.size)
+            et.append(t)
+            er.append(r)
+            if t * 1e3 <= SUCCESS_MM and np.degrees(r) <= SUCCESS_DEG:
+                succ += 1
+            else:
+                fails["wrong_pose"] += 1
+        pass_medians.append({m: round(float(np.median(v)), 3) for m, v in walls.items() if v})
     n = len(frames)
     out = {
         "frames": n,
@@ -259,6 +279,8 @@ def bench_rgbd(frames, target: BoxTarget, params: RGBDParams | None = None) -> d
         "failures": dict(fails),
         "translation_mm": _stats(et, 1e3),
         "rotation_deg": _stats(er, 180 / np.pi),
+        "timing_passes": max(1, repeat),
+        "pass_median_ms": pass_medians,
     }
     for m, a in acc.items():
         out[m] = {
@@ -385,7 +407,7 @@ def run(args: argparse.Namespace) -> dict:
     }
     with one_core() as core:
         doc["pinned_core"] = core
-        doc["rgbd"] = bench_rgbd(frames, target)
+        doc["rgbd"] = bench_rgbd(frames, target, repeat=getattr(args, "repeat", 1))
         if "traditional" not in args.skip:
             doc["traditional"] = bench_traditional(frames, target)
     ratio = None
@@ -398,6 +420,8 @@ def run(args: argparse.Namespace) -> dict:
             doc["ratio_tracking_to_traditional"] = ratio
             doc["ratio_cold_to_traditional"] = round(cold_ms / trad_ms, 4) if cold_ms else None
     doc["meets_targets"] = _meets(doc["rgbd"], ratio)
+    if hasattr(os, "getloadavg"):
+        doc["load_average_after_timing"] = [round(v, 2) for v in os.getloadavg()]
     if "segmentation" not in args.skip:
         doc["segmentation"] = bench_segmentation(frames, target)
     doc.update(_planar_sections(args, info["source"]))

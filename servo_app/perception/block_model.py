@@ -59,6 +59,9 @@ class BlockModel:
     normals: np.ndarray = field(init=False, repr=False)
     face: np.ndarray = field(init=False, repr=False)
     symmetries: list[np.ndarray] = field(init=False, repr=False)
+    face_centroids: np.ndarray = field(init=False, repr=False, compare=False)
+    face_counts: np.ndarray = field(init=False, repr=False, compare=False)
+    _interior: dict[float, np.ndarray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.spacing > 0:
@@ -82,6 +85,11 @@ class BlockModel:
         object.__setattr__(self, "normals", np.concatenate(nrm))
         object.__setattr__(self, "face", np.concatenate(fid))
         object.__setattr__(self, "symmetries", box_symmetries(self.target.size))
+        counts = np.bincount(self.face, minlength=6).astype(np.float64)
+        sums = np.stack([np.bincount(self.face, self.points[:, k], minlength=6) for k in range(3)], axis=1)
+        object.__setattr__(self, "face_counts", counts)
+        object.__setattr__(self, "face_centroids", sums / np.maximum(counts, 1.0)[:, None])
+        object.__setattr__(self, "_interior", {})
 
     @property
     def half(self) -> np.ndarray:
@@ -112,11 +120,33 @@ class BlockModel:
         self, T_camera_object: np.ndarray, cos_min: float = 0.05
     ) -> tuple[np.ndarray, np.ndarray]:
         """(points, normals) of the faces visible from the camera (see ``visible_faces``), object frame."""
+        keep = self.visible_mask(T_camera_object, cos_min)
+        return self.points[keep], self.normals[keep]
+
+    def visible_mask(self, T_camera_object: np.ndarray, cos_min: float = 0.05) -> np.ndarray:
+        """Bool (N,) of the samples on visible faces (all faces if none is visible)."""
         vis = self.visible_faces(T_camera_object, cos_min)
         if not np.any(vis):
             vis = np.ones(6, dtype=bool)
-        keep = vis[self.face]
-        return self.points[keep], self.normals[keep]
+        return vis[self.face]
+
+    def visible_centroid(self, T_camera_object: np.ndarray, cos_min: float = 0.05) -> np.ndarray:
+        """Mean of ``visible_points`` (object frame, m), from the cached per-face means."""
+        vis = self.visible_faces(T_camera_object, cos_min)
+        if not np.any(vis):
+            vis = np.ones(6, dtype=bool)
+        n = self.face_counts[vis]
+        return (n @ self.face_centroids[vis]) / n.sum()
+
+    def interior(self, inset: float) -> np.ndarray:
+        """Bool (N,): samples at least ``inset`` (m) from every edge of their face (cached per inset)."""
+        key = float(inset)
+        m = self._interior.get(key)
+        if m is None:
+            in_face = np.abs(self.points) <= self.half - inset
+            m = np.all(in_face | (np.abs(self.normals) > 0.5), axis=1)  # the normal axis is at the face
+            self._interior[key] = m
+        return m
 
     def silhouette_corners(self, T_camera_object: np.ndarray) -> np.ndarray:
         """8x3 block corners in the camera frame (m), for projecting the silhouette."""

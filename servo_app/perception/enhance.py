@@ -31,11 +31,13 @@ def target_histogram(g: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
     All zeros if the mask is empty.
     """
-    vals = g[mask]
-    if vals.size == 0:
+    g8 = np.ascontiguousarray(g, dtype=np.uint8)
+    m8 = np.ascontiguousarray(mask, dtype=bool).view(np.uint8)
+    n = cv2.calcHist([g8], [0], m8, [LEVELS], [0, LEVELS]).ravel().astype(np.float64)
+    total = n.sum()
+    if total == 0:
         return np.zeros(LEVELS)
-    n = np.bincount(vals.ravel(), minlength=LEVELS).astype(np.float64)
-    return n / vals.size
+    return n / total
 
 
 def equalization_lut(p: np.ndarray) -> np.ndarray:
@@ -46,9 +48,10 @@ def equalization_lut(p: np.ndarray) -> np.ndarray:
 
 def equalize_region(g: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Histogram-equalised target region (eq. 8), zero outside ``mask``."""
-    lut = equalization_lut(target_histogram(g, mask))
-    out = np.zeros_like(g)
-    out[mask] = lut[g[mask]]
+    g8 = np.ascontiguousarray(g, dtype=np.uint8)
+    m = np.ascontiguousarray(mask, dtype=bool)
+    out = cv2.LUT(g8, equalization_lut(target_histogram(g8, m)))
+    out[~m] = 0
     return out
 
 
@@ -61,5 +64,7 @@ def boundary_mask(mask: np.ndarray) -> np.ndarray:
 
 def boundary_pixels(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> np.ndarray:
     """(N, 2) float64 (u, v) pixel coordinates of the mask's inner boundary (+ ``offset``)."""
-    v, u = np.nonzero(boundary_mask(mask))
-    return np.stack([u + offset[0], v + offset[1]], axis=1).astype(np.float64)
+    pts = cv2.findNonZero(boundary_mask(mask).view(np.uint8))  # (N, 1, 2) x, y in raster order
+    if pts is None:
+        return np.zeros((0, 2))
+    return pts.reshape(-1, 2).astype(np.float64) + np.asarray(offset, dtype=np.float64)

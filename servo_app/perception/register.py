@@ -143,8 +143,7 @@ def recentre(T_camera_object: np.ndarray, points: np.ndarray, model: BlockModel)
     roughly a translation; the centroid of the voxel-sampled scene surface and of
     the model's visible face samples (both uniform per area) move with it.
     """
-    vis, _ = model.visible_points(T_camera_object)
-    c_model = vis.mean(axis=0) @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    c_model = T_camera_object[:3, :3] @ model.visible_centroid(T_camera_object) + T_camera_object[:3, 3]
     T = T_camera_object.copy()
     T[:3, 3] += np.asarray(points, dtype=np.float64).mean(axis=0) - c_model
     return T
@@ -371,15 +370,16 @@ def box_sdf(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance (m, > 0 outside) of object-frame points to the box surface, and its gradient."""
     q = np.abs(p) - half
     qp = np.maximum(q, 0.0)
-    out = np.linalg.norm(qp, axis=1)
+    out = np.sqrt(np.einsum("ij,ij->i", qp, qp))
     k = np.argmax(q, axis=1)
-    inside = np.minimum(q[np.arange(len(p)), k], 0.0)
-    sd = out + inside
-    g = np.zeros_like(p)
+    rows = np.arange(len(p))
+    qk = q[rows, k]
+    sd = out + np.minimum(qk, 0.0)
     o = out > 1e-12
-    g[o] = qp[o] / out[o, None]
-    g[~o, k[~o]] = 1.0
-    return sd, g * np.where(p >= 0, 1.0, -1.0)
+    g = qp / np.where(o, out, 1.0)[:, None]
+    g[rows[~o], k[~o]] = 1.0
+    g[p < 0] *= -1.0
+    return sd, g
 
 
 def _hull_order(uv: np.ndarray) -> np.ndarray:
@@ -412,25 +412,53 @@ def _retract(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """``T @ [R(w), v]`` for delta = (v, w): right update in the object frame.
 
     R(w) is Rodrigues' formula (the same rotation as ``R_from_thetau``, inlined:
-    this runs ~40 times per refinement).
+    this runs several times per refinement).
     """
+    return T @ _delta_matrix(delta)
+
+
+def _delta_matrix(delta: np.ndarray) -> np.ndarray:
+    """4x4 ``[R(w), v]`` of delta = (v, w) (Rodrigues)."""
     w = delta[3:]
     th = float(np.sqrt(w @ w))
     Kx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    D = np.zeros((4, 4))
-    D[3, 3] = 1.0
-    D[0, 0] = D[1, 1] = D[2, 2] = 1.0
+    D = np.eye(4)
     if th < 1e-9:
         D[:3, :3] += Kx
     else:
         D[:3, :3] += np.sin(th) / th * Kx + (1.0 - np.cos(th)) / th**2 * (Kx @ Kx)
     D[:3, 3] = delta[:3]
-    return T @ D
+    return D
+
+
+#: Step of the finite-difference silhouette Jacobian (m and rad).
+_FD_EPS = 1e-5
+#: The pose itself and its six finite-difference neighbours: T @ _FD_STEPS[k].
+_FD_STEPS = np.stack([np.eye(4)] + [_delta_matrix(_FD_EPS * e) for e in np.eye(6)])
 
 
 def _project_corners(T: np.ndarray, corners: np.ndarray, K: Intrinsics) -> np.ndarray:
     c = corners @ T[:3, :3].T + T[:3, 3]
     return K.project(c)
+
+
+def _project_corner_stack(Ts: np.ndarray, corners: np.ndarray, K: Intrinsics) -> np.ndarray:
+    """(P, 8, 2) pixels of the object-frame ``corners`` (8, 3) under each of the poses ``Ts`` (P, 4, 4)."""
+    c = np.einsum("pij,nj->pni", Ts[:, :3, :3], corners) + Ts[:, None, :3, 3]
+    z = c[..., 2]
+    return np.stack([K.fx * c[..., 0] / z + K.cx, K.fy * c[..., 1] / z + K.cy], axis=-1)
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (N, 3) arrays (np.cross without its overhead)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
 
 
 def refine_pose(
@@ -463,36 +491,37 @@ def refine_pose(
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) > params.max_points:
         pts = pts[:: int(np.ceil(len(pts) / params.max_points))]
-    eps = 1e-5
-    steps = eps * np.eye(6)
+    k_d = params.huber_k / params.sigma_depth
+    k_s = params.huber_px / params.sigma_px
+    ridge = 1e-6 / 6 * np.eye(6)
     for _ in range(params.iterations):
-        Tinv = invert(T)
-        p = pts @ Tinv[:3, :3].T + Tinv[:3, 3]
+        R, t = T[:3, :3], T[:3, 3]
+        p = (pts - t) @ R  # object frame
         sd, g = box_sdf(p, half)
-        Jd = np.concatenate([-g, np.cross(g, p)], axis=1)
+        Jd = np.concatenate([-g, _cross_rows(g, p)], axis=1) / params.sigma_depth
         rd = sd / params.sigma_depth
-        Jd /= params.sigma_depth
-        wd = np.minimum(1.0, (params.huber_k / params.sigma_depth) / np.maximum(np.abs(rd), 1e-12))
-        H = (Jd * wd[:, None]).T @ Jd
-        grad = (Jd * wd[:, None]).T @ rd
+        wd = np.minimum(1.0, k_d / np.maximum(np.abs(rd), 1e-12))
+        JdW = Jd * wd[:, None]
+        H = JdW.T @ Jd
+        grad = JdW.T @ rd
         if len(b) >= 6:
-            Ts = [T] + [_retract(T, steps[k]) for k in range(6)]
-            uv = np.stack([_project_corners(Tk, corners, K) for Tk in Ts])  # (7, 8, 2)
+            uv = _project_corner_stack(T @ _FD_STEPS, corners, K)  # (7, 8, 2)
             order = _hull_order(uv[0])
             sd_all = (polygon_signed_distance(uv[:, order], b) + 0.5) / params.sigma_px  # (M, 7)
             rs = sd_all[:, 0]
-            Js = (sd_all[:, 1:] - rs[:, None]) / eps
-            ws = np.minimum(1.0, (params.huber_px / params.sigma_px) / np.maximum(np.abs(rs), 1e-12))
-            H += (Js * ws[:, None]).T @ Js
-            grad += (Js * ws[:, None]).T @ rs
-        H += 1e-6 * np.trace(H) / 6 * np.eye(6)
+            Js = (sd_all[:, 1:] - rs[:, None]) / _FD_EPS
+            ws = np.minimum(1.0, k_s / np.maximum(np.abs(rs), 1e-12))
+            JsW = Js * ws[:, None]
+            H += JsW.T @ Js
+            grad += JsW.T @ rs
+        H += np.trace(H) * ridge
         try:
             delta = -np.linalg.solve(H, grad)
         except np.linalg.LinAlgError:
             break
         if not np.all(np.isfinite(delta)):
             break
-        T = _retract(T, delta)
+        T = T @ _delta_matrix(delta)
         if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:]) < 1e-5:
             break
     return T
@@ -516,6 +545,11 @@ def outer_contour(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> np.ndar
         return np.zeros((0, 2))
     c = max(cs, key=len).reshape(-1, 2).astype(np.float64)
     return c + np.asarray(offset, dtype=np.float64)
+
+
+#: The 3x3 pixel neighbourhood, (du, dv) per entry, centre at index 4.
+_NB_DU = np.repeat(np.arange(-1, 2), 3)
+_NB_DV = np.tile(np.arange(-1, 2), 3)
 
 
 def depth_support(
@@ -542,11 +576,8 @@ def depth_support(
     behind the object's own surface: those are refuted. Samples closer than
     ``inset`` (m) to a face edge are skipped (they project onto mixed pixels).
     """
-    pts, nrm = model.visible_points(T_camera_object, cos_min=0.05)
-    in_face = np.abs(pts) <= model.half - inset
-    keep = np.all(in_face | (np.abs(nrm) > 0.5), axis=1)  # the normal axis is at the face, not an edge
-    pts = pts[keep]
-    p = pts @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    keep = model.visible_mask(T_camera_object, cos_min=0.05) & model.interior(inset)
+    p = model.points[keep] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
     p = p[p[:, 2] > 1e-3]
     if len(p) == 0:
         return 0.0, 0
@@ -556,16 +587,23 @@ def depth_support(
     uv, p = uv[inside], p[inside]
     # the 3x3 neighbourhood of each sample's pixel: a thin face seen at a grazing angle
     # projects within a pixel of the silhouette edge
-    offs = np.array([(du, dv) for du in (-1, 0, 1) for dv in (-1, 0, 1)])
-    uu = np.clip(uv[:, None, 0] + offs[None, :, 0], 0, w - 1)
-    vv = np.clip(uv[:, None, 1] + offs[None, :, 1], 0, h - 1)
+    uu = np.clip(uv[:, None, 0] + _NB_DU[None, :], 0, w - 1)
+    vv = np.clip(uv[:, None, 1] + _NB_DV[None, :], 0, h - 1)
     znb = depth[vv, uu] - p[:, 2:3]  # (N, 9) measured minus model depth
-    ok = np.isfinite(znb).any(axis=1)
-    znb = znb[ok]
-    near_model = np.nanmin(np.abs(znb), axis=1) < tol
-    dz = np.where(np.isfinite(znb[:, 4]), znb[:, 4], np.nanmedian(znb, axis=1))  # the pixel itself
+    valid = ~np.isnan(znb)
+    ok = valid.any(axis=1)
+    znb, valid = znb[ok], valid[ok]
+    near_model = np.where(valid, np.abs(znb), np.inf).min(axis=1) < tol
+    dz = znb[:, 4].copy()  # the pixel itself, else the median of its valid neighbours
+    centre_nan = ~valid[:, 4]
+    if np.any(centre_nan):
+        srt = np.sort(znb[centre_nan], axis=1)  # NaNs last; the median of the valid ones (nanmedian)
+        cnt = valid[centre_nan].sum(axis=1)
+        r = np.arange(len(srt))
+        dz[centre_nan] = 0.5 * (srt[r, (cnt - 1) // 2] + srt[r, cnt // 2])
     confirmed = np.count_nonzero(near_model)
-    refuted = ~near_model & (np.nanmin(znb, axis=1) >= tol)  # free space where the model says "solid"
+    # free space where the model says "solid"
+    refuted = ~near_model & (np.where(valid, znb, np.inf).min(axis=1) >= tol)
     if mask is not None:  # the segmented object itself in front of the model's faces: a bigger object
         u, v = uv[ok, 0] - offset[0], uv[ok, 1] - offset[1]
         inside = (u >= 0) & (u < mask.shape[1]) & (v >= 0) & (v < mask.shape[0])

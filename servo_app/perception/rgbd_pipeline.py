@@ -7,7 +7,10 @@
    otherwise (**cold start**) the connected regions of target-coloured cells of
    a coarse colour-prior grid;
 2. per region, the eq.-5 cell features and the guided recursive normalized cut
-   (``segment``), then full-resolution refinement of each candidate mask;
+   (``segment``), then full-resolution refinement of each candidate mask; in
+   tracking mode the graph covers only the *focus* (the previous silhouette
+   grown by ``focus_margin``) with ``tracking_max_nodes`` cells, so the cut is
+   smaller, not skipped;
 3. gray restoration + histogram equalisation of the target (eqs. 6-8) and its
    boundary (kept for debugging and for the planar matcher);
 4. the segmented depth as a point cloud (camera frame, metres, voxel down-sampled);
@@ -63,7 +66,6 @@ from servo_app.perception.register import (
     refine_pose,
     resolve_symmetry,
     silhouette_iou,
-    silhouette_mask,
     silhouette_scores,
     surface_fit,
 )
@@ -92,6 +94,15 @@ class RGBDParams(BaseModel):
     lam: float = Field(1.0, gt=0, description="λ of eq. 5: weight of the normalised depth against colour")
     max_nodes: int = Field(
         500, ge=50, description="target number of grid cells (graph nodes) per ncut region"
+    )
+    focus_nodes: bool = Field(
+        True, description="tracking: graph nodes only in the focus (the grown previous silhouette)"
+    )
+    focus_margin: float = Field(
+        0.15, ge=0, description="tracking: focus growth, fraction of the previous pose's projected size"
+    )
+    tracking_max_nodes: int = Field(
+        300, ge=50, description="tracking: target number of grid cells (graph nodes) in the focus"
     )
     min_cell_px: int = Field(4, ge=1, description="smallest ncut cell edge (px)")
     sigma_feature: float = Field(0.6, gt=0, description="ncut affinity scale in eq.-5 feature units")
@@ -126,6 +137,12 @@ class RGBDParams(BaseModel):
     )
     tracking_refine_iterations: int = Field(
         4, ge=1, description="tracking: Gauss-Newton iterations from the re-centred previous pose"
+    )
+    tracking_refine_points: int = Field(
+        600, ge=20, description="tracking: scene points used by the refinement (evenly subsampled)"
+    )
+    tracking_refine_boundary: int = Field(
+        240, ge=12, description="tracking: mask contour points used by the refinement (evenly subsampled)"
     )
     sigma_px: float = Field(0.75, gt=0, description="silhouette residual scale (px) in the refinement")
     sigma_depth_m: float = Field(0.001, gt=0, description="depth residual scale (m) in the refinement")
@@ -240,7 +257,12 @@ class RGBDPipeline:
             sigma_depth=p.sigma_depth_m,
             sigma_px=p.sigma_px,
         )
-        self.refine_params_tracking = replace(self.refine_params, iterations=p.tracking_refine_iterations)
+        self.refine_params_tracking = replace(
+            self.refine_params,
+            iterations=p.tracking_refine_iterations,
+            max_points=p.tracking_refine_points,
+            max_boundary=p.tracking_refine_boundary,
+        )
         self.reference_T = None if reference_T is None else np.asarray(reference_T, dtype=np.float64)
         self.keep_debug = keep_debug
         self.debug = Debug()
@@ -403,9 +425,9 @@ class RGBDPipeline:
         return _merge_overlapping(rois)[: p.max_rois]
 
     # -- per region ----------------------------------------------------------
-    def _cell_for(self, roi: Roi) -> int:
-        area = (roi[2] - roi[0]) * (roi[3] - roi[1])
-        return max(self.params.min_cell_px, math.ceil(math.sqrt(area / self.params.max_nodes)))
+    def _cell_for(self, area_px: int, nodes: int) -> int:
+        """Grid cell edge (px) that divides ``area_px`` into about ``nodes`` cells."""
+        return max(self.params.min_cell_px, math.ceil(math.sqrt(max(area_px, 1) / nodes)))
 
     def _estimate_rois(
         self, frame: Frame, rois: list[Roi], T_track: np.ndarray | None, timings: dict[str, float], mode: str
@@ -419,11 +441,16 @@ class RGBDPipeline:
             color = frame.color[y0:y1, x0:x1]
             depth = frame.depth[y0:y1, x0:x1]  # type: ignore[index]
             depth = np.where((depth > p.z_min_m) & (depth < p.z_max_m), depth, np.nan).astype(np.float32)
-            cell = self._cell_for(roi)
+            focus = None if T_track is None else self._focus(T_track, K, roi)
+            if focus is None:
+                cell = self._cell_for((x1 - x0) * (y1 - y0), p.max_nodes)
+            elif p.focus_nodes:
+                cell = self._cell_for(int(np.count_nonzero(focus)), p.tracking_max_nodes)
+            else:
+                cell = self._cell_for((x1 - x0) * (y1 - y0), p.tracking_max_nodes)
             if min(x1 - x0, y1 - y0) < 3 * cell:
                 failures.append(_Result(reason="empty_mask: region too small", rank=0))
                 continue
-            focus = None if T_track is None else self._focus(T_track, K, roi)
             seg = segment(
                 color,
                 depth,
@@ -435,6 +462,7 @@ class RGBDPipeline:
                 (x0, y0),
                 timings,
                 focus,
+                p.focus_nodes,
             )
             if not seg.candidates:
                 failures.append(self._no_candidate(seg, K))
@@ -465,15 +493,25 @@ class RGBDPipeline:
         return best
 
     def _focus(self, T: np.ndarray, K: Intrinsics, roi: Roi) -> np.ndarray:
-        """Tracking: the previous pose's silhouette in ``roi``, grown by the ROI margin (bool, ROI pixels)."""
+        """Tracking: the previous pose's silhouette in ``roi``, grown by the focus margin (bool, ROI pixels).
+
+        The silhouette is the convex hull of the projected corners, so its dilation by
+        a square of half-width r is the hull of the corners shifted by (+-r, +-r).
+        """
         x0, y0, x1, y1 = roi
-        sil = silhouette_mask(self.model, T, K, (y1 - y0, x1 - x0), (x0, y0))
-        ys, xs = np.nonzero(sil)
-        if len(ys) == 0:
-            return np.ones_like(sil)
-        size = max(xs.max() - xs.min(), ys.max() - ys.min())
-        r = int(self.params.roi_margin * size / 2 + self.params.roi_margin_px)
-        return cv2.dilate(sil.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+        c = self.model.silhouette_corners(T)
+        if np.any(c[:, 2] <= 1e-3):
+            return np.ones((y1 - y0, x1 - x0), dtype=bool)
+        uv = K.project(c) - (x0, y0)
+        size = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
+        r = int(self.params.focus_margin * size + self.params.roi_margin_px)
+        grown = (uv[:, None, :] + r * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])).reshape(-1, 2)
+        m = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+        hull = cv2.convexHull(np.round(grown * 4).astype(np.int32))
+        cv2.fillConvexPoly(m, hull, 1, lineType=cv2.LINE_8, shift=2)
+        if not m.any():
+            return np.ones(m.shape, dtype=bool)
+        return m.view(bool)
 
     def _no_candidate(self, seg, K: Intrinsics) -> _Result:
         """Why a region gave no candidate: target colour at the image border, else nothing block-like."""
@@ -548,17 +586,14 @@ class RGBDPipeline:
         if area < p.min_mask_px:
             res.reason = f"empty_mask: {area} px"
             return res
-        ys, xs = np.nonzero(mask)
+        mask = np.ascontiguousarray(mask, dtype=bool)
+        bx0, by0, bw, bh = cv2.boundingRect(mask.view(np.uint8))
+        bx1, by1 = bx0 + bw, by0 + bh
         b = p.border_px
-        if (
-            xs.min() + ox <= b
-            or ys.min() + oy <= b
-            or xs.max() + ox >= K.width - 1 - b
-            or ys.max() + oy >= K.height - 1 - b
-        ):
+        if bx0 + ox <= b or by0 + oy <= b or bx1 + ox >= K.width - b or by1 + oy >= K.height - b:
             res.reason, res.rank = "target_leaving_image: mask touches the image border", 2
             return res
-        zs = wdepth[ys, xs]
+        zs = wdepth[mask]
         zs = zs[np.isfinite(zs)]
         if len(zs) < p.min_points:
             res.reason, res.rank = f"too_few_points: {len(zs)} depth pixels in the mask", 1
@@ -578,7 +613,6 @@ class RGBDPipeline:
             )
             return res
         # gray restoration + equalisation + boundary (eqs. 6-8)
-        bx0, by0, bx1, by1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
         sub = mask[by0:by1, bx0:bx1]
         res.equalized = enhance.equalize_region(enhance.gray(wcolor[by0:by1, bx0:bx1]), sub)
         res.boundary = enhance.boundary_pixels(sub, (ox + bx0, oy + by0))
@@ -609,8 +643,7 @@ class RGBDPipeline:
             if T_track is None:
                 fit = icp(src, self.model, T0, self.icp_params)
             else:  # tracking: the refinement below registers from the re-centred previous pose
-                f0 = surface_fit(pts, self.model, T0, p.coarse_max_corr_m)
-                best = (1.0, Fit(T0, f0.fitness, f0.rmse, f0.inliers, "track"), 1.0)  # scored after refining
+                best = (1.0, Fit(T0, 0.0, math.nan, 0, "track"), 1.0)  # scored after refining
                 break
             iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
             score = iou * fit.fitness / (1.0 + fit.rmse / p.huber_k_m)
@@ -643,6 +676,9 @@ class RGBDPipeline:
             if np.all(np.isfinite(T_r)):
                 fit_r = surface_fit(pts, self.model, T_r, p.fine_max_corr_m)
                 fit = Fit(T_r, fit_r.fitness, fit_r.rmse, fit_r.inliers, fit.source)
+            elif fit.source == "track":  # keep the unrefined start, scored now
+                f0 = surface_fit(pts, self.model, fit.T_camera_object, p.coarse_max_corr_m)
+                fit = Fit(fit.T_camera_object, f0.fitness, f0.rmse, f0.inliers, "track")
             t0 = _add(timings, "refine_pose", t0)
         if not np.all(np.isfinite(fit.T_camera_object)):
             res.reason, res.rank = "poor_fit: non-finite pose", 5

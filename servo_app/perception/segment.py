@@ -28,8 +28,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from drivers.types import Intrinsics
 from servo_app.perception.features import CellGrid, FeatureScales, cell_grid, feature_scales, pixel_features
@@ -49,10 +47,30 @@ class ColorModel:
         return chromaticity(np.asarray(self.rgb, dtype=np.float32))
 
     def matches(self, rgb: np.ndarray) -> np.ndarray:
-        """Bool array over ``rgb[..., 3]`` (0..255 floats or uint8)."""
-        rgb = np.asarray(rgb, dtype=np.float32)
-        d = np.linalg.norm(chromaticity(rgb) - self.chroma, axis=-1)
-        return (d < self.tol) & (rgb.mean(axis=-1) >= self.min_level)
+        """Bool array over ``rgb[..., 3]`` (0..255 floats or uint8).
+
+        ``||(R, G) / S - (r0, g0)|| < tol`` and ``S / 3 >= min_level`` with S = R + G + B,
+        evaluated without the division as ``(R - r0 S)^2 + (G - g0 S)^2 < tol^2 S^2``
+        (black, S = 0, has the chromaticity (1/3, 1/3)).
+        """
+        rgb = np.asarray(rgb)
+        if rgb.ndim == 3 and rgb.dtype == np.uint8 and rgb.flags.c_contiguous:
+            r, g, b = (p.astype(np.float32) for p in cv2.split(rgb))
+        else:
+            f = rgb.astype(np.float32, copy=False)
+            r, g, b = f[..., 0], f[..., 1], f[..., 2]
+        s = r + g + b
+        r0, g0 = (float(v) for v in self.chroma)
+        dr = r - r0 * s
+        dg = g - g0 * s
+        dr *= dr
+        dg *= dg
+        dr += dg
+        ok = dr < (self.tol * self.tol) * (s * s)
+        ok &= s >= 3.0 * self.min_level
+        if self.min_level <= 0 and float(np.hypot(1 / 3 - r0, 1 / 3 - g0)) < self.tol:
+            ok |= s == 0  # black is grey, and grey is within tol of the target
+        return ok
 
 
 def chromaticity(rgb: np.ndarray) -> np.ndarray:
@@ -128,13 +146,16 @@ def _cell_points(grid: CellGrid, K: Intrinsics) -> np.ndarray:
 
 def spatial_extent(p: np.ndarray, trim: float = 5.0) -> float:
     """Largest spread (m) of 3D points along their principal axes (``trim``-percentile to 100 - ``trim``)."""
-    p = p[np.all(np.isfinite(p), axis=1)]
+    p = p[np.isfinite(p).all(axis=1)]
     if len(p) < 3:
         return 0.0
     q = p - p.mean(axis=0)
-    _, _, vt = np.linalg.svd(q, full_matrices=False)
-    proj = q @ vt.T
-    lo, hi = np.percentile(proj, [trim, 100.0 - trim], axis=0)
+    _, vecs = np.linalg.eigh(q.T @ q)  # principal axes (the right singular vectors of q)
+    proj = np.sort(q @ vecs, axis=0)
+    pos = np.array([trim, 100.0 - trim]) / 100.0 * (len(p) - 1)  # np.percentile, linear interpolation
+    k = np.floor(pos).astype(np.int64)
+    k1 = np.minimum(k + 1, len(p) - 1)
+    lo, hi = proj[k] + (pos - k)[:, None] * (proj[k1] - proj[k])
     return float(np.max(hi - lo))
 
 
@@ -163,6 +184,7 @@ def segment(
     origin: tuple[int, int] = (0, 0),
     timings: dict[str, float] | None = None,
     focus: np.ndarray | None = None,
+    focus_nodes: bool = False,
 ) -> Segmentation:
     """Guided recursive normalized cut of a region; returns leaves and target candidates.
 
@@ -177,11 +199,24 @@ def segment(
         focus: optional (h, w) bool pixel mask of the region (e.g. the previous pose's
             silhouette, grown): segments with no target-coloured cell in it are not
             split further and give no candidate (tracking: ignore the rest).
+        focus_nodes: with ``focus``, only the cells touching it are graph nodes (a
+            smaller graph: tracking knows where the block is).
     """
     t0 = time.perf_counter()
     scales = feature_scales(color, depth, params.lam)
     grid = cell_grid(color, depth, scales, cell, origin)
     nodes = grid.valid_frac >= params.min_valid_frac
+    fc = None
+    if focus is not None:
+        gh, gw = grid.shape
+        fc = (
+            cv2.resize(
+                focus[: gh * cell, : gw * cell].astype(np.uint8), (gw, gh), interpolation=cv2.INTER_AREA
+            )
+            > 0
+        )
+        if focus_nodes:
+            nodes &= fc
     t1 = time.perf_counter()
     g, _ = grid_graph(grid.feat, nodes, params.ncut)
     tl_cell = colour.matches(grid.rgb) & nodes
@@ -194,13 +229,7 @@ def segment(
     s_sorted = sorted(block_size)
     min_face_px = s_sorted[0] * s_sorted[1] * K.fx * K.fy  # times 1/z^2
 
-    in_focus = np.ones(len(tl), dtype=bool)
-    if focus is not None:
-        gh, gw = grid.shape
-        fc = cv2.resize(
-            focus[: gh * cell, : gw * cell].astype(np.uint8), (gw, gh), interpolation=cv2.INTER_AREA
-        )
-        in_focus = (fc > 0)[nodes]
+    in_focus = np.ones(len(tl), dtype=bool) if fc is None else fc[nodes]
 
     def should_split(idx: np.ndarray) -> bool:
         t_idx = idx[tl[idx]]
@@ -307,17 +336,16 @@ def _split_disconnected(labels: np.ndarray, jh: np.ndarray, jv: np.ndarray, dept
     partition of the leaf's graph once the depth-break edges are removed.)
     """
     gh, gw = labels.shape
-    idx = np.arange(gh * gw).reshape(gh, gw)
-    ia = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
-    ib = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
-    la, lb = labels.ravel()[ia], labels.ravel()[ib]
-    ok = (la == lb) & (la >= 0) & (np.concatenate([jh.ravel(), jv.ravel()]) < depth_break)
-    A = sp.coo_matrix((np.ones(int(ok.sum())), (ia[ok], ib[ok])), shape=(gh * gw, gh * gw))
-    _, comp = connected_components(A, directed=False)
-    comp = comp.reshape(gh, gw)
-    out = np.full(labels.shape, -1, dtype=np.int64)
+    # cells on the even sites of a (2 gh - 1, 2 gw - 1) lattice, the edges between them on
+    # the odd sites: 4-connected components of that image are the wanted regions
+    lat = np.zeros((2 * gh - 1, 2 * gw - 1), dtype=np.uint8)
     valid = labels >= 0
-    _, out[valid] = np.unique(comp[valid], return_inverse=True)
+    lat[::2, ::2] = valid
+    lat[::2, 1::2] = (labels[:, :-1] == labels[:, 1:]) & valid[:, :-1] & (jh < depth_break)
+    lat[1::2, ::2] = (labels[:-1, :] == labels[1:, :]) & valid[:-1, :] & (jv < depth_break)
+    _, comp = cv2.connectedComponents(lat, connectivity=4)
+    out = np.full(labels.shape, -1, dtype=np.int64)
+    _, out[valid] = np.unique(comp[::2, ::2][valid], return_inverse=True)
     return out
 
 
@@ -379,17 +407,8 @@ def _prototypes(feat: np.ndarray, labels: np.ndarray, keep: np.ndarray) -> np.nd
     return (sums[cnt > 0] / cnt[cnt > 0, None]).astype(np.float32)
 
 
-def _upsample(cells: np.ndarray, c: int, shape: tuple[int, int]) -> np.ndarray:
-    """Cell mask (gh, gw) -> pixel bool mask of ``shape`` (cells are c x c px from the top-left)."""
-    gh, gw = cells.shape
-    big = cv2.resize(cells.astype(np.uint8), (gw * c, gh * c), interpolation=cv2.INTER_NEAREST) > 0
-    out = np.zeros(shape, dtype=bool)
-    h, w = min(shape[0], gh * c), min(shape[1], gw * c)
-    out[:h, :w] = big[:h, :w]
-    return out
-
-
 def _upsample_u8(cells: np.ndarray, c: int, shape: tuple[int, int]) -> np.ndarray:
+    """uint8 cell map (gh, gw) -> pixel map of ``shape`` (cells are c x c px from the top-left, 0 beyond)."""
     gh, gw = cells.shape
     big = cv2.resize(cells, (gw * c, gh * c), interpolation=cv2.INTER_NEAREST)
     out = np.zeros(shape, dtype=np.uint8)
@@ -431,113 +450,104 @@ def refine_mask(
     The largest 4-connected component is kept, then grown by the target-coloured
     pixels connected to it within one cell whose depth is invalid or within the
     candidate's depth range (+- ``depth_jump``).
+
+    Implementation: every cell of the window gets a code (0 out, 1 in, 2 decided
+    per pixel), the codes are up-sampled once, and the per-pixel test is one
+    vectorised pass over the window.
     """
     grid = cand.grid
     c = grid.cell
     h, w = depth.shape
     k3 = np.ones((3, 3), np.uint8)
     cm_full = cand.cells.astype(np.uint8)
-    gy, gx = np.nonzero(cv2.dilate(cm_full, np.ones((5, 5), np.uint8)))
-    cy0, cy1, cx0, cx1 = gy.min(), gy.max() + 1, gx.min(), gx.max() + 1
+    near_full = cv2.dilate(cm_full, np.ones((5, 5), np.uint8))
+    bx, by, bw, bh = cv2.boundingRect(near_full)
+    cy0, cy1, cx0, cx1 = by, by + bh, bx, bx + bw
     wx0, wy0 = int(cx0 * c), int(cy0 * c)
     wx1, wy1 = min(w, int(cx1 * c)), min(h, int(cy1 * c))
     col = color[wy0:wy1, wx0:wx1]
     dep = depth[wy0:wy1, wx0:wx1]
     shape = dep.shape
     cm = cm_full[cy0:cy1, cx0:cx1]
+    cells = cm.astype(bool)
     labels = cand.labels[cy0:cy1, cx0:cx1]
     feat = grid.feat[cy0:cy1, cx0:cx1]
+    has_depth = grid.valid_frac[cy0:cy1, cx0:cx1] > 0
     band = (cv2.dilate(cm, k3) - cv2.erode(cm, k3, borderValue=0)).astype(bool)
-    coarse = _upsample(cm, c, shape)
-    interior = ~band & (grid.valid_frac[cy0:cy1, cx0:cx1] > 0)
-    cells = cm.astype(bool)
+    interior = ~band & has_depth
     in_means = _prototypes(feat, labels, interior & cells)
     if len(in_means) == 0:  # thin candidate: use all its cells
         in_means = _prototypes(feat, labels, cells)
     # prototypes of the neighbouring leaves, from the full grid around the candidate
-    near = cv2.dilate(cm_full, np.ones((5, 5), np.uint8)).astype(bool) & ~cand.cells
-    full_interior = grid.valid_frac > 0
-    out_means = _prototypes(grid.feat, cand.labels, near & full_interior)
-    mask = coarse.copy()
+    near = near_full.astype(bool) & ~cand.cells
+    out_means = _prototypes(grid.feat, cand.labels, near & (grid.valid_frac > 0))
     zc = grid.z[cand.cells]
     zc = zc[np.isfinite(zc)]
     z_lo, z_hi = (zc.min() - depth_jump, zc.max() + depth_jump) if len(zc) else (-np.inf, np.inf)
     uniform = _cell_color_std(col, c, band.shape) <= mixed_std
-    rgb_w = grid.rgb[cy0:cy1, cx0:cx1]
-    cell_ok = colour.matches(rgb_w) if colour is not None else np.ones(band.shape, dtype=bool)
+    code = cm.copy()  # 0 out, 1 in, 2 per pixel
+    like = None  # per pixel: the target's colour, at the candidate's depth (or none)
     if colour is not None:
-        # a uniform cell whose colour is not the target's holds no target pixel
-        drop = cells & uniform & ~cell_ok
-        if np.any(drop):
-            mask[_upsample(drop, c, shape)] = False
+        cell_ok = colour.matches(grid.rgb[cy0:cy1, cx0:cx1])
+        code[cells & uniform & ~cell_ok] = 0  # a uniform cell not of the target's colour
+        with np.errstate(invalid="ignore"):
+            like = colour.matches(col) & ((dep > z_lo) & (dep < z_hi) | ~np.isfinite(dep))
     if len(in_means) and len(out_means):
-        protos = np.concatenate([in_means, out_means]).astype(np.float32)
-        n_in = len(in_means)
-        # band cells whose colour is uniform are classified as a whole from their mean
-        # feature; only the mixed ones (the boundary runs through them) pixel by pixel
-        bcells = band & (grid.valid_frac[cy0:cy1, cx0:cx1] > 0)
+        bcells = band & has_depth
         mixed = bcells & ~uniform
         whole = bcells & uniform
         if np.any(whole):
-            fw = feat[whole]
-            dw = np.sum((fw[:, None, :3] - protos[None, :, :3]) ** 2, axis=-1)
-            dw += np.nan_to_num((fw[:, None, 3] - protos[None, :, 3]) ** 2)
-            inside_w = np.argmin(dw, axis=1) < n_in
-            if colour is not None:  # the target's colour, at the candidate's depth (or none)
-                zw = grid.z[cy0:cy1, cx0:cx1][whole]
-                inside_w = cell_ok[whole] & (((zw > z_lo) & (zw < z_hi)) | ~np.isfinite(zw))
-            cls = np.zeros(band.shape, dtype=np.uint8)
-            cls[whole] = np.where(inside_w, 2, 1)
-            up = _upsample_u8(cls, c, shape)
-            mask[up == 2] = True
-            mask[up == 1] = False
-        ys, xs = np.nonzero(_upsample(mixed, c, shape))
-        if len(ys):
-            cpx = col[ys, xs]
-            zpx = dep[ys, xs]
-            f = pixel_features(cpx[None], zpx[None], cand.scales)[0]
-            d = np.sum((f[:, None, :3] - protos[None, :, :3]) ** 2, axis=-1)
-            d += np.nan_to_num((f[:, None, 3] - protos[None, :, 3]) ** 2)
-            inside = np.argmin(d, axis=1) < n_in
             if colour is not None:
-                inside = colour.matches(cpx) & (((zpx > z_lo) & (zpx < z_hi)) | ~np.isfinite(zpx))
-            mask[ys, xs] = inside
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
+                zw = grid.z[cy0:cy1, cx0:cx1][whole]
+                with np.errstate(invalid="ignore"):
+                    inside_w = cell_ok[whole] & (((zw > z_lo) & (zw < z_hi)) | ~np.isfinite(zw))
+            else:
+                inside_w = _nearest_inside(feat[whole], in_means, out_means)
+            code[whole] = inside_w
+        code[mixed] = 2
+    up = _upsample_u8(code, c, shape)
+    mask = up == 1
+    per_px = up == 2
+    if np.any(per_px):
+        if like is not None:
+            mask |= per_px & like
+        else:
+            ys, xs = np.nonzero(per_px)
+            f = pixel_features(col[ys, xs][None], dep[ys, xs][None], cand.scales)[0]
+            mask[ys, xs] = _nearest_inside(f, in_means, out_means)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4)
     if n > 2:
         mask = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    if colour is not None and len(zc) and np.any(mask):
-        mask = _grow_pixels(mask, col, dep, colour, (zc.min() - depth_jump, zc.max() + depth_jump), c)
+    if like is not None and len(zc) and n > 1:
+        mask = _grow_pixels(mask, like, c)
     return mask, (wx0, wy0)
 
 
-def _grow_pixels(
-    mask: np.ndarray,
-    col: np.ndarray,
-    dep: np.ndarray,
-    colour: ColorModel,
-    z_range: tuple[float, float],
-    reach: int,
-) -> np.ndarray:
-    """Add target-coloured pixels connected to ``mask`` within ``reach`` px (depth in range or invalid).
+def _nearest_inside(f: np.ndarray, in_means: np.ndarray, out_means: np.ndarray) -> np.ndarray:
+    """Bool per feature row: the nearest prototype (eq.-5 distance; depth only where finite) is inside."""
+    protos = np.concatenate([in_means, out_means]).astype(np.float32)
+    d = np.sum((f[:, None, :3] - protos[None, :, :3]) ** 2, axis=-1)
+    d += np.nan_to_num((f[:, None, 3] - protos[None, :, 3]) ** 2)
+    return np.argmin(d, axis=1) < len(in_means)
 
+
+def _grow_pixels(mask: np.ndarray, like: np.ndarray, reach: int) -> np.ndarray:
+    """The 4-connected ``mask`` plus the ``like`` pixels within ``reach`` px that are 8-connected to it.
+
+    ``like``: target-coloured with depth in the candidate's range or invalid.
     Dark, steep side faces of the block are thin, often lose their depth at the
     silhouette edge (sensor edge invalidation) and get merged with a dark
     background by the cell-level cut; their chromaticity still says "target".
     """
     k = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)  # square: separable, fast
-    ring = (cv2.dilate(mask.astype(np.uint8), k) > 0) & ~mask
-    ys, xs = np.nonzero(ring)
-    if len(ys) == 0:
+    m8 = mask.view(np.uint8)
+    ring = (cv2.dilate(m8, k) > 0) & like
+    if not np.any(ring & ~mask):
         return mask
-    z = dep[ys, xs]
-    ok = colour.matches(col[ys, xs]) & (~np.isfinite(z) | ((z > z_range[0]) & (z < z_range[1])))
-    if not np.any(ok):
-        return mask
-    grown = mask.copy()
-    grown[ys[ok], xs[ok]] = True
-    _, lab = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
-    keep = np.unique(lab[mask])
-    return np.isin(lab, keep[keep > 0])
+    grown = ring | mask
+    _, lab = cv2.connectedComponents(grown.view(np.uint8), connectivity=8)
+    k0 = lab.ravel()[int(np.argmax(mask.ravel()))]  # the label of any mask pixel: the mask is connected
+    return lab == k0
 
 
 def depth_components(mask: np.ndarray, depth: np.ndarray, step: float, min_px: int) -> list[np.ndarray]:
@@ -549,31 +559,25 @@ def depth_components(mask: np.ndarray, depth: np.ndarray, step: float, min_px: i
     """
     h, w = mask.shape
     z = np.where(mask, depth, np.nan).astype(np.float64)
-    idx = np.arange(h * w).reshape(h, w)
-    pairs = []
-    for a, b, za, zb in (
-        (idx[:, :-1], idx[:, 1:], z[:, :-1], z[:, 1:]),
-        (idx[:-1, :], idx[1:, :], z[:-1, :], z[1:, :]),
-    ):
-        with np.errstate(invalid="ignore"):
-            ok = np.abs(za - zb) < step
-        pairs.append((a[ok], b[ok]))
-    ia = np.concatenate([p[0] for p in pairs])
-    ib = np.concatenate([p[1] for p in pairs])
-    A = sp.coo_matrix((np.ones(len(ia)), (ia, ib)), shape=(h * w, h * w))
-    _, comp = connected_components(A, directed=False)
-    comp = comp.reshape(h, w)
     labelled = mask & np.isfinite(z)
-    ids, counts = np.unique(comp[labelled], return_counts=True)
-    order = ids[np.argsort(-counts)]
+    # pixels on the even sites of a (2h - 1, 2w - 1) lattice, the links between them on the
+    # odd sites: the 4-connected components of that image are the pieces
+    lat = np.zeros((2 * h - 1, 2 * w - 1), dtype=np.uint8)
+    lat[::2, ::2] = labelled
+    with np.errstate(invalid="ignore"):
+        lat[::2, 1::2] = np.abs(z[:, :-1] - z[:, 1:]) < step
+        lat[1::2, ::2] = np.abs(z[:-1, :] - z[1:, :]) < step
+    n, comp = cv2.connectedComponents(lat, connectivity=4)
+    comp = np.ascontiguousarray(comp[::2, ::2])
+    counts = np.bincount(comp[labelled], minlength=n)
     k5 = np.ones((5, 5), np.uint8)
     no_depth = mask & ~np.isfinite(z)
     out = []
-    for c in order:
-        piece = labelled & (comp == c)
-        if np.count_nonzero(piece) < min_px:
+    for c in np.argsort(-counts, kind="stable"):
+        if counts[c] < min_px or counts[c] == 0:
             break
-        piece |= (cv2.dilate(piece.astype(np.uint8), k5) > 0) & no_depth
+        piece = comp == c
+        piece |= (cv2.dilate(piece.view(np.uint8), k5) > 0) & no_depth
         out.append(piece)
     return out
 
