@@ -81,10 +81,13 @@ perception:
   tracking:
     enabled: true        # reuse the previous pose + ROI when the target was seen last frame
     roi_margin_px: 40    # margin around the previous bounding box (px)
-  hsv:
-    min_area_px: 15      # smallest connected component kept (px; paper 2)
-    samples_per_class: 100    # labelled samples per colour class (paper 2)
-    coverage: 0.97       # fraction of a class's samples its H-S circle must cover
+  hsv:                   # pipeline hsv: paper 2's H-S colour mask, then RGB-D registration (or PnP without depth)
+    model_file: null     # HS classifier JSON from 'rgbd-servo hsv-train' (relative to this file's directory);
+                         # checked at load time; null = a circle around target.color_rgb in the H-S plane
+    class_name: null     # the model's class that is the target; null = its first class (needs model_file)
+    min_area_px: 15      # smallest connected component kept as the target (px; paper 2's th = 15)
+    samples_per_class: 100    # hsv-train --config default of --samples: labelled px drawn per class (paper 2)
+    coverage: 0.97       # hsv-train --config default of --coverage: fraction of samples each circle covers
   planar:
     method: pnp          # pnp | mhd_annealing (eqs 9-11)
     anneal_maxiter: 60   # simulated-annealing global iterations

@@ -18,6 +18,7 @@ from servo_app import __version__
 COMMANDS: tuple[str, ...] = (
     "servo_app.commands.run",
     "servo_app.commands.perceive",
+    "servo_app.commands.hsv_train",
     "servo_app.commands.demo",
     "servo_app.commands.devices",
     "servo_app.commands.config_cmd",

@@ -29,8 +29,10 @@ Usage::
 
 from __future__ import annotations
 
+import copy
 import difflib
 import importlib
+import json
 import math
 import types
 import typing
@@ -72,6 +74,7 @@ __all__ = [
     "DeviceSection",
     "GainConfig",
     "HandEyeConfig",
+    "HsvConfig",
     "PerceptionConfig",
     "PidConfig",
     "Problem",
@@ -606,13 +609,76 @@ class TrackingConfig(_Model):
 
 
 class HsvConfig(_Model):
-    """Hue-saturation colour classifier (paper 2)."""
+    """Hue-saturation colour classifier of ``perception.pipeline: hsv`` (paper 2).
 
-    min_area_px: Int = Field(15, ge=1, description="smallest connected component kept, px")
-    samples_per_class: Int = Field(100, ge=1, le=100000, description="labelled samples per colour class")
-    coverage: Float = Field(
-        0.97, gt=0, le=1, description="fraction of a class's training samples its H-S circle must cover"
+    The target mask comes from an H-S classifier learned with ``rgbd-servo hsv-train``
+    (``model_file``, class ``class_name``), or -- without a model file -- from a
+    circle around ``target.color_rgb`` in the H-S plane. ``min_area_px`` is the
+    smallest connected component kept (paper 2: th = 15 px). ``samples_per_class``
+    and ``coverage`` are the training defaults of ``rgbd-servo hsv-train --config``.
+    Relative ``model_file`` paths are resolved against the config file's directory;
+    the file is read and checked when the config is loaded (before any device opens).
+    """
+
+    model_file: Path | None = Field(
+        None,
+        description="HS classifier JSON written by 'rgbd-servo hsv-train'; relative to the config file's "
+        "directory; null = a circle around target.color_rgb",
     )
+    class_name: StrictStr | None = Field(
+        None, description="colour class of the model that is the target; null = the model's first class"
+    )
+    min_area_px: Int = Field(15, ge=1, description="smallest connected component kept as the target, px")
+    samples_per_class: Int = Field(
+        100, ge=1, le=100000, description="hsv-train default: random labelled samples drawn per colour class"
+    )
+    coverage: Float = Field(
+        0.97,
+        gt=0,
+        le=1,
+        description="hsv-train default: fraction of a class's training samples its H-S circle must cover",
+    )
+    _model: dict[str, Any] | None = PrivateAttr(default=None)
+
+    @field_validator("model_file")
+    @classmethod
+    def _resolve_model_file(cls, value: Path | None, info: ValidationInfo) -> Path | None:
+        return _resolve_config_relative(value, info)
+
+    @field_validator("class_name")
+    @classmethod
+    def _class_needs_model(cls, value: str | None, info: ValidationInfo) -> str | None:
+        if value is not None and info.data.get("model_file") is None:
+            raise ValueError(
+                f"got {value!r} without model_file; expected a model_file whose classes include it "
+                "(or no class_name: the target-colour circle is used)"
+            )
+        return value
+
+    def classifier_data(self) -> dict[str, Any] | None:
+        """The checked ``HSClassifier.to_dict()`` data of ``model_file`` (None without one).
+
+        Loaded by :func:`parse_config`; read now if this section was built otherwise.
+        Raises :class:`ConfigError` naming the file for a missing or invalid model.
+        """
+        if self.model_file is None:
+            return None
+        if self._model is None:
+            problems = _resolve_hsv_model(self, {})
+            if problems:
+                raise ConfigError(str(self.model_file), problems)
+        return copy.deepcopy(self._model)
+
+
+def _resolve_config_relative(value: Path | None, info: ValidationInfo) -> Path | None:
+    """A file key's path: ``~`` expanded, relative ones joined to the config's ``base_dir``."""
+    if value is None:
+        return None
+    base = (info.context or {}).get("base_dir")
+    value = value.expanduser()
+    if not value.is_absolute() and base is not None:
+        value = Path(base) / value
+    return value.resolve() if value.is_absolute() else value
 
 
 class PlanarConfig(_Model):
@@ -1150,6 +1216,96 @@ def _resolve_hand_eye(he: HandEyeConfig, lines: Mapping[Loc, int]) -> list[Probl
     return []
 
 
+def load_hsv_model_file(path: Path) -> dict[str, Any]:
+    """Read and check an HS classifier JSON (``HSClassifier.to_dict()``, as ``rgbd-servo hsv-train`` writes).
+
+    Returns the classifier's normalised ``to_dict()`` data. Raises :class:`ConfigError`
+    naming the file and the bad key: not JSON, no ``classes`` list, a circle without a
+    name or with a non-finite centre or a radius <= 0, or data ``HSClassifier.from_dict``
+    rejects.
+    """
+    source = str(path)
+    try:
+        data = json.loads(_read_text(path, source))
+    except json.JSONDecodeError as exc:
+        raise ConfigError(
+            source,
+            [Problem("", f"not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}")],
+        ) from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(
+            source,
+            [Problem("", f"got {type(data).__name__}; expected an HS classifier mapping with 'classes'")],
+        )
+    classes = data.get("classes")
+    if not isinstance(classes, list) or not classes:
+        raise ConfigError(
+            source,
+            [
+                Problem(
+                    "classes",
+                    f"got {_show(classes)}; expected a non-empty list of {{name, h, s, radius}} circles",
+                )
+            ],
+        )
+    problems: list[Problem] = []
+    for i, c in enumerate(classes):
+        ok = isinstance(c, Mapping) and isinstance(c.get("name"), str) and c["name"] != ""
+        ok = ok and all(_is_number(c.get(k)) and math.isfinite(c[k]) for k in ("h", "s", "radius"))
+        if not ok or not (0 <= c["h"] <= 180 and 0 <= c["s"] <= 255 and c["radius"] > 0):
+            problems.append(
+                Problem(
+                    f"classes[{i}]",
+                    f"got {_show(c)}; expected {{name: str, h: [0, 180], s: [0, 255], radius: > 0}} "
+                    "(OpenCV H-S units)",
+                )
+            )
+    if problems:
+        raise ConfigError(source, problems)
+    from servo_app.perception.hsv import HSClassifier
+
+    try:
+        return HSClassifier.from_dict(data).to_dict()
+    except Exception as exc:  # any rejection of the data is one clear error naming the file
+        raise ConfigError(
+            source, [Problem("", f"not a valid HS classifier ({type(exc).__name__}: {exc})")]
+        ) from None
+
+
+def _resolve_hsv_model(hsv: HsvConfig, lines: Mapping[Loc, int]) -> list[Problem]:
+    """Load ``perception.hsv.model_file`` and check ``class_name`` against its classes."""
+    if hsv.model_file is None:
+        return []
+    key = ("perception", "hsv", "model_file")
+    line = lines.get(key)
+    if not hsv.model_file.is_file():
+        return [
+            Problem(
+                _dotted(key),
+                f"file not found: {hsv.model_file} (relative paths are resolved against the config file's "
+                "directory); expected an HS classifier JSON written by 'rgbd-servo hsv-train'",
+                line,
+            )
+        ]
+    try:
+        data = load_hsv_model_file(hsv.model_file)
+    except ConfigError as exc:  # one problem per key: the file's problems joined
+        return [Problem(_dotted(key), f"{exc.source}: " + "; ".join(map(str, exc.problems)), line)]
+    names = list(dict.fromkeys(c["name"] for c in data["classes"]))
+    if hsv.class_name is not None and hsv.class_name not in names:
+        ckey = ("perception", "hsv", "class_name")
+        return [
+            Problem(
+                _dotted(ckey),
+                f"got {hsv.class_name!r}; expected one of the classes of {hsv.model_file}: "
+                f"{', '.join(names)}{_suggest(hsv.class_name, names)}",
+                lines.get(ckey),
+            )
+        ]
+    hsv._model = data
+    return []
+
+
 def _cross_rules(cfg: AppConfig, sim: BaseModel | None, lines: Mapping[Loc, int]) -> list[Problem]:
     """Rules that span sections (safety on real hardware, sensor/pipeline match)."""
     out: list[Problem] = []
@@ -1255,6 +1411,7 @@ def parse_config(
     if cfg is not None and not problems:
         if cfg.hand_eye is not None:
             keep(_resolve_hand_eye(cfg.hand_eye, lines))
+        keep(_resolve_hsv_model(cfg.perception.hsv, lines))
         keep(_cross_rules(cfg, sim_obj, lines))
     if problems:
         raise ConfigError(source, list(problems.values()))

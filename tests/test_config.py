@@ -499,6 +499,37 @@ def test_hand_eye_file_bad_content(tmp_path: Path, content: str, fragment: str) 
     assert str(he) in str(err) and fragment in str(err)
 
 
+_HS_MODEL = '{"classes": [{"name": "block", "h": 166.0, "s": 135.0, "radius": 12.0, "n_samples": 100}]}'
+
+
+@pytest.mark.usefixtures("stubs")
+def test_hsv_model_file_relative_to_config_dir_and_reloads_from_a_dump(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from servo_app.config import apply_overrides
+
+    _write(tmp_path / "models" / "hs.json", _HS_MODEL)
+    f = _write(
+        tmp_path / "conf" / "c.yaml",
+        MINIMAL + "perception:\n  hsv:\n    model_file: ../models/hs.json\n    class_name: block\n",
+    )
+    monkeypatch.chdir("/")
+    cfg = load_config(f)
+    hsv = cfg.perception.hsv
+    assert hsv.model_file == (tmp_path / "models" / "hs.json").resolve()
+    data = hsv.classifier_data()
+    assert [c["name"] for c in data["classes"]] == ["block"] and data["classes"][0]["radius"] == 12.0
+    assert data["min_value"] == 25  # normalised: HSClassifier.from_dict(...).to_dict()
+    again = parse_config(dump_config(cfg), "dump")  # absolute path: reloads from anywhere
+    assert again.perception.hsv.classifier_data() == data
+    with pytest.raises(ConfigError, match=r"perception\.hsv\.class_name"):
+        apply_overrides(cfg, {"perception.hsv.class_name": "ball"})
+    assert parse_config(MINIMAL_DATA, "m").perception.hsv.classifier_data() is None
+
+
+MINIMAL_DATA = {"camera": {"backend": "mock"}, "robot": {"backend": "mock"}}
+
+
 # -----------------------------------------------------------------------------
 # Valid configs, defaults, round trip, helpers
 # -----------------------------------------------------------------------------

@@ -9,13 +9,16 @@ one is translated into the other:
 * :func:`mapper_from_config` -> :class:`JointMapper` (hand-eye, Cartesian caps, DLS, joint margins);
 * :func:`smoother_from_config` -> :class:`JointSmoother` (1 kHz, ``safety_factor``);
 * :func:`filter_from_config` -> the target estimate (Kalman filter with feed-forward, or feedback only);
-* :func:`estimator_from_config` -> the pose estimator of ``perception.pipeline``.
+* :func:`estimator_from_config` -> the pose estimator of ``perception.pipeline``
+  (:class:`HsvEstimator` for ``hsv``: ``perception.hsv`` -> segmentation).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -36,6 +39,11 @@ from servo_app.control import (
 )
 from servo_app.loop.target_filter import ConstantVelocityFilter, FilterParams, LastMeasurement, TargetFilter
 from servo_app.perception.types import ObjectPose
+
+if TYPE_CHECKING:
+    from servo_app.perception.hsv import HSClassifier
+    from servo_app.perception.planar import PlanarParams
+    from servo_app.perception.rgbd_pipeline import RGBDParams
 
 
 class PoseEstimator(Protocol):
@@ -214,14 +222,171 @@ def rgbd_params_from_config(cfg: AppConfig):
     return RGBDParams(**kw)
 
 
+def traditional_params_from_config(cfg: AppConfig):
+    """``TraditionalParams`` of the full-scene baseline from ``perception`` and ``run.seed``.
+
+    Mapped: the depth range, the ICP's Huber k and the RANSAC seed. The baseline keeps
+    its own 5 mm scene voxel (``perception.icp.voxel_m`` is the RGB-D pipeline's
+    model-sized voxel; its FPFH radii are tuned to 5 mm, see the perception benchmark).
+    """
+    from servo_app.perception.traditional import TraditionalParams
+
+    p = cfg.perception
+    return TraditionalParams(
+        z_min_m=max(p.depth_min_m, 1e-3),
+        z_max_m=p.depth_max_m,
+        huber_k_m=p.icp.huber_k_m,
+        seed=cfg.run.seed,
+    )
+
+
+class HsvEstimator:
+    """Paper 2's colour segmentation, then this project's pose stages; the previous pose as state.
+
+    Per frame (camera optical frame, metres):
+
+    1. target mask = the largest connected component (>= ``min_area`` px) of the
+       class mask of ``classifier`` (class ``class_name``, default its first), or
+       -- without a classifier -- of a circle around ``target.color_rgb`` in H-S
+       (``segment_target_with_reason``);
+    2. pose: with depth, ``RGBDPipeline.estimate_with_mask`` (registration of the
+       masked cloud, its tracking state); without depth (a colour-only camera or
+       frame), planar PnP on the mask's outline (``estimate_planar_pnp``) with the
+       previous pose as tie-breaker.
+
+    Never raises: a bad frame, an empty mask or a failed registration is a "not
+    found" ``ObjectPose`` with a reason. ``quality.timings_ms`` adds
+    ``hsv_segment`` to the pose stage's timings; ``total`` covers both.
+    """
+
+    def __init__(
+        self,
+        target: BoxTarget,
+        classifier: HSClassifier | None = None,
+        class_name: str | None = None,
+        min_area: int = 15,
+        rgbd_params: RGBDParams | None = None,
+        reference_T: np.ndarray | None = None,
+        planar_params: PlanarParams | None = None,
+    ) -> None:
+        """
+        Args:
+            target: the block (size for the pose, colour for the fallback circle).
+            classifier: a fitted ``HSClassifier``; None = the target-colour circle.
+            class_name: the classifier's target class (None = its first class).
+            min_area: smallest component kept as the target (px).
+            rgbd_params: ``RGBDParams`` of the depth stage (defaults if None).
+            reference_T: desired ``T_camera_object`` for the depth stage's symmetry choice.
+            planar_params: ``PlanarParams`` of the colour-only stage (defaults if None).
+        """
+        from servo_app.perception.planar import DEFAULT_PLANAR_PARAMS
+        from servo_app.perception.rgbd_pipeline import RGBDPipeline
+
+        if min_area < 1:
+            raise ValueError(f"min_area must be >= 1 px, got {min_area}")
+        if classifier is not None and class_name is not None and class_name not in classifier.names:
+            raise ValueError(f"class_name {class_name!r} is not a class of the classifier {classifier.names}")
+        self.target = target
+        self.classifier = classifier
+        self.class_name = class_name
+        self.method = "hsv" if classifier is not None else "threshold"
+        self.min_area = int(min_area)
+        self.planar_params = planar_params or DEFAULT_PLANAR_PARAMS
+        self.rgbd = RGBDPipeline(target, rgbd_params, reference_T=reference_T)
+        self._prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the previous pose (both stages): the next frame is a cold start."""
+        self._prev = None
+        self.rgbd.reset()
+
+    def estimate(self, frame: Frame) -> ObjectPose:
+        """``T_camera_object`` of the block in ``frame``, or not found with a reason."""
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        try:
+            pose = self._estimate(frame, timings)
+        except Exception as exc:  # never let a bad frame escape into a control loop
+            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        if not pose.found:
+            self.reset()
+        else:
+            self._prev = pose.T_camera_object.copy()
+        timings = {**pose.quality.timings_ms, **timings, "total": round((time.perf_counter() - t0) * 1e3, 3)}
+        quality = dataclasses.replace(pose.quality, timings_ms=timings)
+        return ObjectPose(pose.T_camera_object, quality, _t_host(frame))
+
+    def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
+        from servo_app.perception.hsv import segment_target_with_reason
+        from servo_app.perception.planar import estimate_planar_pnp
+
+        t0 = time.perf_counter()
+        mask, why = segment_target_with_reason(
+            frame,
+            self.target,
+            method=self.method,
+            classifier=self.classifier,
+            class_name=self.class_name,
+            min_area=self.min_area,
+        )
+        timings["hsv_segment"] = round((time.perf_counter() - t0) * 1e3, 3)
+        if why:
+            return ObjectPose.not_found(why)
+        if frame.depth is not None:
+            return self.rgbd.estimate_with_mask(frame, mask)
+        self.rgbd.reset()  # its tracking pose would be stale when depth returns
+        return estimate_planar_pnp(
+            frame, self.target, mask=mask, prev_T=self._prev, params=self.planar_params
+        )
+
+
+def _t_host(frame: object) -> float:
+    """``frame.t_host`` (s), 0 when a bad frame has none."""
+    try:
+        return float(getattr(frame, "t_host", 0.0))
+    except (TypeError, ValueError):
+        return 0.0
+
+
+def hsv_classifier_from_config(cfg: AppConfig) -> HSClassifier | None:
+    """The ``HSClassifier`` of ``perception.hsv.model_file`` (None without one).
+
+    Raises:
+        ConfigError: the model file is missing or invalid (``parse_config`` already checked it).
+    """
+    data = cfg.perception.hsv.classifier_data()
+    if data is None:
+        return None
+    from servo_app.perception.hsv import HSClassifier
+
+    return HSClassifier.from_dict(data)
+
+
+def hsv_estimator_from_config(cfg: AppConfig) -> HsvEstimator:
+    """:class:`HsvEstimator` of ``perception.hsv`` (model file, class, minimum area) and the RGB-D keys."""
+    h = cfg.perception.hsv
+    return HsvEstimator(
+        cfg.target.box(),
+        hsv_classifier_from_config(cfg),
+        h.class_name,
+        h.min_area_px,
+        rgbd_params_from_config(cfg),
+        reference_T=cfg.servo.T_desired,
+    )
+
+
 def estimator_from_config(cfg: AppConfig, pipeline: str | None = None) -> PoseEstimator:
     """The perception pipeline of ``perception.pipeline`` (or ``pipeline``) for the configured block.
 
     ``rgbd`` -> :class:`RGBDPipeline` (tracking mode, symmetry resolved near the desired pose);
-    ``planar`` -> :class:`PlanarEstimator`.
+    ``planar`` -> :class:`PlanarEstimator`;
+    ``hsv`` -> :class:`HsvEstimator` (paper 2's HS classifier, then RGB-D registration or PnP);
+    ``traditional`` -> ``TraditionalPipeline`` (paper 000's full-scene baseline: global registration
+    of the whole cloud every frame, no ROI or tracking -- slow, and unreliable on a box).
 
     Raises:
-        ValueError: a pipeline the servo loop cannot run.
+        ValueError: an unknown pipeline name (``ConfigError``, a ``ValueError``, for a bad
+            ``perception.hsv.model_file``).
     """
     name = pipeline or cfg.perception.pipeline
     target = cfg.target.box()
@@ -232,8 +397,15 @@ def estimator_from_config(cfg: AppConfig, pipeline: str | None = None) -> PoseEs
     if name == "planar":
         pl = cfg.perception.planar
         return PlanarEstimator(target, pl.method, pl.anneal_maxiter)
+    if name == "hsv":
+        return hsv_estimator_from_config(cfg)
+    if name == "traditional":
+        from servo_app.perception.traditional import TraditionalPipeline
+
+        return TraditionalPipeline(target, traditional_params_from_config(cfg))
     raise ValueError(
-        f"perception.pipeline {name!r} is not supported by the servo loop; use 'rgbd' or 'planar'"
+        f"perception.pipeline {name!r} is not supported by the servo loop; "
+        "use 'rgbd', 'planar', 'hsv' or 'traditional'"
     )
 
 
