@@ -526,13 +526,7 @@ class HandEyeConfig(_Model):
     @field_validator("file")
     @classmethod
     def _resolve_file(cls, value: Path | None, info: ValidationInfo) -> Path | None:
-        if value is None:
-            return None
-        base = (info.context or {}).get("base_dir")
-        value = value.expanduser()
-        if not value.is_absolute() and base is not None:
-            value = Path(base) / value
-        return value.resolve() if value.is_absolute() else value
+        return _resolve_config_relative(value, info)
 
     @model_validator(mode="after")
     def _exactly_one(self) -> HandEyeConfig:

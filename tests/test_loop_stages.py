@@ -336,3 +336,13 @@ def test_hsv_servo_run_in_the_mock_converges():
     assert s["converged"], (s["terminal"], s["stops"])
     assert s["fused"] >= 0.9 * s["iterations"] and s["stream"]["limit_violations"] == 0
     assert s["final_true_error"]["t_mm"] < 3.0 and s["final_true_error"]["r_deg"] < 0.5
+
+
+def test_filter_noise_model_follows_the_camera_not_only_the_pipeline_name():
+    from servo_app.loop.stages import default_filter_params
+
+    planar = default_filter_params("planar")
+    assert default_filter_params("hsv", has_depth=False) == planar
+    assert default_filter_params("rgbd", has_depth=False) == planar
+    assert default_filter_params("hsv", has_depth=True) == default_filter_params("rgbd")
+    assert default_filter_params("rgbd").position_sigma < planar.position_sigma

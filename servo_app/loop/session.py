@@ -57,7 +57,9 @@ class RunOptions(BaseModel):
     truth_noise: tuple[float, float] = Field(
         (0.0, 0.0), description="truth estimator noise std: translation (m), rotation (rad)"
     )
-    pipeline: Literal["rgbd", "planar"] | None = Field(None, description="override perception.pipeline")
+    pipeline: Literal["rgbd", "planar", "traditional", "hsv"] | None = Field(
+        None, description="override perception.pipeline"
+    )
     servo_update: Literal["predictive", "per_frame"] = Field(
         "predictive",
         description="predictive = law at the control rate on FK + target estimate; per_frame = classic "
@@ -140,7 +142,9 @@ class ServoSession:
         ff = s.feed_forward if o.feed_forward is None else o.feed_forward
         self.feed_forward = ff
         fparams = (
-            o.filter if o.filter is not None else default_filter_params(o.pipeline or cfg.perception.pipeline)
+            o.filter
+            if o.filter is not None
+            else default_filter_params(o.pipeline or cfg.perception.pipeline, devices.camera.has_depth)
         )
         target_filter = filter_from_config(cfg, fparams, ff)
         if estimator is None:

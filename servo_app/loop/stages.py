@@ -149,14 +149,15 @@ def smoother_from_config(
     )
 
 
-def default_filter_params(pipeline: str) -> FilterParams:
-    """Noise model of the target filter for a perception pipeline.
+def default_filter_params(pipeline: str, has_depth: bool = True) -> FilterParams:
+    """Noise model of the target filter for a perception pipeline on a camera with/without depth.
 
     RGB-D (measured in the sim at the desired pose): ~0.15 mm and ~0.1 deg per axis.
     Planar PnP near the top-down desired pose alternates between two solutions
     ~10 mm / 2 deg apart (a single visible face): larger noise and an outlier gate.
+    That is also what ``hsv`` gives on a colour-only camera (HS mask -> PnP).
     """
-    if pipeline == "planar":
+    if pipeline == "planar" or not has_depth:
         return FilterParams(position_sigma=1e-3, rotation_sigma=5e-3, gate_sigma=4.0, max_rejections=1)
     return FilterParams()
 
