@@ -55,10 +55,14 @@ issue #35: holding an exact zero velocity triggered communication errors).
 from __future__ import annotations
 
 import abc
+import contextlib
+import logging
+import os
 import re
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from types import ModuleType
 from typing import Any, ClassVar, Literal
 
@@ -71,6 +75,8 @@ from drivers.errors import BackendUnavailable, DeviceDisconnected, DeviceNotFoun
 from drivers.robot import Robot
 from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, DeviceInfo, RobotLimits, RobotState
 from drivers.velocity_follower import StreamStats, VelocityFollower
+
+log = logging.getLogger(__name__)
 
 ZERO_VELOCITY_EPS = 1e-6
 CONTROL_PERIOD_S = 1e-3
@@ -311,7 +317,8 @@ class _FrankaArm(Robot):
         p = self.params
         self._lib = require(self._module, pip=self._pip, backend=self.backend_name)
         try:
-            self._robot = self._connect(self._lib)
+            with keep_thread_scheduling():
+                self._robot = self._connect(self._lib)
             if p.collision is not None:
                 c = p.collision
                 self._robot.set_collision_behavior(
@@ -490,6 +497,32 @@ class _FrankaArm(Robot):
         if finished:
             return [0.0] * len(out), True
         return [ZERO_VELOCITY_EPS if v == 0.0 else float(v) for v in out], False
+
+
+@contextlib.contextmanager
+def keep_thread_scheduling() -> Iterator[None]:
+    """Restore the calling thread's scheduling policy and priority on exit.
+
+    libfranka's ``Robot`` constructor raises the *calling* thread to SCHED_FIFO
+    priority 99 whenever the OS allows it, even with ``RealtimeConfig.kIgnore``
+    (measured here with pylibfranka 0.21 against franky-sim). Left alone, the
+    application's main thread -- and every thread or process it starts later
+    (vision, the perception process) -- would run at the top real-time
+    priority, above the 1 kHz control threads. Only libfranka's own motion
+    thread (``_motion_main``) is meant to be real-time.
+    """
+    if not hasattr(os, "sched_getscheduler"):
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) != (policy, param.sched_priority):
+            try:
+                os.sched_setscheduler(0, policy, param)
+            except OSError as exc:  # dropping priority is always allowed; log rather than fail open()
+                log.warning("franka: could not restore thread scheduling: %s", exc)
 
 
 def _realtime(lib: Any, setting: str) -> Any:

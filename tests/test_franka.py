@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import enum
 import math
+import os
 import re
 import subprocess
 import sys
@@ -497,7 +498,10 @@ def test_fr3_follows_a_smooth_profile_on_franky_sim(franky_sim):
     # This test is about following; a loaded CI machine may stall the producer thread for tens
     # of ms, so the stall timeout is raised (timeout braking is tested with the Panda fake).
     robot = FR3Robot(FR3Robot.Params(ip=franky_sim, realtime_config="ignore", command_timeout_s=0.3))
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     with robot:
+        # libfranka's constructor raises its calling thread to SCHED_FIFO 99; open() undoes that
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
         assert np.all(robot.limits.dq_max == FR3_LIMITS_RECTANGULAR.dq_max)
         q0 = robot.state().q
         T, n = 0.8, 800
@@ -535,3 +539,26 @@ def test_panda_backend_refuses_an_fr3(franky_sim):
     """Real panda_py (libfranka 0.9.2) against the FR3 sim: told to use backend 'fr3'."""
     with pytest.raises(DeviceNotFound, match="use backend 'fr3'"):
         PandaRobot(PandaRobot.Params(ip=franky_sim, realtime_config="ignore")).open()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="POSIX scheduling")
+def test_keep_thread_scheduling_restores_a_raised_thread():
+    from drivers.franka import keep_thread_scheduling
+
+    def body() -> tuple[tuple[int, int], tuple[int, int]] | None:
+        before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        try:
+            with keep_thread_scheduling():
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))  # what libfranka does (99)
+        except PermissionError:
+            return None
+        return before, (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+
+    out: list = []
+    t = threading.Thread(target=lambda: out.append(body()))  # never touch the test runner's thread
+    t.start()
+    t.join()
+    if out[0] is None:
+        pytest.skip("SCHED_FIFO not permitted here")
+    before, after = out[0]
+    assert after == before == (os.SCHED_OTHER, 0)
