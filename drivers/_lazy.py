@@ -23,8 +23,7 @@ def require(module: str, *, pip: str, backend: str, system_hint: str = "") -> Mo
         text = str(exc)
         if ".so" in text or "shared object" in text:
             raise BackendUnavailable(
-                f"backend '{backend}' needs the system library behind {module}: {text}. "
-                f"{system_hint}".strip()
+                f"backend '{backend}' needs the system library behind {module}: {text}. {system_hint}".strip()
             ) from exc
         raise BackendUnavailable(
             f"backend '{backend}' needs the Python package '{pip}' "

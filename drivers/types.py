@@ -112,8 +112,7 @@ class Frame:
         h, w = self.color.shape[:2]
         if (w, h) != (self.intrinsics.width, self.intrinsics.height):
             raise ValueError(
-                f"colour is {w}x{h} but intrinsics say "
-                f"{self.intrinsics.width}x{self.intrinsics.height}"
+                f"colour is {w}x{h} but intrinsics say {self.intrinsics.width}x{self.intrinsics.height}"
             )
         if self.color.dtype != np.uint8:
             raise ValueError(f"colour must be uint8, got {self.color.dtype}")

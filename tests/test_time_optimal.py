@@ -35,4 +35,3 @@ def test_bad_input():
         time_optimal(np.zeros(6), np.zeros(7), PANDA_LIMITS)
     with pytest.raises(ValueError):
         time_optimal(np.zeros(7), np.full(7, np.nan), PANDA_LIMITS)
-

@@ -71,7 +71,9 @@ def test_log_exp_round_trip(T):
 
 @settings(max_examples=60, deadline=None)
 @given(
-    st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1),
+    st.floats(-3.1, 3.1),
+    st.floats(-1.5, 1.5),
+    st.floats(-3.1, 3.1),
 )
 def test_euler_paper_convention(alpha, beta, gamma):
     R = tf.R_from_euler_paper(alpha, beta, gamma)

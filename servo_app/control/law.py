@@ -45,9 +45,7 @@ class LawParams(BaseModel):
         description="Smooth start time constant τ (s): the twist is multiplied by 1-exp(-(t-t0)/τ), "
         "so the first command is 0. 0 disables it.",
     )
-    converged_translation: float = Field(
-        5e-4, gt=0.0, description="Convergence threshold on ‖c*t_c‖ (m)."
-    )
+    converged_translation: float = Field(5e-4, gt=0.0, description="Convergence threshold on ‖c*t_c‖ (m).")
     converged_rotation: float = Field(
         math.radians(0.5), gt=0.0, description="Convergence threshold on θ of c*R_c (rad)."
     )
