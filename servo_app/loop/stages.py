@@ -15,7 +15,6 @@ one is translated into the other:
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol
@@ -313,9 +312,8 @@ class HsvEstimator:
             self.reset()
         else:
             self._prev = pose.T_camera_object.copy()
-        timings = {**pose.quality.timings_ms, **timings, "total": round((time.perf_counter() - t0) * 1e3, 3)}
-        quality = dataclasses.replace(pose.quality, timings_ms=timings)
-        return ObjectPose(pose.T_camera_object, quality, _t_host(frame))
+        timings = {**pose.quality.timings_ms, **timings, "total": (time.perf_counter() - t0) * 1e3}
+        return pose.with_timings(timings, _t_host(frame))
 
     def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
         from servo_app.perception.hsv import segment_target_with_reason

@@ -333,19 +333,8 @@ class RGBDPipeline:
         self, frame: Frame, pose: ObjectPose, timings: dict[str, float], t_start: float
     ) -> ObjectPose:
         timings["total"] = (time.perf_counter() - t_start) * 1e3
-        q = pose.quality
-        quality = PoseQuality(
-            found=q.found,
-            reason=q.reason,
-            inliers=q.inliers,
-            fitness=q.fitness,
-            rmse=q.rmse,
-            mask_area=q.mask_area,
-            symmetry=q.symmetry,
-            timings_ms={k: round(v, 3) for k, v in timings.items()},
-        )
         self._prev = pose.T_camera_object.copy() if pose.found else None
-        return ObjectPose(pose.T_camera_object, quality, getattr(frame, "t_host", 0.0))
+        return pose.with_timings(timings, getattr(frame, "t_host", 0.0))
 
     def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
         p = self.params

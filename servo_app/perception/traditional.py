@@ -68,21 +68,7 @@ class TraditionalPipeline:
         except Exception as exc:  # a control loop must never see an exception from a frame
             pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        q = pose.quality
-        return ObjectPose(
-            pose.T_camera_object,
-            PoseQuality(
-                found=q.found,
-                reason=q.reason,
-                inliers=q.inliers,
-                fitness=q.fitness,
-                rmse=q.rmse,
-                mask_area=q.mask_area,
-                symmetry=q.symmetry,
-                timings_ms={k: round(v, 3) for k, v in timings.items()},
-            ),
-            frame.t_host,
-        )
+        return pose.with_timings(timings, frame.t_host)
 
     def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
         p = self.params

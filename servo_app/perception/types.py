@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -62,3 +62,12 @@ class ObjectPose:
     def not_found(reason: str, t_frame: float = 0.0, **quality: object) -> ObjectPose:
         """A "not found" result with a reason (never raises, never a pose)."""
         return ObjectPose(None, PoseQuality(found=False, reason=reason, **quality), t_frame)  # type: ignore[arg-type]
+
+    def with_timings(self, timings_ms: dict[str, float], t_frame: float | None = None) -> ObjectPose:
+        """Copy with ``quality.timings_ms`` set (ms, rounded to 1 us) and ``t_frame`` if given."""
+        rounded = {k: round(float(v), 3) for k, v in timings_ms.items()}
+        return ObjectPose(
+            self.T_camera_object,
+            replace(self.quality, timings_ms=rounded),
+            self.t_frame if t_frame is None else t_frame,
+        )
