@@ -13,5 +13,4 @@
 * :mod:`~servo_app.loop.session` -- one run: options, wiring, summary;
 * :mod:`~servo_app.loop.scene` -- sim/mock ground truth, initial offset (IK), moving target;
 * :mod:`~servo_app.loop.truth_estimator` -- ground-truth and fault-scripted estimators (tests, benches);
-* :mod:`~servo_app.loop.testing` -- small mock / MuJoCo configs for tests and benchmarks.
 """

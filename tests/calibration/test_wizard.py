@@ -311,7 +311,7 @@ def test_cli_solve_check_board(auto_run, tmp_path: Path, capsys: pytest.CaptureF
     assert np.allclose(report["T_flange_camera"], X_TRUE, atol=1e-3)
     assert _cli(["calibrate", "check", str(out)]) == 0
     assert capsys.readouterr().out.startswith("OK:")
-    nominal = Path(__file__).resolve().parent.parent / "config" / "calibration" / "hand_eye_lab.yaml"
+    nominal = Path(__file__).resolve().parents[2] / "config" / "calibration" / "hand_eye_lab.yaml"
     assert _cli(["calibrate", "check", str(nominal)]) == 1
     assert "nominal value" in capsys.readouterr().out
     assert _cli(["calibrate", "check", str(nominal), "--allow-nominal"]) == 0

@@ -285,7 +285,7 @@ def test_fresh_interpreter(rgb_dir):
         capture_output=True,
         text=True,
         timeout=60,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=Path(__file__).resolve().parents[2],
         env=env,
     )
     assert out.returncode == 0, out.stderr
@@ -301,7 +301,7 @@ def _run_python(code: str) -> subprocess.CompletedProcess:
         capture_output=True,
         text=True,
         timeout=60,
-        cwd=Path(__file__).resolve().parents[1],
+        cwd=Path(__file__).resolve().parents[2],
         env=env,
     )
 

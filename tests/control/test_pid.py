@@ -10,7 +10,7 @@ import pytest
 from drivers.transforms import invert, make_T
 from servo_app.control.pbvs import PBVS, PBVSParams
 from servo_app.control.pid import PID, PIDParams
-from tests.control_sim import T_CDES_OBJECT, offset_pose, run_law
+from tests.fakes.control_sim import T_CDES_OBJECT, offset_pose, run_law
 
 T0 = offset_pose(np.array([0.1, -0.06, 0.04]), np.radians([12.0, -8.0, 25.0]))
 DT = 1 / 30

@@ -15,7 +15,7 @@ from drivers.intrinsics_file import save_intrinsics
 from drivers.transforms import R_from_euler_paper
 from servo_app.bench.perception import symmetric_error
 from servo_app.commands import perceive
-from tests.perception_synth import K, box_pose, render_frame
+from tests.fakes.perception_synth import K, box_pose, render_frame
 
 T_TRUE = box_pose(0.42, (0.01, -0.01), 0.6, (0.25, -0.15))
 

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from servo_app.commands import run as run_cmd
-from servo_app.loop.testing import mock_config_data
+from tests.fakes.configs import mock_config_data
 
 
 def parse(*argv: str) -> argparse.Namespace:

@@ -25,7 +25,7 @@ from drivers.types import DeviceInfo, Intrinsics
 INTR = Intrinsics(617.0, 617.0, 319.5, 239.5, 640, 480)
 CAM = DeviceInfo(backend="sr300", model="Intel RealSense SR300", serial="617205001234", firmware="3.26")
 ROBOT = DeviceInfo(backend="panda", model="Franka Panda", serial="295341-1325480")
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from servo_app.control import check_stream
 from servo_app.devices import open_devices
 from servo_app.loop.lockstep import run_lockstep
 from servo_app.loop.session import RunOptions, ServoSession
-from servo_app.loop.testing import sim_config
+from tests.fakes.configs import sim_config
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 pytest.importorskip("mujoco")

@@ -10,7 +10,7 @@ from servo_app.config import parse_config
 from servo_app.devices import open_devices
 from servo_app.loop.preflight import confirm, dry_run, preflight
 from servo_app.loop.session import RunOptions, ServoSession
-from servo_app.loop.testing import mock_config_data, with_updates
+from tests.fakes.configs import mock_config_data, with_updates
 
 
 def levels(rep):

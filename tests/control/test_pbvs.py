@@ -11,7 +11,7 @@ from drivers.transforms import R_from_thetau, compose, exp6, invert, log6, make_
 from servo_app.control.features import interaction_matrix, pose_features
 from servo_app.control.pbvs import PBVS, AdaptiveGain, PBVSParams
 from servo_app.control.symmetry import box_symmetry_group, choose_desired
-from tests.control_sim import T_CDES_OBJECT, T_OBJECT_CDES, offset_pose, run_law
+from tests.fakes.control_sim import T_CDES_OBJECT, T_OBJECT_CDES, offset_pose, run_law
 
 
 def _rand_pose(rng: np.random.Generator, t_scale=0.2, max_angle=2.5) -> np.ndarray:

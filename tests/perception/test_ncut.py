@@ -22,7 +22,7 @@ from servo_app.perception.segment import (
     segment,
     spatial_extent,
 )
-from tests.perception_synth import box_pose, distractor_beside, render_frame
+from tests.fakes.perception_synth import box_pose, distractor_beside, render_frame
 
 
 def _blobs(rng: np.random.Generator, shape=(20, 26)) -> tuple[np.ndarray, np.ndarray]:

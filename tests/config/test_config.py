@@ -41,7 +41,7 @@ from servo_app.config import (
     rigid_transform_problem,
 )
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CONFIG_FILES = sorted((REPO / "config").glob("*.yaml"))
 
 
@@ -92,9 +92,9 @@ class StubWorldParams(BackendParams):
 
 
 _STUBS = {
-    "camera": "tests.test_config:StubCamera",
-    "robot": "tests.test_config:StubRobot",
-    "agv": "tests.test_config:StubAGV",
+    "camera": "tests.config.test_config:StubCamera",
+    "robot": "tests.config.test_config:StubRobot",
+    "agv": "tests.config.test_config:StubAGV",
 }
 
 
@@ -104,7 +104,7 @@ def stubs(monkeypatch: pytest.MonkeyPatch) -> None:
     for kind, target in _STUBS.items():
         for name in list(registry.BACKENDS[kind]):
             monkeypatch.setitem(registry.BACKENDS[kind], name, target)
-    monkeypatch.setattr("servo_app.config.SIM_PARAMS_TARGETS", ("tests.test_config:StubWorldParams",))
+    monkeypatch.setattr("servo_app.config.SIM_PARAMS_TARGETS", ("tests.config.test_config:StubWorldParams",))
 
 
 def _base() -> dict[str, Any]:

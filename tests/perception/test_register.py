@@ -21,7 +21,7 @@ from servo_app.perception.register import (
     resolve_symmetry,
     silhouette_iou,
 )
-from tests.perception_synth import box_pose, render_frame
+from tests.fakes.perception_synth import box_pose, render_frame
 
 MODEL = BlockModel(DEFAULT_TARGET)
 

@@ -13,7 +13,7 @@ from drivers.types import DEFAULT_TARGET, Frame
 from servo_app.bench.perception import symmetric_error
 from servo_app.perception.rgbd_pipeline import RGBDParams, RGBDPipeline
 from servo_app.perception.types import ObjectPose
-from tests.perception_synth import K, box_pose, distractor_beside, render_frame, table_under
+from tests.fakes.perception_synth import K, box_pose, distractor_beside, render_frame, table_under
 
 SIZE = DEFAULT_TARGET.size
 

@@ -22,7 +22,7 @@ from servo_app.loop.stages import (
     symmetry_group_from_config,
 )
 from servo_app.loop.target_filter import ConstantVelocityFilter, LastMeasurement
-from servo_app.loop.testing import MOCK_HAND_EYE, mock_config_data, with_updates
+from tests.fakes.configs import MOCK_HAND_EYE, mock_config_data, with_updates
 
 
 def cfg_with(**updates):
@@ -135,7 +135,7 @@ def test_rotation_tolerance_is_radians():
 def _frame(depth: bool = True, seed: int = 5):
     """A rendered 640x480 RGB-D (or colour-only) frame of the block on a table and its true pose."""
     from drivers.types import Frame
-    from tests.perception_synth import box_pose, render_frame
+    from tests.fakes.perception_synth import box_pose, render_frame
 
     T = box_pose(0.42, (0.01, -0.01), 0.6, (0.25, -0.15))
     f, _ = render_frame(T, seed=seed)
@@ -155,7 +155,7 @@ def _model_file(path) -> None:
     import json
 
     from servo_app.perception.hsv import HSClassifier, sample_pixels
-    from tests.perception_synth import box_pose, render_frame
+    from tests.fakes.perception_synth import box_pose, render_frame
 
     f, mask = render_frame(box_pose(0.5, (0.0, 0.0), -0.4), seed=1)
     clf = HSClassifier().fit(

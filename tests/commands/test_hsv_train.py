@@ -25,7 +25,7 @@ from servo_app.bench.perception import symmetric_error
 from servo_app.cli import main
 from servo_app.commands import perceive
 from servo_app.perception.hsv import HSClassifier, hs_distance, rgb_to_hs
-from tests.perception_synth import TABLE_RGB, K, box_pose, distractor_beside, table_under
+from tests.fakes.perception_synth import TABLE_RGB, K, box_pose, distractor_beside, table_under
 
 VIOLET = (150, 80, 205)
 T_TEST = box_pose(0.42, (0.01, -0.01), 0.6, (0.25, -0.15))
@@ -127,7 +127,7 @@ def test_same_seed_same_model_other_seed_other_samples(data, tmp_path, capsys):
 
 
 def test_config_gives_the_sample_and_coverage_defaults_and_options_override_them(data, tmp_path, capsys):
-    from servo_app.loop.testing import mock_config_data
+    from tests.fakes.configs import mock_config_data
 
     _, specs = data
     cfg = mock_config_data()
@@ -231,7 +231,7 @@ def _run_servo(config: Path) -> tuple[int, str, str]:
 
 
 def _hsv_run_config(tmp_path: Path, model_file: str) -> Path:
-    from servo_app.loop.testing import mock_config_data, with_updates
+    from tests.fakes.configs import mock_config_data, with_updates
 
     cfg = with_updates(
         mock_config_data(),

@@ -8,7 +8,7 @@ import numpy as np
 
 from servo_app.bench import perception as bench
 from servo_app.perception.traditional import TraditionalParams, TraditionalPipeline
-from tests.perception_synth import box_pose, render_frame
+from tests.fakes.perception_synth import box_pose, render_frame
 
 
 def test_traditional_baseline_returns_an_object_pose() -> None:
