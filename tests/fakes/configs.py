@@ -1,4 +1,4 @@
-"""Small, fast run configurations for the loop tests (mock and MuJoCo backends), and a fixed-pose estimator."""
+"""Small, fast run configurations for the loop tests; a fixed-pose estimator."""
 
 from __future__ import annotations
 

@@ -22,8 +22,8 @@ from servo_app.loop.scene import make_scene
 from servo_app.loop.session import RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag, handle_signals
 from servo_app.loop.stages import hand_eye_from_config
-from tests.fakes.configs import mock_config_data, with_updates
 from servo_app.loop.truth_estimator import ScriptedEstimator, TruthEstimator
+from tests.fakes.configs import mock_config_data, with_updates
 
 OFFSET = (0.03, -0.02, -0.04, 3.0, -4.0, 8.0)
 FAST = {"servo.gain.lambda": 6.0, "servo.v_max": 0.5, "servo.omega_max": 1.0}

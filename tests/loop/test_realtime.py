@@ -20,9 +20,9 @@ from servo_app.loop.scene import make_scene
 from servo_app.loop.session import RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag
 from servo_app.loop.stages import hand_eye_from_config
-from tests.fakes.configs import FixedPoseEstimator, mock_config_data, with_updates
 from servo_app.loop.truth_estimator import TruthEstimator
 from servo_app.perception.types import ObjectPose, PoseQuality
+from tests.fakes.configs import FixedPoseEstimator, mock_config_data, with_updates
 
 
 def _refuse(*args, **kwargs):
