@@ -61,6 +61,7 @@ import yaml
 
 from calibration.handeye import HandEyeResult, Thresholds
 from calibration.target import TargetSpec
+from drivers.intrinsics_file import intrinsics_from_dict, intrinsics_to_dict
 from drivers.transforms import validate_T
 from drivers.types import DeviceInfo, Intrinsics
 
@@ -195,38 +196,6 @@ def _matrix(T: np.ndarray) -> list[list[float]]:
 
 def _now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def intrinsics_to_dict(intr: Intrinsics) -> dict[str, Any]:
-    return {
-        "fx": float(intr.fx),
-        "fy": float(intr.fy),
-        "cx": float(intr.cx),
-        "cy": float(intr.cy),
-        "width": int(intr.width),
-        "height": int(intr.height),
-        "model": intr.model,
-        "coeffs": [float(c) for c in intr.coeffs],
-    }
-
-
-def intrinsics_from_dict(d: Mapping[str, Any]) -> Intrinsics:
-    """Inverse of :func:`intrinsics_to_dict`; raises ValueError naming the bad key."""
-    try:
-        return Intrinsics(
-            fx=float(d["fx"]),
-            fy=float(d["fy"]),
-            cx=float(d["cx"]),
-            cy=float(d["cy"]),
-            width=int(d["width"]),
-            height=int(d["height"]),
-            model=d.get("model", "none"),
-            coeffs=tuple(float(c) for c in d.get("coeffs", (0.0,) * 5)),
-        )
-    except KeyError as exc:
-        raise ValueError(f"intrinsics: missing key {exc.args[0]!r}") from None
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"intrinsics: {exc}") from None
 
 
 def _device_dict(info: DeviceInfo | None) -> dict[str, str] | None:

@@ -27,7 +27,8 @@ from scipy.spatial.transform import Rotation
 from calibration.poses import orbit_poses
 from calibration.target import CalibrationTarget
 from drivers.camera import Camera
-from drivers.device import BackendContext, BackendParams
+from drivers.device import BackendContext
+from drivers.intrinsics_file import PinholeParams
 from drivers.transforms import compose, invert, make_T, validate_T
 from drivers.types import DeviceInfo, Frame, Intrinsics
 
@@ -105,15 +106,9 @@ def _in_front_mask(H: np.ndarray, W: int, Hh: int) -> np.ndarray:
     return w > 0
 
 
-class BoardCameraParams(BackendParams):
+class BoardCameraParams(PinholeParams):
     """A synthetic planar camera that sees only the calibration board (px, grey levels)."""
 
-    width: int = Field(640, gt=0, description="image width (px)")
-    height: int = Field(480, gt=0, description="image height (px)")
-    fx: float = Field(617.0, gt=0, description="focal length x (px)")
-    fy: float = Field(617.0, gt=0, description="focal length y (px)")
-    cx: float = Field(319.5, description="principal point x (px)")
-    cy: float = Field(239.5, description="principal point y (px)")
     noise_std: float = Field(1.0, ge=0, description="Gaussian pixel noise (grey levels)")
     seed: int = Field(0, description="noise seed (frame i uses default_rng([seed, i]))")
     serial: str = Field("synthetic-board-0", description="serial reported by info()")
@@ -137,7 +132,7 @@ class BoardCamera(Camera):
         super().__init__(params, context)
         p: BoardCameraParams = self.params  # type: ignore[assignment]
         self._p = p
-        self._intr = Intrinsics(fx=p.fx, fy=p.fy, cx=p.cx, cy=p.cy, width=p.width, height=p.height)
+        self._intr = p.intrinsics()
         self.target = target if target is not None else CalibrationTarget()
         self.pose_source = pose_source
         self._index = 0

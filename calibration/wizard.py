@@ -503,16 +503,24 @@ def run_wizard(
         result.n_captured = wiz.n_captured
         return result
     counts = {"ok": 0, "skipped": 0, "rejected": 0}
-    for k, pose in enumerate(plan, start=1):
-        status = wiz.visit(k, len(plan), pose)
-        if status == "quit":
-            break
-        counts[status] += 1
-    if not opt.manual and opt.return_to_start:
+    if not opt.manual:
+        robot.activate()  # confirmed: the arm may move by itself from here on
+    try:
+        for k, pose in enumerate(plan, start=1):
+            status = wiz.visit(k, len(plan), pose)
+            if status == "quit":
+                break
+            counts[status] += 1
+        if not opt.manual and opt.return_to_start:
+            try:
+                move_to(robot, q0, speed_factor=opt.speed_factor, settle_s=0.0)
+            except (DriverError, ValueError) as exc:
+                con.say(f"could not return to the start pose: {exc}")
+    finally:
         try:
-            move_to(robot, q0, speed_factor=opt.speed_factor, settle_s=0.0)
-        except (DriverError, ValueError) as exc:
-            con.say(f"could not return to the start pose: {exc}")
+            robot.deactivate()
+        except DriverError as exc:
+            con.say(f"stopping the arm failed: {exc}")
     result.n_captured = wiz.n_captured
     con.say(
         f"captured {wiz.n_captured} samples ({counts['ok']} planned poses usable, "

@@ -10,7 +10,7 @@ No vendor library is imported here; each backend imports its own in ``open()``.
 """
 
 from drivers.agv import AGV
-from drivers.camera import Camera
+from drivers.camera import Camera, CameraCapabilities
 from drivers.device import BackendContext, BackendParams, Device
 from drivers.errors import (
     BackendUnavailable,
@@ -20,6 +20,7 @@ from drivers.errors import (
     DriverError,
     FrameTimeout,
     LimitViolation,
+    NotActive,
     ProtocolError,
     RobotError,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "BackendUnavailable",
     "BoxTarget",
     "Camera",
+    "CameraCapabilities",
     "Device",
     "DeviceDisconnected",
     "DeviceInfo",
@@ -64,6 +66,7 @@ __all__ = [
     "FrameTimeout",
     "Intrinsics",
     "LimitViolation",
+    "NotActive",
     "ProtocolError",
     "Robot",
     "RobotError",

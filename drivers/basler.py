@@ -112,6 +112,7 @@ class BaslerCamera(DeviceReportedCamera):
 
     backend_name: ClassVar[str] = "basler"
     has_depth = False
+    hardware: ClassVar[bool] = True
 
     class Params(BackendParams):
         """Config keys of the ``basler`` camera backend (SI units)."""

@@ -9,17 +9,51 @@ metres with NaN for invalid pixels, intrinsics of the colour stream.
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
-from drivers.device import Device
+from drivers.device import BackendParams, Device
 from drivers.errors import FrameTimeout
 from drivers.types import DeviceInfo, Frame, Intrinsics
 
 
-class Camera(Device):
-    """A colour (optionally depth) camera."""
+@dataclass(frozen=True)
+class CameraCapabilities:
+    """What a camera backend delivers with given parameters (known before it opens).
 
-    #: True when frames carry aligned metric depth.
+    Attributes:
+        has_depth: frames carry aligned metric depth (an RGB-D camera).
+        hardware: the backend talks to a real device (not a simulation or a mock).
+    """
+
+    has_depth: bool
+    hardware: bool = False
+
+
+class Camera(Device):
+    """A colour (optionally depth) camera.
+
+    Capabilities are declared by each backend class (:meth:`capabilities`,
+    :meth:`colour_only_params`), so callers never keep lists of backend names.
+    """
+
+    #: True when frames carry aligned metric depth (instances may refine it from their params).
     has_depth: bool = False
+    #: True for backends that talk to a real device.
+    hardware: ClassVar[bool] = False
+
+    @classmethod
+    def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
+        """What this backend delivers with ``params`` (its validated ``Params``); never opens anything."""
+        return CameraCapabilities(has_depth=bool(cls.has_depth), hardware=cls.hardware)
+
+    @classmethod
+    def colour_only_params(cls, params: BackendParams | None = None) -> dict[str, Any] | None:
+        """Parameter overrides that make this backend a colour-only (planar) camera.
+
+        ``{}`` when it already is one, ``None`` when it cannot be one (an RGB-D device).
+        """
+        return {} if not cls.capabilities(params).has_depth else None
 
     def read(self, timeout: float = 1.0) -> Frame:
         """Block until the next new frame (at most ``timeout`` seconds).

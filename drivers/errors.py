@@ -34,6 +34,13 @@ class DeviceNotOpen(DriverError):
     """A method that needs an open device was called before ``open()``."""
 
 
+class NotActive(DriverError):
+    """A motion command reached an arm that is open but not activated (or already deactivated).
+
+    Call ``Robot.activate()`` first: only an active arm accepts commands.
+    """
+
+
 class RobotError(DriverError):
     """The arm is in an error state (reflex, limit violation, communication).
 

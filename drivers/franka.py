@@ -255,6 +255,8 @@ class FrankaParams(BackendParams):
 class _FrankaArm(Robot):
     """Common code of the Franka backends; subclasses provide the vendor calls."""
 
+    hardware: ClassVar[bool] = True
+
     _module: ClassVar[str]
     _pip: ClassVar[str]
     _model: ClassVar[str]

@@ -30,12 +30,14 @@ The file type is chosen by suffix: ``.json`` is JSON, anything else YAML.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
+from drivers.device import BackendParams
 from drivers.errors import DriverError
 from drivers.types import Intrinsics
 
@@ -47,15 +49,38 @@ class IntrinsicsFileError(DriverError, ValueError):
 _ROS_MODELS = {"plumb_bob": "plumb_bob", "rational_polynomial": "plumb_bob", "none": "none"}
 
 
-class _FlatIntrinsics(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class PinholeParams(BackendParams):
+    """The pinhole part of a camera's parameters (pixels, OpenCV convention: pixel centres at integers).
 
+    Backends and test cameras that take intrinsics as config keys inherit these
+    fields (``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy``; defaults: a
+    nominal SR300 colour stream at 640x480) and get :meth:`intrinsics`.
+    """
+
+    width: int = Field(640, gt=0, description="image width (px)")
+    height: int = Field(480, gt=0, description="image height (px)")
+    fx: float = Field(617.0, gt=0, description="focal length along x (px)")
+    fy: float = Field(617.0, gt=0, description="focal length along y (px)")
+    cx: float = Field(319.5, description="principal point x (px)")
+    cy: float = Field(239.5, description="principal point y (px)")
+
+    def intrinsics(self) -> Intrinsics:
+        """These fields as distortion-free :class:`~drivers.types.Intrinsics`."""
+        return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height)
+
+    @classmethod
+    def of(cls, intrinsics: Intrinsics) -> dict[str, Any]:
+        """Keyword arguments of these fields for ``intrinsics`` (to build a params model)."""
+        return {k: getattr(intrinsics, k) for k in ("width", "height", "fx", "fy", "cx", "cy")}
+
+
+class _FlatIntrinsics(PinholeParams):
+    width: int = Field(gt=0, description="image width (pixels)")
+    height: int = Field(gt=0, description="image height (pixels)")
     fx: float = Field(gt=0, description="focal length along x (pixels)")
     fy: float = Field(gt=0, description="focal length along y (pixels)")
     cx: float = Field(description="principal point x (pixels)")
     cy: float = Field(description="principal point y (pixels)")
-    width: int = Field(gt=0, description="image width (pixels)")
-    height: int = Field(gt=0, description="image height (pixels)")
     model: Literal["none", "plumb_bob", "brown_conrady", "inverse_brown_conrady"] | None = None
     coeffs: list[float] | None = Field(default=None, description="distortion, OpenCV order")
     distortion: list[float] | None = Field(default=None, description="alias of coeffs")
@@ -136,22 +161,14 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
             f"intrinsics file {p}: expected a mapping of keys, got {type(doc).__name__}"
         )
     try:
-        flat = _from_ros(doc) if "camera_matrix" in doc else doc
-        return _FlatIntrinsics.model_validate(flat).to_intrinsics()
-    except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(x) for x in e['loc']) or '(file)'}: {e['msg']} (got {e.get('input')!r})"
-            for e in exc.errors()
-        )
-        raise IntrinsicsFileError(f"intrinsics file {p}: {problems}") from None
+        return intrinsics_from_dict(doc)
     except ValueError as exc:
-        raise IntrinsicsFileError(f"intrinsics file {p}: {exc}") from None
+        raise IntrinsicsFileError(f"intrinsics file {p}: {str(exc).removeprefix('intrinsics: ')}") from None
 
 
-def save_intrinsics(path: str | Path, intrinsics: Intrinsics) -> Path:
-    """Write ``intrinsics`` in the flat layout (JSON if the suffix is ``.json``, else YAML)."""
-    p = Path(path)
-    doc = {
+def intrinsics_to_dict(intrinsics: Intrinsics) -> dict[str, Any]:
+    """``intrinsics`` as plain data in the flat layout (what :func:`save_intrinsics` writes)."""
+    return {
         "fx": float(intrinsics.fx),
         "fy": float(intrinsics.fy),
         "cx": float(intrinsics.cx),
@@ -161,6 +178,34 @@ def save_intrinsics(path: str | Path, intrinsics: Intrinsics) -> Path:
         "model": intrinsics.model,
         "coeffs": [float(c) for c in intrinsics.coeffs],
     }
+
+
+def intrinsics_from_dict(data: Mapping[str, Any]) -> Intrinsics:
+    """Inverse of :func:`intrinsics_to_dict` (either layout above).
+
+    Raises:
+        ValueError: naming the bad key and value.
+    """
+    if not isinstance(data, Mapping):
+        raise ValueError(f"intrinsics: expected a mapping of fx, fy, cx, cy, width, height, got {data!r:.60}")
+    try:
+        flat = _from_ros(dict(data)) if "camera_matrix" in data else dict(data)
+        return _FlatIntrinsics.model_validate(flat).to_intrinsics()
+    except ValidationError as exc:
+        problems = []
+        for e in exc.errors():
+            key = ".".join(str(x) for x in e["loc"]) or "(mapping)"
+            if e["type"] == "missing":
+                problems.append(f"missing key {key!r}")
+            else:
+                problems.append(f"{key}: {e['msg']} (got {e.get('input')!r})")
+        raise ValueError(f"intrinsics: {'; '.join(problems)}") from None
+
+
+def save_intrinsics(path: str | Path, intrinsics: Intrinsics) -> Path:
+    """Write ``intrinsics`` in the flat layout (JSON if the suffix is ``.json``, else YAML)."""
+    p = Path(path)
+    doc = intrinsics_to_dict(intrinsics)
     p.write_text(
         json.dumps(doc, indent=2) if p.suffix.lower() == ".json" else yaml.safe_dump(doc, sort_keys=False)
     )

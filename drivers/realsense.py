@@ -234,6 +234,7 @@ class SR300Camera(DeviceReportedCamera):
 
     backend_name: ClassVar[str] = "sr300"
     has_depth = True
+    hardware: ClassVar[bool] = True
 
     class Params(BackendParams):
         """Config keys of the ``sr300`` camera backend (SI units)."""

@@ -1,24 +1,41 @@
-"""Abstract joint-velocity-controlled arm.
+"""Abstract joint-velocity-controlled arm, with a lifecycle that separates "connected" from "may move".
 
-The servo stack streams joint velocities at the control rate (1 kHz on a
-Panda) through ``command_velocity``; every sample has already been
-jerk-limited by the smoother. The backend enforces limits again as a last
+Lifecycle (as ros2_control's hardware components)::
+
+    open()        connected and readable: state(), limits, info(); commands are refused (NotActive)
+    activate()    commands allowed: command_velocity() may move the arm
+    deactivate()  jerk-limited stop to rest, then commands are refused again
+    close()       deactivates first, then disconnects
+
+Pre-flight checks and dry runs work on an open, inactive arm, so no code path
+of theirs can move it. The servo stack streams joint velocities at the control
+rate (1 kHz on a Panda) through ``command_velocity``; every sample has already
+been jerk-limited by the smoother. The backend enforces limits again as a last
 line of defence and raises ``LimitViolation`` instead of moving.
 """
 
 from __future__ import annotations
 
 import abc
+import logging
+from typing import ClassVar
 
 import numpy as np
 
 from drivers.device import Device
-from drivers.errors import LimitViolation, RobotError
+from drivers.errors import DriverError, LimitViolation, NotActive, RobotError
 from drivers.types import RobotLimits, RobotState
+
+log = logging.getLogger(__name__)
 
 
 class Robot(Device):
     """A serial arm commanded in joint velocity (rad/s)."""
+
+    #: True for backends that drive a real arm (stricter config and pre-flight rules apply).
+    hardware: ClassVar[bool] = False
+
+    _active: bool = False
 
     @property
     @abc.abstractmethod
@@ -37,8 +54,56 @@ class Robot(Device):
         """Seconds between two ``command_velocity`` calls the device expects."""
         return 1e-3
 
+    # -- lifecycle ---------------------------------------------------------------------------
+    @property
+    def is_active(self) -> bool:
+        """True between :meth:`activate` and :meth:`deactivate`: commands are accepted."""
+        return self._active
+
+    def activate(self) -> None:
+        """Allow commands (the arm may move from now on). Idempotent.
+
+        Raises:
+            DeviceNotOpen: the arm is not open.
+            RobotError: the arm is in an error state (call ``recover()`` first).
+        """
+        self._require_open()
+        if self._active:
+            return
+        err = self.error()
+        if err is not None:
+            raise RobotError(
+                f"{type(self).__name__} is in error state ({err}); call recover() before activate()"
+            )
+        self._activate()
+        self._active = True
+
+    def deactivate(self) -> None:
+        """Jerk-limited stop to rest, then refuse commands. Idempotent; a no-op when not open."""
+        if not (self.is_open and self._active):
+            self._active = False
+            return
+        try:
+            self.stop()
+        finally:
+            self._active = False
+            self._deactivate()
+
+    def close(self) -> None:
+        """Deactivate (stop), then release the device. Idempotent; never raises for the stop.
+
+        A failing stop is logged: callers that must know deactivate explicitly first.
+        """
+        try:
+            self.deactivate()
+        except DriverError as exc:
+            log.warning("%s: stop before close failed: %s", type(self).__name__, exc)
+        finally:
+            super().close()
+
+    # -- reading and commanding ------------------------------------------------------------------
     def state(self) -> RobotState:
-        """Latest measured joint state."""
+        """Latest measured joint state (works while inactive)."""
         self._require_open()
         return self._state()
 
@@ -46,11 +111,16 @@ class Robot(Device):
         """Send one joint-velocity sample (rad/s, length ``n_joints``).
 
         Raises:
+            NotActive: the arm is open but not activated; nothing is sent.
             RobotError: the arm is in an error state (call ``recover()``).
             LimitViolation: ``dq`` is non-finite or over a velocity limit;
                 nothing is sent and the arm enters its error state.
         """
         self._require_open()
+        if not self._active:
+            raise NotActive(
+                f"{type(self).__name__} is open but not active; call activate() before commanding"
+            )
         dq = np.asarray(dq, dtype=np.float64)
         if dq.shape != (self.n_joints,):
             raise ValueError(f"dq must have shape ({self.n_joints},), got {dq.shape}")
@@ -81,6 +151,13 @@ class Robot(Device):
     @abc.abstractmethod
     def recover(self) -> None:
         """Clear a recoverable error state (like ``franka::Robot::automaticErrorRecovery``)."""
+
+    # -- to implement ------------------------------------------------------------------------
+    def _activate(self) -> None:
+        """Prepare for motion (e.g. start a robot-clocked control loop); default: nothing."""
+
+    def _deactivate(self) -> None:
+        """Release motion resources after the stop; default: nothing."""
 
     @abc.abstractmethod
     def _state(self) -> RobotState: ...

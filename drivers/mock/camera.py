@@ -50,11 +50,12 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BeforeValidator, Field, model_validator
 
-from drivers.camera import Camera
+from drivers.camera import Camera, CameraCapabilities
 from drivers.device import BackendContext, BackendParams
 from drivers.errors import FrameTimeout
 from drivers.faults import CameraFaultInjector, CameraFaultParams
 from drivers.frame_clock import ClockKind, FrameSchedule, shared_clock
+from drivers.intrinsics_file import PinholeParams
 from drivers.mock.render import (
     DEFAULT_AMBIENT,
     DEFAULT_LIGHT_DIR,
@@ -135,15 +136,9 @@ class DistractorParams(BackendParams):
 DEFAULT_T_CAMERA_BOX = {"xyz": (0.0, 0.0, 0.45), "rpy": (2.8, 0.0, 0.4)}
 
 
-class MockCameraParams(BackendParams):
-    """Config keys of the ``mock`` camera (SI units: m, rad, s, px)."""
+class MockCameraParams(PinholeParams):
+    """Config keys of the ``mock`` camera (m, rad, s, px); pinhole keys as ``PinholeParams``."""
 
-    width: int = Field(640, gt=0, description="Image width (px).")
-    height: int = Field(480, gt=0, description="Image height (px).")
-    fx: float = Field(617.0, gt=0, description="Focal length x (px); nominal SR300 colour @640x480.")
-    fy: float = Field(617.0, gt=0, description="Focal length y (px).")
-    cx: float = Field(319.5, description="Principal point x (px, pixel centres at integers).")
-    cy: float = Field(239.5, description="Principal point y (px).")
     fps: float = Field(30.0, gt=0, description="Frame rate (frames/s) of the capture schedule.")
     depth: bool = Field(True, description="Deliver aligned metric depth (False = planar camera).")
     mono: bool = Field(False, description="Deliver H x W uint8 luma instead of RGB.")
@@ -216,12 +211,21 @@ class MockCamera(Camera):
     has_depth = True
     Params = MockCameraParams
 
+    @classmethod
+    def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
+        depth = params.depth if isinstance(params, MockCameraParams) else True
+        return CameraCapabilities(has_depth=depth)
+
+    @classmethod
+    def colour_only_params(cls, params: BackendParams | None = None) -> dict[str, Any] | None:
+        return {"depth": False}
+
     def __init__(self, params: MockCameraParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
         self._p: MockCameraParams = self.params  # type: ignore[assignment]
         p = self._p
-        self.has_depth = p.depth
-        self._intr = Intrinsics(fx=p.fx, fy=p.fy, cx=p.cx, cy=p.cy, width=p.width, height=p.height)
+        self.has_depth = self.capabilities(p).has_depth
+        self._intr = p.intrinsics()
         self._renderer = BoxRenderer(self._intr, p.light_dir, p.ambient)
         self.faults = CameraFaultInjector(p.faults)
         self.clock = shared_clock(p.clock, self.context)

@@ -10,9 +10,11 @@ timing, ``read``/``latest`` semantics in lockstep and realtime: see
 
 from __future__ import annotations
 
+from typing import Any
+
 from pydantic import Field, model_validator
 
-from drivers.camera import Camera
+from drivers.camera import Camera, CameraCapabilities
 from drivers.device import BackendContext, BackendParams
 from drivers.errors import DeviceNotOpen
 from drivers.mujoco.cameras import CameraName
@@ -48,10 +50,20 @@ class MujocoCamera(Camera):
     backend_name = "mujoco"
     Params = MujocoCameraParams
 
+    @classmethod
+    def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
+        name = params.camera if isinstance(params, MujocoCameraParams) else "sr300"
+        return CameraCapabilities(has_depth=name == "sr300")
+
+    @classmethod
+    def colour_only_params(cls, params: BackendParams | None = None) -> dict[str, Any] | None:
+        """The hand's planar camera of the same world (the Basler-like one)."""
+        return {"camera": "basler"}
+
     def __init__(self, params: MujocoCameraParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
         self._p: MujocoCameraParams = self.params  # type: ignore[assignment]
-        self.has_depth = self._p.camera == "sr300"
+        self.has_depth = self.capabilities(self._p).has_depth
         self._world = None
         self._stream = None
 

@@ -36,6 +36,7 @@ import numpy as np
 from pydantic import Field
 
 from drivers.device import BackendParams
+from drivers.intrinsics_file import PinholeParams
 from drivers.mujoco.depth_noise import ColorNoiseParams, DepthNoiseParams
 from drivers.transforms import quat_xyzw_from_R
 from drivers.types import Intrinsics
@@ -51,21 +52,12 @@ R_OPTICAL_MUJOCO = np.diag([1.0, -1.0, -1.0])
 _PITCH = 1e-5
 
 
-class SR300Model(BackendParams):
-    """SR300-like RGB-D camera (colour + aligned metric depth)."""
+class SR300Model(PinholeParams):
+    """SR300-like RGB-D camera (colour + aligned metric depth); pinhole keys as ``PinholeParams``."""
 
-    width: int = Field(640, gt=0, description="image width (px)")
-    height: int = Field(480, gt=0, description="image height (px)")
-    fx: float = Field(617.2, gt=0, description="focal length x at width x height (px)")
-    fy: float = Field(617.2, gt=0, description="focal length y at width x height (px)")
-    cx: float = Field(318.4, description="principal point x, OpenCV convention (px)")
-    cy: float = Field(241.6, description="principal point y, OpenCV convention (px)")
     fps: float = Field(30.0, gt=0, description="frame rate (Hz)")
     depth_noise: DepthNoiseParams = Field(default_factory=DepthNoiseParams, description="depth noise model")
     color_noise: ColorNoiseParams = Field(default_factory=ColorNoiseParams, description="colour noise model")
-
-    def intrinsics(self) -> Intrinsics:
-        return Intrinsics(self.fx, self.fy, self.cx, self.cy, self.width, self.height)
 
 
 class BaslerModel(BackendParams):

@@ -110,6 +110,7 @@ def _servo_rtf(width: int, height: int, seconds: float) -> dict:
     robot = MujocoRobot(None, ctx)
     amp = np.array([0.2, 0.15, 0.2, 0.2, 0.3, 0.3, 0.3])
     with cam, robot:
+        robot.activate()
         world = shared_world(ctx)
         n = round(seconds / robot.control_period)
 

@@ -55,6 +55,7 @@ def run_lockstep(
     vision_wall = 0.0
     motion_started = o.target != "moving"
     try:
+        robot.activate()  # from here on the arm may move
         while True:
             t, q = st.t, st.q
             while in_flight and in_flight[0][0] <= t + 1e-9:
@@ -103,9 +104,11 @@ def run_lockstep(
                 in_flight.append((busy_until, res))
     except BaseException as exc:  # Ctrl-C twice, a bug: still write what was recorded
         s.notes.append(f"aborted by {type(exc).__name__}: {exc}")
+        s.deactivate_robot()
         _finalize(s, t0, wall0, vision_wall)
         s.finish("lockstep")
         raise
+    s.deactivate_robot()
     _finalize(s, t0, wall0, vision_wall)
     return s.finish("lockstep")
 

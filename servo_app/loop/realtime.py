@@ -411,6 +411,7 @@ def run_realtime(
     run_scope = contextlib.ExitStack()
     gc_watch = run_scope.enter_context(GcWatch(tuning.freeze_gc))
     try:
+        robot.activate()  # from here on the arm may move
         vision.start()
         control.start()
         while control.is_alive():
@@ -428,6 +429,7 @@ def run_realtime(
         vision.join(5.0)
         control.stop()
         control.join(2.0)
+        s.deactivate_robot()
         _drain_log(s, log_rows)
         run_scope.close()
         sys.setswitchinterval(saved_switch)

@@ -18,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from drivers.errors import DriverError
 from servo_app.config import AppConfig
 from servo_app.control import PandaKinematics, check_stream
 from servo_app.devices import Devices
@@ -258,6 +259,13 @@ class ServoSession:
         for ev in evs[self._n_events :]:
             self.log.event(ev.t - self.t0, ev.kind, ev.detail)
         self._n_events = len(evs)
+
+    def deactivate_robot(self) -> None:
+        """Jerk-limited stop and no more commands (the runners call it once motion ends); never raises."""
+        try:
+            self.devices.robot.deactivate()
+        except DriverError as exc:
+            self.notes.append(f"deactivating the arm failed: {type(exc).__name__}: {exc}")
 
     # -- end of run ------------------------------------------------------------------------
     def stream(self) -> np.ndarray:

@@ -193,7 +193,9 @@ class Operator(ScriptedConsole):
                 return "s"
             from calibration.motion import move_to
 
+            self.robot.activate()  # the "hand" moving the arm; the wizard itself never activates it here
             move_to(self.robot, self.q_target, speed_factor=0.5, settle_s=0.05)
+            self.robot.deactivate()
         return ""
 
 

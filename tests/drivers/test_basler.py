@@ -194,7 +194,7 @@ def test_nominal_intrinsics_without_file(rgb_dir):
 @pytest.mark.parametrize(
     ("text", "suffix", "message"),
     [
-        ("fy: 1\ncx: 1\ncy: 1\nwidth: 4\nheight: 4\n", ".yaml", "fx: Field required"),
+        ("fy: 1\ncx: 1\ncy: 1\nwidth: 4\nheight: 4\n", ".yaml", "missing key .fx."),
         ("fx: -3\nfy: 1\ncx: 1\ncy: 1\nwidth: 4\nheight: 4\n", ".yaml", "fx: Input should be greater than 0"),
         ("fx: 1\nfy: 1\ncx: 9\ncy: 1\nwidth: 4\nheight: 4\n", ".yaml", "outside the 4x4 image"),
         (

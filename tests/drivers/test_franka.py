@@ -28,7 +28,7 @@ import pydantic
 import pytest
 
 from drivers import registry
-from drivers.errors import BackendUnavailable, DeviceNotFound, LimitViolation, RobotError
+from drivers.errors import BackendUnavailable, DeviceNotFound, LimitViolation, NotActive, RobotError
 from drivers.franka import (
     FR3_LIMITS_RECTANGULAR,
     ZERO_VELOCITY_EPS,
@@ -213,6 +213,7 @@ def _panda(**kw) -> PandaRobot:
 def panda(fake):
     robot = _panda()
     robot.open()
+    robot.activate()
     yield robot
     if robot.motion_active:
         fake.free_run()
@@ -382,6 +383,10 @@ def test_connect_errors_and_collision_settings(fake):
     with robot:
         assert fake.collision_calls == [([20] * 7, [40] * 7, [10] * 6, [30] * 6)]
         assert robot.info().extra["server_version"] == "5"
+        with pytest.raises(NotActive):  # open = connected and readable; nothing moves before activate()
+            robot.command_velocity(np.zeros(7))
+        assert not robot.motion_active and fake.control_calls == []
+        robot.activate()
         robot.command_velocity(np.zeros(7))
         fake.step(3)
         assert fake.control_calls[0][0].name == "kCartesianImpedance" and fake.control_calls[0][2] == 50.0
@@ -506,6 +511,7 @@ def test_fr3_follows_a_smooth_profile_on_franky_sim(franky_sim):
         q0 = robot.state().q
         T, n = 0.8, 800
         amp = np.array([0.0, 0.15, 0.0, -0.2, 0.0, 0.25, 0.0])  # joints 2, 4, 6 (joint 7 chatters)
+        robot.activate()
         robot.command_velocity(np.zeros(7))
         cmd_q, meas_q = [], []
         integ = np.zeros(7)

@@ -182,6 +182,7 @@ def test_status_faults_windows() -> None:
 def test_shared_clock_with_robot() -> None:
     ctx = BackendContext()
     with MockAGV(context=ctx) as a, MockRobot(context=ctx) as r:
+        r.activate()
         a.command(0.1, 0.0)
         for _ in range(1000):
             r.command_velocity(np.zeros(7))

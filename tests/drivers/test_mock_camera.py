@@ -368,6 +368,7 @@ def test_read_times_out_when_next_frame_is_later_than_timeout() -> None:
 def test_shared_clock_with_robot() -> None:
     ctx = BackendContext()
     with MockCamera(context=ctx) as c, MockRobot(context=ctx) as r:
+        r.activate()
         assert c.latest().index == 0
         for _ in range(33):
             r.command_velocity(np.zeros(7))

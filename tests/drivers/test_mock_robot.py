@@ -8,7 +8,7 @@ from pydantic import ValidationError
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
 
 from drivers import registry
-from drivers.errors import DeviceNotOpen, LimitViolation, RobotError
+from drivers.errors import DeviceNotOpen, LimitViolation, NotActive, RobotError
 from drivers.mock.robot import (
     ACCELERATION_DISCONTINUITY,
     POSITION_LIMITS,
@@ -52,9 +52,49 @@ def ramp(r: MockRobot, target: np.ndarray, scale: float = 0.5) -> int:
 V = np.array([0.5, -0.3, 0.2, 0.4, -0.5, 0.6, 0.8])
 
 
+def test_lifecycle_open_is_readable_but_only_active_moves() -> None:
+    with robot() as r:
+        q0 = r.state().q.copy()
+        assert r.is_open and not r.is_active
+        with pytest.raises(NotActive, match="activate"):
+            r.command_velocity(np.zeros(7))
+        assert r.commands_executed == 0
+        r.activate()
+        r.activate()  # idempotent
+        ramp(r, V)
+        assert r.is_active and np.any(r.state().dq != 0)
+        r.deactivate()  # a jerk-limited stop, then commands are refused again
+        assert not r.is_active and np.all(r.state().dq == 0) and not np.allclose(r.state().q, q0)
+        n = r.commands_executed
+        with pytest.raises(NotActive):
+            r.command_velocity(np.zeros(7))
+        assert r.commands_executed == n
+        r.deactivate()  # idempotent
+        r.activate()
+        ramp(r, V)
+    h = r.history()
+    assert not r.is_active and not r.is_open  # close() deactivated (stopped) first
+    assert h.kind[-1] == "stop" and np.all(h.dq[-1] == 0)
+    assert np.all(np.abs(h.dddq) <= PANDA_LIMITS.dddq_max * (1 + 1e-6))
+
+
+def test_activate_refuses_an_arm_in_error() -> None:
+    with robot(faults={"errors": [{"at_command": 0}]}) as r:
+        r.activate()
+        with pytest.raises(RobotError):
+            r.command_velocity(np.zeros(7))
+        r.deactivate()
+        with pytest.raises(RobotError, match="recover"):
+            r.activate()
+        r.recover()
+        r.activate()
+        r.command_velocity(np.zeros(7))
+
+
 def test_defaults_are_the_panda() -> None:
     assert registry.resolve("robot", "mock") is MockRobot and issubclass(MockRobot, Robot)
     with robot() as r:
+        r.activate()
         assert r.joint_names == PANDA_JOINT_NAMES and r.n_joints == 7 and r.control_period == DT
         for name in ("q_min", "q_max", "dq_max", "ddq_max", "dddq_max"):
             assert np.array_equal(getattr(r.limits, name), getattr(PANDA_LIMITS, name))
@@ -68,6 +108,7 @@ def test_defaults_are_the_panda() -> None:
 
 def test_integrates_velocity_and_keeps_history() -> None:
     with robot() as r:
+        r.activate()
         k = ramp(r, V)
         for _ in range(20):
             r.command_velocity(V)
@@ -83,6 +124,7 @@ def test_integrates_velocity_and_keeps_history() -> None:
 
 def test_shape_and_velocity_limit_are_refused_and_recorded() -> None:
     with robot() as r:
+        r.activate()
         with pytest.raises(ValueError, match="shape"):
             r.command_velocity(np.zeros(6))
         dq = np.zeros(7)
@@ -111,6 +153,7 @@ def test_shape_and_velocity_limit_are_refused_and_recorded() -> None:
 
 def test_velocity_discontinuity_raises_and_does_not_move() -> None:
     with robot() as r:
+        r.activate()
         q0 = r.state().q
         with pytest.raises(LimitViolation, match=VELOCITY_DISCONTINUITY):
             r.command_velocity(np.full(7, 0.1))  # 0.1 rad/s in 1 ms = 100 rad/s^2
@@ -121,6 +164,7 @@ def test_velocity_discontinuity_raises_and_does_not_move() -> None:
 
 def test_acceleration_discontinuity_alone() -> None:
     with robot() as r:
+        r.activate()
         dq = np.zeros(7)
         dq[0] = 0.01  # 10 rad/s^2 < 15, but 1e4 rad/s^3 > 7500
         with pytest.raises(LimitViolation, match=ACCELERATION_DISCONTINUITY):
@@ -131,6 +175,7 @@ def test_acceleration_discontinuity_alone() -> None:
 
 def test_record_mode_executes_and_records() -> None:
     with robot(discontinuity="record") as r:
+        r.activate()
         r.command_velocity(np.full(7, 0.1))
         r.command_velocity(np.zeros(7))
         assert r.error() is None and len(r.history()) == 3
@@ -142,6 +187,7 @@ def test_position_limit_stops_at_the_limit() -> None:
     q0 = np.array(PANDA_Q_READY)
     q0[0] = PANDA_LIMITS.q_max[0] - 0.01
     with robot(q0=tuple(q0)) as r:
+        r.activate()
         target = np.zeros(7)
         target[0] = 0.5
         with pytest.raises(LimitViolation, match=POSITION_LIMITS):
@@ -157,6 +203,7 @@ def test_position_limit_stops_at_the_limit() -> None:
 
 def test_injected_error_at_command_count() -> None:
     with robot(faults={"errors": [{"at_command": 5}]}) as r:
+        r.activate()
         for _ in range(5):
             r.command_velocity(np.zeros(7))
         with pytest.raises(RobotError, match="communication_constraints_violation"):
@@ -171,6 +218,7 @@ def test_injected_error_at_command_count() -> None:
 
 def test_injected_error_at_time_and_at_runtime() -> None:
     with robot(faults={"errors": [{"name": "cartesian_reflex", "at_time": 0.010}]}) as r:
+        r.activate()
         for _ in range(10):
             r.command_velocity(np.zeros(7))
         assert r.error() == "cartesian_reflex"
@@ -184,6 +232,7 @@ def test_injected_error_at_time_and_at_runtime() -> None:
 
 def test_error_while_moving_stops_the_arm() -> None:
     with robot() as r:
+        r.activate()
         ramp(r, V)
         r.faults.inject_error()
         assert r.error() is not None
@@ -197,6 +246,7 @@ def test_error_while_moving_stops_the_arm() -> None:
 @pytest.mark.parametrize("scale", [0.9, 0.5])
 def test_stop_is_jerk_limited_sample_by_sample(scale: float) -> None:
     with robot(stop_scale=scale) as r:
+        r.activate()
         ramp(r, V, scale=0.5)
         for _ in range(10):
             r.command_velocity(V)
@@ -222,6 +272,7 @@ def test_stop_is_jerk_limited_sample_by_sample(scale: float) -> None:
 
 def test_stop_at_rest_is_a_no_op() -> None:
     with robot() as r:
+        r.activate()
         r.stop()
         assert len(r.history()) == 1 and r.state().t == 0.0
 
@@ -229,6 +280,7 @@ def test_stop_at_rest_is_a_no_op() -> None:
 def test_determinism() -> None:
     def run() -> tuple[np.ndarray, np.ndarray]:
         with robot() as r:
+            r.activate()
             ramp(r, V)
             r.stop()
             h = r.history()
@@ -240,6 +292,7 @@ def test_determinism() -> None:
 
 def test_wall_clock_stamps() -> None:
     with robot(clock="wall") as r:
+        r.activate()
         t0 = r.state().t
         r.command_velocity(np.zeros(7))
         assert r.state().t >= t0 and r.history().t[-1] >= t0

@@ -39,6 +39,7 @@ def test_velocity_tracking_of_a_smooth_profile():
     of lag), and |q - integral of dq_cmd| <= 1.5e-3 rad."""
     prof = _profile(1500)
     with MujocoRobot(None, _ctx()) as robot:
+        robot.activate()
         q_cmd = robot.state().q.copy()
         prev = np.zeros(7)
         worst_v, worst_q = 0.0, 0.0
@@ -58,6 +59,7 @@ def test_velocity_tracking_of_a_smooth_profile():
 
 def test_libfranka_style_limit_errors_and_recovery():
     with MujocoRobot(None, _ctx()) as robot:
+        robot.activate()
         with pytest.raises(LimitViolation, match="acceleration"):
             robot.command_velocity(np.full(7, 0.5))  # a 0.5 rad/s step in 1 ms
         assert robot.error() == "joint_motion_generator_velocity_discontinuity"
@@ -76,6 +78,7 @@ def test_libfranka_style_limit_errors_and_recovery():
         assert robot.error() == "joint_position_limits_violation"
         assert robot.state().error == "joint_position_limits_violation"
     with MujocoRobot(MujocoRobot.Params(discontinuity="off"), _ctx()) as robot:
+        robot.activate()
         robot.command_velocity(np.full(7, 0.5))
         assert robot.error() is None
 
@@ -119,6 +122,7 @@ def _run(seed: int, n: int = 400) -> tuple[np.ndarray, list]:
     prof = _profile(n) * 0.3
     frames = []
     with MujocoRobot(None, ctx) as robot, MujocoCamera(None, ctx) as cam:
+        robot.activate()
         for dq in prof:
             robot.command_velocity(dq)
             f = cam.latest()
@@ -145,6 +149,7 @@ def test_lockstep_is_deterministic_and_seeded():
 def test_lockstep_frame_schedule_read_and_latest():
     ctx = _ctx()
     with MujocoCamera(None, ctx) as cam, MujocoRobot(None, ctx) as robot:
+        robot.activate()
         world = shared_world(ctx)
         f0 = cam.latest()
         assert f0 is None  # nothing captured before the first step
@@ -190,6 +195,7 @@ def test_cameras_intrinsics_mono_and_stereo_baseline():
 def test_frame_truth_matches_the_capture_instant():
     ctx = _ctx()
     with MujocoCamera(None, ctx) as cam, MujocoRobot(None, ctx) as robot:
+        robot.activate()
         world = shared_world(ctx)
         for dq in _profile(100) * 0.2:
             robot.command_velocity(dq)
@@ -204,6 +210,7 @@ def test_frame_truth_matches_the_capture_instant():
 def test_realtime_mode_tracks_the_wall_clock():
     ctx = _ctx(clock="realtime")
     with MujocoCamera(None, ctx) as cam, MujocoRobot(None, ctx) as robot:
+        robot.activate()
         world = shared_world(ctx)
         t0, s0 = time.monotonic(), world.time
         frames = []
@@ -228,6 +235,7 @@ def test_realtime_mode_tracks_the_wall_clock():
 def test_a_lagging_arm_ends_in_a_reflex():
     params = MujocoRobot.Params(discontinuity="off", reflex_threshold=0.005)
     with MujocoRobot(params, _ctx()) as robot:
+        robot.activate()
         dq = np.zeros(7)
         dq[0] = 2.0  # a 2 rad/s step on joint 1: torque-limited (87 N m), it lags ~0.01 rad
         with pytest.raises(RobotError, match="joint_reflex"):
