@@ -324,6 +324,8 @@ class AGVFirmwareSim:
                         code = {"checksum": 1, "unknown_sentence": 3, "bad_value": 4}.get(item.kind, 2)
                         replies.append(self._out(proto.AgvError(code, str(item))))
                     continue
+                # the decoder accepts HOST_TO_AGV only; anything else became a FrameError above
+                assert isinstance(item, (proto.Command, proto.Stop, proto.Ping)), item
                 self._last_rx_t = self._t
                 if isinstance(item, proto.Command):
                     self._commands += 1

@@ -108,7 +108,7 @@ class FrameError(ProtocolError):
         raw: the offending bytes (truncated to ``MAX_SENTENCE_BYTES``).
     """
 
-    def __init__(self, kind: ErrorKind, message: str, raw: bytes = b"") -> None:
+    def __init__(self, kind: ErrorKind, message: str, raw: bytes | bytearray = b"") -> None:
         super().__init__(f"{kind}: {message}")
         self.kind = kind
         self.raw = bytes(raw[:MAX_SENTENCE_BYTES])

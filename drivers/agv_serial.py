@@ -30,7 +30,7 @@ from pydantic import Field, field_validator, model_validator
 
 from drivers import agv_protocol as proto
 from drivers.agv import AGV
-from drivers.device import BackendParams
+from drivers.device import BackendContext, BackendParams
 from drivers.errors import DeviceDisconnected, DeviceNotFound
 from drivers.types import AGVOdometry, AGVStatus, DeviceInfo
 
@@ -123,7 +123,7 @@ class SerialAGV(AGV):
 
     params: Params
 
-    def __init__(self, params: Params, context=None) -> None:
+    def __init__(self, params: Params, context: BackendContext | None = None) -> None:
         super().__init__(params, context)
         self.v_max = params.v_max
         self.omega_max = params.omega_max
@@ -209,6 +209,7 @@ class SerialAGV(AGV):
         self._ser = None
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         return DeviceInfo(
             backend=self.backend_name,
             model=f"serial AGV (protocol v{proto.PROTOCOL_VERSION})",

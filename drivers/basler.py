@@ -43,7 +43,7 @@ from drivers._lazy import require
 from drivers.camera import DeviceReportedCamera
 from drivers.device import BackendParams
 from drivers.device_select import describe, select_device
-from drivers.errors import DeviceDisconnected, DeviceNotFound, DriverError, FrameTimeout
+from drivers.errors import DeviceDisconnected, DeviceNotFound, DeviceNotOpen, DriverError, FrameTimeout
 from drivers.intrinsics_file import IntrinsicsFileError, load_intrinsics
 from drivers.types import DeviceInfo, Frame, Intrinsics
 from drivers.vendor_conflicts import preload_librealsense
@@ -175,6 +175,8 @@ class BaslerCamera(DeviceReportedCamera):
                 raise ValueError("set gain_db or gain_raw, not both")
             return self
 
+    params: Params
+
     def __init__(self, params: BackendParams | None = None, context: Any = None) -> None:
         super().__init__(params, context)
         self._pylon: ModuleType | None = None
@@ -194,7 +196,7 @@ class BaslerCamera(DeviceReportedCamera):
         return [_device_info(d) for d in pylon.TlFactory.GetInstance().EnumerateDevices()]
 
     def _enumerate(self, pylon: ModuleType) -> list[Any]:
-        p: BaslerCamera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         if p.emulated == 0:
             return list(pylon.TlFactory.GetInstance().EnumerateDevices())
         # Stays set for the whole process: pylon needs it again to create/open the device.
@@ -211,7 +213,7 @@ class BaslerCamera(DeviceReportedCamera):
         return devices
 
     def _select(self, pylon: ModuleType) -> Any:
-        p: BaslerCamera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         devices = self._enumerate(pylon)
         infos = [_device_info(d) for d in devices]
         if p.ip is not None:
@@ -235,7 +237,7 @@ class BaslerCamera(DeviceReportedCamera):
     # -- lifecycle ---------------------------------------------------------------------------
     def _open(self) -> None:
         pylon, _ = self._pylon, self._genicam = load_pylon()
-        p: BaslerCamera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         device = self._select(pylon)
         cam = pylon.InstantCamera(device)
         di = cam.GetDeviceInfo()
@@ -288,7 +290,7 @@ class BaslerCamera(DeviceReportedCamera):
                     enable.SetValue(True)
             if key == "exposure_s":
                 auto = self._first_available(("ExposureAuto",))
-                if auto is not None and self._genicam.IsWritable(auto):  # type: ignore[union-attr]
+                if auto is not None and self._genicam_module().IsWritable(auto):
                     auto.SetValue("Off")
             self._set_number(node, key, value * factor)
         tick = self._first_available(("GevTimestampTickFrequency",))
@@ -353,6 +355,12 @@ class BaslerCamera(DeviceReportedCamera):
             cam.Close()
 
     # -- nodes ---------------------------------------------------------------------------------
+    def _genicam_module(self) -> ModuleType:
+        """``pypylon.genicam``, imported by ``open()``."""
+        if self._genicam is None:
+            raise DeviceNotOpen("basler: camera is not open; call open() or use 'with'")
+        return self._genicam
+
     def _node(self, name: str) -> Any:
         node = self._first_available((name,))
         if node is None:
@@ -363,7 +371,7 @@ class BaslerCamera(DeviceReportedCamera):
         nodemap = self._cam.GetNodeMap()
         for name in names:
             node = nodemap.GetNode(name)  # a proxy even for unknown names: check availability
-            if self._genicam.IsAvailable(node):  # type: ignore[union-attr]
+            if self._genicam_module().IsAvailable(node):
                 return node
         return None
 
@@ -459,7 +467,7 @@ class BaslerCamera(DeviceReportedCamera):
 
     def _to_frame(self, result: Any) -> Frame:
         t_host = time.monotonic()
-        p: BaslerCamera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         try:
             img = np.array(result.GetArray(), dtype=np.uint8, copy=True)
             self._skipped += int(result.GetNumberOfSkippedImages())

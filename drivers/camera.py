@@ -24,10 +24,13 @@ class CameraCapabilities:
     Attributes:
         has_depth: frames carry aligned metric depth (an RGB-D camera).
         hardware: the backend talks to a real device (not a simulation or a mock).
+        images_any_scene: it images whatever is in front of it -- a calibration board
+            included (a real or emulated camera), not only a scene of its own (mock, MuJoCo).
     """
 
     has_depth: bool
     hardware: bool = False
+    images_any_scene: bool = True
 
 
 class Camera(Device):

@@ -23,6 +23,7 @@ from drivers.errors import DeviceNotOpen
 from drivers.types import DeviceInfo
 
 T = TypeVar("T")
+_D = TypeVar("_D", bound="Device")
 
 
 class BackendParams(BaseModel):
@@ -88,7 +89,7 @@ class Device(abc.ABC):
     def is_open(self) -> bool:
         return self._is_open
 
-    def __enter__(self):
+    def __enter__(self: _D) -> _D:
         self.open()
         return self
 
@@ -108,7 +109,7 @@ class Device(abc.ABC):
 
     @abc.abstractmethod
     def info(self) -> DeviceInfo:
-        """Model, serial and firmware of the device (valid once open)."""
+        """Model, serial and firmware of the device (valid once open; ``DeviceNotOpen`` before)."""
 
     @classmethod
     def find(cls) -> list[DeviceInfo]:

@@ -71,7 +71,14 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from drivers._lazy import require
 from drivers.device import BackendContext, BackendParams
-from drivers.errors import BackendUnavailable, DeviceDisconnected, DeviceNotFound, DriverError, RobotError
+from drivers.errors import (
+    BackendUnavailable,
+    DeviceDisconnected,
+    DeviceNotFound,
+    DeviceNotOpen,
+    DriverError,
+    RobotError,
+)
 from drivers.robot import Robot
 from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, DeviceInfo, RobotLimits, RobotState
 from drivers.velocity_follower import StreamStats, VelocityFollower
@@ -349,6 +356,7 @@ class _FrankaArm(Robot):
                 self._saved_switch = None
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         extra = {"libfranka_module": self._module}
         if self._server_version is not None:
             extra["server_version"] = str(self._server_version)
@@ -380,6 +388,8 @@ class _FrankaArm(Robot):
                 self._enter_error(err, name)
                 raise err from exc
             self._cached = (np.array(q, dtype=float), np.array(dq, dtype=float), time.monotonic())
+        if self._cached is None:  # set by _open(); only None before the first open
+            raise DeviceNotOpen(f"{type(self).__name__} is not open; call open() or use 'with'")
         q, dq, t = self._cached
         return RobotState(q=q.copy(), dq=dq.copy(), t=t, error=self._error_name)
 
@@ -438,6 +448,12 @@ class _FrankaArm(Robot):
             return self._cycle_cond.wait_for(lambda: self._cycle != start, timeout_s)
 
     # -- internals ------------------------------------------------------------------------------
+    def _vendor_lib(self) -> ModuleType:
+        """The vendor module (``panda_py`` / ``pylibfranka``) imported by ``open()``."""
+        if self._lib is None:
+            raise DeviceNotOpen(f"{type(self).__name__} is not open; call open() or use 'with'")
+        return self._lib
+
     def _translate(self, exc: BaseException, during: str) -> tuple[DriverError, str]:
         return translate_franka_error(exc, backend=self.backend_name, ip=self.params.ip, during=during)
 
@@ -611,7 +627,7 @@ class FR3Robot(_FrankaArm):
         return lib.Robot(self.params.ip, _realtime(lib, self.params.realtime_config))
 
     def _run_motion(self) -> None:
-        lib = self._lib
+        lib = self._vendor_lib()
         mode = (
             lib.ControllerMode.JointImpedance
             if self.params.control_mode == "joint_impedance"

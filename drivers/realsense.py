@@ -50,10 +50,11 @@ from drivers.errors import (
     BackendUnavailable,
     DeviceDisconnected,
     DeviceNotFound,
+    DeviceNotOpen,
     DriverError,
     FrameTimeout,
 )
-from drivers.types import DeviceInfo, Frame, Intrinsics
+from drivers.types import DeviceInfo, DistortionModel, Frame, Intrinsics
 from drivers.vendor_conflicts import pylon_libusb_loaded
 
 log = logging.getLogger(__name__)
@@ -80,12 +81,12 @@ SR300_COLOR_MODES: dict[tuple[int, int], tuple[int, ...]] = {
 }
 
 #: librealsense distortion name -> our DistortionModel (rs "brown_conrady" is OpenCV's model).
-_FROM_RS_MODEL = {
+_FROM_RS_MODEL: dict[str, DistortionModel] = {
     "none": "none",
     "brown_conrady": "brown_conrady",
     "inverse_brown_conrady": "inverse_brown_conrady",
 }
-_TO_RS_MODEL = {
+_TO_RS_MODEL: dict[DistortionModel, str] = {
     "none": "none",
     "brown_conrady": "brown_conrady",
     "plumb_bob": "brown_conrady",
@@ -276,6 +277,8 @@ class SR300Camera(DeviceReportedCamera):
                 _check_mode("depth", SR300_DEPTH_MODES, self.depth_width, self.depth_height, self.fps)
             return self
 
+    params: Params
+
     def __init__(self, params: BackendParams | None = None, context: Any = None) -> None:
         super().__init__(params, context)
         self._rs: ModuleType | None = None
@@ -302,7 +305,7 @@ class SR300Camera(DeviceReportedCamera):
     # -- lifecycle ---------------------------------------------------------------------------
     def _open(self) -> None:
         rs = self._rs = load_pyrealsense2()
-        p: SR300Camera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         self._removed.clear()
         self._index = _MonotonicIndex()
         self._last_key = None
@@ -344,7 +347,7 @@ class SR300Camera(DeviceReportedCamera):
         the pipeline reuses the context's playback device that ``cfg.resolve``
         returns, so it can be configured first (30/30 complete here).
         """
-        p: SR300Camera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         if p.playback_file is not None:
             resolved = cfg.resolve(rs.pipeline_wrapper(pipe))
             dev = resolved.get_device()
@@ -367,7 +370,7 @@ class SR300Camera(DeviceReportedCamera):
         return profile
 
     def _select_live(self, rs: ModuleType) -> DeviceInfo:
-        p: SR300Camera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         found = [_device_info(rs, d) for d in self._ctx.query_devices()]
         accept = None if p.allow_other_models else (lambda d: is_sr300(d.model))
         if p.serial is None and accept is not None and found and not any(accept(d) for d in found):
@@ -431,7 +434,7 @@ class SR300Camera(DeviceReportedCamera):
             sensor.set_option(rs.option.laser_power, float(p.laser_power))
 
     def _start_error(self, exc: Exception) -> str:
-        p: SR300Camera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         if p.playback_file is not None:
             return f"sr300: cannot play '{p.playback_file}' (needs Z16 depth + RGB8 colour): {exc}"
         return (
@@ -499,11 +502,11 @@ class SR300Camera(DeviceReportedCamera):
 
     def _restart_if_looping(self) -> bool:
         """At the end of a playback file with ``playback_repeat``: start it over."""
-        p: SR300Camera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         if not (p.playback_repeat and self._ended()):
             return False
         self._pipe.stop()
-        self._device = self._start(self._rs, self._pipe, self._cfg).get_device()
+        self._device = self._start(self._pyrealsense2(), self._pipe, self._cfg).get_device()
         self._playback = self._device.as_playback()
         return True
 
@@ -533,9 +536,16 @@ class SR300Camera(DeviceReportedCamera):
         except RuntimeError as exc:
             raise DeviceDisconnected(f"sr300: librealsense stopped delivering frames: {exc}") from exc
 
+    def _pyrealsense2(self) -> ModuleType:
+        """The ``pyrealsense2`` module imported by ``open()``."""
+        if self._rs is None:
+            raise DeviceNotOpen("sr300: camera is not open; call open() or use 'with'")
+        return self._rs
+
     def _ended(self) -> bool:
-        rs = self._rs
-        return self._playback is not None and self._playback.current_status() == rs.playback_status.stopped
+        if self._playback is None:
+            return False
+        return bool(self._playback.current_status() == self._pyrealsense2().playback_status.stopped)
 
     def _check_alive(self) -> None:
         if self._removed.is_set():
@@ -546,7 +556,7 @@ class SR300Camera(DeviceReportedCamera):
     def _raise_no_frame(self, timeout: float) -> None:
         self._check_alive()
         if self._ended():
-            raise EndOfStream(f"sr300: end of playback file '{self.params.playback_file}'")  # type: ignore[attr-defined]
+            raise EndOfStream(f"sr300: end of playback file '{self.params.playback_file}'")
         raise FrameTimeout(f"sr300: no frameset within {timeout:.3f} s")
 
     def _to_frame(self, fs: Any) -> Frame | None:
@@ -554,7 +564,7 @@ class SR300Camera(DeviceReportedCamera):
         if fs.size() < 2:
             return None
         t_host = time.monotonic()
-        p: SR300Camera.Params = self.params  # type: ignore[assignment]
+        p = self.params
         aligned = self._align.process(fs)
         depth_f = aligned.get_depth_frame()
         color_f = aligned.get_color_frame()
@@ -590,7 +600,7 @@ def _check_mode(what: str, modes: dict[tuple[int, int], tuple[int, ...]], w: int
         raise ValueError(f"SR300 {what} {w}x{h} runs at {modes[(w, h)]} fps, not {fps}")
 
 
-def _not_sr300_message(model: str, serial: str, source: str | None = None) -> str:
+def _not_sr300_message(model: str, serial: str, source: str | Path | None = None) -> str:
     where = f"playback file '{source}' was recorded from" if source else "the attached device is"
     return (
         f"sr300: librealsense 2.54 is pinned for the SR300, but {where} '{model}' (serial {serial}). "

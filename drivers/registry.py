@@ -40,7 +40,8 @@ class Registry(MutableMapping[str, str], Generic[T]):
     """Config names of one kind (``kind``: "camera", "estimator", "law"...) -> ``"module:Class"``.
 
     A mutable mapping of name -> target, so tests can ``monkeypatch.setitem`` an
-    entry; :meth:`resolve` imports the module and returns the class.
+    entry; :meth:`resolve` imports the module and returns the registered object
+    (``T``: the class, e.g. ``type[Device]``).
     """
 
     def __init__(self, kind: str, entries: Mapping[str, str]) -> None:
@@ -81,7 +82,7 @@ class Registry(MutableMapping[str, str], Generic[T]):
             f"unknown {self.kind} {name!r}{suggestion(name, known)}; known {self.kind}s: {', '.join(known)}"
         )
 
-    def resolve(self, name: str) -> type[T]:
+    def resolve(self, name: str) -> T:
         """The class registered as ``name``.
 
         Raises:
@@ -94,15 +95,15 @@ class Registry(MutableMapping[str, str], Generic[T]):
             raise self.unknown(name) from None
         module_name, _, attr = target.partition(":")
         module = importlib.import_module(module_name)
-        return cast("type[T]", getattr(module, attr))
+        return cast("T", getattr(module, attr))
 
-    def classes(self) -> dict[str, type[T]]:
+    def classes(self) -> dict[str, T]:
         """Every entry resolved (imports every module): name -> class, in name order."""
         return {name: self.resolve(name) for name in self.names()}
 
 
 #: Camera backends (``camera.backend`` in a config).
-CAMERAS: Registry[Device] = Registry(
+CAMERAS: Registry[type[Device]] = Registry(
     "camera backend",
     {
         "mock": "drivers.mock.camera:MockCamera",
@@ -112,7 +113,7 @@ CAMERAS: Registry[Device] = Registry(
     },
 )
 #: Arm backends (``robot.backend``).
-ROBOTS: Registry[Device] = Registry(
+ROBOTS: Registry[type[Device]] = Registry(
     "robot backend",
     {
         "mock": "drivers.mock.robot:MockRobot",
@@ -122,7 +123,7 @@ ROBOTS: Registry[Device] = Registry(
     },
 )
 #: Target-carrier backends (``agv.backend``).
-AGVS: Registry[Device] = Registry(
+AGVS: Registry[type[Device]] = Registry(
     "agv backend",
     {
         "mock": "drivers.mock.agv:MockAGV",
@@ -132,10 +133,10 @@ AGVS: Registry[Device] = Registry(
 )
 
 #: kind -> registry of that kind's backends.
-BACKENDS: dict[str, Registry[Device]] = {"camera": CAMERAS, "robot": ROBOTS, "agv": AGVS}
+BACKENDS: dict[str, Registry[type[Device]]] = {"camera": CAMERAS, "robot": ROBOTS, "agv": AGVS}
 
 
-def _registry(kind: str) -> Registry[Device]:
+def _registry(kind: str) -> Registry[type[Device]]:
     if kind not in BACKENDS:
         raise UnknownBackend(f"unknown device kind {kind!r}; known: {', '.join(sorted(BACKENDS))}")
     return BACKENDS[kind]

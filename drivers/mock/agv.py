@@ -112,10 +112,11 @@ class MockAGV(AGV):
 
     backend_name = "mock"
     Params = MockAGVParams
+    params: MockAGVParams
 
     def __init__(self, params: MockAGVParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
-        self._p: MockAGVParams = self.params  # type: ignore[assignment]
+        self._p: MockAGVParams = self.params
         self.v_max = self._p.v_max
         self.omega_max = self._p.omega_max
         self.clock = shared_clock(self._p.clock, self.context)
@@ -133,6 +134,7 @@ class MockAGV(AGV):
 
     # -- Device ------------------------------------------------------------------
     def info(self) -> DeviceInfo:
+        self._require_open()
         return DeviceInfo(backend=self.backend_name, model=MODEL, serial=self._p.serial, firmware=FIRMWARE)
 
     @classmethod

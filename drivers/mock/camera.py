@@ -210,11 +210,12 @@ class MockCamera(Camera):
     backend_name = "mock"
     has_depth = True
     Params = MockCameraParams
+    params: MockCameraParams
 
     @classmethod
     def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
         depth = params.depth if isinstance(params, MockCameraParams) else True
-        return CameraCapabilities(has_depth=depth)
+        return CameraCapabilities(has_depth=depth, images_any_scene=False)
 
     @classmethod
     def colour_only_params(cls, params: BackendParams | None = None) -> dict[str, Any] | None:
@@ -222,7 +223,7 @@ class MockCamera(Camera):
 
     def __init__(self, params: MockCameraParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
-        self._p: MockCameraParams = self.params  # type: ignore[assignment]
+        self._p: MockCameraParams = self.params
         p = self._p
         self.has_depth = self.capabilities(p).has_depth
         self._intr = p.intrinsics()
@@ -283,6 +284,7 @@ class MockCamera(Camera):
         return self._intr
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         p = self._p
         return DeviceInfo(
             backend=self.backend_name,

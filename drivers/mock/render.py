@@ -96,7 +96,8 @@ def shade_color(color: RGB, normal: np.ndarray, light_dir: np.ndarray, ambient: 
     """``round(color * shade(normal))`` as uint8 (see module doc); vectors in the camera frame."""
     n = np.asarray(normal, dtype=np.float64)
     l_hat = np.asarray(light_dir, dtype=np.float64)
-    s = ambient + (1.0 - ambient) * max(0.0, float(n @ l_hat) / (np.linalg.norm(n) * np.linalg.norm(l_hat)))
+    cos_incidence = float(n @ l_hat) / (np.linalg.norm(n) * np.linalg.norm(l_hat))
+    s = ambient + (1.0 - ambient) * max(0.0, float(cos_incidence))
     return np.clip(np.rint(np.asarray(color, dtype=np.float64) * s), 0, 255).astype(np.uint8)
 
 

@@ -157,10 +157,11 @@ class MockRobot(Robot):
 
     backend_name = "mock"
     Params = MockRobotParams
+    params: MockRobotParams
 
     def __init__(self, params: MockRobotParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
-        self._p: MockRobotParams = self.params  # type: ignore[assignment]
+        self._p: MockRobotParams = self.params
         p = self._p
         self._limits = p.limits()
         self._names = tuple(p.joint_names)
@@ -191,6 +192,7 @@ class MockRobot(Robot):
         return self._dt
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         return DeviceInfo(
             backend=self.backend_name,
             model="Mock arm (Panda limits)",

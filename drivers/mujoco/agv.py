@@ -9,9 +9,15 @@ model), ``t`` on the world clock. ``v_max`` / ``omega_max`` come from
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from drivers.agv import AGV
 from drivers.device import BackendContext, BackendParams
+from drivers.errors import DeviceNotOpen
 from drivers.types import AGVOdometry, AGVStatus, DeviceInfo
+
+if TYPE_CHECKING:
+    from drivers.mujoco.world import SimWorld
 
 
 class MujocoAGVParams(BackendParams):
@@ -26,7 +32,7 @@ class MujocoAGV(AGV):
 
     def __init__(self, params: MujocoAGVParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
-        self._world = None
+        self._world: SimWorld | None = None
 
     def _open(self) -> None:
         from drivers.mujoco.world import shared_world
@@ -44,6 +50,7 @@ class MujocoAGV(AGV):
             world.detach(self)
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         return DeviceInfo(
             backend=self.backend_name, model="differential-drive AGV (MuJoCo)", serial="sim-agv"
         )
@@ -55,16 +62,23 @@ class MujocoAGV(AGV):
         ]
 
     @property
-    def world(self):
+    def world(self) -> SimWorld | None:
         """The shared ``SimWorld`` (valid once open)."""
         return self._world
 
+    def _sim(self) -> SimWorld:
+        """The shared ``SimWorld``; raises ``DeviceNotOpen`` before ``open()`` / after ``close()``."""
+        if self._world is None:
+            raise DeviceNotOpen("MujocoAGV is not open; call open() or use 'with'")
+        return self._world
+
     def _command(self, v: float, omega: float) -> None:
-        self._world.agv_command(v, omega)
+        self._sim().agv_command(v, omega)
 
     def _odometry(self) -> AGVOdometry:
-        x, y, th, v, w = self._world.agv_odometry()
-        return AGVOdometry(x=x, y=y, theta=th, v=v, omega=w, t=self._world.now())
+        world = self._sim()
+        x, y, th, v, w = world.agv_odometry()
+        return AGVOdometry(x=x, y=y, theta=th, v=v, omega=w, t=world.now())
 
     def _status(self) -> AGVStatus:
         return AGVStatus(battery_v=None, battery_frac=None, faults=(), link_ok=True, last_rx_age=0.0)

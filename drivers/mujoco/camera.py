@@ -10,7 +10,7 @@ timing, ``read``/``latest`` semantics in lockstep and realtime: see
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import Field, model_validator
 
@@ -19,6 +19,9 @@ from drivers.device import BackendContext, BackendParams
 from drivers.errors import DeviceNotOpen
 from drivers.mujoco.cameras import CameraName
 from drivers.types import DeviceInfo, Frame, Intrinsics
+
+if TYPE_CHECKING:
+    from drivers.mujoco.world import CameraStream, SimWorld
 
 _MODELS = {
     "sr300": "Intel RealSense SR300 (MuJoCo)",
@@ -49,11 +52,12 @@ class MujocoCamera(Camera):
 
     backend_name = "mujoco"
     Params = MujocoCameraParams
+    params: MujocoCameraParams
 
     @classmethod
     def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
         name = params.camera if isinstance(params, MujocoCameraParams) else "sr300"
-        return CameraCapabilities(has_depth=name == "sr300")
+        return CameraCapabilities(has_depth=name == "sr300", images_any_scene=False)
 
     @classmethod
     def colour_only_params(cls, params: BackendParams | None = None) -> dict[str, Any] | None:
@@ -62,10 +66,10 @@ class MujocoCamera(Camera):
 
     def __init__(self, params: MujocoCameraParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
-        self._p: MujocoCameraParams = self.params  # type: ignore[assignment]
+        self._p: MujocoCameraParams = self.params
         self.has_depth = self.capabilities(self._p).has_depth
-        self._world = None
-        self._stream = None
+        self._world: SimWorld | None = None
+        self._stream: CameraStream | None = None
 
     def _open(self) -> None:
         from drivers.mujoco.world import shared_world
@@ -88,6 +92,7 @@ class MujocoCamera(Camera):
             world.detach(self)
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         return DeviceInfo(
             backend=self.backend_name,
             model=_MODELS[self._p.camera],
@@ -106,12 +111,20 @@ class MujocoCamera(Camera):
         return self._stream.intrinsics
 
     @property
-    def world(self):
+    def world(self) -> SimWorld | None:
         """The shared ``SimWorld`` (valid once open)."""
         return self._world
 
+    def _opened(self) -> tuple[SimWorld, CameraStream]:
+        """The shared world and this camera's stream; raises ``DeviceNotOpen`` unless open."""
+        if self._world is None or self._stream is None:
+            raise DeviceNotOpen("MujocoCamera is not open; call open() or use 'with'")
+        return self._world, self._stream
+
     def _read(self, timeout: float) -> Frame:
-        return self._world.wait_frame(self._stream, timeout)
+        world, stream = self._opened()
+        return world.wait_frame(stream, timeout)
 
     def _latest(self) -> Frame | None:
-        return self._world.take_frame(self._stream)
+        world, stream = self._opened()
+        return world.take_frame(stream)

@@ -47,6 +47,9 @@ REQUIRED_LIBS: dict[str, list[tuple[tuple[str, ...], str]]] = {
 #: Search order when ``MUJOCO_GL`` does not name a headless backend.
 DEFAULT_ORDER: tuple[GLBackend, ...] = ("egl", "osmesa")
 
+#: ``MUJOCO_GL`` / ``PYOPENGL_PLATFORM`` value -> the headless backend it names.
+_BY_NAME: dict[str, GLBackend] = {"egl": "egl", "osmesa": "osmesa"}
+
 
 def _load_any(sonames: tuple[str, ...]) -> str | None:
     """Load the first loadable soname; ``None`` on success, else the last error text."""
@@ -99,8 +102,8 @@ def select_backend(force: bool = False) -> GLBackend:
         return _selected
     requested = os.environ.get("MUJOCO_GL", "").strip().lower()
     locked = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower() if "OpenGL" in sys.modules else ""
-    if requested in ("egl", "osmesa"):
-        candidates: tuple[str, ...] = (requested,)
+    if requested in _BY_NAME:
+        candidates: tuple[GLBackend, ...] = (_BY_NAME[requested],)
     elif requested in ("", "enable", "enabled", "on", "true", "1"):
         candidates = DEFAULT_ORDER
     else:
@@ -114,15 +117,15 @@ def select_backend(force: bool = False) -> GLBackend:
                 f"PyOpenGL was already imported with PYOPENGL_PLATFORM={locked!r}, which is not "
                 f"among {list(candidates)}; set MUJOCO_GL before anything imports OpenGL"
             )
-        candidates = (locked,)
+        candidates = (_BY_NAME[locked],)
     reasons: dict[str, str] = {}
     for name in candidates:
         reason = PROBES[name]()
         if reason is None:
             os.environ.setdefault("MUJOCO_GL", name)
             os.environ.setdefault("PYOPENGL_PLATFORM", name)
-            _selected = name  # type: ignore[assignment]
-            return _selected  # type: ignore[return-value]
+            _selected = name
+            return _selected
         reasons[name] = reason
     detail = " | ".join(f"{k}: {v}" for k, v in reasons.items())
     raise BackendUnavailable(

@@ -47,7 +47,7 @@ def _as_matrix4(value: Any, name: str) -> Matrix4:
     else:
         T = np.asarray(value, dtype=np.float64)
     T = validate_T(T, name)
-    return tuple(tuple(float(v) for v in row) for row in T)  # type: ignore[return-value]
+    return tuple((float(row[0]), float(row[1]), float(row[2]), float(row[3])) for row in T)
 
 
 class ArmParams(BackendParams):

@@ -27,15 +27,18 @@ q) is on ``world.truth``, not here.
 from __future__ import annotations
 
 import time
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import Field
 
 from drivers.device import BackendContext, BackendParams
-from drivers.errors import LimitViolation, RobotError
+from drivers.errors import DeviceNotOpen, LimitViolation, RobotError
 from drivers.robot import Robot
 from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, DeviceInfo, RobotLimits, RobotState
+
+if TYPE_CHECKING:
+    from drivers.mujoco.world import SimWorld
 
 POSITION_LIMITS = "joint_position_limits_violation"
 REFLEX = "joint_reflex"
@@ -61,11 +64,12 @@ class MujocoRobot(Robot):
 
     backend_name = "mujoco"
     Params = MujocoRobotParams
+    params: MujocoRobotParams
 
     def __init__(self, params: MujocoRobotParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
-        self._p: MujocoRobotParams = self.params  # type: ignore[assignment]
-        self._world = None
+        self._p: MujocoRobotParams = self.params
+        self._world: SimWorld | None = None
         self._error: str | None = None
         self._prev = np.zeros(7)
         self._prev2 = np.zeros(7)
@@ -81,6 +85,7 @@ class MujocoRobot(Robot):
         return PANDA_LIMITS
 
     def info(self) -> DeviceInfo:
+        self._require_open()
         return DeviceInfo(backend=self.backend_name, model="Franka Panda (MuJoCo)", serial="sim-panda")
 
     @classmethod
@@ -88,8 +93,14 @@ class MujocoRobot(Robot):
         return [DeviceInfo(backend=cls.backend_name, model="Franka Panda (MuJoCo)", serial="sim-panda")]
 
     @property
-    def world(self):
+    def world(self) -> SimWorld | None:
         """The shared ``SimWorld`` (valid once open)."""
+        return self._world
+
+    def _sim(self) -> SimWorld:
+        """The shared ``SimWorld``; raises ``DeviceNotOpen`` before ``open()`` / after ``close()``."""
+        if self._world is None:
+            raise DeviceNotOpen("MujocoRobot is not open; call open() or use 'with'")
         return self._world
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -111,8 +122,9 @@ class MujocoRobot(Robot):
 
     # -- state / errors ------------------------------------------------------------------
     def _state(self) -> RobotState:
-        q, dq = self._world.arm_state()
-        return RobotState(q=q, dq=dq, t=self._world.now(), error=self._error)
+        world = self._sim()
+        q, dq = world.arm_state()
+        return RobotState(q=q, dq=dq, t=world.now(), error=self._error)
 
     def error(self) -> str | None:
         return self._error
@@ -129,11 +141,12 @@ class MujocoRobot(Robot):
         self._error = None
         self._prev[:] = 0.0
         self._prev2[:] = 0.0
-        self._world.arm_hold()
+        self._sim().arm_hold()
 
     # -- commands --------------------------------------------------------------------------
     def _check(self, dq: np.ndarray) -> None:
-        lag = self._world.arm_tracking_error()
+        world = self._sim()
+        lag = world.arm_tracking_error()
         if lag > self._p.reflex_threshold:
             self._set_error(REFLEX)
             raise RobotError(
@@ -141,7 +154,7 @@ class MujocoRobot(Robot):
                 f"(> {self._p.reflex_threshold} rad): collision or torque limit; call recover()"
             )
         lim, dt = self.limits, self.control_period
-        q_next = self._world.arm_reference() + dq * (self._steps_per_sample * self._world.dt)
+        q_next = world.arm_reference() + dq * (self._steps_per_sample * world.dt)
         bad = (q_next < lim.q_min) | (q_next > lim.q_max)
         if np.any(bad):
             j = int(np.argmax(bad))
@@ -177,7 +190,7 @@ class MujocoRobot(Robot):
         self._send(dq)
 
     def _send(self, dq: np.ndarray) -> None:
-        world = self._world
+        world = self._sim()
         world.arm_command(dq, steps=self._steps_per_sample if world.lockstep else 0)
         self._prev2[:] = self._prev
         self._prev[:] = dq
@@ -193,7 +206,8 @@ class MujocoRobot(Robot):
         otg = Ruckig(7, dt)
         inp, out = InputParameter(7), OutputParameter(7)
         inp.control_interface = ControlInterface.Velocity
-        inp.current_position = self._world.arm_reference().tolist()
+        world = self._sim()
+        inp.current_position = world.arm_reference().tolist()
         inp.current_velocity = self._prev.tolist()
         inp.current_acceleration = ((self._prev - self._prev2) / dt).tolist()
         inp.target_velocity = [0.0] * 7
@@ -206,7 +220,7 @@ class MujocoRobot(Robot):
             res = otg.update(inp, out)
             self._send(np.asarray(out.new_velocity))
             out.pass_to_input(inp)
-            if not self._world.lockstep:
+            if not world.lockstep:
                 next_t += dt
                 delay = next_t - time.monotonic()
                 if delay > 0:

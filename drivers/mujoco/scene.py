@@ -33,6 +33,7 @@ from drivers.mujoco.cameras import CAMERA_NAMES, apply_intrinsics, mujoco_cam_po
 from drivers.mujoco.panda_mjcf import COLLIDE_ARM, COLLIDE_SCENE, add_arm_actuators, panda_spec
 from drivers.mujoco.params import WorldParams
 from drivers.panda_model import FLANGE_LINK
+from drivers.types import Intrinsics
 
 #: Names used by the world to look things up after compilation.
 AGV_BODY = "agv"
@@ -181,7 +182,7 @@ def _add_agv_and_target(spec: mujoco.MjSpec, p: WorldParams) -> None:
     g = _box(
         block,
         TARGET_GEOM,
-        tuple(v / 2 for v in t.size),
+        (t.size[0] / 2, t.size[1] / 2, t.size[2] / 2),
         (0, 0, 0),
         _rgba(t.color_rgb),
         collide=True,
@@ -198,10 +199,11 @@ def _add_distractors(spec: mujoco.MjSpec, p: WorldParams) -> None:
     if not d.enabled:
         return
     wb = spec.worldbody
-    pink = p.target.color_rgb
+    pink_r, pink_g, pink_b = p.target.color_rgb
+    pinker = (min(255, pink_r + 10), min(255, pink_g + 10), min(255, pink_b + 10))
     similar = [
         # (name, half size, centre, rgb): pink-ish items on the table (other depth than the block)
-        ("pink_cube", (0.025, 0.025, 0.025), (0.30, -0.20, 0.025), tuple(min(255, c + 10) for c in pink)),
+        ("pink_cube", (0.025, 0.025, 0.025), (0.30, -0.20, 0.025), pinker),
         ("magenta_box", (0.05, 0.03, 0.015), (0.20, 0.25, 0.015), (220, 80, 160)),
     ]
     others = [
@@ -343,7 +345,7 @@ def compile_world(p: WorldParams, rng: np.random.Generator) -> mujoco.MjModel:
     return model
 
 
-def camera_intrinsics(p: WorldParams, name: str):
+def camera_intrinsics(p: WorldParams, name: str) -> Intrinsics:
     """Native-resolution ``Intrinsics`` of camera ``name`` from the world parameters."""
     if name == "sr300":
         return p.sr300.intrinsics()

@@ -48,12 +48,14 @@ Ground truth: ``world.truth`` (``drivers.mujoco.truth.Truth``), never the driver
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -71,6 +73,9 @@ from drivers.mujoco.depth_noise import (
 from drivers.mujoco.params import WorldParams
 from drivers.mujoco.truth import FrameTruth, Truth
 from drivers.types import Frame, Intrinsics
+
+if TYPE_CHECKING:
+    from drivers.mujoco.renderer import RenderThread, SceneRenderer
 
 __all__ = ["SimWorld", "WorldParams", "shared_world"]
 
@@ -140,7 +145,7 @@ class CameraStream:
     captured: int = 0
     dropped: int = 0
     cond: threading.Condition = field(default_factory=threading.Condition)
-    truths: OrderedDict = field(default_factory=OrderedDict)
+    truths: OrderedDict[int, FrameTruth] = field(default_factory=OrderedDict)
     snapshot: Any = None
 
     @property
@@ -164,7 +169,7 @@ class SimWorld:
         self.dt = float(self.model.opt.timestep)
         self.truth = Truth(self)
         self._streams: dict[str, CameraStream] = {}
-        self._render = None
+        self._render: RenderThread | None = None
         self._owners: set[int] = set()
         self._rt_thread: threading.Thread | None = None
         self._rt_stop = threading.Event()
@@ -490,7 +495,8 @@ class SimWorld:
             m.vis.headlight.diffuse = [scene.HEAD_DIFFUSE * level] * 3
 
     # -- cameras -------------------------------------------------------------------------------
-    def _renderer(self):
+    def _renderer(self) -> RenderThread:
+        """The GL thread of this world, started on first use."""
         if self._render is None:
             from drivers.mujoco.renderer import RenderThread
 
@@ -578,20 +584,25 @@ class SimWorld:
             else:
                 self.mj.mj_copyData(s.snapshot, self.model, self.data)
                 s.busy = True
-                self._renderer().submit(lambda r, s=s, i=index, t=t: self._render_job(r, s, s.snapshot, i, t))
+                job = functools.partial(self._render_job, s=s, data=s.snapshot, index=index, t=t)
+                self._renderer().submit(job)
 
     def _render_frame(self, s: CameraStream, data: Any, index: int, t: float) -> None:
         self._renderer().call(lambda r: self._render_job(r, s, data, index, t))
 
-    def _render_job(self, r, s: CameraStream, data: Any, index: int, t: float) -> None:
+    def _render_job(self, r: SceneRenderer, s: CameraStream, data: Any, index: int, t: float) -> None:
         """On the GL thread: render, add noise, publish the frame to ``s``."""
         try:
             intr = s.intrinsics
             rgb, z = r.render(data, s.cam_id, intr.width, intr.height, rgb=True, depth=s.has_depth)
+            assert rgb is not None, "render(rgb=True) returns a colour image"
             color = apply_color_noise(rgb, s.color_noise, s.rng, s.bank)
             if s.mono:
                 color = (color @ np.array([0.299, 0.587, 0.114], dtype=np.float32)).round().astype(np.uint8)
-            depth = apply_depth_noise(z, s.depth_noise, s.rng, s.bank) if s.depth_noise is not None else None
+            depth = None
+            if s.depth_noise is not None:
+                assert z is not None, "render(depth=True) returns a depth image"
+                depth = apply_depth_noise(z, s.depth_noise, s.rng, s.bank)
             frame = Frame(
                 color=color,
                 depth=depth,
@@ -633,7 +644,9 @@ class SimWorld:
             if not s.cond.wait_for(lambda: s.fresh, timeout):
                 raise FrameTimeout(f"no frame from mujoco camera '{s.name}' within {timeout} s")
             s.fresh = False
-            return s.newest  # type: ignore[return-value]
+            frame = s.newest
+            assert frame is not None, "a stream marked fresh always holds its newest frame"
+            return frame
 
     def frame_truth(self, camera: str, index: int) -> FrameTruth:
         s = self._streams.get(camera)
@@ -656,7 +669,9 @@ class SimWorld:
             cam_id, intr, base, lambda r, snap: r.render_segmentation(snap, cam_id, intr.width, intr.height)
         )
 
-    def render_now(self, camera: str, width: int | None = None, height: int | None = None):
+    def render_now(
+        self, camera: str, width: int | None = None, height: int | None = None
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(RGB, exact depth or None) of ``camera`` now, without noise (benchmarks, debugging)."""
         from drivers.mujoco.scene import camera_intrinsics
 
@@ -674,7 +689,9 @@ class SimWorld:
             ),
         )
 
-    def _render_snapshot(self, cam_id: int, intr: Intrinsics, restore: Intrinsics, fn):
+    def _render_snapshot(
+        self, cam_id: int, intr: Intrinsics, restore: Intrinsics, fn: Callable[[SceneRenderer, Any], Any]
+    ) -> Any:
         """Run ``fn(renderer, snapshot)`` on the GL thread with ``intr`` applied, then restore."""
         from drivers.mujoco.cameras import apply_intrinsics
 
@@ -684,7 +701,7 @@ class SimWorld:
             self.mj.mj_copyData(snap, self.model, self.data)
             renderer = self._renderer()
 
-        def job(r):
+        def job(r: SceneRenderer) -> Any:
             apply_intrinsics(r.model, cam_id, intr)
             try:
                 return fn(r, snap)

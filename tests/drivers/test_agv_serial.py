@@ -15,29 +15,19 @@ from drivers import registry
 from drivers.agv_firmware_sim import AGVFirmwareSim, FirmwareConfig, open_pty_pair
 from drivers.agv_serial import SerialAGV
 from drivers.errors import DeviceDisconnected, DeviceNotFound
+from tests.fakes.agv_link import FIRMWARE_WATCHDOG_S as WATCHDOG_S
+from tests.fakes.agv_link import serial_agv_params as _params
 
 pytestmark = pytest.mark.vendor  # goes through a real pty + pyserial
 
-WATCHDOG_S = 0.25
-
-
-def _params(port: str, **kw) -> SerialAGV.Params:
-    base = {"port": port, "heartbeat_s": 0.05, "link_timeout_s": 0.2, "connect_timeout_s": 2.0}
-    return SerialAGV.Params(**(base | kw))
-
 
 @pytest.fixture
-def link():
-    """(sim, agv): firmware simulator on the pty master, SerialAGV on the slave path."""
-    pty = open_pty_pair()
-    sim = AGVFirmwareSim(pty.master_fd, FirmwareConfig(watchdog_s=WATCHDOG_S))
-    sim.start()
-    agv = SerialAGV(_params(pty.path))
+def link(agv_firmware):
+    """(sim, agv): firmware simulator on the pty master (``agv_firmware``), SerialAGV on the slave path."""
+    agv = SerialAGV(_params(agv_firmware.path))
     agv.open()
-    yield sim, agv
+    yield agv_firmware.sim, agv
     agv.close()
-    sim.close()
-    pty.close_slave()
 
 
 def _wait(pred, timeout=1.5, period=0.01):

@@ -29,24 +29,9 @@ from drivers.basler import BaslerCamera, nominal_intrinsics
 from drivers.errors import BackendUnavailable, DeviceNotFound, DeviceNotOpen, DriverError, FrameTimeout
 from drivers.intrinsics_file import IntrinsicsFileError, load_intrinsics, save_intrinsics
 from drivers.types import Intrinsics
+from tests.fakes.basler_images import H, W
 
 pytestmark = pytest.mark.vendor
-
-W, H = 64, 48
-
-
-def _rgb_images(k: int) -> list[np.ndarray]:
-    rng = np.random.default_rng(3)
-    return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(k)]
-
-
-@pytest.fixture(scope="module")
-def rgb_dir(tmp_path_factory) -> tuple[Path, list[np.ndarray]]:
-    folder = tmp_path_factory.mktemp("rgb")
-    imgs = _rgb_images(3)
-    for i, img in enumerate(imgs):  # names sort in serving order
-        assert cv2.imwrite(str(folder / f"img{i:02d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-    return folder, imgs
 
 
 @pytest.fixture(scope="module")
@@ -98,8 +83,8 @@ def test_bad_serial_lists_emulated_serials():
 
 
 @pytest.mark.parametrize("fmt", ["RGB8", "BGR8"])
-def test_colour_images_cycle_in_name_order(rgb_dir, fmt):
-    folder, imgs = rgb_dir
+def test_colour_images_cycle_in_name_order(basler_rgb_dir, fmt):
+    folder, imgs = basler_rgb_dir
     with _cam(image_dir=str(folder), pixel_format=fmt, grab_strategy="one_by_one") as cam:
         frames = [cam.read(timeout=2.0) for _ in range(7)]
     order = [_which(f.color, imgs) for f in frames]  # BGR8 is converted back to RGB
@@ -118,8 +103,8 @@ def test_mono_images_are_pixel_exact(mono_dir):
     assert order == [(order[0] + k) % 3 for k in range(4)]
 
 
-def test_latest_only_and_latest(rgb_dir):
-    folder, imgs = rgb_dir
+def test_latest_only_and_latest(basler_rgb_dir):
+    folder, imgs = basler_rgb_dir
     with _cam(image_dir=str(folder), frame_rate_hz=100.0) as cam:
         first = cam.read(timeout=2.0)
         time.sleep(0.2)  # ~20 images arrive; latest_only keeps the newest
@@ -132,8 +117,8 @@ def test_latest_only_and_latest(rgb_dir):
         assert again is None or again.index > newest.index
 
 
-def test_nodes_are_set_and_read_back(rgb_dir):
-    folder, _ = rgb_dir
+def test_nodes_are_set_and_read_back(basler_rgb_dir):
+    folder, _ = basler_rgb_dir
     params = dict(
         exposure_s=0.0025, frame_rate_hz=20.0, gain_raw=300, packet_size=8192, inter_packet_delay=100
     )
@@ -150,8 +135,8 @@ def test_nodes_are_set_and_read_back(rgb_dir):
     assert 0.04 < period < 0.2  # the emulator honours 20 Hz (its default 100 Hz gives ~12 ms)
 
 
-def test_read_times_out_between_slow_frames(rgb_dir):
-    folder, _ = rgb_dir
+def test_read_times_out_between_slow_frames(basler_rgb_dir):
+    folder, _ = basler_rgb_dir
     with _cam(image_dir=str(folder), frame_rate_hz=5.0) as cam:  # 200 ms between images
         cam.read(timeout=2.0)
         t0 = time.monotonic()
@@ -166,8 +151,8 @@ def test_out_of_range_node_value_is_a_clear_error():
         _cam(exposure_s=100.0).open()
 
 
-def test_intrinsics_file_is_used(rgb_dir, tmp_path):
-    folder, _ = rgb_dir
+def test_intrinsics_file_is_used(basler_rgb_dir, tmp_path):
+    folder, _ = basler_rgb_dir
     intr = Intrinsics(70.0, 71.0, 31.0, 24.5, W, H, "plumb_bob", (0.1, -0.05, 0.001, 0.0, 0.0))
     path = save_intrinsics(tmp_path / "cal.yaml", intr)
     assert load_intrinsics(path) == intr
@@ -176,15 +161,15 @@ def test_intrinsics_file_is_used(rgb_dir, tmp_path):
         assert cam.read(2.0).intrinsics == intr
 
 
-def test_intrinsics_file_for_another_size_fails_at_open(rgb_dir, tmp_path):
-    folder, _ = rgb_dir
+def test_intrinsics_file_for_another_size_fails_at_open(basler_rgb_dir, tmp_path):
+    folder, _ = basler_rgb_dir
     path = save_intrinsics(tmp_path / "cal.json", Intrinsics(500.0, 500.0, 329.0, 246.5, 659, 494))
     with pytest.raises(IntrinsicsFileError, match=r"for 659x494 but the camera delivers 64x48"):
         _cam(image_dir=str(folder), intrinsics_file=str(path)).open()
 
 
-def test_nominal_intrinsics_without_file(rgb_dir):
-    folder, _ = rgb_dir
+def test_nominal_intrinsics_without_file(basler_rgb_dir):
+    folder, _ = basler_rgb_dir
     with _cam(image_dir=str(folder), nominal_focal_length_m=0.012) as cam:
         intr = cam.read(2.0).intrinsics
     assert intr == nominal_intrinsics(W, H, 0.012, 7.4e-6)
@@ -266,9 +251,9 @@ def test_missing_pypylon_is_a_clear_error(monkeypatch):
         _cam().open()
 
 
-def test_fresh_interpreter(rgb_dir):
+def test_fresh_interpreter(basler_rgb_dir):
     """A new process with no PYLON_CAMEMU: emulated=1 alone must be enough."""
-    folder, imgs = rgb_dir
+    folder, imgs = basler_rgb_dir
     code = textwrap.dedent(
         f"""
         import os, numpy as np

@@ -1,27 +1,25 @@
 """Franka backends.
 
 * ``PandaRobot`` runs against a fake ``panda_py`` (libfranka 0.9 cannot run
-  here): it mirrors the panda_py.libfranka API the backend uses and, like
-  libfranka, aborts with the real error strings when a sample breaks the
-  velocity / acceleration / jerk limits. It is clocked by the test (lockstep)
-  or free-running.
+  here; ``tests/fakes/libfranka.py``, installed by the ``fake_libfranka``
+  fixture of ``conftest.py``): it mirrors the panda_py.libfranka API the
+  backend uses and, like libfranka, aborts with the real error strings when a
+  sample breaks the velocity / acceleration / jerk limits. It is clocked by the
+  test (lockstep) or free-running.
 * Connection errors go through the real panda_py (libfranka 0.9.2) and
   pylibfranka (0.21.3).
 * ``FR3Robot`` (slow) runs against franky-sim, a MuJoCo FR3 that speaks the
-  libfranka protocol on a loopback address.
+  libfranka protocol on a loopback address (``franky_sim`` fixture, ``conftest.py``).
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import os
 import re
-import subprocess
 import sys
 import threading
 import time
-import types
 
 import numpy as np
 import pydantic
@@ -37,186 +35,23 @@ from drivers.franka import (
     translate_franka_error,
 )
 from drivers.types import PANDA_LIMITS, PANDA_Q_READY
+from tests.fakes.libfranka import PANDA_FAKE_PARAMS
 
 DT = 1e-3
 
 
-# -- fake panda_py -------------------------------------------------------------------------------
-
-
-class FakeLibfranka:
-    """State shared by the fake module's classes (one per test)."""
-
-    def __init__(self) -> None:
-        self.connect_error: Exception | None = None
-        self.reflex_at: tuple[int, str] | None = None  # (cycle, libfranka error message)
-        self.lockstep = True
-        self.sent: list[np.ndarray] = []
-        self.finished_flags: list[bool] = []
-        self.control_calls: list[tuple] = []
-        self.collision_calls: list[tuple] = []
-        self.recover_calls = 0
-        self.q = PANDA_Q_READY.copy()
-        self.dq = np.zeros(7)
-        self._tick = threading.Semaphore(0)
-        self._done = threading.Semaphore(0)
-        self.in_control = threading.Event()
-
-    def step(self, n: int = 1) -> None:
-        """Lockstep: let the robot run ``n`` cycles and wait until they are done."""
-        for _ in range(n):
-            self._tick.release()
-            assert self._done.acquire(timeout=2.0), "fake robot cycle did not complete"
-
-    def free_run(self) -> None:
-        self.lockstep = False
-        self._tick.release()  # unblock a cycle that is waiting
-
-    def module(self) -> tuple[types.ModuleType, types.ModuleType]:
-        fake = self
-        lf = types.ModuleType("panda_py.libfranka")
-
-        class RealtimeConfig(enum.Enum):
-            kEnforce = 0
-            kIgnore = 1
-
-        class ControllerMode(enum.Enum):
-            kJointImpedance = 0
-            kCartesianImpedance = 1
-
-        class JointVelocities:
-            def __init__(self, dq):
-                dq = [float(x) for x in dq]
-                if len(dq) != 7:
-                    raise TypeError("JointVelocities needs 7 values")
-                self.dq = dq
-                self.motion_finished = False
-
-        class Duration:
-            def __init__(self, ms: int) -> None:
-                self._ms = ms
-
-            def to_sec(self) -> float:
-                return self._ms / 1000.0
-
-        class RobotState:
-            def __init__(self, q, dq) -> None:
-                self.q, self.dq = list(q), list(dq)
-
-        class Robot:
-            def __init__(self, address, realtime_config=RealtimeConfig.kIgnore, log_size=50):
-                if fake.connect_error is not None:
-                    raise fake.connect_error
-                assert isinstance(realtime_config, RealtimeConfig)
-                self.address = address
-
-            def server_version(self) -> int:
-                return 5
-
-            def read_once(self):
-                if fake.in_control.is_set():
-                    raise RuntimeError("libfranka: attempted to read while a motion is running")
-                return RobotState(fake.q, fake.dq)
-
-            def set_collision_behavior(self, *args):
-                fake.collision_calls.append(args)
-
-            def automatic_error_recovery(self):
-                fake.recover_calls += 1
-
-            def stop(self):
-                pass
-
-            def control_joint_velocity(
-                self, callback, controller_mode, limit_rate=True, cutoff_frequency=100.0
-            ):
-                assert isinstance(controller_mode, ControllerMode)
-                fake.control_calls.append((controller_mode, limit_rate, cutoff_frequency))
-                fake.in_control.set()
-                try:
-                    fake._control(callback, Duration, RobotState, JointVelocities)
-                finally:
-                    fake.in_control.clear()
-
-        lf.RealtimeConfig, lf.ControllerMode, lf.JointVelocities = (
-            RealtimeConfig,
-            ControllerMode,
-            JointVelocities,
-        )
-        lf.Duration, lf.RobotState, lf.Robot = Duration, RobotState, Robot
-        pkg = types.ModuleType("panda_py")
-        pkg.libfranka = lf
-        return pkg, lf
-
-    def _control(self, callback, duration_cls, state_cls, velocities_cls) -> None:
-        """libfranka's joint-velocity loop with its necessary-condition checks."""
-        v_prev, a_prev = np.zeros(7), np.zeros(7)
-        cycle = 0
-        L, tol = PANDA_LIMITS, 1 + 1e-6
-        while True:
-            if self.lockstep:
-                self._tick.acquire()
-            try:
-                cmd = callback(state_cls(self.q, self.dq), duration_cls(0 if cycle == 0 else 1))
-                assert isinstance(cmd, velocities_cls)
-                v = np.array(cmd.dq)
-                self.sent.append(v)
-                self.finished_flags.append(cmd.motion_finished)
-                a = (v - v_prev) / DT
-                j = (a - a_prev) / DT
-                if self.reflex_at is not None and cycle == self.reflex_at[0]:
-                    raise RuntimeError(self.reflex_at[1])
-                for bad, name in (
-                    (np.abs(v) > L.dq_max * tol, "joint_motion_generator_velocity_limits_violation"),
-                    (np.abs(a) > L.ddq_max * tol, "joint_motion_generator_velocity_discontinuity"),
-                    (np.abs(j) > L.dddq_max * tol, "joint_motion_generator_acceleration_discontinuity"),
-                ):
-                    if np.any(bad):
-                        raise RuntimeError(
-                            f'libfranka: Move command aborted: motion aborted by reflex! ["{name}"]'
-                        )
-                self.q = self.q + v * DT
-                self.dq = v
-                v_prev, a_prev = v, a
-                cycle += 1
-                if cmd.motion_finished:
-                    if np.any(np.abs(v) > 1e-6):
-                        raise RuntimeError(
-                            "libfranka: Motion finished commanded, but the robot is still moving!"
-                        )
-                    return
-            finally:
-                if self.lockstep:
-                    self._done.release()
-
-
-@pytest.fixture
-def fake(monkeypatch):
-    f = FakeLibfranka()
-    pkg, lf = f.module()
-    monkeypatch.setitem(sys.modules, "panda_py", pkg)
-    monkeypatch.setitem(sys.modules, "panda_py.libfranka", lf)
-    return f
-
-
 def _panda(**kw) -> PandaRobot:
-    base = {
-        "ip": "172.16.0.2",
-        "realtime_config": "ignore",
-        "command_timeout_s": 0.02,
-        "gil_switch_interval_s": None,
-    }
-    return PandaRobot(PandaRobot.Params(**(base | kw)))
+    return PandaRobot(PandaRobot.Params(**(PANDA_FAKE_PARAMS | kw)))
 
 
 @pytest.fixture
-def panda(fake):
+def panda(fake_libfranka):
     robot = _panda()
     robot.open()
     robot.activate()
     yield robot
     if robot.motion_active:
-        fake.free_run()
+        fake_libfranka.free_run()
     robot.close()
 
 
@@ -254,71 +89,71 @@ def test_registry_and_params():
     assert np.allclose(scaled.limits.q_max, PANDA_LIMITS.q_max)
 
 
-def test_command_stream_reaches_libfranka_unchanged(fake, panda):
+def test_command_stream_reaches_libfranka_unchanged(fake_libfranka, panda):
     assert panda.state().q == pytest.approx(PANDA_Q_READY)
     profile = np.outer(
         np.concatenate([_ramp(0.8, 150), _ramp(0.8, 150)[::-1]]), [1, -0.5, 0.3, 0.2, -1, 0.6, 1]
     )
     for dq in profile:
         panda.command_velocity(dq)
-        fake.step()
-    fake.step()  # libfranka's first cycle (duration 0) only echoes; the stream lags by one cycle
-    assert fake.control_calls[0][1:] == (True, 100.0)
-    sent = np.array(fake.sent[1:])
+        fake_libfranka.step()
+    fake_libfranka.step()  # libfranka's first cycle (duration 0) only echoes; the stream lags by one cycle
+    assert fake_libfranka.control_calls[0][1:] == (True, 100.0)
+    sent = np.array(fake_libfranka.sent[1:])
     assert sent.shape == profile.shape
     assert np.allclose(sent, profile, rtol=0, atol=ZERO_VELOCITY_EPS)  # exact, up to the zero workaround
     stats = panda.stream_stats()
     assert stats.tracked == len(profile) and stats.dropped == 0 and stats.resyncs == 0
     # the measured state seen by the caller is the fake robot's
-    assert panda.state().q == pytest.approx(fake.q)
+    assert panda.state().q == pytest.approx(fake_libfranka.q)
     assert panda.state().dq == pytest.approx(profile[-1], abs=1e-3)
 
 
-def test_missing_samples_are_bridged_smoothly(fake, panda):
+def test_missing_samples_are_bridged_smoothly(fake_libfranka, panda):
     ramp = _ramp(1.0, 200)
     for k, v in enumerate(ramp):
         if k % 7 != 3:  # every 7th sample is late / missing
             panda.command_velocity(np.full(7, v))
-        fake.step()
-    sent = np.array(fake.sent)
+        fake_libfranka.step()
+    sent = np.array(fake_libfranka.sent)
     _assert_within_limits(sent)  # the fake would have raised otherwise
     assert panda.error() is None
     assert panda.stream_stats().held > 0
     assert np.max(np.abs(sent[1:, 0] - ramp[: len(sent) - 1])) < 0.02  # stays on the intended ramp
 
 
-def test_timeout_decelerates_to_zero_within_limits(fake, panda):
+def test_timeout_decelerates_to_zero_within_limits(fake_libfranka, panda):
     for v in _ramp(1.5, 250):
         panda.command_velocity(np.array([v, 0, 0, 0, 0, 0, v]))
-        fake.step()
-    n_before = len(fake.sent)
-    fake.step(400)  # the caller went silent
-    after = np.array(fake.sent[n_before:])
+        fake_libfranka.step()
+    n_before = len(fake_libfranka.sent)
+    fake_libfranka.step(400)  # the caller went silent
+    after = np.array(fake_libfranka.sent[n_before:])
     timeout_cycles = round(panda.params.command_timeout_s / DT)
     # holds the last command until the timeout, then brakes to rest
     assert np.allclose(after[: timeout_cycles - 1, 0], 1.5, atol=1e-6)
     assert after[timeout_cycles + 5, 0] < 1.5
     assert np.all(np.abs(after[-50:]) <= ZERO_VELOCITY_EPS)
-    _assert_within_limits(np.array(fake.sent))
+    _assert_within_limits(np.array(fake_libfranka.sent))
     assert panda.stream_stats().timeouts == 1 and panda.error() is None
     # a fresh stream from rest is tracked exactly again (same motion: no start-up lag)
     for v in _ramp(0.3, 100):
         panda.command_velocity(np.full(7, v))
-        fake.step()
-    assert np.array(fake.sent[-100:])[:, 1] == pytest.approx(_ramp(0.3, 100), abs=1e-12)
+        fake_libfranka.step()
+    assert np.array(fake_libfranka.sent[-100:])[:, 1] == pytest.approx(_ramp(0.3, 100), abs=1e-12)
 
 
-def test_stop_is_jerk_limited_and_ends_the_motion(fake, panda):
+def test_stop_is_jerk_limited_and_ends_the_motion(fake_libfranka, panda):
     peak = np.array([2.0, -1.2, 1.0, 0.8, -2.4, 2.4, 2.5])
     for s in _ramp(1.0, 400):
         panda.command_velocity(peak * s)
-        fake.step()
-    fake.free_run()
+        fake_libfranka.step()
+    fake_libfranka.free_run()
     t0 = time.monotonic()
     panda.stop()
     assert time.monotonic() - t0 < 2.0
-    assert not panda.motion_active and fake.finished_flags[-1]
-    sent = np.array(fake.sent)
+    assert not panda.motion_active and fake_libfranka.finished_flags[-1]
+    sent = np.array(fake_libfranka.sent)
     _assert_within_limits(sent)
     decel = sent[400:]
     # time-optimal-ish: at the limits, braking from these speeds takes well under 0.5 s
@@ -328,11 +163,14 @@ def test_stop_is_jerk_limited_and_ends_the_motion(fake, panda):
     assert np.max(np.abs(a[400:]) / PANDA_LIMITS.ddq_max) > 0.5  # it actually used the acceleration budget
 
 
-def test_reflex_maps_to_robot_error_and_recover_clears_it(fake, panda):
-    fake.reflex_at = (20, 'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]')
+def test_reflex_maps_to_robot_error_and_recover_clears_it(fake_libfranka, panda):
+    fake_libfranka.reflex_at = (
+        20,
+        'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]',
+    )
     for v in _ramp(0.2, 21):
         panda.command_velocity(np.full(7, v))
-        fake.step()
+        fake_libfranka.step()
     deadline = time.monotonic() + 1.0
     while panda.motion_active and time.monotonic() < deadline:
         time.sleep(0.001)
@@ -340,39 +178,41 @@ def test_reflex_maps_to_robot_error_and_recover_clears_it(fake, panda):
     assert panda.state().error == "cartesian_reflex"
     with pytest.raises(RobotError, match=r"cartesian_reflex.*collision.*recover\(\)"):
         panda.command_velocity(np.zeros(7))
-    fake.reflex_at = None
+    fake_libfranka.reflex_at = None
     panda.recover()
-    assert fake.recover_calls == 1 and panda.error() is None
+    assert fake_libfranka.recover_calls == 1 and panda.error() is None
     for v in _ramp(0.2, 20):  # a new motion starts from rest
         panda.command_velocity(np.full(7, v))
-        fake.step()
-    assert len(fake.control_calls) == 2 and panda.error() is None
+        fake_libfranka.step()
+    assert len(fake_libfranka.control_calls) == 2 and panda.error() is None
 
 
-def test_limit_violation_enters_error_and_brakes(fake, panda):
+def test_limit_violation_enters_error_and_brakes(fake_libfranka, panda):
     for v in _ramp(0.5, 100):
         panda.command_velocity(np.full(7, v))
-        fake.step()
+        fake_libfranka.step()
     bad = np.full(7, 0.5)
     bad[1] = 3.0
     with pytest.raises(LimitViolation, match="panda_joint2"):
         panda.command_velocity(bad)
-    fake.free_run()
+    fake_libfranka.free_run()
     deadline = time.monotonic() + 1.0
     while panda.motion_active and time.monotonic() < deadline:
         time.sleep(0.001)
     assert not panda.motion_active and panda.error() == "joint_velocity_violation"
-    assert all(abs(v[1]) < 0.51 for v in fake.sent)  # the bad sample never reached the robot
-    _assert_within_limits(np.array(fake.sent))
+    assert all(abs(v[1]) < 0.51 for v in fake_libfranka.sent)  # the bad sample never reached the robot
+    _assert_within_limits(np.array(fake_libfranka.sent))
     panda.recover()
     assert panda.error() is None
 
 
-def test_connect_errors_and_collision_settings(fake):
-    fake.connect_error = RuntimeError("Incompatible library version (server version: 10, library version: 5)")
+def test_connect_errors_and_collision_settings(fake_libfranka):
+    fake_libfranka.connect_error = RuntimeError(
+        "Incompatible library version (server version: 10, library version: 5)"
+    )
     with pytest.raises(DeviceNotFound, match=r"FR3.*use backend 'fr3'"):
         _panda().open()
-    fake.connect_error = None
+    fake_libfranka.connect_error = None
     thresholds = {
         "lower_torque_nm": (20,) * 7,
         "upper_torque_nm": (40,) * 7,
@@ -381,16 +221,19 @@ def test_connect_errors_and_collision_settings(fake):
     }
     robot = _panda(collision=thresholds, control_mode="cartesian_impedance", cutoff_frequency_hz=50.0)
     with robot:
-        assert fake.collision_calls == [([20] * 7, [40] * 7, [10] * 6, [30] * 6)]
+        assert fake_libfranka.collision_calls == [([20] * 7, [40] * 7, [10] * 6, [30] * 6)]
         assert robot.info().extra["server_version"] == "5"
         with pytest.raises(NotActive):  # open = connected and readable; nothing moves before activate()
             robot.command_velocity(np.zeros(7))
-        assert not robot.motion_active and fake.control_calls == []
+        assert not robot.motion_active and fake_libfranka.control_calls == []
         robot.activate()
         robot.command_velocity(np.zeros(7))
-        fake.step(3)
-        assert fake.control_calls[0][0].name == "kCartesianImpedance" and fake.control_calls[0][2] == 50.0
-        fake.free_run()
+        fake_libfranka.step(3)
+        assert (
+            fake_libfranka.control_calls[0][0].name == "kCartesianImpedance"
+            and fake_libfranka.control_calls[0][2] == 50.0
+        )
+        fake_libfranka.free_run()
 
 
 def test_missing_vendor_package_names_it(monkeypatch):
@@ -462,40 +305,6 @@ def test_real_libfranka_reports_missing_fci(backend):
     with pytest.raises(DeviceNotFound, match=r"127\.0\.213\.7.*FCI"):
         robot.open()
     assert not robot.is_open
-
-
-@pytest.fixture(scope="module")
-def franky_sim():
-    """Start franky-sim (MuJoCo FR3 on a free 127.x.y.z address); yields its address."""
-    try:
-        import franky_sim  # noqa: F401
-    except ImportError as exc:
-        pytest.skip(f"franky-sim not installed: {exc}")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "franky_sim.run_server", "-s", "mujoco"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    host, lines = None, []
-    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
-    reader.start()
-    deadline = time.monotonic() + 20.0
-    while host is None and time.monotonic() < deadline and proc.poll() is None:
-        for line in list(lines):
-            m = re.search(r"using '([^']+)' as the robot IP", line)
-            if m:
-                host = m.group(1)
-        time.sleep(0.05)
-    if host is None:
-        proc.kill()
-        pytest.skip(f"franky-sim did not start within 20 s: {''.join(lines)[-500:]}")
-    yield host
-    proc.terminate()
-    try:
-        proc.wait(5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
 
 
 @pytest.mark.slow

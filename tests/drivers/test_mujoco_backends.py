@@ -8,17 +8,13 @@ import numpy as np
 import pytest
 
 from drivers import registry
-from drivers.device import BackendContext
 from drivers.errors import DriverError, FrameTimeout, LimitViolation, RobotError
 from drivers.mujoco.agv import MujocoAGV
 from drivers.mujoco.camera import MujocoCamera
 from drivers.mujoco.robot import MujocoRobot
-from drivers.mujoco.world import WorldParams, shared_world
+from drivers.mujoco.world import shared_world
 from drivers.transforms import compose, invert
-
-
-def _ctx(**params) -> BackendContext:
-    return BackendContext(**{"mujoco.world_params": WorldParams(**params)})
+from tests.fakes.mujoco_context import mujoco_context as _ctx
 
 
 def _profile(n: int) -> np.ndarray:

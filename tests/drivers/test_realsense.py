@@ -28,35 +28,9 @@ from drivers.realsense_synth import (
     write_bag,
 )
 from drivers.types import Intrinsics
+from tests.fakes.realsense_scene import BOX, FPS, INTR, H, N, W
 
 pytestmark = pytest.mark.vendor
-
-W, H, N, FPS = 640, 480, 8, 30
-# float32-exact values, so a round trip through librealsense's float intrinsics is exact
-INTR = Intrinsics(fx=617.0, fy=617.5, cx=319.5, cy=239.25, width=W, height=H, model="brown_conrady")
-BOX = (200, 150, 440, 330)  # x0, y0, x1, y1 (px)
-
-
-def _scene() -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Plane at 0.5 m, box moving closer by 1 mm per frame, near/far strips, a few holes."""
-    rng = np.random.default_rng(7)
-    depth, color = [], []
-    for k in range(N):
-        d, _ = plane_with_box(INTR, 1, plane_m=0.5, box_m=0.45 - 0.001 * k, box_px=BOX)
-        d = d[0]
-        d[:, :10] = 0.1  # nearer than depth_min_m = 0.2 -> NaN
-        d[:, -10:] = 2.0  # farther than depth_max_m = 1.5 -> NaN
-        d[400, 300:305] = 0.0  # no return -> NaN
-        depth.append(d)
-        color.append(rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
-    return depth, color
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    depth, color = _scene()
-    path = write_bag(tmp_path_factory.mktemp("rs") / "scene.bag", depth, color, SynthDevice(INTR, fps=FPS))
-    return path, depth, color
 
 
 def _open(path, **kw) -> SR300Camera:
@@ -75,8 +49,8 @@ def test_registry_resolves_sr300():
     assert registry.resolve("camera", "sr300") is SR300Camera
 
 
-def test_playback_round_trip(scene):
-    path, depth, color = scene
+def test_playback_round_trip(sr300_scene):
+    path, depth, color = sr300_scene
     with _open(path) as cam:
         assert cam.intrinsics == INTR
         assert cam.depth_scale == pytest.approx(SR300_DEPTH_SCALE_M, rel=1e-6)
@@ -108,8 +82,8 @@ def test_playback_round_trip(scene):
     assert np.allclose(box, 0.45 - 0.001 * np.arange(N), atol=SR300_DEPTH_SCALE_M)
 
 
-def test_read_after_end_keeps_raising_end_of_stream(scene):
-    path, _, _ = scene
+def test_read_after_end_keeps_raising_end_of_stream(sr300_scene):
+    path, _, _ = sr300_scene
     with _open(path) as cam:
         _read_all(cam)
         t0 = time.monotonic()
@@ -119,8 +93,8 @@ def test_read_after_end_keeps_raising_end_of_stream(scene):
         assert cam.latest() is None
 
 
-def test_latest_returns_newest_without_blocking(scene):
-    path, _, color = scene
+def test_latest_returns_newest_without_blocking(sr300_scene):
+    path, _, color = sr300_scene
     seen = []
     with _open(path) as cam:
         deadline = time.monotonic() + 3.0
@@ -137,8 +111,8 @@ def test_latest_returns_newest_without_blocking(scene):
         assert cam.latest() is None
 
 
-def test_repeat_playback_keeps_indices_monotonic(scene):
-    path, _, color = scene
+def test_repeat_playback_keeps_indices_monotonic(sr300_scene):
+    path, _, color = sr300_scene
     with _open(path, playback_repeat=True) as cam:
         frames = [cam.read(timeout=2.0) for _ in range(2 * N + 2)]
     idx = [f.index for f in frames]
@@ -191,8 +165,8 @@ def test_non_sr300_recording_is_rejected(tmp_path):
         assert cam.info().model == "Intel RealSense D435"
 
 
-def test_config_must_match_playback_file(scene):
-    path, _, _ = scene
+def test_config_must_match_playback_file(sr300_scene):
+    path, _, _ = sr300_scene
     with pytest.raises(DriverError, match=r"width=1280 \(file has 640\)"):
         _open(path, width=1280, height=720).open()
     with _open(path, width=640, fps=30) as cam:  # explicit but matching is fine
