@@ -18,10 +18,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from calibration.target import CalibrationTarget
-from drivers.transforms import compose, invert, log6, make_T, pose_error
+from drivers.transforms import compose, invert, make_T
 from drivers.types import Intrinsics
 
-__all__ = ["PlannedPose", "describe_move", "orbit_poses", "plan_poses", "solve_ik"]
+__all__ = ["PlannedPose", "describe_move", "orbit_poses", "plan_poses"]
 
 
 def orbit_poses(
@@ -67,43 +67,6 @@ class PlannedPose:
     T_base_camera: np.ndarray
     tilt_deg: float  # rotation of the camera from the start pose
     hint: str  # how to get there by hand, relative to the start pose
-
-
-def solve_ik(
-    kinematics,
-    T_base_flange: np.ndarray,
-    q_start: np.ndarray,
-    q_min: np.ndarray,
-    q_max: np.ndarray,
-    *,
-    iterations: int = 200,
-    damping: float = 0.05,
-    posture_gain: float = 0.1,
-) -> tuple[np.ndarray, float, float]:
-    """Joint positions (rad) reaching ``T_base_flange``; returns (q, position error m, rotation error rad).
-
-    Damped least squares on the flange-local Jacobian, a null-space pull
-    towards ``q_start`` (stay close to the current posture), clamped to
-    [q_min, q_max]. ``kinematics`` is a ``servo_app.control.kinematics.PandaKinematics``.
-    """
-    q = np.asarray(q_start, dtype=np.float64).copy()
-    q_ref = q.copy()
-    target = np.asarray(T_base_flange, dtype=np.float64)
-    n = len(q)
-    for _ in range(iterations):
-        # fk() then jacobian(): PandaKinematics.fk_and_jacobian returned a stale pose here (pinocchio 4.1's
-        # computeFrameJacobian does not update the joint placements).
-        T, J = kinematics.fk(q), kinematics.jacobian(q)
-        e = log6(invert(T) @ target)  # flange-local twist [v, w] to the target
-        if np.linalg.norm(e[:3]) < 1e-6 and np.linalg.norm(e[3:]) < 1e-6:
-            break
-        JJt = J @ J.T + damping**2 * np.eye(6)
-        J_pinv = J.T @ np.linalg.inv(JJt)
-        step = J_pinv @ e + (np.eye(n) - J_pinv @ J) @ (posture_gain * (q_ref - q))
-        scale = max(1.0, float(np.max(np.abs(step))) / 0.2)  # at most 0.2 rad per iteration
-        q = np.clip(q + step / scale, q_min, q_max)
-    dt, dr = pose_error(kinematics.fk(q), target)
-    return q, dt, dr
 
 
 def _board_visible(
@@ -172,7 +135,18 @@ def plan_poses(
     )
     found: list[PlannedPose] = []
     for T_base_camera in cands:
-        q, dt, dr = solve_ik(kinematics, compose(T_base_camera, invert(X)), q0, lo, hi)
+        sol = kinematics.ik(
+            compose(T_base_camera, invert(X)),
+            q0,
+            q_min=lo,
+            q_max=hi,
+            posture_gain=0.1,
+            damping=0.05,
+            max_step=0.2,
+            tol=1e-6,
+            max_iter=200,
+        )
+        q, dt, dr = sol.q, sol.translation_error, sol.rotation_error
         if dt > 1e-3 or dr > np.radians(0.5) or np.max(np.abs(q - q0)) > max_joint_travel_rad:
             continue
         T_bf = kinematics.fk(q)

@@ -54,47 +54,52 @@ hand_eye:
   file: calibration/hand_eye_lab.yaml   # nominal CAD value: replace with your calibration result
 
 perception:
-  pipeline: rgbd                 # rgbd | planar | traditional | hsv
-  depth_min_m: 0.2               # nearest valid depth (m); the SR300 ranges from ~0.2 m
-  depth_max_m: 1.0               # ignore depth beyond (m)
-  segmentation:
-    depth_weight: 1.0            # lambda of eq 5 (unitless)
-    grid_px: 8                   # normalized-cut grid cell (px)
-  icp:
-    huber_k_m: 0.002             # Huber threshold k (m)
-    max_iterations: 30           # ICP iteration cap
-  tracking:
-    enabled: true                # previous pose + ROI between frames
-    roi_margin_px: 40            # ROI margin (px)
+  estimator: rgbd                # rgbd | planar | traditional | hsv
+  rgbd:
+    depth_min_m: 0.2             # nearest valid depth (m); the SR300 ranges from ~0.2 m
+    depth_max_m: 1.0             # ignore depth beyond (m)
+    segmentation:
+      depth_weight: 1.0          # lambda of eq 5 (unitless)
+    registration:
+      huber_k_m: 0.002           # Huber threshold k (m)
+    tracking:
+      enabled: true              # previous pose + region between frames
+  traditional:
+    depth_min_m: 0.2
+    depth_max_m: 1.0
 
 servo:
   law: pbvs                      # pbvs | pid
-  gain:
-    mode: adaptive               # constant | adaptive
-    lambda0: 4.0                 # gain at zero error (1/s)
-    lambda_inf: 0.4              # gain at large error (1/s)
-    slope: 30.0                  # lambda'0, slope at zero error
-  # Desired block pose in the camera frame (4x4, m): 0.3 m ahead, top face to the camera.
-  T_cameraDesired_object:
+  pbvs:
+    gain:                        # adaptive lambda(|e|_2); a single number = constant gain (1/s)
+      lambda_0: 4.0              # gain at zero error (1/s)
+      lambda_inf: 0.4            # gain at large error (1/s)
+      slope_0: 30.0              # lambda'0, slope at zero error
+    smooth_start_s: 0.3          # start ramp time constant (s)
+  # Desired block pose in the desired camera frame (4x4, m): 0.3 m ahead, top face to the camera.
+  T_cdes_object:
     - [1.0,  0.0,  0.0, 0.0]
     - [0.0, -1.0,  0.0, 0.0]
     - [0.0,  0.0, -1.0, 0.3]
     - [0.0,  0.0,  0.0, 1.0]
-  translation_tol_m: 0.0005      # convergence threshold on |t| (m)
-  rotation_tol_rad: 0.0087266    # convergence threshold on |theta u| (rad; 0.5 deg)
-  v_max: 0.1                     # camera linear speed cap (m/s): conservative on hardware
-  omega_max: 0.3                 # camera angular speed cap (rad/s)
-  joint_margin_rad: 0.1          # never command closer than this to a joint limit (rad)
-  limit_horizon_s: 0.2           # look-ahead for the joint margin (s)
-  dls_damping: 0.1               # max damped-least-squares damping
-  manipulability_threshold: 0.03 # damping starts below this manipulability
-  safety_factor: 0.3             # fraction of the Panda's joint vel/acc/jerk limits
-  stale_frame_s: 0.1             # stop when the newest pose is older (s)
-  pose_jump_m: 0.03              # stop on a position jump between frames (m)
-  pose_jump_rad: 0.35            # stop on a rotation jump between frames (rad; 20 deg)
-  control_rate_hz: 1000.0        # libfranka's fixed 1 kHz (required for panda/fr3)
+  convergence:
+    translation_tol_m: 0.0005    # convergence threshold on |t| (m)
+    rotation_tol_rad: 0.0087266  # convergence threshold on |theta u| (rad; 0.5 deg)
+  safety:
+    stale_frame_s: 0.1           # stop when the newest pose is older (s)
+    pose_jump_m: 0.03            # stop on a position jump between frames (m)
+    pose_jump_rad: 0.35          # stop on a rotation jump between frames (rad; 20 deg)
+  mapping:
+    v_max: 0.1                   # camera linear speed cap (m/s): conservative on hardware
+    omega_max: 0.3               # camera angular speed cap (rad/s)
+    joint_margin_rad: 0.1        # never command closer than this to a joint limit (rad)
+    limit_horizon_s: 0.2         # look-ahead for the joint margin (s)
+    dls_damping: 0.1             # max damped-least-squares damping
+    manipulability_threshold: 0.03 # damping starts below this manipulability
+  smoother:
+    safety_factor: 0.3           # fraction of the Panda's joint vel/acc/jerk limits
+    control_rate_hz: 1000.0      # libfranka's fixed 1 kHz (required for panda/fr3)
   feed_forward: true             # target-velocity feed-forward (moving AGV)
-  smooth_start_s: 0.3            # start ramp time constant (s)
 
 run:
   clock: realtime                # required with a real robot

@@ -61,27 +61,29 @@ hand_eye:                # eye-in-hand transform: exactly one of 'file' or 'T_fl
     - [0.0, 0.0, 0.0, 1.0]
 
 perception:
-  pipeline: rgbd         # rgbd (paper 1 RGB-D) | planar (colour only) | traditional (baseline) | hsv (paper 2)
-  depth_min_m: 0.1       # nearest valid depth (m)
-  depth_max_m: 1.5       # farthest valid depth (m)
-  segmentation:
-    method: ncut         # ncut = normalized cuts on the RGB-D feature | otsu = conventional binarization
-    depth_weight: 1.0    # lambda of eq 5: depth vs colour weight (unitless; paper uses 1)
-    grid_px: 8           # coarse grid cell / superpixel size for the cut graph (px)
-    feature_sigma: 0.6   # affinity width on the eq-5 feature distance (feature units)
-    spatial_radius_cells: 3   # graph edges join cells closer than this (grid cells)
-    max_ncut: 0.25       # stop splitting a segment when its best Ncut value exceeds this
-    min_mask_area_px: 200     # smaller target masks count as "not found" (px)
-  icp:
-    huber_k_m: 0.002     # Huber loss threshold k of eq 12 (m)
-    max_iterations: 30   # ICP iteration cap
-    max_correspondence_m: 0.01   # max point-to-model correspondence distance (m)
-    voxel_m: 0.002       # down-sampling voxel (m); 0 = none
-    ransac_fallback: true     # global RANSAC when the model-aware initialisation fails
-  tracking:
-    enabled: true        # reuse the previous pose + ROI when the target was seen last frame
-    roi_margin_px: 40    # margin around the previous bounding box (px)
-  hsv:                   # pipeline hsv: paper 2's H-S colour mask, then RGB-D registration (or PnP without depth)
+  estimator: rgbd        # rgbd (paper 1 RGB-D) | planar (colour only) | traditional (baseline) | hsv (paper 2)
+  rgbd:                  # the paper's RGB-D estimator, by stage (defaults shown for the main keys)
+    depth_min_m: 0.1     # nearest valid depth (m)
+    depth_max_m: 1.5     # farthest valid depth (m)
+    colour:              # cold start: cells of the target colour mark the regions to cut
+      tolerance: 0.1     # rg-chromaticity distance to target.color_rgb
+      cell_px: 8         # colour-prior grid cell (px)
+    segmentation:        # eq. 5 features + recursive normalized cut (eqs 1-5)
+      depth_weight: 1.0  # lambda of eq 5: depth vs colour weight (unitless; the paper uses 1)
+      feature_sigma: 0.6 # affinity width on the eq-5 feature distance (feature units)
+      spatial_radius_cells: 3   # graph edges join cells closer than this (cells)
+      max_ncut: 0.25     # stop splitting a segment when its best Ncut value exceeds this
+      max_nodes: 500     # graph nodes (cells) per region: the cut's cost
+      min_mask_area_px: 40      # smaller target masks count as "not found" (px)
+    registration:        # block model registration (eqs 12-13)
+      huber_k_m: 0.002   # Huber loss threshold k of eq 12 (m)
+      icp_iterations: 12 # ICP iterations per stage (two stages)
+      voxel_m: 0.003     # scene-cloud voxel (m)
+      ransac_fallback: true     # FPFH + RANSAC when the model-aware start fails
+    tracking:
+      enabled: true      # reuse the previous pose + region when the target was seen last frame
+      roi_margin_px: 10  # extra margin around the projected previous pose (px)
+  hsv:                   # estimator hsv: paper 2's H-S colour mask, then the rgbd registration (or PnP without depth)
     model_file: null     # HS classifier JSON from 'rgbd-servo hsv-train' (relative to this file's directory);
                          # checked at load time; null = a circle around target.color_rgb in the H-S plane
     class_name: null     # the model's class that is the target; null = its first class (needs model_file)
@@ -90,44 +92,52 @@ perception:
     coverage: 0.97       # hsv-train --config default of --coverage: fraction of samples each circle covers
   planar:
     method: pnp          # pnp | mhd_annealing (eqs 9-11)
-    anneal_maxiter: 60   # simulated-annealing global iterations
+    anneal_maxiter: 20   # simulated-annealing global iterations (mhd_annealing)
+  traditional:           # the full-scene baseline (no segmentation)
+    depth_max_m: 1.5     # farthest depth used (m)
 
 servo:
   law: pbvs              # pbvs (paper 1 eq 21) | pid (paper 2)
-  gain:
-    mode: adaptive       # constant | adaptive
-    lambda: 0.5          # constant gain (1/s), used when mode = constant
-    lambda0: 4.0         # adaptive: gain at zero error (1/s)
-    lambda_inf: 0.4      # adaptive: gain at large error (1/s); must be < lambda0
-    slope: 30.0          # adaptive: lambda'0, slope of lambda(|e|) at |e| = 0
-  pid:                   # used when law = pid; scalar or 6 values (vx vy vz wx wy wz)
+  pbvs:
+    gain:                # a number = constant lambda (1/s); or adaptive:
+      lambda_0: 4.0      # gain at zero error (1/s)
+      lambda_inf: 0.4    # gain at large error (1/s); <= lambda_0
+      slope_0: 30.0      # lambda'0, slope of lambda(|e|_2) at |e| = 0
+    smooth_start_s: 0.1  # start ramp time constant tau (s): twist * (1 - exp(-t / tau)); 0 = off
+  pid:                   # used when law = pid; scalar or 6 values (x y z, theta-u x y z)
     kp: 0.5              # proportional (1/s)
     ki: 0.0              # integral (1/s^2)
     kd: 0.0              # derivative (unitless)
     derivative_tau_s: 0.05    # derivative low-pass time constant (s)
     integral_limit: 0.05 # anti-windup: max |ki * integral(e)| per component (m/s or rad/s)
-  # Desired pose of the block in the camera frame (4x4, m): 0.3 m ahead on the
+    smooth_start_s: 0.1  # start ramp (s)
+  # Desired pose of the block in the desired camera frame c* (4x4, m): 0.3 m ahead on the
   # optical axis, block top face (+z) towards the camera: rotation Rx(pi).
-  T_cameraDesired_object:
+  T_cdes_object:
     - [1.0,  0.0,  0.0, 0.0]
     - [0.0, -1.0,  0.0, 0.0]
     - [0.0,  0.0, -1.0, 0.3]
     - [0.0,  0.0,  0.0, 1.0]
-  translation_tol_m: 0.0005     # converged when |t| below (m) ...
-  rotation_tol_rad: 0.0087266   # ... and |theta u| below (rad; 0.5 deg)
-  v_max: 0.25            # camera linear speed cap (m/s; <= Panda's 1.7)
-  omega_max: 0.5         # camera angular speed cap (rad/s; <= Panda's 2.5)
-  joint_margin_rad: 0.05 # never command closer than this to a joint limit (rad)
-  limit_horizon_s: 0.1   # look-ahead: q + dq * horizon must stay inside the margin (s)
-  dls_damping: 0.1       # max damped-least-squares damping mu: dq = J^T (J J^T + mu^2 I)^-1 v
-  manipulability_threshold: 0.03   # damping starts below this sqrt(det J J^T) (Panda ready ~ 0.08)
-  safety_factor: 0.5     # fraction (0, 1] of the Panda's joint vel/acc/jerk limits
-  stale_frame_s: 0.1     # stop when the newest pose is older than this (s)
-  pose_jump_m: 0.05      # stop on a frame-to-frame position jump above (m)
-  pose_jump_rad: 0.5     # stop on a frame-to-frame rotation jump above (rad)
-  control_rate_hz: 1000.0     # smoother / command rate (Hz)
+  convergence:
+    translation_tol_m: 0.0005     # converged when |t| below (m) ...
+    rotation_tol_rad: 0.0087266   # ... and |theta u| below (rad; 0.5 deg) ...
+    settle_frames: 3     # ... for this many frames in a row
+  safety:                # each of these is a jerk-limited stop until it clears
+    stale_frame_s: 0.1   # the newest pose is older than this (s)
+    lost_frames: 2       # this many frames in a row without a pose
+    pose_jump_m: 0.05    # a pose jumps farther than this from the estimate (m)
+    pose_jump_rad: 0.5   # ... or turns farther than this (rad)
+  mapping:               # camera twist -> joint velocities
+    v_max: 0.25          # camera linear speed cap (m/s; <= Panda's 1.7)
+    omega_max: 0.5       # camera angular speed cap (rad/s; <= Panda's 2.5)
+    joint_margin_rad: 0.05    # never command closer than this to a joint limit (rad)
+    limit_horizon_s: 0.1 # look-ahead: q + dq * horizon must stay inside the margin (s)
+    dls_damping: 0.1     # max damped-least-squares damping mu: dq = J^T (J J^T + mu^2 I)^-1 v
+    manipulability_threshold: 0.03   # damping starts below this sqrt(det J J^T) (Panda ready ~ 0.08)
+  smoother:
+    safety_factor: 0.5   # fraction (0, 1] of the Panda's joint vel/acc/jerk limits every command meets
+    control_rate_hz: 1000.0   # command rate (Hz)
   feed_forward: true     # add the estimated target velocity (moving target)
-  smooth_start_s: 0.1    # start ramp time constant tau (s): twist * (1 - exp(-t / tau)); 0 = off
 
 run:
   clock: lockstep        # lockstep (simulated time, deterministic) | realtime

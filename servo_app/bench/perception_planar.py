@@ -37,7 +37,8 @@ import numpy as np
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame, Intrinsics
 from servo_app.perception.components import centroid, largest_component
 from servo_app.perception.hsv import HSClassifier, draw_samples
-from servo_app.perception.planar import PlanarParams, estimate_planar_mhd, estimate_planar_pnp
+from servo_app.perception.planar import PlanarParams, estimate_planar_pnp
+from servo_app.perception.planar_mhd import estimate_planar_mhd
 from servo_app.perception.stereo import StereoCentroidLocator, projection_matrices, triangulate_points
 from servo_app.perception.synthetic import Lighting, SceneBox, look_at_box_pose, render_scene
 from servo_app.perception.wireframe import raycast_box, symmetric_pose_error

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.transforms import R_from_thetau, compose, invert, log6, make_T
+from drivers.transforms import R_from_thetau, compose, invert, make_T
 from drivers.types import PANDA_Q_READY, BoxTarget, Frame
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.register import silhouette_mask
@@ -75,21 +75,8 @@ class ArmIK:
 
     def solve(self, T_goal: np.ndarray, q0: np.ndarray, iters: int = 200) -> tuple[np.ndarray, float, float]:
         """(q, translation error m, rotation error rad) reaching ``T_base_flange = T_goal``."""
-        q = np.asarray(q0, dtype=np.float64).copy()
-        lo, hi = self.kin.q_min + 1e-3, self.kin.q_max - 1e-3
-        for _ in range(iters):
-            T = self.kin.fk(q)
-            e = log6(compose(invert(T), T_goal))  # twist in the flange frame
-            if np.linalg.norm(e) < 1e-6:
-                break
-            J = self.kin.jacobian(q)  # local: J dq = flange twist in the flange frame
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), e)
-            n = np.linalg.norm(dq)
-            if n > 0.3:
-                dq *= 0.3 / n
-            q = np.clip(q + dq, lo, hi)
-        e = log6(compose(invert(self.kin.fk(q)), T_goal))
-        return q, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+        sol = self.kin.ik(T_goal, q0, margin=1e-3, damping=1e-2, tol=1e-6, max_iter=iters)
+        return sol.q, sol.translation_error, sol.rotation_error
 
 
 class SceneGenerator:

@@ -54,7 +54,7 @@ from servo_app.control import time_optimal
 from servo_app.loop.scene import SceneError, offset_transform, visible
 
 #: The "fast" profile of the benchmark runs (config overrides).
-FAST = {"servo.gain.mode": "constant", "servo.gain.lambda": 20.0, "servo.v_max": 0.5, "servo.omega_max": 1.0}
+FAST = {"servo.pbvs.gain": 20.0, "servo.mapping.v_max": 0.5, "servo.mapping.omega_max": 1.0}
 #: Braking-distance cap of the fast profile: m/s², rad/s² (servo_app.loop.servo_update.ApproachCap).
 FAST_APPROACH = (1.5, 3.0)
 #: Offset of the reference runs when the static section is skipped (m, deg).
@@ -67,9 +67,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default="sim", help="sim config (default: config/sim.yaml)")
     p.add_argument("--offsets", type=int, default=8, help="number of initial offsets (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of the offset draw")
-    p.add_argument("--gain", type=float, default=FAST["servo.gain.lambda"], help="constant gain λ (1/s)")
-    p.add_argument("--v-max", type=float, default=FAST["servo.v_max"], help="camera speed cap (m/s)")
-    p.add_argument("--omega-max", type=float, default=FAST["servo.omega_max"], help="camera rate cap (rad/s)")
+    p.add_argument("--gain", type=float, default=FAST["servo.pbvs.gain"], help="constant gain λ (1/s)")
+    p.add_argument("--v-max", type=float, default=FAST["servo.mapping.v_max"], help="camera speed cap (m/s)")
+    p.add_argument(
+        "--omega-max", type=float, default=FAST["servo.mapping.omega_max"], help="camera rate cap (rad/s)"
+    )
     p.add_argument(
         "--approach-accel",
         type=float,
@@ -78,7 +80,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar=("A", "ALPHA"),
         help="braking-distance cap: linear (m/s²) and angular (rad/s²) deceleration; 0 0 = off",
     )
-    p.add_argument("--estimator", choices=("pipeline", "truth"), default="pipeline", help="pose source")
+    p.add_argument(
+        "--estimator",
+        default=None,
+        help="pose estimator (default: the config's perception.estimator) or 'truth' (simulator)",
+    )
     p.add_argument("--latency", type=float, default=0.03, help="simulated vision latency (s)")
     p.add_argument("--max-time", type=float, default=6.0, help="per static run time limit (s)")
     p.add_argument("--moving-time", type=float, default=6.0, help="moving-target run length (s)")
@@ -140,10 +146,9 @@ def _config(args: argparse.Namespace) -> AppConfig:
     return apply_overrides(
         cfg,
         {
-            "servo.gain.mode": "constant",
-            "servo.gain.lambda": args.gain,
-            "servo.v_max": args.v_max,
-            "servo.omega_max": args.omega_max,
+            "servo.pbvs.gain": args.gain,
+            "servo.mapping.v_max": args.v_max,
+            "servo.mapping.omega_max": args.omega_max,
         },
     )
 
@@ -170,8 +175,8 @@ def bench_static(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dic
     from servo_app.loop.runlog import plot_overlay
 
     intr = camera_intrinsics(cfg.sim_params, "sr300")
-    offsets = draw_offsets(args.offsets + 4, args.seed, intr, cfg.servo.T_desired, cfg.target.size_m)
-    limits = PANDA_LIMITS.scaled(cfg.servo.safety_factor)
+    offsets = draw_offsets(args.offsets + 4, args.seed, intr, cfg.servo.T_cdes_object, cfg.target.size_m)
+    limits = cfg.servo.smoother.limits(PANDA_LIMITS)
     runs, overlay = [], []
     for off in offsets:
         if len(runs) == args.offsets:
@@ -241,7 +246,7 @@ def bench_reference(args: argparse.Namespace, offset: tuple[float, ...], out_dir
     from servo_app.loop.servo_update import ApproachCap
 
     base = load_config(resolve_config_arg(args.config))
-    classic = apply_overrides(base, {"servo.gain.mode": "constant", "servo.gain.lambda": 0.5})
+    classic = apply_overrides(base, {"servo.pbvs.gain": 0.5})
     out: dict[str, Any] = {"offset": list(offset)}
     for name, cfg, mode in (
         ("classic_per_frame_lambda_0.5", classic, "per_frame"),
@@ -261,9 +266,9 @@ def bench_reference(args: argparse.Namespace, offset: tuple[float, ...], out_dir
         )
         out[name] = {
             "servo_update": mode,
-            "gain": s["gain"],
-            "v_max": cfg.servo.v_max,
-            "omega_max": cfg.servo.omega_max,
+            "law_params": s["law_params"],
+            "v_max": cfg.servo.mapping.v_max,
+            "omega_max": cfg.servo.mapping.omega_max,
             "converged": s["converged"],
             "iterations": s["iterations_to_converge"],
             "time_to_converge_s": s["time_to_converge_s"],
@@ -376,23 +381,18 @@ def _control_step_factory(cfg: AppConfig, servo_every: int = 1):
     """
     from drivers.types import PANDA_Q_READY
     from servo_app.control import PandaKinematics
+    from servo_app.control.target_filter import TargetEstimate
     from servo_app.loop.servo_update import ServoUpdate
-    from servo_app.loop.stages import (
-        hand_eye_from_config,
-        law_from_config,
-        mapper_from_config,
-        smoother_from_config,
-    )
-    from servo_app.loop.target_filter import TargetEstimate
+    from servo_app.loop.wiring import build_law, build_mapper, build_smoother, hand_eye
 
     kin = PandaKinematics()
-    X = hand_eye_from_config(cfg)
+    X = hand_eye(cfg)
     q = [PANDA_Q_READY.copy()]
     T_b_c = kin.fk(q[0]) @ X
-    T_b_o = T_b_c @ invert(offset_transform((0.03, -0.02, 0.05, 5, -5, 10))) @ cfg.servo.T_desired
+    T_b_o = T_b_c @ invert(offset_transform((0.03, -0.02, 0.05, 5, -5, 10))) @ cfg.servo.T_cdes_object
     est = TargetEstimate(T_b_o, np.zeros(3), np.zeros(3), 0.0, 0.0)
-    servo = ServoUpdate(law_from_config(cfg), mapper_from_config(cfg, kin, PANDA_LIMITS, X), kin, X)
-    sm = smoother_from_config(cfg, PANDA_LIMITS, q[0])
+    servo = ServoUpdate(build_law(cfg), build_mapper(cfg, kin, PANDA_LIMITS, X), kin, X)
+    sm = build_smoother(cfg, PANDA_LIMITS, q[0])
     t0 = time.monotonic()
     n = [0]
 
@@ -412,12 +412,12 @@ class _Perception:
 
     def __init__(self, cfg: AppConfig, frames: list, mode: str) -> None:
         from servo_app.loop.realtime import ProcessEstimator, estimator_factory
-        from servo_app.loop.stages import estimator_from_config
+        from servo_app.loop.wiring import build_estimator
 
         self.frames, self.mode = frames, mode
         self.est: Any = None
         if mode == "thread":
-            self.est = estimator_from_config(cfg)
+            self.est = build_estimator(cfg)
         elif mode == "process":
             self.est = ProcessEstimator(estimator_factory(cfg))
         if self.est is not None:
@@ -604,13 +604,13 @@ def run(args: argparse.Namespace) -> dict:
             "config": cfg.source,
             "estimator": args.estimator,
             "servo_update": "predictive",
-            "gain": {"mode": "constant", "lambda": args.gain},
+            "gain": args.gain,
             "v_max": args.v_max,
             "omega_max": args.omega_max,
             "approach_accel": list(args.approach_accel),
-            "safety_factor": cfg.servo.safety_factor,
+            "safety_factor": cfg.servo.smoother.safety_factor,
             "vision_latency_s": args.latency,
-            "tolerance": [cfg.servo.translation_tol_m, cfg.servo.rotation_tol_rad],
+            "tolerance": [cfg.servo.convergence.translation_tol_m, cfg.servo.convergence.rotation_tol_rad],
             "load_average_start": [round(v, 2) for v in os.getloadavg()],
         }
     }

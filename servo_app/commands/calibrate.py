@@ -29,12 +29,12 @@ import datetime as dt
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
 
 #: Camera backends that cannot show a printed calibration board.
-NO_BOARD_CAMERAS = frozenset({"mock", "mujoco"})
 #: Error of the initial hand-eye guess in synthetic mode (m, rad): the wizard must not need the truth.
 SYNTHETIC_GUESS_ERROR = ((0.008, -0.006, 0.010), (0.03, -0.02, 0.04))
 
@@ -111,8 +111,9 @@ def _run_wizard(args: argparse.Namespace) -> int:
     from calibration.target import CalibrationTarget
     from calibration.wizard import StdConsole, WizardOptions, run_wizard
     from drivers.errors import DriverError
+    from drivers.intrinsics_file import PinholeParams
     from drivers.transforms import T_from_xyz_rpy, compose, pose_error
-    from servo_app.config import REAL_ROBOT_BACKENDS, ConfigError, config_path_or_name, load_config
+    from servo_app.config import ConfigError, config_path_or_name, load_config
     from servo_app.control.kinematics import PandaKinematics
     from servo_app.devices import make_context
 
@@ -122,8 +123,9 @@ def _run_wizard(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 2
-    real_robot = cfg.robot.backend in REAL_ROBOT_BACKENDS
-    synthetic = args.synthetic or cfg.camera.backend in NO_BOARD_CAMERAS
+    real_robot = cfg.real_robot
+    cam_cls: Any = cfg.camera.backend_class()
+    synthetic = args.synthetic or not cam_cls.capabilities(cfg.camera.validated).images_any_scene
     if synthetic and real_robot:
         print(
             "rgbd-servo calibrate: --synthetic needs a mock or simulated arm, not a real one", file=sys.stderr
@@ -171,22 +173,11 @@ def _run_wizard(args: argparse.Namespace) -> int:
     try:
         with robot:
             if synthetic:
-                intr = cfg.camera.create(ctx).intrinsics if cfg.camera.backend == "mock" else None
-                params = BoardCameraParams(
-                    **(
-                        {
-                            "width": intr.width,
-                            "height": intr.height,
-                            "fx": intr.fx,
-                            "fy": intr.fy,
-                            "cx": intr.cx,
-                            "cy": intr.cy,
-                        }
-                        if intr is not None
-                        else {}
-                    ),
-                    seed=args.seed,
+                cam_params = cfg.camera.validated  # a camera configured by its pinhole keys lends them
+                pinhole = (
+                    PinholeParams.of(cam_params.intrinsics()) if isinstance(cam_params, PinholeParams) else {}
                 )
+                params = BoardCameraParams(**pinhole, seed=args.seed)
                 rig = SyntheticRig.facing_board(X_true, robot.state().q, kin.fk, target)
                 camera = rig.camera(robot, params, target)
                 print(

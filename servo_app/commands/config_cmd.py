@@ -31,17 +31,11 @@ from servo_app.config import (
 
 
 def summary(cfg: AppConfig) -> str:
-    """Short human summary: devices, pipeline, law, hand-eye source, clock."""
+    """Short human summary: devices, estimator, law, hand-eye source, clock."""
     devices = ", ".join(f"{kind}={sec.backend}" for kind, sec in cfg.devices().items())
     if cfg.sim is not None:
         devices += ", sim"
-    gain = cfg.servo.gain
-    if cfg.servo.law == "pid":
-        law = "pid"
-    elif gain.mode == "constant":
-        law = f"pbvs (constant lambda {gain.lam:g}/s)"
-    else:
-        law = f"pbvs (adaptive lambda {gain.lambda0:g}->{gain.lambda_inf:g}/s)"
+    law = f"{cfg.servo.law} ({cfg.servo.law_params().describe()})"
     if cfg.hand_eye is None:
         hand_eye = "none"
     elif cfg.hand_eye.file is not None:
@@ -50,9 +44,9 @@ def summary(cfg: AppConfig) -> str:
         hand_eye = "inline"
     lines = [
         f"  devices:    {devices}",
-        f"  perception: {cfg.perception.pipeline}",
-        f"  servo:      {law}, caps {cfg.servo.v_max:g} m/s / {cfg.servo.omega_max:g} rad/s, "
-        f"safety factor {cfg.servo.safety_factor:g}",
+        f"  perception: {cfg.perception.estimator}",
+        f"  servo:      {law}, caps {cfg.servo.mapping.v_max:g} m/s / {cfg.servo.mapping.omega_max:g} rad/s, "
+        f"safety factor {cfg.servo.smoother.safety_factor:g}",
         f"  hand-eye:   {hand_eye}",
         f"  run:        {cfg.run.clock} clock, max {cfg.run.max_duration_s:g} s, logs in {cfg.run.log_dir}",
     ]
@@ -125,7 +119,7 @@ def _add_set(parser: argparse.ArgumentParser) -> None:
         action="append",
         type=_override,
         metavar="KEY=VALUE",
-        help="override a key (dotted path, YAML value), e.g. --set servo.v_max=0.1; repeatable",
+        help="override a key (dotted path, YAML value), e.g. --set servo.mapping.v_max=0.1; repeatable",
     )
 
 

@@ -197,9 +197,10 @@ def train(
 
 def _defaults_from_config(arg: str | None) -> tuple[int, float]:
     """(samples_per_class, coverage) of ``perception.hsv`` in config ``arg`` (built-in defaults if None)."""
-    from servo_app.config import HsvConfig, config_path_or_name, load_config
+    from servo_app.config import config_path_or_name, load_config
+    from servo_app.perception.hsv_estimator import HsvParams
 
-    hsv = HsvConfig() if arg is None else load_config(config_path_or_name(arg)).perception.hsv
+    hsv = HsvParams() if arg is None else load_config(config_path_or_name(arg)).perception.hsv
     return hsv.samples_per_class, hsv.coverage
 
 

@@ -258,7 +258,8 @@ def estimate(frame: Frame, pipeline: str, target: BoxTarget, hsv_model: str | No
         pose = TraditionalPipeline(target).estimate(frame)
     elif pipeline == "planar":
         from servo_app.perception.hsv import segment_target_with_reason
-        from servo_app.perception.planar import estimate_planar_mhd, estimate_planar_pnp
+        from servo_app.perception.planar import estimate_planar_pnp
+        from servo_app.perception.planar_mhd import estimate_planar_mhd
 
         planar = Frame(frame.color, None, frame.intrinsics, frame.index, frame.t_host)
         pose = estimate_planar_mhd(planar, target)

@@ -38,10 +38,10 @@ from servo_app.devices import open_devices
 from servo_app.loop.lockstep import run_lockstep
 from servo_app.loop.preflight import confirm, dry_run, preflight
 from servo_app.loop.scene import SceneError
-from servo_app.loop.session import DEFAULT_OFFSET, RunOptions, ServoSession
+from servo_app.loop.session import DEFAULT_OFFSET, TRUTH, RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag, handle_signals
-
-COLOUR_ONLY = ("basler",)
+from servo_app.loop.status import EndReason, VisionStatus
+from servo_app.perception.registry import ESTIMATORS
 
 
 # -- option handling --------------------------------------------------------------------------
@@ -66,29 +66,28 @@ def config_overrides(cfg: AppConfig, args: argparse.Namespace) -> dict[str, Any]
         key, value = parse_override(item)
         o[key] = value
     if args.gain is not None:
-        o["servo.gain.mode"] = "constant"
-        o["servo.gain.lambda"] = args.gain
+        o["servo.pbvs.gain"] = args.gain
     if args.seed is not None:
         o["run.seed"] = args.seed
         if cfg.sim is not None:
             o["sim.seed"] = args.seed
     if args.camera == "planar":
         backend = cfg.camera.backend
-        if backend == "mujoco":
-            o["camera.params.camera"] = "basler"
-        elif backend == "mock":
-            o["camera.params.depth"] = False
-        elif backend not in COLOUR_ONLY:
+        planar = cfg.camera.backend_class().colour_only_params(cfg.camera.validated)
+        if planar is None:
             raise ValueError(
                 f"--camera planar: the config's camera is {backend!r} (RGB-D); give a config whose camera "
                 "section is a planar camera (e.g. the basler block of config/lab.yaml)"
             )
-        o["perception.pipeline"] = "planar"
+        o.update({f"camera.params.{key}": value for key, value in planar.items()})
+        o["perception.estimator"] = "planar"
     if args.target == "moving" and cfg.sim is not None:
         # start ahead of the arm facing it, drive towards it (reachable, block yaw stays small)
         from servo_app.bench.servo import MOVING_AGV_START
 
         o["sim.agv.start"] = MOVING_AGV_START
+    if args.estimator not in (None, TRUTH):
+        o["perception.estimator"] = args.estimator
     if args.no_feed_forward:
         o["servo.feed_forward"] = False
     return o
@@ -96,7 +95,7 @@ def config_overrides(cfg: AppConfig, args: argparse.Namespace) -> dict[str, Any]
 
 def options_from_args(cfg: AppConfig, args: argparse.Namespace) -> RunOptions:
     kw: dict[str, Any] = {
-        "estimator": args.estimator,
+        "estimator": TRUTH if args.estimator == TRUTH else None,
         "servo_update": args.servo_update,
         "target": args.target,
         "offset": None if args.no_offset else (args.offset or DEFAULT_OFFSET),
@@ -140,7 +139,8 @@ class Progress:
 
     def __call__(self, row: dict[str, Any]) -> None:
         it, state = row["iteration"], row["state"]
-        if it % self.every and state == self._last_state and row["status"] in ("ok", "reacquired"):
+        fused = VisionStatus(row["status"]).fused
+        if it % self.every and state == self._last_state and fused:
             return
         rate = ""
         if self._t_prev is not None and row["t"] > self._t_prev:
@@ -150,7 +150,7 @@ class Progress:
         if row.get("e_t") is not None:
             err = f"{1e3 * row['e_t']:8.2f} mm {math.degrees(row['e_r']):6.2f} deg"
         wall = time.perf_counter() - self._wall0
-        extra = f"  ({row['status']}: {row['reason']})" if row["status"] not in ("ok", "reacquired") else ""
+        extra = "" if fused else f"  ({row['status']}: {row['reason']})"
         print(
             f"iter {it:4d}  t {row['t']:6.2f} s  e {err}  rate {rate or '   -    '}  "
             f"wall {wall:6.1f} s  [{state}]{extra}",
@@ -206,10 +206,10 @@ def execute(args: argparse.Namespace, out=None, err=None, input_fn=input) -> int
     try:
         with open_devices(cfg) as devices, handle_signals(flag):
             estimator = None
-            if realtime and options.vision_mode == "process" and options.estimator == "pipeline":
+            if realtime and options.vision_mode == "process" and options.estimator != TRUTH:
                 from servo_app.loop.realtime import ProcessEstimator, estimator_factory
 
-                process_estimator = estimator = ProcessEstimator(estimator_factory(cfg, options.pipeline))
+                process_estimator = estimator = ProcessEstimator(estimator_factory(cfg))
             session = ServoSession(cfg, devices, options, estimator=estimator, progress=progress)
             if cfg.real_robot or args.dry_run:
                 report = preflight(cfg, devices, session.estimator)
@@ -253,9 +253,9 @@ def execute(args: argparse.Namespace, out=None, err=None, input_fn=input) -> int
         print(json.dumps(summary, indent=2), file=out)
     else:
         print(format_summary(summary), file=out)
-    if summary["terminal"] and summary["terminal"].startswith("signal"):
+    if summary["end_reason"] is EndReason.SIGNAL:
         return 130
-    ok = summary["converged"] if options.target == "static" else summary["terminal"] == "max_time"
+    ok = summary["converged"] if options.target == "static" else summary["end_reason"] is EndReason.MAX_TIME
     return 0 if ok and summary["stream"]["limit_violations"] == 0 else 1
 
 
@@ -282,9 +282,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-time", type=float, default=None, help="stop after this many seconds")
     p.add_argument(
         "--estimator",
-        choices=("pipeline", "truth"),
-        default="pipeline",
-        help="pose source: the perception pipeline (default) or the simulator's ground truth",
+        choices=(*ESTIMATORS.names(), TRUTH),
+        default=None,
+        help="pose estimator instead of the config's perception.estimator, or 'truth': the simulator's "
+        "ground truth (sim and mock only)",
     )
     p.add_argument(
         "--servo-update",

@@ -30,32 +30,43 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from drivers.transforms import adjoint, validate_T
-from drivers.types import PANDA_LIMITS, RobotLimits
+from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS, RobotLimits
 from servo_app.control.kinematics import PandaKinematics, manipulability
+from servo_app.params import Float, StageParams
 
 
-class JointMappingParams(BaseModel):
-    """Joint mapping parameters (SI units)."""
+class JointMappingParams(StageParams):
+    """``servo.mapping``: Cartesian caps, damped least squares and joint margins (SI units)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    v_max: float = Field(0.25, gt=0.0, description="Cap on the camera linear speed ‖v‖ (m/s).")
-    omega_max: float = Field(0.5, gt=0.0, description="Cap on the camera angular speed ‖ω‖ (rad/s).")
-    damping_max: float = Field(0.1, ge=0.0, description="DLS damping μ_max at a singularity (m-rad mixed).")
-    manipulability_threshold: float = Field(
-        0.03, gt=0.0, description="w0: DLS damping starts below this manipulability (Panda ready ≈ 0.08)."
+    v_max: Float = Field(
+        0.25, gt=0.0, le=PANDA_CARTESIAN_LIMITS["v_max"], description="camera linear speed cap ‖v‖, m/s"
     )
-    limit_margin: float = Field(
-        0.05, ge=0.0, description="Never command closer than this to a joint limit (rad)."
+    omega_max: Float = Field(
+        0.5,
+        gt=0.0,
+        le=PANDA_CARTESIAN_LIMITS["omega_max"],
+        description="camera angular speed cap ‖ω‖, rad/s",
     )
-    limit_horizon: float = Field(
-        0.1, gt=0.0, description="Look-ahead (s): q + dq·horizon must stay inside the margin."
+    dls_damping: Float = Field(
+        0.1,
+        ge=0.0,
+        le=1.0,
+        description="maximum damped-least-squares damping μ (at a singularity): dq = Jᵀ (J Jᵀ + μ² I)⁻¹ V",
     )
-    velocity_scale: float = Field(
-        0.5, gt=0.0, le=1.0, description="Fraction of the joint velocity limits dq_max the mapping may use."
+    manipulability_threshold: Float = Field(
+        0.03,
+        gt=0.0,
+        le=1.0,
+        description="DLS damping starts below this manipulability sqrt(det J Jᵀ) (Panda ready ≈ 0.08)",
+    )
+    joint_margin_rad: Float = Field(
+        0.05, ge=0.0, le=0.5, description="never command closer than this to a joint position limit, rad"
+    )
+    limit_horizon_s: Float = Field(
+        0.1, gt=0.0, le=5.0, description="look-ahead: q + dq·horizon must stay inside the joint margin, s"
     )
 
 
@@ -126,8 +137,8 @@ class JointMapper:
     Args:
         kinematics: the arm kinematics (its Data is reused; not thread-safe).
         T_flange_camera: hand-eye transform, camera pose in the flange frame (4x4, m).
-        limits: joint limits (positions used for the margin; ``dq_max`` times
-            ``params.velocity_scale`` is the velocity bound).
+        limits: joint limits the commands must respect: positions (with the margin) and
+            ``dq_max`` (pass the smoother's scaled limits, so both stages use the same bound).
         params: mapping parameters.
     """
 
@@ -144,21 +155,21 @@ class JointMapper:
         self.Ad_flange_camera = adjoint(self.T_flange_camera)
         if limits.n != kinematics.nq:
             raise ValueError(f"limits are for {limits.n} joints, the model has {kinematics.nq}")
-        m = self.params.limit_margin
+        m = self.params.joint_margin_rad
         self.q_lo = np.asarray(limits.q_min, dtype=float) + m
         self.q_hi = np.asarray(limits.q_max, dtype=float) - m
         if np.any(self.q_lo >= self.q_hi):
-            raise ValueError(f"limit_margin {m} rad leaves no room between some joint limits")
-        self.dq_max = np.asarray(limits.dq_max, dtype=float) * self.params.velocity_scale
+            raise ValueError(f"joint_margin_rad {m} rad leaves no room between some joint limits")
+        self.dq_max = np.asarray(limits.dq_max, dtype=float)
 
     def damping_for(self, w: float) -> float:
         """Nakamura damping μ for manipulability ``w``."""
         w0 = self.params.manipulability_threshold
-        return 0.0 if w >= w0 else self.params.damping_max * (1.0 - w / w0)
+        return 0.0 if w >= w0 else self.params.dls_damping * (1.0 - w / w0)
 
     def bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-joint (lower, upper) velocity bounds (rad/s) at ``q`` from the position margin."""
-        h = self.params.limit_horizon
+        h = self.params.limit_horizon_s
         upper = np.minimum(self.dq_max, np.maximum(0.0, (self.q_hi - q) / h))
         lower = np.maximum(-self.dq_max, np.minimum(0.0, (self.q_lo - q) / h))
         return lower, upper

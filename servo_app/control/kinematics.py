@@ -20,6 +20,7 @@ Jacobian reference (``reference=``):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -27,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from drivers import panda_model
+from drivers.transforms import invert, log6
 
 Reference = Literal["local", "local_world_aligned"]
 
@@ -109,6 +111,52 @@ class PandaKinematics:
         ref = _REFERENCES[reference]
         return pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, ref).copy()
 
+    def ik(
+        self,
+        T_base_flange: np.ndarray,
+        q_seed: np.ndarray,
+        *,
+        margin: float = 0.0,
+        q_min: np.ndarray | None = None,
+        q_max: np.ndarray | None = None,
+        posture_gain: float = 0.0,
+        damping: float = 1e-3,
+        max_step: float = 0.3,
+        tol: float = 1e-7,
+        max_iter: int = 300,
+    ) -> IKSolution:
+        """Joint positions reaching ``T_base_flange`` (4x4, m, base frame), from ``q_seed`` (rad).
+
+        Damped least squares on the flange-local Jacobian, ``dq = Jᵀ (J Jᵀ + damping² I)⁻¹ e``
+        with ``e = log(T_flange_current⁻¹ · T_base_flange)`` (the local twist to the goal),
+        each step capped at ``max_step`` rad on its largest joint and clamped to
+        ``[q_min + margin, q_max - margin]`` (default: the URDF limits). With
+        ``posture_gain`` > 0 a null-space pull towards ``q_seed`` keeps the redundant
+        joint near the starting posture. Stops when both parts of ``e`` are below ``tol``.
+        The caller judges the returned error (an unreachable pose returns the nearest found).
+        """
+        lo = (self.q_min if q_min is None else np.asarray(q_min, dtype=np.float64)) + margin
+        hi = (self.q_max if q_max is None else np.asarray(q_max, dtype=np.float64)) - margin
+        goal = np.asarray(T_base_flange, dtype=np.float64)
+        q_ref = np.clip(self._q(q_seed).copy(), lo, hi)
+        q = q_ref.copy()
+        eye6, eye_n = np.eye(6), np.eye(self.nq)
+        for _ in range(max_iter):
+            e = log6(invert(self.fk(q)) @ goal)
+            if np.linalg.norm(e[:3]) < tol and np.linalg.norm(e[3:]) < tol:
+                break
+            J = self.jacobian(q, "local")
+            J_pinv = J.T @ np.linalg.inv(J @ J.T + damping**2 * eye6)
+            step = J_pinv @ e
+            if posture_gain > 0.0:
+                step += (eye_n - J_pinv @ J) @ (posture_gain * (q_ref - q))
+            peak = float(np.max(np.abs(step)))
+            if peak > max_step:
+                step *= max_step / peak
+            q = np.clip(q + step, lo, hi)
+        e = log6(invert(self.fk(q)) @ goal)
+        return IKSolution(q, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])))
+
     def fk_and_jacobian(self, q: np.ndarray, reference: Reference = "local") -> tuple[np.ndarray, np.ndarray]:
         """(``T_base_flange``, 6x7 Jacobian) from one kinematics pass."""
         q = self._q(q)
@@ -119,6 +167,18 @@ class PandaKinematics:
         T = pin.updateFramePlacement(self.model, self.data, self.frame_id).homogeneous.copy()
         J = pin.getFrameJacobian(self.model, self.data, self.frame_id, ref).copy()
         return T, J
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """Result of :meth:`PandaKinematics.ik`: joints (rad) and the remaining flange error (m, rad)."""
+
+    q: np.ndarray
+    translation_error: float
+    rotation_error: float
+
+    def within(self, translation_m: float, rotation_rad: float) -> bool:
+        return self.translation_error <= translation_m and self.rotation_error <= rotation_rad
 
 
 def manipulability(J: np.ndarray) -> float:

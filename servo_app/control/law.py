@@ -2,7 +2,7 @@
 
 A law is an object with explicit state, used as::
 
-    law = PBVS(T_cdes_object, PBVSParams(...), symmetry_group=box_symmetry_group(size))
+    law = PBVS(T_cdes_object, PBVS.Params(gain=0.5), symmetry_group=box_symmetry_group(size))
     cmd = law.compute(T_camera_object, t)      # once per vision frame
     cmd.v_c                                    # camera twist [v; ω] in the camera frame
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from drivers.transforms import validate_T
 from servo_app.control.features import PoseFeatures, pose_features
@@ -32,34 +32,34 @@ from servo_app.control.symmetry import (
     choose_desired,
     describe_rotation,
 )
+from servo_app.params import Bool, Float, StageParams
 
 
-class LawParams(BaseModel):
-    """Parameters common to every pose servo law (SI units)."""
+class LawParams(StageParams):
+    """Parameters common to every pose servo law (``servo.<law>`` keys; SI units)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    smooth_start_tau: float = Field(
+    smooth_start_s: Float = Field(
         0.1,
         ge=0.0,
-        description="Smooth start time constant τ (s): the twist is multiplied by 1-exp(-(t-t0)/τ), "
-        "so the first command is 0. 0 disables it.",
+        le=10.0,
+        description="smooth start time constant τ, s: the twist is multiplied by 1-exp(-(t-t0)/τ), "
+        "so the first command is 0; 0 disables it",
     )
-    converged_translation: float = Field(5e-4, gt=0.0, description="Convergence threshold on ‖c*t_c‖ (m).")
-    converged_rotation: float = Field(
-        math.radians(0.5), gt=0.0, description="Convergence threshold on θ of c*R_c (rad)."
-    )
-    symmetry_rotation_weight: float = Field(
+    symmetry_rotation_weight: Float = Field(
         DEFAULT_ROTATION_WEIGHT,
         gt=0.0,
-        description="Weight (m/rad) of rotation vs translation when choosing the nearest equivalent "
-        "desired pose of a symmetric block.",
+        description="weight (m/rad) of rotation against translation when choosing the nearest equivalent "
+        "desired pose of a symmetric block",
     )
-    track_symmetry: bool = Field(
+    track_symmetry: Bool = Field(
         True,
-        description="Relabel every measurement as the symmetric equivalent nearest the previous one "
-        "(protects against an estimator flipping between equivalent poses).",
+        description="relabel every measurement as the symmetric equivalent nearest the previous one "
+        "(protects against an estimator flipping between equivalent poses)",
     )
+
+    def describe(self) -> str:
+        """One line for summaries (laws add their gains)."""
+        return f"smooth start {self.smooth_start_s:g} s"
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,6 @@ class TwistCommand:
         features: the pose error ``(c*t_c, θu)`` it was computed from.
         gain: the law's effective gain (λ for PBVS, kp-norm for PID), 1/s.
         smooth_factor: smooth start factor in [0, 1] already applied to ``v_c``.
-        converged: both convergence thresholds met.
         t: time of the measurement (s).
         law: "pbvs" or "pid".
         symmetry: a log line when a symmetric-equivalent choice was made on this call, else "".
@@ -81,7 +80,6 @@ class TwistCommand:
     features: PoseFeatures
     gain: float
     smooth_factor: float
-    converged: bool
     t: float
     law: str
     symmetry: str = ""
@@ -105,20 +103,28 @@ class PoseServoLaw(abc.ABC):
 
     Args:
         T_cdes_object: desired pose of the object in the desired camera frame (4x4, m).
-        params: law parameters.
+        params: law parameters (an instance of the law's ``Params``; defaults if None).
         symmetry_group: proper rotations (3x3, object frame) under which the target looks
             the same (see :func:`servo_app.control.symmetry.box_symmetry_group`); ``None`` = none.
     """
 
     name: ClassVar[str] = "law"
+    #: The law's parameter model: the ``servo.<name>`` section of a config is validated against it.
+    Params: ClassVar[type[LawParams]] = LawParams
 
     def __init__(
         self,
         T_cdes_object: np.ndarray,
-        params: LawParams,
+        params: LawParams | None = None,
         symmetry_group: Sequence[np.ndarray] | None = None,
     ) -> None:
         self.T_cdes_object_nominal = validate_T(T_cdes_object, "T_cdes_object").copy()
+        if params is None:
+            params = self.Params()
+        if not isinstance(params, self.Params):
+            raise TypeError(
+                f"{type(self).__name__} takes {self.Params.__name__}, got {type(params).__name__}"
+            )
         self.params = params
         group = [np.asarray(S, dtype=float) for S in (symmetry_group or [np.eye(3)])]
         if not group or not np.allclose(group[0], np.eye(3)):
@@ -180,13 +186,9 @@ class PoseServoLaw(abc.ABC):
 
         f = pose_features(self.T_cdes_object, T)
         v_c, gain = self._control(f, dt)
-        tau = self.params.smooth_start_tau
+        tau = self.params.smooth_start_s
         factor = 1.0 if tau == 0.0 else 1.0 - math.exp(-(t - self.t0) / tau)  # type: ignore[operator]
-        converged = (
-            f.translation_error <= self.params.converged_translation
-            and f.rotation_error <= self.params.converged_rotation
-        )
-        return TwistCommand(v_c * factor, f, gain, factor, converged, t, self.name, note)
+        return TwistCommand(v_c * factor, f, gain, factor, t, self.name, note)
 
     # -- for subclasses -----------------------------------------------------
     def _reset_state(self) -> None:  # noqa: B027 - optional hook

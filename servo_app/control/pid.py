@@ -9,7 +9,7 @@ discrete PID on the same features as PBVS (``e = (c*t_c, θu)``, see
 With ``Ki = Kd = 0`` and ``Kp = λ`` it is exactly PBVS with constant gain.
 
 * Derivative filtering: ``D`` is de/dt through a first-order low-pass of time
-  constant ``derivative_tau`` (backward Euler), and it starts at 0 on the first
+  constant ``derivative_tau_s`` (backward Euler), and it starts at 0 on the first
   call (no derivative kick).
 * Anti-windup: the integral term is clamped to ``|Ki·∫e| <= integral_limit``, and
   when ``output_limit`` is set a component whose output is saturated in the
@@ -20,40 +20,54 @@ With ``Ki = Kd = 0`` and ``Kp = λ`` it is exactly PBVS with constant gain.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Annotated, Any
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import BeforeValidator, Field, Strict
 
 from servo_app.control.features import PoseFeatures, twist_from_feature_rate
 from servo_app.control.law import LawParams, PoseServoLaw
+from servo_app.params import Float
 
-Gain6 = float | tuple[float, float, float, float, float, float]
+
+def _broadcast6(value: Any) -> Any:
+    """A scalar means the same value on all 6 components ``[x, y, z, θux, θuy, θuz]``."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not value >= 0:  # also catches NaN
+            raise ValueError(f"got {value}; expected a value >= 0 (or a list of 6 values >= 0)")
+        return (value,) * 6
+    return value
+
+
+NonNeg = Annotated[float, Strict(), Field(ge=0)]
+#: Six non-negative values (a scalar in YAML is broadcast to all six).
+Vector6 = Annotated[tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg], BeforeValidator(_broadcast6)]
 
 
 class PIDParams(LawParams):
-    """PID gains and filters on the pose error (SI units; see module docstring)."""
+    """``servo.pid``: gains and filters on the pose error (a scalar or 6 values ``[x, y, z, θu]``)."""
 
-    kp: Gain6 = Field(0.5, description="Proportional gain (1/s), scalar or 6 values.")
-    ki: Gain6 = Field(0.0, description="Integral gain (1/s²), scalar or 6 values.")
-    kd: Gain6 = Field(0.0, description="Derivative gain (dimensionless), scalar or 6 values.")
-    derivative_tau: float = Field(0.05, ge=0.0, description="Derivative low-pass time constant (s).")
-    integral_limit: Gain6 = Field(
-        0.05, description="Max |Ki·∫e| per component (m/s for x,y,z; rad/s for θu)."
+    kp: Vector6 = Field(0.5, validate_default=True, description="proportional gains, 1/s")
+    ki: Vector6 = Field(0.0, validate_default=True, description="integral gains, 1/s²")
+    kd: Vector6 = Field(0.0, validate_default=True, description="derivative gains, unitless")
+    derivative_tau_s: Float = Field(0.05, ge=0.0, le=10.0, description="derivative low-pass time constant, s")
+    integral_limit: Vector6 = Field(
+        0.05,
+        validate_default=True,
+        description="anti-windup: max |ki·∫e| per component, m/s (x, y, z) or rad/s (θu)",
     )
-    output_limit: Gain6 | None = Field(
-        None, description="Optional max |u| per component (m/s, rad/s); enables conditional integration."
+    output_limit: Vector6 | None = Field(
+        None, description="optional max |u| per component (m/s, rad/s); enables conditional integration"
     )
-    smooth_start_tau: float = Field(0.0, ge=0.0, description="Smooth start τ (s); 0 = off for PID.")
 
-    @field_validator("kp", "ki", "kd", "integral_limit", "output_limit")
-    @classmethod
-    def _non_negative(cls, v: Gain6 | None) -> Gain6 | None:
-        if v is not None and np.any(np.asarray(v, dtype=float) < 0):
-            raise ValueError(f"gains and limits must be >= 0, got {v}")
-        return v
+    def describe(self) -> str:
+        def fmt(v: tuple[float, ...]) -> str:
+            return f"{v[0]:g}" if len(set(v)) == 1 else "[" + " ".join(f"{x:g}" for x in v) + "]"
+
+        return f"kp {fmt(self.kp)}, ki {fmt(self.ki)}, kd {fmt(self.kd)}, {super().describe()}"
 
 
-def _vec6(v: Gain6) -> np.ndarray:
+def _vec6(v: float | Sequence[float]) -> np.ndarray:
     return np.broadcast_to(np.asarray(v, dtype=np.float64), (6,)).copy()
 
 
@@ -61,6 +75,8 @@ class PID(PoseServoLaw):
     """PID on ``(c*t_c, θu)`` with anti-windup and a filtered derivative (see module docstring)."""
 
     name = "pid"
+    Params = PIDParams
+    params: PIDParams
 
     def __init__(
         self,
@@ -73,7 +89,6 @@ class PID(PoseServoLaw):
         self._i_lim = _vec6(p.integral_limit)
         self._u_lim = None if p.output_limit is None else _vec6(p.output_limit)
         super().__init__(T_cdes_object, p, symmetry_group)
-        self.params: PIDParams
 
     def _reset_state(self) -> None:
         self.integral = np.zeros(6)  # ∫e dt (m·s, rad·s)
@@ -83,7 +98,7 @@ class PID(PoseServoLaw):
     def _control(self, f: PoseFeatures, dt: float) -> tuple[np.ndarray, float]:
         e = f.e
         if self._e_prev is not None and dt > 0.0:
-            tau = self.params.derivative_tau
+            tau = self.params.derivative_tau_s
             self.derivative = (tau * self.derivative + (e - self._e_prev)) / (tau + dt)
             candidate = self.integral + e * dt
             if self._u_lim is not None:

@@ -57,8 +57,10 @@ from enum import Enum
 
 import numpy as np
 import ruckig
+from pydantic import Field
 
 from drivers.types import RobotLimits
+from servo_app.params import Float, StageParams
 
 _SYNC = {
     "time": ruckig.Synchronization.Time,
@@ -140,6 +142,28 @@ def check_stream(
     return out
 
 
+class SmootherParams(StageParams):
+    """``servo.smoother``: the rate of the command stream and the share of the arm's limits it may use."""
+
+    safety_factor: Float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description="fraction of the arm's joint velocity/acceleration/jerk limits every command respects "
+        "(the joint mapping uses the same scaled velocity limits)",
+    )
+    control_rate_hz: Float = Field(1000.0, ge=10, le=1000, description="command rate, Hz (libfranka: 1000)")
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.control_rate_hz
+
+    def limits(self, base: RobotLimits) -> RobotLimits:
+        """``base`` with velocity, acceleration and jerk scaled by ``safety_factor`` (what samples meet)."""
+        return base.scaled(self.safety_factor)
+
+
 class JointSmoother:
     """Jerk-limited joint-velocity command stream at ``1/dt`` Hz (see module docstring).
 
@@ -197,6 +221,28 @@ class JointSmoother:
         self._brake_inp.target_velocity = [0.0] * self.n
         self._brake_traj = ruckig.Trajectory(self.n)
         self.reset(q0)
+
+    @classmethod
+    def from_params(
+        cls,
+        limits: RobotLimits,
+        params: SmootherParams,
+        *,
+        position_margin: float = 0.01,
+        q0: np.ndarray | None = None,
+        stopped_value: float = 0.0,
+        synchronization: str = "time",
+    ) -> JointSmoother:
+        """The smoother of ``servo.smoother`` for an arm with (unscaled) ``limits``."""
+        return cls(
+            limits,
+            params.dt,
+            params.safety_factor,
+            position_margin=position_margin,
+            synchronization=synchronization,
+            stopped_value=stopped_value,
+            q0=q0,
+        )
 
     def _make_input(self, sync: ruckig.Synchronization) -> ruckig.InputParameter:
         inp = ruckig.InputParameter(self.n)

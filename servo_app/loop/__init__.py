@@ -6,7 +6,7 @@
 * :mod:`~servo_app.loop.control_thread` -- ``ControlCore`` (stops, resumes, 1 kHz tick) and ``ControlThread``;
 * :mod:`~servo_app.loop.lockstep` -- deterministic single-thread driver on the sim clock;
 * :mod:`~servo_app.loop.realtime` -- threads (and a perception process) against hardware;
-* :mod:`~servo_app.loop.target_filter` -- constant-velocity Kalman filter for the moving target;
+* :mod:`~servo_app.control.target_filter` -- constant-velocity Kalman filter for the moving target;
 * :mod:`~servo_app.loop.runlog` -- per-iteration CSV, events, summary JSON, plots;
 * :mod:`~servo_app.loop.preflight` -- hardware checks before any motion;
 * :mod:`~servo_app.loop.signals` -- Ctrl-C / SIGTERM -> jerk-limited stop;

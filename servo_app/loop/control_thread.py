@@ -10,21 +10,22 @@ one smoother step, whatever the camera does.
 Stops. Every stop is the smoother's jerk-limited deceleration to zero (the
 stream stays within the limits on every sample); the core keeps the reasons:
 
-* recoverable *holds* -- ``lost`` (``lost_frames`` consecutive frames without a
-  pose), ``stale`` (the newest fused measurement is older than ``stale_s``),
-  ``jump`` (a measurement jumped; until re-acquired), ``camera`` (a device
-  error while reading frames). When every hold has cleared the smoother
-  resumes and the law restarts (smooth start, fresh symmetry choice);
-* *terminal* stops -- ``converged`` (static target: the measured error stayed
-  within the thresholds for ``settle_frames`` frames), ``max_time``, a signal
-  (Ctrl-C / SIGTERM), an internal error; the run ends once at rest. A robot
-  error is terminal at once (the arm refuses commands; its own reflex stops it).
+* recoverable *holds* (:class:`~servo_app.loop.status.Hold`, limits in
+  ``servo.safety``) -- ``LOST`` (``lost_frames`` consecutive frames without a
+  pose), ``STALE`` (the newest fused measurement is older than
+  ``stale_frame_s``), ``JUMP`` (a measurement jumped; until re-acquired),
+  ``CAMERA`` (a device error while reading frames). When every hold has cleared
+  the smoother resumes and the law restarts (smooth start, fresh symmetry choice);
+* *terminal* stops (:class:`~servo_app.loop.status.EndReason`) -- ``CONVERGED``
+  (static target: the measured error stayed within ``servo.convergence`` for
+  ``settle_frames`` frames), ``MAX_TIME``, ``SIGNAL`` (Ctrl-C / SIGTERM),
+  ``INTERNAL_ERROR``; the run ends once at rest. ``ROBOT_ERROR`` is terminal at
+  once (the arm refuses commands; its own reflex stops it).
 """
 
 from __future__ import annotations
 
 import collections
-import math
 import threading
 import time
 from array import array
@@ -33,21 +34,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servo_app.control import JointSmoother, SmootherMode
+from servo_app.control import ConvergenceParams, JointSmoother, SafetyParams, SmootherMode
+from servo_app.control.target_filter import TargetEstimate
 from servo_app.loop.rt_tuning import LoopTuning, ThreadScheduling, configure_current_thread, wait_until
 from servo_app.loop.servo_update import ServoOutput, ServoUpdate
-from servo_app.loop.target_filter import TargetEstimate
+from servo_app.loop.status import EndReason, EventKind, Hold, VisionStatus
 from servo_app.loop.vision import VisionResult
-
-HOLD_KINDS = ("lost", "stale", "jump", "camera")
 
 
 @dataclass(frozen=True)
 class Event:
-    """Something the run log should record: a stop, a resume, a symmetry choice..."""
+    """Something the run log should record: a stop, a resume, a symmetry choice... (t in s)."""
 
     t: float
-    kind: str  # "stop" | "resume" | "terminal" | "note" | "converged" | "robot_error"
+    kind: EventKind
     detail: str
 
 
@@ -70,10 +70,8 @@ class ControlCore:
     Args:
         smoother: the 1 kHz smoother (its limits are the limits of the stream).
         servo: the predictive servo update; ``None`` = per_frame mode (targets come with the results).
-        stale_s: stop when the newest fused measurement is older than this (s).
-        lost_frames: stop after this many consecutive frames without a pose.
-        settle_frames: frames in a row within the thresholds to count as converged.
-        thresholds: (m, rad) convergence thresholds on the measured error.
+        safety: ``servo.safety``: the stale-pose and lost-frame holds.
+        convergence: ``servo.convergence``: tolerances (m, rad) on the error and ``settle_frames``.
         stop_on_converge: end the run when converged (static target).
         servo_every: ticks between predictive servo updates (1 = every tick).
     """
@@ -83,29 +81,26 @@ class ControlCore:
         smoother: JointSmoother,
         servo: ServoUpdate | None,
         *,
-        stale_s: float = 0.1,
-        lost_frames: int = 2,
-        settle_frames: int = 3,
-        thresholds: tuple[float, float] = (5e-4, math.radians(0.5)),
+        safety: SafetyParams | None = None,
+        convergence: ConvergenceParams | None = None,
         stop_on_converge: bool = True,
         servo_every: int = 1,
     ) -> None:
-        if lost_frames < 1 or settle_frames < 1 or servo_every < 1:
-            raise ValueError("lost_frames, settle_frames and servo_every must be >= 1")
+        if servo_every < 1:
+            raise ValueError(f"servo_every must be >= 1, got {servo_every}")
         self.smoother = smoother
         self.servo = servo
-        self.stale_s = float(stale_s)
-        self.lost_frames = int(lost_frames)
-        self.settle_frames = int(settle_frames)
-        self.thresholds = (float(thresholds[0]), float(thresholds[1]))
+        self.safety = safety or SafetyParams()
+        self.convergence = convergence or ConvergenceParams()
         self.stop_on_converge = stop_on_converge
         self.servo_every = int(servo_every)
         self.events: list[Event] = []
         self.counters = CoreCounters()
         self.estimate: TargetEstimate | None = None
         self.t_measurement: float | None = None
-        self.holds: dict[str, str] = {}
-        self.terminal: str | None = None
+        self.holds: dict[Hold, str] = {}
+        self.end: EndReason | None = None
+        self.end_detail = ""
         self.robot_failed = False
         self.converged_at: float | None = None
         self.last_output: ServoOutput | None = None
@@ -118,9 +113,16 @@ class ControlCore:
 
     # -- state ----------------------------------------------------------------------------
     @property
+    def terminal(self) -> str | None:
+        """How the run ends, for people: ``"converged"``, ``"signal: SIGINT"``... (None while running)."""
+        if self.end is None:
+            return None
+        return f"{self.end.value}: {self.end_detail}" if self.end_detail else self.end.value
+
+    @property
     def done(self) -> bool:
         """True when the run is over: terminal stop reached rest, or the robot failed."""
-        return self.robot_failed or (self.terminal is not None and self.smoother.mode is SmootherMode.STOPPED)
+        return self.robot_failed or (self.end is not None and self.smoother.mode is SmootherMode.STOPPED)
 
     @property
     def state(self) -> str:
@@ -135,52 +137,54 @@ class ControlCore:
             return f"stopped:{why}"
         return "waiting" if self.estimate is None else "tracking"
 
-    def _event(self, t: float, kind: str, detail: str) -> None:
+    def _event(self, t: float, kind: EventKind, detail: str) -> None:
         self.events.append(Event(float(t), kind, detail))
 
     # -- stops ----------------------------------------------------------------------------
-    def _hold(self, kind: str, detail: str, t: float) -> None:
+    def _hold(self, kind: Hold, detail: str, t: float) -> None:
         if kind in self.holds:
             return
         self.holds[kind] = detail
-        if self.terminal is None:
+        if self.end is None:
             self.counters.stops += 1
-            self._event(t, "stop", f"{kind}: {detail}")
+            self._event(t, EventKind.STOP, f"{kind}: {detail}")
             self.smoother.stop(f"{kind}: {detail}")
 
-    def _clear(self, kind: str) -> None:
+    def _clear(self, kind: Hold) -> None:
         self.holds.pop(kind, None)
 
     def _maybe_resume(self, t: float) -> None:
-        if self.holds or self.terminal is not None or self.smoother.mode is SmootherMode.TRACKING:
+        if self.holds or self.end is not None or self.smoother.mode is SmootherMode.TRACKING:
             return
         self.smoother.resume()
         self._restart = True
         self.counters.resumes += 1
-        self._event(t, "resume", "target reacquired; law restarted")
+        self._event(t, EventKind.RESUME, "target reacquired; law restarted")
 
-    def request_stop(self, reason: str, t: float) -> None:
+    def request_stop(self, reason: EndReason, t: float, detail: str = "") -> None:
         """Terminal jerk-limited stop (signal, max time, converged...); the first reason wins."""
-        if self.terminal is not None:
+        if self.end is not None:
             return
-        self.terminal = reason
-        self._event(t, "terminal", reason)
-        self.smoother.stop(reason)
+        self.end, self.end_detail = EndReason(reason), detail
+        text = self.terminal or ""
+        self._event(t, EventKind.TERMINAL, text)
+        self.smoother.stop(text)
 
     def on_robot_error(self, message: str, t: float) -> None:
         """The arm refused a command: it is in its error state (its reflex stopped it)."""
         if not self.robot_failed:
             self.robot_failed = True
-            self.terminal = self.terminal or f"robot_error: {message}"
-            self._event(t, "robot_error", message)
+            if self.end is None:
+                self.end, self.end_detail = EndReason.ROBOT_ERROR, message
+            self._event(t, EventKind.ROBOT_ERROR, message)
 
     def on_camera_error(self, message: str, t: float) -> None:
         """Reading frames failed (timeout, disconnect): hold until frames come back."""
-        self._hold("camera", message, t)
+        self._hold(Hold.CAMERA, message, t)
 
     def on_camera_ok(self, t: float) -> None:
-        if "camera" in self.holds:
-            self._clear("camera")
+        if Hold.CAMERA in self.holds:
+            self._clear(Hold.CAMERA)
             self._maybe_resume(t)
 
     # -- vision results ---------------------------------------------------------------------
@@ -188,18 +192,18 @@ class ControlCore:
         """Take a vision result into account at time ``t`` (s, when it became available)."""
         self.counters.results += 1
         if r.symmetry_note:
-            self._event(t, "note", r.symmetry_note)
+            self._event(t, EventKind.NOTE, r.symmetry_note)
         if r.fused:
             self.counters.fused += 1
             self._lost_streak = 0
             assert r.estimate is not None
             self.estimate = r.estimate
             self.t_measurement = r.t_frame
-            self._clear("lost")
-            self._clear("jump")
-            if t - r.t_frame <= self.stale_s:
-                self._clear("stale")
-            if r.status == "reacquired" and self.smoother.mode is SmootherMode.TRACKING:
+            self._clear(Hold.LOST)
+            self._clear(Hold.JUMP)
+            if t - r.t_frame <= self.safety.stale_frame_s:
+                self._clear(Hold.STALE)
+            if r.status is VisionStatus.REACQUIRED and self.smoother.mode is SmootherMode.TRACKING:
                 self._restart = True
             if r.dq_target is not None:
                 self._per_frame_target = r.dq_target
@@ -209,42 +213,41 @@ class ControlCore:
             self._maybe_resume(t)
             return
         self._settle.clear()
-        if r.status in ("lost", "error"):
+        if r.status in (VisionStatus.LOST, VisionStatus.ERROR):
             self.counters.lost += 1
             self._lost_streak += 1
-            if self._lost_streak >= self.lost_frames:
-                self._hold("lost", r.reason or "target not found", t)
-        elif r.status in ("jump", "reacquiring"):
-            if r.status == "jump":
+            if self._lost_streak >= self.safety.lost_frames:
+                self._hold(Hold.LOST, r.reason or "target not found", t)
+        elif r.status in (VisionStatus.JUMP, VisionStatus.REACQUIRING):
+            if r.status is VisionStatus.JUMP:
                 self.counters.jumps += 1
-            self._hold("jump", r.reason, t)
+            self._hold(Hold.JUMP, r.reason, t)
 
     def _convergence(self, r: VisionResult) -> None:
-        if r.translation_error <= self.thresholds[0] and r.rotation_error <= self.thresholds[1]:
+        conv = self.convergence
+        if conv.met(r.translation_error, r.rotation_error):
             self._settle.append(r.t_frame)
         else:
             self._settle.clear()
-        if len(self._settle) >= self.settle_frames:
+        if len(self._settle) >= conv.settle_frames:
             if self.converged_at is None:
                 self.converged_at = self._settle[0]
                 self._event(
                     r.t_frame,
-                    "converged",
-                    f"error within {1e3 * self.thresholds[0]:.2f} mm / "
-                    f"{math.degrees(self.thresholds[1]):.2f} deg for {self.settle_frames} frames "
-                    f"since t={self._settle[0]:.3f} s",
+                    EventKind.CONVERGED,
+                    f"error within {conv.describe()} since t={self._settle[0]:.3f} s",
                 )
             if self.stop_on_converge:
-                self.request_stop("converged", r.t_frame)
+                self.request_stop(EndReason.CONVERGED, r.t_frame)
 
     # -- 1 kHz ---------------------------------------------------------------------------------
     def tick(self, q: np.ndarray, t: float) -> np.ndarray:
         """The command sample (rad/s) for the period starting at ``t`` with the arm at ``q``."""
         c = self.counters
         c.ticks += 1
-        if self.t_measurement is not None and t - self.t_measurement > self.stale_s:
-            self._hold("stale", f"newest pose is {1e3 * (t - self.t_measurement):.0f} ms old", t)
-        if self.terminal is None and not self.holds and self.smoother.mode is SmootherMode.TRACKING:
+        if self.t_measurement is not None and t - self.t_measurement > self.safety.stale_frame_s:
+            self._hold(Hold.STALE, f"newest pose is {1e3 * (t - self.t_measurement):.0f} ms old", t)
+        if self.end is None and not self.holds and self.smoother.mode is SmootherMode.TRACKING:
             self._update_target(q, t)
         dq = self.smoother.update(q)
         self.last_dq = dq
@@ -267,11 +270,11 @@ class ControlCore:
             out = self.servo.update(q, t, self.estimate)
         except Exception as exc:  # never let a numerical problem escape the 1 kHz loop
             self.counters.servo_errors += 1
-            self.request_stop(f"internal_error: servo update raised {type(exc).__name__}: {exc}", t)
+            self.request_stop(EndReason.INTERNAL_ERROR, t, f"servo update raised {type(exc).__name__}: {exc}")
             return
         self.counters.servo_updates += 1
         if out.command.symmetry:
-            self._event(t, "note", out.command.symmetry)
+            self._event(t, EventKind.NOTE, out.command.symmetry)
         self.last_output = out
         self.last_v_c = out.v_c
         self.smoother.set_target(out.dq)

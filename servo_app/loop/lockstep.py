@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 from drivers.errors import DriverError, RobotError
 from servo_app.loop.session import ServoSession
 from servo_app.loop.signals import StopFlag
+from servo_app.loop.status import EndReason
 
 Hook = Callable[[ServoSession, float], None]
 
@@ -68,9 +69,9 @@ def run_lockstep(
                 s.scene.start_target_motion(o.target_speed)
                 motion_started = True
             if flag.requested:
-                core.request_stop(flag.reason, t)
+                core.request_stop(flag.reason, t, flag.detail)
             if t >= t_end:
-                core.request_stop("max_time", t)
+                core.request_stop(EndReason.MAX_TIME, t)
             if core.done or t >= t_end + _STOP_GRACE_S:
                 break
             dq = core.tick(q, t)

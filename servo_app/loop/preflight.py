@@ -31,15 +31,18 @@ from typing import TextIO
 import numpy as np
 
 from drivers.errors import DriverError
-from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS
-from servo_app.config import AppConfig, rigid_transform_problem
+from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS, Intrinsics
+from servo_app.config import AppConfig
 from servo_app.devices import Devices
+from servo_app.loop.status import CheckLevel
 
 
 @dataclass(frozen=True)
 class Check:
+    """One pre-flight check: what was checked, its outcome and what was found."""
+
     name: str
-    level: str  # "ok" | "warning" | "error"
+    level: CheckLevel
     detail: str
 
 
@@ -47,44 +50,31 @@ class Check:
 class PreflightReport:
     checks: list[Check] = field(default_factory=list)
 
-    def add(self, name: str, level: str, detail: str) -> None:
-        self.checks.append(Check(name, level, detail))
+    def add(self, name: str, level: CheckLevel, detail: str) -> None:
+        self.checks.append(Check(name, CheckLevel(level), detail))
 
     @property
     def ok(self) -> bool:
-        return not any(c.level == "error" for c in self.checks)
+        return not any(c.level is CheckLevel.ERROR for c in self.checks)
 
     @property
     def errors(self) -> list[Check]:
-        return [c for c in self.checks if c.level == "error"]
+        return [c for c in self.checks if c.level is CheckLevel.ERROR]
 
     def as_dict(self) -> dict:
         return {"ok": self.ok, "checks": [c.__dict__ for c in self.checks]}
 
     def format(self) -> str:
-        mark = {"ok": "  ok  ", "warning": " WARN ", "error": " FAIL "}
+        mark = {CheckLevel.OK: "  ok  ", CheckLevel.WARNING: " WARN ", CheckLevel.ERROR: " FAIL "}
         lines = [f"[{mark[c.level]}] {c.name}: {c.detail}" for c in self.checks]
         lines.append("pre-flight: " + ("passed" if self.ok else f"FAILED ({len(self.errors)} error(s))"))
         return "\n".join(lines)
 
 
-def _hand_eye_problems(path: Path, intrinsics) -> tuple[list[str], list[str]]:
-    """(errors, warnings) about a hand-eye file."""
-    try:
-        from calibration.storage import check_hand_eye_file
-    except ImportError:
-        check_hand_eye_file = None
-    if check_hand_eye_file is None:
-        from servo_app.config import load_hand_eye_file
+def _hand_eye_problems(path: Path, intrinsics: Intrinsics | None) -> tuple[list[str], list[str]]:
+    """(errors, warnings) about a hand-eye file (the calibration's own checks)."""
+    from calibration.storage import check_hand_eye_file
 
-        try:
-            T, _ = load_hand_eye_file(path)
-        except Exception as exc:
-            return [f"{path}: {exc}"], []
-        why = rigid_transform_problem(T, 0.5)
-        return ([f"{path}: {why}"] if why else []), [
-            "calibration.storage not available: only a rigidity check"
-        ]
     errors = check_hand_eye_file(path, require_calibrated=False)
     if errors:
         return errors, []
@@ -107,53 +97,55 @@ def preflight(
         frame = devices.camera.read(timeout=frame_timeout_s)
         rep.add(
             "camera",
-            "ok",
+            CheckLevel.OK,
             f"{devices.camera.info().model}: frame {frame.index} "
             f"{frame.color.shape[1]}x{frame.color.shape[0]}{' + depth' if frame.depth is not None else ''}",
         )
     except (DriverError, ValueError) as exc:
-        rep.add("camera", "error", f"no frame within {frame_timeout_s} s: {exc}")
+        rep.add("camera", CheckLevel.ERROR, f"no frame within {frame_timeout_s} s: {exc}")
     q = None
     try:
         st = devices.robot.state()
         q = st.q
         if st.error:
-            rep.add("robot", "error", f"arm is in error state {st.error!r}: recover it first")
+            rep.add("robot", CheckLevel.ERROR, f"arm is in error state {st.error!r}: recover it first")
         else:
-            rep.add("robot", "ok", f"{devices.robot.info().model}: q = {np.round(q, 3).tolist()} rad")
+            rep.add(
+                "robot", CheckLevel.OK, f"{devices.robot.info().model}: q = {np.round(q, 3).tolist()} rad"
+            )
     except DriverError as exc:
-        rep.add("robot", "error", f"cannot read the arm state: {exc}")
+        rep.add("robot", CheckLevel.ERROR, f"cannot read the arm state: {exc}")
     if devices.agv is not None:
         try:
             status = devices.agv.status()
             rep.add(
                 "agv",
-                "ok" if status.link_ok else "error",
+                CheckLevel.OK if status.link_ok else CheckLevel.ERROR,
                 "link up" if status.link_ok else f"link down (faults {status.faults})",
             )
         except DriverError as exc:
-            rep.add("agv", "error", f"no status: {exc}")
+            rep.add("agv", CheckLevel.ERROR, f"no status: {exc}")
     # -- calibration ----------------------------------------------------------------------
     he = cfg.hand_eye
     if he is None:
-        level = "error" if cfg.real_robot else "warning"
+        level = CheckLevel.ERROR if cfg.real_robot else CheckLevel.WARNING
         rep.add("calibration", level, "no hand_eye section: the camera-to-flange transform is unknown")
     elif he.file is not None:
         if not Path(he.file).is_file():
-            rep.add("calibration", "error", f"hand-eye file {he.file} does not exist")
+            rep.add("calibration", CheckLevel.ERROR, f"hand-eye file {he.file} does not exist")
         else:
             intr = None
             with contextlib.suppress(DriverError):
                 intr = devices.camera.intrinsics
             errors, warnings = _hand_eye_problems(Path(he.file), intr)
             for e in errors:
-                rep.add("calibration", "error", e)
+                rep.add("calibration", CheckLevel.ERROR, e)
             for w in warnings:
-                rep.add("calibration", "warning", w)
+                rep.add("calibration", CheckLevel.WARNING, w)
             if not errors and not warnings:
-                rep.add("calibration", "ok", f"{he.file}: calibrated and within thresholds")
+                rep.add("calibration", CheckLevel.OK, f"{he.file}: calibrated and within thresholds")
     else:
-        rep.add("calibration", "warning", "inline T_flange_camera (not a calibration file)")
+        rep.add("calibration", CheckLevel.WARNING, "inline T_flange_camera (not a calibration file)")
     # -- limits ---------------------------------------------------------------------------
     lim = devices.robot.limits
     P = PANDA_LIMITS
@@ -165,40 +157,40 @@ def preflight(
     if np.any(lim.q_min < P.q_min - 1e-9) or np.any(lim.q_max > P.q_max + 1e-9):
         over.append("q range")
     if over:
-        rep.add("limits", "error", f"arm limits exceed the Panda's: {', '.join(over)}")
+        rep.add("limits", CheckLevel.ERROR, f"arm limits exceed the Panda's: {', '.join(over)}")
     else:
-        rep.add("limits", "ok", "arm limits within the Panda's (Franka docs)")
-    s = cfg.servo
+        rep.add("limits", CheckLevel.OK, "arm limits within the Panda's (Franka docs)")
+    m, sf = cfg.servo.mapping, cfg.servo.smoother.safety_factor
     caps = []
-    if s.v_max > PANDA_CARTESIAN_LIMITS["v_max"]:
-        caps.append(f"v_max {s.v_max} > {PANDA_CARTESIAN_LIMITS['v_max']} m/s")
-    if s.omega_max > PANDA_CARTESIAN_LIMITS["omega_max"]:
-        caps.append(f"omega_max {s.omega_max} > {PANDA_CARTESIAN_LIMITS['omega_max']} rad/s")
-    if not 0 < s.safety_factor <= 1:
-        caps.append(f"safety_factor {s.safety_factor} outside (0, 1]")
+    if m.v_max > PANDA_CARTESIAN_LIMITS["v_max"]:
+        caps.append(f"v_max {m.v_max} > {PANDA_CARTESIAN_LIMITS['v_max']} m/s")
+    if m.omega_max > PANDA_CARTESIAN_LIMITS["omega_max"]:
+        caps.append(f"omega_max {m.omega_max} > {PANDA_CARTESIAN_LIMITS['omega_max']} rad/s")
+    if not 0 < sf <= 1:
+        caps.append(f"safety_factor {sf} outside (0, 1]")
     rep.add(
         "servo caps",
-        "error" if caps else "ok",
-        "; ".join(caps) or f"v_max {s.v_max} m/s, omega_max {s.omega_max} rad/s, safety {s.safety_factor}",
+        CheckLevel.ERROR if caps else CheckLevel.OK,
+        "; ".join(caps) or f"v_max {m.v_max} m/s, omega_max {m.omega_max} rad/s, safety {sf}",
     )
     if q is not None:
-        m = s.joint_margin_rad
-        bad = [i + 1 for i in range(len(q)) if not (lim.q_min[i] + m <= q[i] <= lim.q_max[i] - m)]
+        margin = m.joint_margin_rad
+        bad = [i + 1 for i in range(len(q)) if not (lim.q_min[i] + margin <= q[i] <= lim.q_max[i] - margin)]
         rep.add(
             "joint margin",
-            "error" if bad else "ok",
-            f"joints {bad} within {m} rad of a limit: move them away first"
+            CheckLevel.ERROR if bad else CheckLevel.OK,
+            f"joints {bad} within {margin} rad of a limit: move them away first"
             if bad
-            else f"all joints at least {m} rad inside their limits",
+            else f"all joints at least {margin} rad inside their limits",
         )
     # -- target -----------------------------------------------------------------------------
     if estimator is not None and frame is not None:
         pose = estimator.estimate(frame)
         if pose.found:
             t = pose.T_camera_object[:3, 3]
-            rep.add("target", "ok", f"block found at {np.round(t, 3).tolist()} m (camera frame)")
+            rep.add("target", CheckLevel.OK, f"block found at {np.round(t, 3).tolist()} m (camera frame)")
         else:
-            rep.add("target", "error", f"block not found in the first frame ({pose.quality.reason})")
+            rep.add("target", CheckLevel.ERROR, f"block not found in the first frame ({pose.quality.reason})")
         estimator.reset()
     return rep
 

@@ -65,7 +65,9 @@ from servo_app.loop.control_thread import ControlThread, Mailbox
 from servo_app.loop.rt_tuning import GcWatch, LoopTuning, warn_once
 from servo_app.loop.session import ServoSession
 from servo_app.loop.signals import StopFlag
-from servo_app.loop.stages import PoseEstimator, estimator_from_config
+from servo_app.loop.status import EndReason
+from servo_app.loop.wiring import build_estimator
+from servo_app.perception.registry import PoseEstimator
 from servo_app.perception.types import ObjectPose, PoseQuality
 
 #: GIL switch interval while a real-time run is active (s).
@@ -75,15 +77,14 @@ SWITCH_INTERVAL_S = 2e-4
 # =============================================================================================
 # Perception in a child process
 # =============================================================================================
-def build_estimator(config_data: dict, source: str, pipeline: str | None) -> PoseEstimator:
+def estimator_in_child(config_data: dict, source: str, name: str | None) -> PoseEstimator:
     """Estimator factory used in the child process (the config travels as plain data)."""
-    cfg = parse_config(config_data, source)
-    return estimator_from_config(cfg, pipeline)
+    return build_estimator(parse_config(config_data, source), name)
 
 
-def estimator_factory(cfg: AppConfig, pipeline: str | None = None) -> Callable[[], PoseEstimator]:
-    """A picklable factory of the configured estimator (for :class:`ProcessEstimator`)."""
-    return functools.partial(build_estimator, dump_config(cfg), cfg.source, pipeline)
+def estimator_factory(cfg: AppConfig, name: str | None = None) -> Callable[[], PoseEstimator]:
+    """A picklable factory of the estimator ``name`` (default: the config's) for ``ProcessEstimator``."""
+    return functools.partial(estimator_in_child, dump_config(cfg), cfg.source, name)
 
 
 # Wire format of a frame (parent -> child): ("estimate", seq, meta) with
@@ -356,9 +357,9 @@ def run_realtime(
         if on_tick is not None:
             on_tick(s, t - t0)
         if flag.requested:
-            core.request_stop(flag.reason, t)
+            core.request_stop(flag.reason, t, flag.detail)
         if t >= t_end:
-            core.request_stop("max_time", t)
+            core.request_stop(EndReason.MAX_TIME, t)
         if core.done or t >= t_end + 5.0:
             return False
         dq = core.tick(st.q, t)
@@ -401,7 +402,7 @@ def run_realtime(
             vision_times.append(time.perf_counter() - w0)
             results.put(("result", res))
 
-    period = 1.0 / s.cfg.servo.control_rate_hz
+    period = s.cfg.servo.smoother.dt
     tuning = loop_tuning_from_config(s.cfg)
     # Paced on the wall clock: the Franka backends run their own robot-clocked 1 kHz loop and
     # bridge the two clocks with a small queue (drivers.velocity_follower).
@@ -421,7 +422,7 @@ def run_realtime(
                 s.scene.start_target_motion(s.options.target_speed)
                 motion_started[0] = True
     except KeyboardInterrupt:
-        flag.request("signal: KeyboardInterrupt")
+        flag.request("KeyboardInterrupt")
         control.join(5.0)
         raise
     finally:

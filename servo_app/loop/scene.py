@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drivers.transforms import T_from_xyz_rpy, invert, log6
+from drivers.transforms import T_from_xyz_rpy, invert
 from drivers.types import Frame, Intrinsics
 from servo_app.control import PandaKinematics, pose_features
 from servo_app.devices import Devices
@@ -28,38 +28,6 @@ from servo_app.devices import Devices
 
 class SceneError(RuntimeError):
     """The requested set-up is impossible (unreachable offset, target not visible...)."""
-
-
-# -- inverse kinematics ------------------------------------------------------------------------
-def solve_ik(
-    kin: PandaKinematics,
-    T_base_flange: np.ndarray,
-    q_seed: np.ndarray,
-    *,
-    margin: float = 0.05,
-    tol: float = 1e-7,
-    max_iter: int = 300,
-    damping: float = 1e-3,
-) -> tuple[np.ndarray, float]:
-    """Joint positions reaching ``T_base_flange`` (damped Newton from ``q_seed``); (q, residual norm).
-
-    The solution is kept ``margin`` rad inside the joint limits.
-    """
-    lo, hi = kin.q_min + margin, kin.q_max - margin
-    q = np.clip(np.asarray(q_seed, dtype=np.float64).copy(), lo, hi)
-    goal = np.asarray(T_base_flange, dtype=np.float64)
-    err = np.full(6, np.inf)
-    for _ in range(max_iter):
-        err = log6(invert(kin.fk(q)) @ goal)  # LOCAL twist from the current to the goal flange pose
-        if float(np.linalg.norm(err)) < tol:
-            break
-        J = kin.jacobian(q, "local")
-        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), err)
-        step = float(np.max(np.abs(dq)))
-        if step > 0.3:
-            dq *= 0.3 / step
-        q = np.clip(q + dq, lo, hi)
-    return q, float(np.linalg.norm(err))
 
 
 def offset_transform(offset: Sequence[float]) -> np.ndarray:
@@ -169,7 +137,8 @@ class MujocoScene(Scene):
 
     def place_camera(self, T_base_camera: np.ndarray, kin: PandaKinematics, X: np.ndarray) -> np.ndarray:
         q_seed = self.world.truth.q()
-        q, res = solve_ik(kin, T_base_camera @ invert(X), q_seed)
+        sol = kin.ik(T_base_camera @ invert(X), q_seed, margin=0.05)
+        q, res = sol.q, math.hypot(sol.translation_error, sol.rotation_error)
         if res > 1e-5:
             raise SceneError(f"initial camera pose is not reachable (IK residual {res:.2e})")
         self.world.set_arm_q(q)

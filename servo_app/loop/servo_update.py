@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.transforms import invert
 from servo_app.control import JointCommand, JointMapper, PandaKinematics, PoseServoLaw, TwistCommand
-from servo_app.loop.target_filter import TargetEstimate, camera_twist_following
+from servo_app.control.target_filter import TargetEstimate, camera_twist_following
 
 
 class ApproachCap(BaseModel):

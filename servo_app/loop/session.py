@@ -21,25 +21,29 @@ from pydantic import BaseModel, ConfigDict, Field
 from drivers.errors import DriverError
 from servo_app.config import AppConfig
 from servo_app.control import PandaKinematics, check_stream
+from servo_app.control.target_filter import FilterParams
 from servo_app.devices import Devices
 from servo_app.loop.control_thread import ControlCore, Event
 from servo_app.loop.runlog import RunLog, make_run_dir
 from servo_app.loop.scene import Scene, make_scene, setup_offset, true_error
 from servo_app.loop.servo_update import ApproachCap, ServoUpdate
-from servo_app.loop.stages import (
-    PoseEstimator,
-    default_filter_params,
-    estimator_from_config,
-    filter_from_config,
-    hand_eye_from_config,
-    law_from_config,
-    mapper_from_config,
-    smoother_from_config,
-    symmetry_group_from_config,
-)
-from servo_app.loop.target_filter import FilterParams
+from servo_app.loop.status import EventKind, VisionStatus
 from servo_app.loop.truth_estimator import TruthEstimator
 from servo_app.loop.vision import VisionResult, VisionWorker
+from servo_app.loop.wiring import (
+    build_estimator,
+    build_filter,
+    build_law,
+    build_mapper,
+    build_smoother,
+    default_filter_params,
+    hand_eye,
+    symmetry_group,
+)
+from servo_app.perception.registry import ESTIMATORS, PoseEstimator
+
+#: ``RunOptions.estimator`` value for the simulator's ground truth instead of an estimator.
+TRUTH = "truth"
 
 #: Default initial camera offset from the desired pose: tx ty tz (m), rx ry rz (deg).
 DEFAULT_OFFSET = (0.05, -0.04, -0.10, -7.0, 8.0, 20.0)
@@ -52,14 +56,13 @@ class RunOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    estimator: Literal["pipeline", "truth"] = Field(
-        "pipeline", description="pipeline = perception.pipeline of the config; truth = simulator ground truth"
+    estimator: str | None = Field(
+        None,
+        description="override perception.estimator: a registered estimator, or 'truth' for the simulator's "
+        "ground truth (sim and mock only)",
     )
     truth_noise: tuple[float, float] = Field(
         (0.0, 0.0), description="truth estimator noise std: translation (m), rotation (rad)"
-    )
-    pipeline: Literal["rgbd", "planar", "traditional", "hsv"] | None = Field(
-        None, description="override perception.pipeline"
     )
     servo_update: Literal["predictive", "per_frame"] = Field(
         "predictive",
@@ -72,10 +75,6 @@ class RunOptions(BaseModel):
     )
     latency_from_wall: bool = Field(
         False, description="lockstep: use the measured wall time of each vision step as its latency"
-    )
-    lost_frames: int = Field(2, ge=1, description="consecutive frames without a pose before a stop")
-    settle_frames: int = Field(
-        3, ge=1, description="consecutive frames within tolerance to call it converged"
     )
     stop_on_converge: bool | None = Field(
         None, description="end when converged (default: static target only)"
@@ -122,8 +121,8 @@ class ServoSession:
         self.progress = progress
         s = cfg.servo
         self.kin = PandaKinematics()
-        self.X = hand_eye_from_config(cfg)
-        self.group = symmetry_group_from_config(cfg)
+        self.X = hand_eye(cfg)
+        self.group = symmetry_group(cfg)
         self.scene = scene if scene is not None else make_scene(devices, self.kin, self.X)
         self.setup: dict[str, Any] = {}
         if o.offset is not None and self.scene.has_truth:
@@ -131,7 +130,7 @@ class ServoSession:
                 self.scene,
                 self.kin,
                 self.X,
-                s.T_desired,
+                s.T_cdes_object,
                 o.offset,
                 devices.camera.intrinsics,
                 cfg.target.size_m,
@@ -139,17 +138,22 @@ class ServoSession:
             self.scene.sync(devices.robot.state().t)
         self.q_start = devices.robot.state().q.copy()
         limits = devices.robot.limits
-        self.smoother = smoother_from_config(cfg, limits, self.q_start)
+        self.smoother = build_smoother(cfg, limits, self.q_start)
         ff = s.feed_forward if o.feed_forward is None else o.feed_forward
         self.feed_forward = ff
+        name = o.estimator or cfg.perception.estimator
+        if name != TRUTH and name not in ESTIMATORS:
+            raise ESTIMATORS.unknown(name)
         fparams = (
             o.filter
             if o.filter is not None
-            else default_filter_params(o.pipeline or cfg.perception.pipeline, devices.camera.has_depth)
+            else default_filter_params(
+                cfg.perception.estimator if name == TRUTH else name, devices.camera.has_depth
+            )
         )
-        target_filter = filter_from_config(cfg, fparams, ff)
+        target_filter = build_filter(cfg, fparams, ff)
         if estimator is None:
-            if o.estimator == "truth":
+            if name == TRUTH:
                 if not self.scene.has_truth:
                     raise ValueError("the truth estimator needs a simulated scene (mujoco or mock backends)")
                 estimator = TruthEstimator(
@@ -159,19 +163,20 @@ class ServoSession:
                     seed=cfg.run.seed,
                 )
             else:
-                estimator = estimator_from_config(cfg, o.pipeline)
+                estimator = build_estimator(cfg, name)
         self.estimator = estimator
+        self.estimator_name = name
         law_args = {}
         servo = None
         if o.servo_update == "per_frame":
             law_args = {
-                "law": law_from_config(cfg),
-                "mapper": mapper_from_config(cfg, self.kin.clone(), limits, self.X),
+                "law": build_law(cfg),
+                "mapper": build_mapper(cfg, self.kin.clone(), limits, self.X),
             }
         else:
             servo = ServoUpdate(
-                law_from_config(cfg),
-                mapper_from_config(cfg, self.kin, limits, self.X),
+                build_law(cfg),
+                build_mapper(cfg, self.kin, limits, self.X),
                 self.kin,
                 self.X,
                 feed_forward=ff,
@@ -183,20 +188,17 @@ class ServoSession:
             self.kin.clone(),
             self.X,
             target_filter,
-            s.T_desired,
+            s.T_cdes_object,
             self.group,
-            pose_jump_m=s.pose_jump_m,
-            pose_jump_rad=s.pose_jump_rad,
+            safety=s.safety,
             **law_args,
         )
         stop_on_converge = o.stop_on_converge if o.stop_on_converge is not None else o.target == "static"
         self.core = ControlCore(
             self.smoother,
             servo,
-            stale_s=s.stale_frame_s,
-            lost_frames=o.lost_frames,
-            settle_frames=o.settle_frames,
-            thresholds=(s.translation_tol_m, s.rotation_tol_rad),
+            safety=s.safety,
+            convergence=s.convergence,
             stop_on_converge=stop_on_converge,
             servo_every=o.servo_every,
         )
@@ -221,7 +223,7 @@ class ServoSession:
         if self.scene.has_truth and r.index >= 0:
             T_true = self._truth_of(r)
             if T_true is not None:
-                true = true_error(self.cfg.servo.T_desired, T_true, self.group)
+                true = true_error(self.cfg.servo.T_cdes_object, T_true, self.group)
         row = self.log.iteration(
             t=t_applied - self.t0,
             frame=r.index,
@@ -282,7 +284,7 @@ class ServoSession:
             if len(stream)
             else []
         )
-        last_fused = next((r for r in reversed(rows) if r["status"] in ("ok", "reacquired")), None)
+        last_fused = next((r for r in reversed(rows) if VisionStatus(r["status"]).fused), None)
         conv_t = None if core.converged_at is None else core.converged_at - self.t0
         conv_it = None
         if conv_t is not None:
@@ -296,7 +298,7 @@ class ServoSession:
         stops = [
             {"t": round(e.t - self.t0, 4), "kind": e.kind, "reason": e.detail}
             for e in core.events
-            if e.kind in ("stop", "terminal", "robot_error", "resume")
+            if e.kind in (EventKind.STOP, EventKind.TERMINAL, EventKind.ROBOT_ERROR, EventKind.RESUME)
         ]
         s = cfg.servo
         summary: dict[str, Any] = {
@@ -304,10 +306,10 @@ class ServoSession:
             "clock": clock,
             "camera": self.devices.camera.backend_name,
             "robot": self.devices.robot.backend_name,
-            "estimator": type(self.estimator).__name__,
+            "estimator": self.estimator_name,
             "servo_update": o.servo_update,
             "law": s.law,
-            "gain": s.gain.model_dump(by_alias=True) if s.law == "pbvs" else s.pid.model_dump(),
+            "law_params": s.law_params().model_dump(mode="json"),
             "feed_forward": self.feed_forward,
             "target": o.target,
             "setup": self.setup,
@@ -321,6 +323,7 @@ class ServoSession:
             "final_error": final,
             "final_true_error": final_true,
             "terminal": core.terminal,
+            "end_reason": core.end,
             "stops": stops,
             "resumes": core.counters.resumes,
             "stream": {

@@ -16,19 +16,23 @@ import signal
 import threading
 from collections.abc import Iterator
 
+from servo_app.loop.status import EndReason
+
 
 class StopFlag:
-    """A thread-safe, first-reason-wins stop request."""
+    """A thread-safe, first-request-wins stop request (an operator's signal: ``EndReason.SIGNAL``)."""
 
     def __init__(self) -> None:
         self._event = threading.Event()
-        self.reason = ""
+        self.reason = EndReason.SIGNAL
+        self.detail = ""
         self.count = 0
 
-    def request(self, reason: str) -> None:
+    def request(self, detail: str, reason: EndReason = EndReason.SIGNAL) -> None:
+        """Ask for a terminal stop; ``detail`` says what asked (``"SIGINT"``)."""
         self.count += 1
         if not self._event.is_set():
-            self.reason = reason
+            self.reason, self.detail = reason, detail
             self._event.set()
 
     @property
@@ -53,7 +57,7 @@ def handle_signals(
         name = signal.Signals(signum).name
         if flag.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt(f"second {name} while stopping")
-        flag.request(f"signal: {name}")
+        flag.request(name)
 
     for s in signals:
         previous[s] = signal.signal(s, handler)

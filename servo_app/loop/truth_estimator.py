@@ -18,7 +18,7 @@ import numpy as np
 
 from drivers.transforms import R_from_thetau, make_T
 from drivers.types import Frame
-from servo_app.loop.stages import PoseEstimator
+from servo_app.perception.registry import PoseEstimator
 from servo_app.perception.types import ObjectPose, PoseQuality
 
 TruthFn = Callable[[Frame], "np.ndarray | None"]

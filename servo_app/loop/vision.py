@@ -15,21 +15,18 @@ in whatever thread or process the runner chose, and returns an immutable
                          v  |                 |
                         LOST --found, inconsistent (the target moved meanwhile)
 
-  A measurement farther than (``pose_jump_m``, ``pose_jump_rad``) from the
+  A measurement farther than (``safety.pose_jump_m``, ``safety.pose_jump_rad``) from the
   estimate's prediction at the frame time (base frame, so the camera's own
   motion does not count, and symmetry-aware) is never fused: it is reported
-  as ``"jump"``; the target is re-acquired once two consecutive measurements
+  as ``JUMP``; the target is re-acquired once two consecutive measurements
   agree with each other, and the estimate restarts from the newest one.
 
 * in ``per_frame`` mode (the classic scheme, kept for comparison), its own law
   and joint mapping: the joint-velocity target is computed from this frame's
   pose and held by the control side until the next frame.
 
-Statuses of a result: ``ok`` (fused), ``reacquired`` (fused after a reset of
-the estimate: the control side restarts the law), ``lost`` (no pose),
-``jump`` (rejected), ``reacquiring`` (a candidate after a jump, not fused yet),
-``outlier`` (inside the jump limits but outside the target filter's gate: not
-fused, no stop), ``error`` (the estimator raised or returned garbage; treated like lost).
+The status of a result is a :class:`~servo_app.loop.status.VisionStatus` (its
+members document what each means).
 """
 
 from __future__ import annotations
@@ -43,9 +40,11 @@ import numpy as np
 from drivers.transforms import invert, pose_error, validate_T
 from drivers.types import Frame
 from servo_app.control import JointMapper, PandaKinematics, PoseServoLaw, pose_features
+from servo_app.control.supervision import SafetyParams
 from servo_app.control.symmetry import align_to_reference, choose_desired
-from servo_app.loop.stages import PoseEstimator
-from servo_app.loop.target_filter import TargetEstimate, TargetFilter
+from servo_app.control.target_filter import TargetEstimate, TargetFilter
+from servo_app.loop.status import VisionStatus
+from servo_app.perception.registry import PoseEstimator
 from servo_app.perception.types import ObjectPose
 
 
@@ -63,7 +62,7 @@ class VisionResult:
     Attributes:
         index: frame index.
         t_frame: capture time of the frame.
-        status: ``ok`` | ``reacquired`` | ``lost`` | ``jump`` | ``reacquiring`` | ``error``.
+        status: what the frame produced (:class:`VisionStatus`).
         reason: why not ``ok`` (estimator reason, jump size...).
         T_camera_object: the measurement (symmetry-aligned with the estimate), or None.
         T_base_object: the same in the base frame, or None.
@@ -81,7 +80,7 @@ class VisionResult:
 
     index: int
     t_frame: float
-    status: str
+    status: VisionStatus
     reason: str = ""
     T_camera_object: np.ndarray | None = None
     T_base_object: np.ndarray | None = None
@@ -94,9 +93,12 @@ class VisionResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     symmetry_note: str = ""
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "status", VisionStatus(self.status))  # "ok" -> VisionStatus.OK
+
     @property
     def fused(self) -> bool:
-        return self.status in ("ok", "reacquired")
+        return self.status.fused
 
     @property
     def translation_error(self) -> float:
@@ -124,7 +126,7 @@ class VisionWorker:
         target_filter: the base-frame target estimate (owned by this worker).
         T_cdes_object: desired object pose in the camera frame, for the logged error.
         symmetry_group: proper rotations of the block.
-        pose_jump_m, pose_jump_rad: rejection thresholds.
+        safety: ``servo.safety`` (the jump rejection thresholds ``pose_jump_m``, ``pose_jump_rad``).
         law, mapper: given -> per_frame mode (the classic loop): the law runs here on each frame.
     """
 
@@ -137,8 +139,7 @@ class VisionWorker:
         T_cdes_object: np.ndarray,
         symmetry_group: tuple[np.ndarray, ...] = (np.eye(3),),
         *,
-        pose_jump_m: float = 0.05,
-        pose_jump_rad: float = 0.5,
+        safety: SafetyParams | None = None,
         law: PoseServoLaw | None = None,
         mapper: JointMapper | None = None,
     ) -> None:
@@ -148,15 +149,14 @@ class VisionWorker:
         self.filter = target_filter
         self.T_cdes_object = validate_T(T_cdes_object, "T_cdes_object").copy()
         self.group = tuple(symmetry_group)
-        self.pose_jump_m = float(pose_jump_m)
-        self.pose_jump_rad = float(pose_jump_rad)
+        self.safety = safety or SafetyParams()
         if (law is None) != (mapper is None):
             raise ValueError("per_frame mode needs both a law and a mapper")
         self.law = law
         self.mapper = mapper
         self.state = Acquisition.INIT
         self._candidate: np.ndarray | None = None
-        self._T_cdes: np.ndarray | None = None  # equivalent desired pose chosen at (re)acquisition
+        self._T_cdes_chosen: np.ndarray | None = None  # equivalent desired pose chosen at (re)acquisition
         self._q_frame = np.zeros(kin.nq)
         self.n_frames = 0
 
@@ -172,7 +172,7 @@ class VisionWorker:
             self.law.reset()
         self.state = Acquisition.INIT
         self._candidate = None
-        self._T_cdes = None
+        self._T_cdes_chosen = None
 
     # -- main entry -----------------------------------------------------------------------
     def process(self, frame: Frame, q_frame: np.ndarray, t_frame: float) -> VisionResult:
@@ -185,23 +185,33 @@ class VisionWorker:
             pose = self.estimator.estimate(frame)
         except Exception as exc:  # a broken estimator must not take the loop down
             return self._lost(
-                index, t_frame, f"error: estimator raised {type(exc).__name__}: {exc}", t0, "error"
+                index, t_frame, f"error: estimator raised {type(exc).__name__}: {exc}", t0, VisionStatus.ERROR
             )
         if not isinstance(pose, ObjectPose):
-            return self._lost(index, t_frame, f"error: estimator returned {type(pose).__name__}", t0, "error")
+            return self._lost(
+                index, t_frame, f"error: estimator returned {type(pose).__name__}", t0, VisionStatus.ERROR
+            )
         timings = dict(pose.quality.timings_ms)
         if not pose.found:
-            return self._lost(index, t_frame, pose.quality.reason or "not_found", t0, "lost", timings)
+            return self._lost(
+                index, t_frame, pose.quality.reason or "not_found", t0, VisionStatus.LOST, timings
+            )
         try:
             T_c_o = validate_T(pose.T_camera_object, "T_camera_object")
             T_b_c = self.kin.fk(q_frame) @ self.X
         except ValueError as exc:
-            return self._lost(index, t_frame, f"error: {exc}", t0, "error", timings)
+            return self._lost(index, t_frame, f"error: {exc}", t0, VisionStatus.ERROR, timings)
         return self._measured(index, t_frame, T_c_o, T_b_c, t0, timings)
 
     # -- helpers --------------------------------------------------------------------------
     def _lost(
-        self, index: int, t: float, reason: str, t0: float, status: str, timings: dict | None = None
+        self,
+        index: int,
+        t: float,
+        reason: str,
+        t0: float,
+        status: VisionStatus,
+        timings: dict | None = None,
     ) -> VisionResult:
         if self.state is Acquisition.TRACKING:
             self.state = Acquisition.LOST
@@ -211,7 +221,7 @@ class VisionWorker:
 
     def _jump(self, T_a: np.ndarray, T_b: np.ndarray) -> tuple[bool, float, float]:
         dt, dr = pose_error(T_a, T_b)
-        return (dt > self.pose_jump_m or dr > self.pose_jump_rad), dt, dr
+        return (dt > self.safety.pose_jump_m or dr > self.safety.pose_jump_rad), dt, dr
 
     def _measured(
         self,
@@ -223,10 +233,10 @@ class VisionWorker:
         timings: dict,
     ) -> VisionResult:
         T_b_o = T_b_c @ T_c_o
-        status, reason = "ok", ""
+        status, reason = VisionStatus.OK, ""
         if self.state is Acquisition.INIT:
             self.filter.reset(T_b_o, t)
-            status = "reacquired"
+            status = VisionStatus.REACQUIRED
         elif self.state is Acquisition.REACQUIRING:
             assert self._candidate is not None
             T_pred = self.filter.predict(t).T_base_object
@@ -240,9 +250,9 @@ class VisionWorker:
                 jumped, dt, dr = self._jump(self._candidate, T_b_o)
                 if jumped:
                     self._candidate = T_b_o
-                    return self._reject(index, t, T_c_o, T_b_o, t0, timings, "reacquiring", dt, dr)
+                    return self._reject(index, t, T_c_o, T_b_o, t0, timings, VisionStatus.REACQUIRING, dt, dr)
                 self.filter.reset(T_b_o, t)
-                status = "reacquired"
+                status = VisionStatus.REACQUIRED
         else:  # TRACKING or LOST: compare with the estimate's prediction
             T_pred = self.filter.predict(t).T_base_object
             T_b_o = self._align(T_b_o, T_pred)
@@ -250,14 +260,14 @@ class VisionWorker:
             if jumped:
                 self._candidate = T_b_o
                 self.state = Acquisition.REACQUIRING
-                return self._reject(index, t, T_c_o, T_b_o, t0, timings, "jump", dt, dr)
+                return self._reject(index, t, T_c_o, T_b_o, t0, timings, VisionStatus.JUMP, dt, dr)
             if not self.filter.update(T_b_o, t):
                 if getattr(self.filter, "last_outcome", "") == "outlier":
                     self.state = Acquisition.TRACKING
                     return VisionResult(
                         index,
                         t,
-                        "outlier",
+                        VisionStatus.OUTLIER,
                         "innovation beyond the target filter's gate: not fused",
                         invert(T_b_c) @ T_b_o,
                         T_b_o,
@@ -270,7 +280,9 @@ class VisionWorker:
         T_c_o = invert(T_b_c) @ T_b_o  # the symmetry-aligned measurement in the camera frame
         est = self.filter.predict(t)
         T_c_o_est = invert(T_b_c) @ est.T_base_object  # what the servo sees at the frame time
-        e_raw, e, dq, v_c, law_note = self._error_and_law(T_c_o, T_c_o_est, t, status == "reacquired")
+        e_raw, e, dq, v_c, law_note = self._error_and_law(
+            T_c_o, T_c_o_est, t, status is VisionStatus.REACQUIRED
+        )
         return VisionResult(
             index,
             t,
@@ -301,13 +313,14 @@ class VisionWorker:
         T_b_o: np.ndarray,
         t0: float,
         timings: dict,
-        status: str,
+        status: VisionStatus,
         dt: float,
         dr: float,
     ) -> VisionResult:
         reason = (
             f"pose jump {1e3 * dt:.1f} mm / {np.degrees(dr):.1f} deg "
-            f"(limits {1e3 * self.pose_jump_m:.0f} mm / {np.degrees(self.pose_jump_rad):.0f} deg)"
+            f"(limits {1e3 * self.safety.pose_jump_m:.0f} mm / "
+            f"{np.degrees(self.safety.pose_jump_rad):.0f} deg)"
         )
         return VisionResult(
             index,
@@ -325,11 +338,11 @@ class VisionWorker:
     def _error_and_law(
         self, T_c_o: np.ndarray, T_c_o_est: np.ndarray, t: float, restart: bool
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, str]:
-        if restart or self._T_cdes is None:
+        if restart or self._T_cdes_chosen is None:
             # the equivalent desired pose the law will choose (it logs its own choice)
-            self._T_cdes = choose_desired(self.T_cdes_object, T_c_o, self.group).T_cdes_object
-        e_raw = pose_features(self._T_cdes, T_c_o).e
-        e = pose_features(self._T_cdes, T_c_o_est).e
+            self._T_cdes_chosen = choose_desired(self.T_cdes_object, T_c_o, self.group).T_cdes_object
+        e_raw = pose_features(self._T_cdes_chosen, T_c_o).e
+        e = pose_features(self._T_cdes_chosen, T_c_o_est).e
         if self.law is None or self.mapper is None:
             return e_raw, e, None, None, ""
         if restart:

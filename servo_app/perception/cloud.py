@@ -3,15 +3,36 @@
 Back-projection is the pinhole model of the (aligned, undistorted) depth
 stream: ``p = z · K^-1 [u, v, 1]^T`` with ``z`` the metric z-depth. Invalid
 depth (NaN, <= 0) is skipped. open3d is used for voxel down-sampling and
-normals (it is only imported by the perception modules that need it).
+normals; it is imported on first use (:func:`open3d`), so importing the
+perception modules -- and the CLI -- stays fast (open3d alone takes ~1.4 s).
 """
 
 from __future__ import annotations
 
+import functools
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
-import open3d as o3d
 
 from drivers.types import Intrinsics
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+
+@functools.cache
+def open3d() -> ModuleType:
+    """The ``open3d`` module, imported once on first use, with its logging reduced to errors."""
+    import open3d as module
+
+    module.utility.set_verbosity_level(module.utility.VerbosityLevel.Error)
+    return module
+
+
+def registration() -> Any:
+    """``open3d.pipelines.registration`` (imports open3d on first use)."""
+    return open3d().pipelines.registration
 
 
 def backproject(
@@ -47,10 +68,11 @@ def backproject(
 
 def to_o3d(points: np.ndarray, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
     """open3d cloud from (N, 3) points (and optional normals), float64."""
-    pc = o3d.geometry.PointCloud()
-    pc.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
+    o3d_ = open3d()
+    pc = o3d_.geometry.PointCloud()
+    pc.points = o3d_.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
     if normals is not None:
-        pc.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals, dtype=np.float64))
+        pc.normals = o3d_.utility.Vector3dVector(np.ascontiguousarray(normals, dtype=np.float64))
     return pc
 
 
@@ -64,6 +86,6 @@ def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
 def with_normals(points: np.ndarray, radius: float, max_nn: int = 20) -> o3d.geometry.PointCloud:
     """Cloud with normals estimated by PCA over a hybrid radius/kNN neighbourhood, oriented to the camera."""
     pc = to_o3d(points)
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+    pc.estimate_normals(open3d().geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     return pc

@@ -53,8 +53,11 @@ Classification is a look-up table over all 180 x 256 (H, S) pairs, so a
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import json
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -402,6 +405,65 @@ class HSClassifier:
         )
         out.set_classes(ColourClass(**c) for c in data["classes"])
         return out
+
+
+class ClassifierFileError(ValueError):
+    """An H-S classifier file that cannot be used; ``problems`` lists every reason as ``key: what``."""
+
+    def __init__(self, path: str | Path, problems: Sequence[str]) -> None:
+        self.path = str(path)
+        self.problems = tuple(problems)
+        super().__init__(f"{path}: " + "; ".join(self.problems))
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def load_classifier_file(path: str | Path) -> HSClassifier:
+    """Read and check an H-S classifier JSON (``HSClassifier.to_dict()``, as ``rgbd-servo hsv-train`` writes).
+
+    Raises:
+        ClassifierFileError: naming the file and the bad key -- not readable, not JSON, no
+            ``classes`` list, a circle without a name, with a centre outside the H-S plane or
+            a radius <= 0, or data ``HSClassifier.from_dict`` rejects.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ClassifierFileError(path, ["file not found (write one with 'rgbd-servo hsv-train')"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ClassifierFileError(path, [f"cannot read it: {exc}"]) from None
+    except json.JSONDecodeError as exc:
+        raise ClassifierFileError(
+            path, [f"not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}"]
+        ) from None
+    if not isinstance(data, Mapping):
+        raise ClassifierFileError(path, [f"got {type(data).__name__}; expected a mapping with 'classes'"])
+    classes = data.get("classes")
+    if not isinstance(classes, list) or not classes:
+        raise ClassifierFileError(
+            path,
+            [f"classes: got {classes!r:.60}; expected a non-empty list of {{name, h, s, radius}} circles"],
+        )
+    problems = []
+    for i, c in enumerate(classes):
+        ok = isinstance(c, Mapping) and isinstance(c.get("name"), str) and c["name"] != ""
+        ok = ok and all(_finite(c.get(k)) for k in ("h", "s", "radius"))
+        if not ok or not (0 <= c["h"] <= 180 and 0 <= c["s"] <= 255 and c["radius"] > 0):
+            problems.append(
+                f"classes[{i}]: got {c!r:.60}; expected {{name: str, h: [0, 180], s: [0, 255], radius: > 0}} "
+                "(OpenCV H-S units)"
+            )
+    if problems:
+        raise ClassifierFileError(path, problems)
+    try:
+        return HSClassifier.from_dict(data)
+    except Exception as exc:  # any rejection of the data is one clear error naming the file
+        raise ClassifierFileError(
+            path, [f"not a valid H-S classifier ({type(exc).__name__}: {exc})"]
+        ) from None
 
 
 def target_threshold_classifier(

@@ -1,41 +1,30 @@
-"""Pose of the block from one planar (Basler-like) camera: PnP on outline corners, and MHD + annealing.
+"""Pose of the block from one planar (Basler-like) camera: PnP on the outline's corners.
 
-Two estimators, both returning ``ObjectPose`` (``T_camera_object``: block
-frame of ``BoxTarget`` in the camera optical frame, metres):
+``estimate_planar_pnp`` returns an ``ObjectPose`` (``T_camera_object``: block
+frame of ``BoxTarget`` in the camera optical frame, metres). The block's image
+outline (mask -> largest blob -> convex hull -> Douglas-Peucker polygon, sides
+refined by line fits) gives 4-6 corners. Which box corners they are is unknown,
+so every *silhouette cycle* a box can show (3 faces visible: 8 hexagons; 2
+faces: 12 hexagons; 1 face: 6 quads, plus those with near-collinear corners
+dropped) is tried in every rotation and direction with ``cv2.solvePnP``
+(SQPnP); with ``prev_T`` the corners are first matched to its projected outline
+(one solve). The known block size gives absolute scale. The lowest corner
+reprojection error wins among hypotheses whose projected box covers the outline
+(IoU >= ``min_outline_iou``); ties (the block's 180-degree symmetries, or planar
+flips) are broken by the rotation nearest ``prev_T`` -- or, without one, nearest
+the reference orientation "top (+z) towards the camera, +x along image +u"
+(``quality.symmetry`` says which). The winner is refined on point-to-side
+distances (a corner's position *along* a nearly straight side is ill-defined);
+``quality.rmse`` is that RMS in pixels.
 
-* ``estimate_planar_pnp`` -- the block's image outline (mask -> largest blob ->
-  convex hull -> Douglas-Peucker polygon, sides refined by line fits) gives 4-6
-  corners. Which box corners they are is unknown, so every *silhouette cycle*
-  a box can show (3 faces visible: 8 hexagons; 2 faces: 12 hexagons; 1 face: 6
-  quads, plus those with near-collinear corners dropped) is tried in every
-  rotation and direction with ``cv2.solvePnP`` (SQPnP); with ``prev_T`` the
-  corners are first matched to its projected outline (one solve). The known
-  block size gives absolute scale. The lowest corner reprojection error wins
-  among hypotheses whose projected box covers the outline (IoU >=
-  ``min_outline_iou``); ties (the block's 180-degree symmetries, or planar
-  flips) are broken by the rotation nearest ``prev_T`` -- or, without one,
-  nearest the reference orientation "top (+z) towards the camera, +x along
-  image +u" (``quality.symmetry`` says which). The winner is refined on
-  point-to-side distances (a corner's position *along* a nearly straight side
-  is ill-defined); ``quality.rmse`` is that RMS in pixels.
-* ``estimate_planar_mhd`` -- paper 000, sec. 3.3: the boundary point set T
-  (mask outline + Canny edges of the grey image inside the blob, so inner
-  edges between differently lit faces count) is matched to the *visible*
-  projected wireframe (``wireframe.visible_wireframe``: hidden lines removed
-  with face normals) by the modified Hausdorff distance (eq. 10, with eq. 11
-  point-to-segment distances; see ``hausdorff``), minimised over 6 DoF by
-  simulated annealing (``scipy.optimize.dual_annealing``) in a box around the
-  initial guess (``init_T``: the previous pose, else the PnP estimate),
-  then polished by Nelder-Mead. The model-to-image direction reads a distance
-  transform of the boundary image, so each evaluation costs ~0.1-0.3 ms. The
-  optimiser minimises the mean of the two directed distances by default
-  (``combine``); ``quality.rmse`` is eq. 10's H = max(h(T,M), h(M,T)) in pixels.
-  "Not found" when the MHD with h(M,T) over the outline edges only exceeds
-  ``max_mhd_px`` (inner edges between equally lit faces may have no image edge).
+The paper's MHD + simulated-annealing estimator is in
+:mod:`servo_app.perception.planar_mhd`; the estimator ``planar`` that runs
+either in the servo loop is :mod:`servo_app.perception.planar_estimator`. The
+parameters of both are :class:`PlanarParams` (``perception.planar``).
 
-Both never raise on bad input: an empty mask, a frame of zeros, a mono
-frame without a mask, a target touching the image border ("leaving the
-image") or a bad ``init_T`` give ``ObjectPose.not_found(reason)``.
+Never raises on bad input: an empty mask, a frame of zeros, a mono frame
+without a mask, a target touching the image border ("leaving the image") or a
+bad ``prev_T`` give ``ObjectPose.not_found(reason)``.
 """
 
 from __future__ import annotations
@@ -47,12 +36,11 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-from scipy.optimize import dual_annealing, minimize
+from pydantic import Field
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
+from servo_app.params import Bool, Float, Int, StageParams
 from servo_app.perception.components import largest_component, outer_contour, touches_border
-from servo_app.perception.hausdorff import DistanceField, nearest_segment_distances
 from servo_app.perception.hsv import HSClassifier, segment_target, segment_target_with_reason
 from servo_app.perception.types import ObjectPose, PoseQuality
 from servo_app.perception.wireframe import (
@@ -62,14 +50,11 @@ from servo_app.perception.wireframe import (
     box_symmetries,
     nearest_symmetric,
     project,
-    sample_segments,
     transform_points,
-    visible_wireframe,
 )
 
 __all__ = [
     "PlanarParams",
-    "estimate_planar_mhd",
     "estimate_planar_pnp",
     "outline_corners",
     "segment_target",
@@ -80,32 +65,35 @@ __all__ = [
 R_REFERENCE = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 
 
-class PlanarParams(BaseModel):
-    """Tuning of the planar estimators (pixels, metres, degrees as named)."""
+class PlanarParams(StageParams):
+    """``perception.planar``: the planar estimators (pixels, metres, degrees as named)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    method: Literal["pnp", "mhd_annealing"] = Field(
+        "pnp",
+        description="pose method of the planar estimator: PnP on corners, or the paper's MHD + annealing",
+    )
 
     segmentation: Literal["auto", "hsv", "threshold"] = Field(
         "auto", description="mask source when none is given: HS classifier ('hsv') or target-colour circle"
     )
-    threshold_radius: float = Field(28.0, gt=0, description="H-S radius of the target-colour threshold")
-    min_area_px: int = Field(150, ge=15, description="smallest blob (px) accepted as the target")
-    border_margin_px: int = Field(
+    threshold_radius: Float = Field(28.0, gt=0, description="H-S radius of the target-colour threshold")
+    min_area_px: Int = Field(150, ge=15, description="smallest blob (px) accepted as the target")
+    border_margin_px: Int = Field(
         2, ge=0, description="a blob this close to the border is 'leaving the image'"
     )
     poly_epsilon_fracs: tuple[float, ...] = Field(
         (0.003, 0.005, 0.008, 0.012, 0.018, 0.025, 0.035, 0.05),
         description="Douglas-Peucker tolerances (fraction of perimeter) tried until <= 6 vertices",
     )
-    collinear_deg: float = Field(
+    collinear_deg: Float = Field(
         6.0, ge=0, description="drop outline vertices whose turning angle is below this"
     )
-    edge_offset_px: float = Field(
+    edge_offset_px: Float = Field(
         0.5, description="shift fitted sides outwards: mask pixel centres lie ~0.5 px inside the true edge"
     )
-    max_reproj_px: float = Field(3.0, gt=0, description="PnP is 'not found' above this corner RMS error")
-    tie_px: float = Field(0.35, ge=0, description="hypotheses within this RMS of the best count as ties")
-    min_outline_iou: float = Field(
+    max_reproj_px: Float = Field(3.0, gt=0, description="PnP is 'not found' above this corner RMS error")
+    tie_px: Float = Field(0.35, ge=0, description="hypotheses within this RMS of the best count as ties")
+    min_outline_iou: Float = Field(
         0.93,
         ge=0,
         le=1,
@@ -115,31 +103,30 @@ class PlanarParams(BaseModel):
     search_translation_m: tuple[float, float, float] = Field(
         (0.008, 0.008, 0.02), description="annealing half-range of the translation (camera x, y, z), m"
     )
-    search_rotation_deg: float = Field(
+    search_rotation_deg: Float = Field(
         6.0, gt=0, description="annealing half-range of each rotation-vector component"
     )
-    anneal_maxiter: int = Field(20, ge=1, description="dual_annealing global iterations")
-    anneal_local_search: bool = Field(False, description="dual_annealing's own L-BFGS-B local search")
-    polish: bool = Field(True, description="Nelder-Mead polish of the annealing optimum")
-    polish_maxfev: int = Field(400, ge=0, description="evaluations per Nelder-Mead polish run")
-    polish_restarts: int = Field(2, ge=0, description="Nelder-Mead restarts while they still improve")
+    anneal_maxiter: Int = Field(20, ge=1, description="dual_annealing global iterations")
+    anneal_local_search: Bool = Field(False, description="dual_annealing's own L-BFGS-B local search")
+    polish: Bool = Field(True, description="Nelder-Mead polish of the annealing optimum")
+    polish_maxfev: Int = Field(400, ge=0, description="evaluations per Nelder-Mead polish run")
+    polish_restarts: Int = Field(2, ge=0, description="Nelder-Mead restarts while they still improve")
     combine: Literal["max", "mean"] = Field(
         "mean",
         description="objective: max(h(T,M), h(M,T)) as eq. 10, or their mean (no ridge where the two "
         "cross: far fewer stalls; the reported MHD is always eq. 10's max)",
     )
-    max_boundary_points: int = Field(300, ge=20, description="boundary points kept (evenly subsampled)")
-    sample_step_px: float = Field(2.0, gt=0, description="spacing of model samples along visible edges")
-    truncate_px: float = Field(20.0, gt=0, description="cap on each point distance (robustness to outliers)")
-    canny_low: float = Field(20.0, ge=0, description="Canny low threshold on the blurred grey image")
-    canny_high: float = Field(50.0, ge=0, description="Canny high threshold")
-    use_inner_edges: bool = Field(True, description="add Canny edges inside the blob (inner box edges)")
-    max_mhd_px: float = Field(
+    max_boundary_points: Int = Field(300, ge=20, description="boundary points kept (evenly subsampled)")
+    sample_step_px: Float = Field(2.0, gt=0, description="spacing of model samples along visible edges")
+    truncate_px: Float = Field(20.0, gt=0, description="cap on each point distance (robustness to outliers)")
+    canny_low: Float = Field(20.0, ge=0, description="Canny low threshold on the blurred grey image")
+    canny_high: Float = Field(50.0, ge=0, description="Canny high threshold")
+    use_inner_edges: Bool = Field(True, description="add Canny edges inside the blob (inner box edges)")
+    max_mhd_px: Float = Field(
         2.0,
         gt=0,
         description="'not found' when the MHD, with h(M,T) over the outline edges only, exceeds this",
     )
-    seed: int = Field(0, description="random seed of the annealing")
 
 
 DEFAULT_PLANAR_PARAMS = PlanarParams()
@@ -148,11 +135,11 @@ DEFAULT_PLANAR_PARAMS = PlanarParams()
 # ---------------------------------------------------------------------------------------------
 # helpers shared by both estimators
 # ---------------------------------------------------------------------------------------------
-def _ms(t0: float) -> float:
+def elapsed_ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-def _target_mask(
+def target_blob(
     frame: Frame,
     target: BoxTarget,
     mask: np.ndarray | None,
@@ -485,7 +472,7 @@ def _outline_consistent(T: np.ndarray, corners_px: np.ndarray, size, K: np.ndarr
     return float(inter / union) if union > 0 else 0.0
 
 
-def _choose_symmetric(T: np.ndarray, prev_T: np.ndarray | None, size) -> tuple[np.ndarray, str]:
+def choose_symmetric(T: np.ndarray, prev_T: np.ndarray | None, size) -> tuple[np.ndarray, str]:
     ref = (
         prev_T if prev_T is not None else np.block([[R_REFERENCE, np.zeros((3, 1))], [np.zeros((1, 3)), 1.0]])
     )
@@ -495,7 +482,7 @@ def _choose_symmetric(T: np.ndarray, prev_T: np.ndarray | None, size) -> tuple[n
     return T_best, f"equivalent {k} of {n}, nearest the {what} ({np.degrees(ang):.1f} deg)"
 
 
-def _valid_T(T: object) -> np.ndarray | None:
+def valid_T(T: object) -> np.ndarray | None:
     try:
         a = np.asarray(T, dtype=np.float64)
     except (TypeError, ValueError):
@@ -534,15 +521,15 @@ def estimate_planar_pnp(
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     try:
-        prev = _valid_T(prev_T) if prev_T is not None else None
-        blob, reason = _target_mask(frame, target, mask, params, classifier)
-        timings["segment"] = _ms(t0)
+        prev = valid_T(prev_T) if prev_T is not None else None
+        blob, reason = target_blob(frame, target, mask, params, classifier)
+        timings["segment"] = elapsed_ms(t0)
         area = int(blob.sum())
         if reason:
             return ObjectPose.not_found(reason, frame.t_host, mask_area=area, timings_ms=timings)
         t1 = time.perf_counter()
         corners, sides = outline_corners_and_sides(blob, params)
-        timings["outline"] = _ms(t1)
+        timings["outline"] = elapsed_ms(t1)
         if len(corners) < 4:
             return ObjectPose.not_found(
                 "no_outline: could not approximate the blob by a 4-6 vertex polygon",
@@ -558,7 +545,7 @@ def estimate_planar_pnp(
         tracked = bool(results)
         if not results:
             results = _solve_hypotheses(corners, target.size, intr.K, intr.dist)
-        timings["pnp"] = _ms(t1)
+        timings["pnp"] = elapsed_ms(t1)
         if not results:
             return ObjectPose.not_found(
                 "pnp_failed: no hypothesis solved", frame.t_host, mask_area=area, timings_ms=timings
@@ -591,10 +578,10 @@ def estimate_planar_pnp(
         T_ref, rms_sides = _refine_on_sides(T, box_corners(target.size)[h], sides, intr.K, intr.dist)
         if np.isfinite(rms_sides) and transform_points(T_ref, box_corners(target.size))[:, 2].min() > Z_MIN:
             T, rms = T_ref, rms_sides
-        timings["refine"] = _ms(t1)
+        timings["refine"] = elapsed_ms(t1)
         iou = _outline_consistent(T, und, target.size, K_ideal)
-        T, sym = _choose_symmetric(T, prev, target.size)
-        timings["total"] = _ms(t0)
+        T, sym = choose_symmetric(T, prev, target.size)
+        timings["total"] = elapsed_ms(t0)
         if rms > params.max_reproj_px:
             return ObjectPose.not_found(
                 f"pnp_residual: {rms:.2f} px > {params.max_reproj_px} px",
@@ -616,296 +603,7 @@ def estimate_planar_pnp(
         )
         return ObjectPose(T, q, frame.t_host)
     except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:  # never into the control loop
-        timings["total"] = _ms(t0)
+        timings["total"] = elapsed_ms(t0)
         return ObjectPose.not_found(
             f"internal_error: {type(exc).__name__}: {exc}", frame.t_host, timings_ms=timings
         )
-
-
-# ---------------------------------------------------------------------------------------------
-# MHD + simulated annealing
-# ---------------------------------------------------------------------------------------------
-def boundary_points(
-    frame: Frame, blob: np.ndarray, params: PlanarParams = DEFAULT_PLANAR_PARAMS
-) -> tuple[np.ndarray, np.ndarray]:
-    """Inner-edge image (H x W bool, for the distance transform) and all boundary points (Nx2 px).
-
-    The points are the blob's outline (pixel centres shifted ``edge_offset_px``
-    outwards, i.e. on the sub-pixel edge) plus Canny edges of the grey image
-    strictly inside the blob (inner box edges between differently lit faces).
-    """
-    H, W = blob.shape
-    edges = np.zeros((H, W), dtype=bool)
-    c = outer_contour(blob)
-    outline = _offset_outline(c, blob, params.edge_offset_px)
-    if params.use_inner_edges:
-        ys, xs = np.nonzero(blob)
-        y0, y1 = max(ys.min() - 4, 0), min(ys.max() + 5, H)
-        x0, x1 = max(xs.min() - 4, 0), min(xs.max() + 5, W)
-        roi = frame.color[y0:y1, x0:x1]
-        grey = roi if roi.ndim == 2 else cv2.cvtColor(roi, cv2.COLOR_RGB2GRAY)
-        grey = cv2.GaussianBlur(grey, (5, 5), 1.0)
-        canny = cv2.Canny(grey, params.canny_low, params.canny_high, L2gradient=True) > 0
-        inner = cv2.erode(blob[y0:y1, x0:x1].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        inner_edges = canny & inner
-        edges[y0:y1, x0:x1] = inner_edges
-        v, u = np.nonzero(inner_edges)
-        outline = np.concatenate([outline, np.stack([u + x0, v + y0], axis=1).astype(np.float64)])
-    return edges, outline
-
-
-def _offset_outline(contour: np.ndarray, blob: np.ndarray, offset: float) -> np.ndarray:
-    """Contour pixel centres moved ``offset`` px outwards along the local normal (sub-pixel edge)."""
-    c = contour.astype(np.float64)
-    if len(c) < 8 or offset == 0:
-        return c
-    tangent = np.roll(c, -3, axis=0) - np.roll(c, 3, axis=0)
-    norm = np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.stack([tangent[:, 1], -tangent[:, 0]], axis=1) / np.where(norm > 0, norm, 1.0)
-    probe = np.rint(c + 2.0 * normal).astype(int)
-    H, W = blob.shape
-    ok = (probe[:, 0] >= 0) & (probe[:, 0] < W) & (probe[:, 1] >= 0) & (probe[:, 1] < H)
-    inside = np.zeros(len(c), bool)
-    inside[ok] = blob[probe[ok, 1], probe[ok, 0]]
-    if inside.mean() > 0.5:  # the normal points into the blob: flip the orientation
-        normal = -normal
-    return c + offset * normal
-
-
-class MHDObjective:
-    """MHD (px) of the visible projected wireframe at a pose vs fixed boundary points.
-
-    ``__call__(x)`` takes x = [dt (3, m, camera frame), dr (3, rotation vector rad,
-    camera frame, about the block centre)] relative to ``T0``.
-    """
-
-    def __init__(
-        self,
-        points: np.ndarray,
-        field: DistanceField,
-        T0: np.ndarray,
-        size: tuple[float, float, float],
-        K: np.ndarray,
-        params: PlanarParams,
-    ) -> None:
-        self.points = points
-        self.field = field
-        self.T0 = T0
-        self.size = size
-        self.K = K
-        self.step = params.sample_step_px
-        self.trunc = params.truncate_px
-        self.combine = params.combine
-        self.n_eval = 0
-
-    def pose(self, x: np.ndarray) -> np.ndarray:
-        T = self.T0.copy()
-        T[:3, :3] = cv2.Rodrigues(np.asarray(x[3:6], dtype=np.float64))[0] @ self.T0[:3, :3]
-        T[:3, 3] = self.T0[:3, 3] + x[:3]
-        return T
-
-    def terms(self, T: np.ndarray, silhouette_only: bool = False) -> tuple[float, float]:
-        """(h(T, M^), h(M^, T)) in px, each distance truncated at ``truncate_px``.
-
-        ``silhouette_only``: h(M^, T) over the outline edges only (inner edges
-        between equally lit faces may have no image edge at all).
-        """
-        wf = visible_wireframe(T, self.size, self.K)
-        if not wf.valid or len(wf.a) == 0:
-            return self.trunc, self.trunc
-        d = nearest_segment_distances(self.points, wf.a, wf.b)
-        h_tm = float(np.minimum(d, self.trunc).mean())
-        a, b = (wf.a[wf.silhouette], wf.b[wf.silhouette]) if silhouette_only else (wf.a, wf.b)
-        samples = sample_segments(a, b, self.step)
-        h_mt = float(np.minimum(self.field.lookup(samples), self.trunc).mean())
-        return h_tm, h_mt
-
-    def outline_mhd(self, T: np.ndarray) -> float:
-        """Acceptance test: eq.-10 MHD with h(M^, T) over the outline edges only (px)."""
-        return max(self.terms(T, silhouette_only=True))
-
-    def __call__(self, x: np.ndarray) -> float:
-        self.n_eval += 1
-        h_tm, h_mt = self.terms(self.pose(x))
-        return max(h_tm, h_mt) if self.combine == "max" else 0.5 * (h_tm + h_mt)
-
-
-def estimate_planar_mhd(
-    frame: Frame,
-    target: BoxTarget = DEFAULT_TARGET,
-    init_T: np.ndarray | None = None,
-    params: PlanarParams = DEFAULT_PLANAR_PARAMS,
-    *,
-    mask: np.ndarray | None = None,
-    classifier: HSClassifier | None = None,
-) -> ObjectPose:
-    """``T_camera_object`` by minimising the MHD of boundary vs visible wireframe (see module docstring).
-
-    Args:
-        frame: colour frame (mono works when ``mask`` is given) with intrinsics.
-        target: block size and colour.
-        init_T: initial guess (previous pose); None -> ``estimate_planar_pnp``.
-            If the search from ``init_T`` ends above ``max_mhd_px``, it is retried from PnP.
-        params: ``PlanarParams``.
-        mask: target mask; segmented by colour when None.
-        classifier: optional fitted ``HSClassifier``.
-
-    ``quality``: ``rmse`` = final MHD (px); ``inliers`` = boundary points within
-    2 px of the model; ``fitness`` = fraction of model samples within 2 px of the
-    boundary; ``timings_ms`` with segment/boundary/init/anneal/polish/total.
-    """
-    t0 = time.perf_counter()
-    timings: dict[str, float] = {}
-    try:
-        blob, reason = _target_mask(frame, target, mask, params, classifier)
-        timings["segment"] = _ms(t0)
-        area = int(blob.sum())
-        if reason:
-            return ObjectPose.not_found(reason, frame.t_host, mask_area=area, timings_ms=timings)
-        work = frame
-        intr = frame.intrinsics
-        if intr.model != "none" and np.any(intr.dist):  # match an ideal pinhole model
-            color = cv2.undistort(frame.color, intr.K, intr.dist)
-            blob = cv2.undistort(blob.astype(np.uint8), intr.K, intr.dist) > 0
-            work = Frame(color, None, intr, frame.index, frame.t_host, frame.t_device)
-        t1 = time.perf_counter()
-        edges, pts = boundary_points(work, blob, params)
-        if len(pts) > params.max_boundary_points:
-            pts = pts[np.linspace(0, len(pts) - 1, params.max_boundary_points).astype(int)]
-        # distance transform of a region of interest only: blob box + the search range
-        ys, xs = np.nonzero(blob)
-        m = int(params.truncate_px) + 30
-        x0, y0 = max(int(xs.min()) - m, 0), max(int(ys.min()) - m, 0)
-        x1, y1 = min(int(xs.max()) + m + 1, blob.shape[1]), min(int(ys.max()) + m + 1, blob.shape[0])
-        field = DistanceField(edges[y0:y1, x0:x1], outside=params.truncate_px, silhouette=blob[y0:y1, x0:x1])
-        pts = pts - np.array([x0, y0], dtype=np.float64)
-        K_roi = intr.K.copy()
-        K_roi[0, 2] -= x0
-        K_roi[1, 2] -= y0
-        timings["boundary"] = _ms(t1)
-
-        starts: list[tuple[str, np.ndarray]] = []
-        init = _valid_T(init_T) if init_T is not None else None
-        if init_T is not None and init is None:
-            return ObjectPose.not_found(
-                "bad_init: init_T is not a finite rigid 4x4 in front of the camera",
-                frame.t_host,
-                mask_area=area,
-                timings_ms=timings,
-            )
-        if init is not None:
-            starts.append(("init_T", init))
-        result = None
-        for attempt in range(2):
-            if attempt == 1 or not starts:
-                t1 = time.perf_counter()
-                pnp = estimate_planar_pnp(
-                    frame,
-                    target,
-                    mask=blob if mask is None else mask,
-                    prev_T=init,
-                    params=params,
-                    classifier=classifier,
-                )
-                timings["init_pnp"] = _ms(t1)
-                if not pnp.found:
-                    if result is not None:
-                        break
-                    return ObjectPose.not_found(
-                        f"init_failed: {pnp.quality.reason}", frame.t_host, mask_area=area, timings_ms=timings
-                    )
-                starts = [("pnp", pnp.T_camera_object)]
-            name, T0 = starts[-1]
-            cand = _anneal(pts, field, T0, target.size, K_roi, params, timings)
-            if result is None or cand[1] < result[1]:
-                result = (*cand, name)
-            if result[2].outline_mhd(result[0]) <= params.max_mhd_px or name == "pnp":
-                break
-        assert result is not None
-        T, mhd, obj, start_name = result
-        T, sym = _choose_symmetric(T, init, target.size)
-        wf = visible_wireframe(T, target.size, K_roi)
-        d = nearest_segment_distances(pts, wf.a, wf.b)
-        samples = sample_segments(wf.a, wf.b, params.sample_step_px)
-        fit = float(np.mean(field.lookup(samples) <= 2.0)) if len(samples) else 0.0
-        timings["total"] = _ms(t0)
-        outline = obj.outline_mhd(T)
-        if outline > params.max_mhd_px:
-            return ObjectPose.not_found(
-                f"mhd_too_large: {outline:.2f} px (outline) > {params.max_mhd_px} px",
-                frame.t_host,
-                mask_area=area,
-                rmse=mhd,
-                timings_ms=timings,
-            )
-        q = PoseQuality(
-            found=True,
-            inliers=int((d <= 2.0).sum()),
-            fitness=fit,
-            rmse=mhd,
-            mask_area=area,
-            symmetry=f"{sym}; started from {start_name}; {obj.n_eval} evaluations",
-            timings_ms=timings,
-        )
-        return ObjectPose(T, q, frame.t_host)
-    except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
-        timings["total"] = _ms(t0)
-        return ObjectPose.not_found(
-            f"internal_error: {type(exc).__name__}: {exc}", frame.t_host, timings_ms=timings
-        )
-
-
-def _anneal(
-    pts: np.ndarray,
-    field: DistanceField,
-    T0: np.ndarray,
-    size: tuple[float, float, float],
-    K: np.ndarray,
-    params: PlanarParams,
-    timings: dict[str, float],
-) -> tuple[np.ndarray, float, MHDObjective]:
-    """Simulated annealing + Nelder-Mead polish of the MHD around ``T0``: (pose, eq.-10 MHD px, objective)."""
-    obj = MHDObjective(pts, field, T0, size, K, params)
-    r = np.radians(params.search_rotation_deg)
-    half = np.array([*params.search_translation_m, r, r, r])
-    scale = half  # optimise in the unit box so every axis gets comparable steps
-
-    def f(z: np.ndarray) -> float:
-        return obj(z * scale)
-
-    t1 = time.perf_counter()
-    res = dual_annealing(
-        f,
-        bounds=[(-1.0, 1.0)] * 6,
-        maxiter=params.anneal_maxiter,
-        seed=params.seed,
-        x0=np.zeros(6),
-        no_local_search=not params.anneal_local_search,
-    )
-    z, val = res.x, float(res.fun)
-    timings["anneal"] = timings.get("anneal", 0.0) + _ms(t1)
-    if params.polish and params.polish_maxfev > 0:
-        t1 = time.perf_counter()
-        step = 0.05
-        for _ in range(params.polish_restarts + 1):  # Nelder-Mead restarts from the best point
-            simplex = z + step * np.vstack([np.zeros(6), np.eye(6)])
-            pol = minimize(
-                f,
-                z,
-                method="Nelder-Mead",
-                options={
-                    "maxfev": params.polish_maxfev,
-                    "xatol": 1e-3,
-                    "fatol": 1e-4,
-                    "initial_simplex": simplex,
-                },
-            )
-            improved = pol.fun < val - 1e-4
-            if pol.fun < val:
-                z, val = pol.x, float(pol.fun)
-            if not improved:
-                break
-            step *= 0.5
-        timings["polish"] = timings.get("polish", 0.0) + _ms(t1)
-    T = obj.pose(z * scale)
-    return T, max(obj.terms(T)), obj  # eq. 10: H = max(h(T, M^), h(M^, T)) in px

@@ -26,18 +26,18 @@ Validation uses the silhouette IoU of the fitted block against the mask
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import open3d as o3d
 
 from drivers.transforms import invert
 from drivers.types import Intrinsics
 from servo_app.perception.block_model import BlockModel
-from servo_app.perception.cloud import to_o3d, voxel_down, with_normals
+from servo_app.perception.cloud import open3d, registration, to_o3d, voxel_down, with_normals
 
-reg = o3d.pipelines.registration
-o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+if TYPE_CHECKING:
+    import open3d as o3d
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ def fit_plane(points: np.ndarray, dist: float = 0.002, iterations: int = 60, see
     """
     if len(points) < 10:
         return None
-    o3d.utility.random.seed(seed)
+    open3d().utility.random.seed(seed)
     model, inl = to_o3d(points).segment_plane(dist, 3, iterations)
     n = np.asarray(model[:3], dtype=float)
     d = float(model[3])
@@ -170,7 +170,8 @@ def icp(
     the visible faces are re-selected between stages. Returns the fit of the fine
     stage (fitness = fraction of scene points within ``fine_max_corr``).
     """
-    src = scene if isinstance(scene, o3d.geometry.PointCloud) else to_o3d(scene)
+    reg = registration()
+    src = scene if isinstance(scene, open3d().geometry.PointCloud) else to_o3d(scene)
     est = reg.TransformationEstimationPointToPlane(reg.HuberLoss(k=params.huber_k))
     T_oc = invert(T_init)
     stages = [(params.fine_max_corr, params.fine_iterations)]
@@ -189,7 +190,8 @@ def icp(
 # ---------------------------------------------------------------------------
 # global fallback: FPFH + RANSAC
 def _fpfh(pc: o3d.geometry.PointCloud, voxel: float):
-    return reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+    search = open3d().geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    return registration().compute_fpfh_feature(pc, search)
 
 
 def global_ransac(
@@ -210,9 +212,10 @@ def global_ransac(
     n = np.asarray(src.normals)
     flip = np.sum(n * src_pts, axis=1) < 0
     n[flip] *= -1
-    src.normals = o3d.utility.Vector3dVector(n)
+    src.normals = open3d().utility.Vector3dVector(n)
     dst = with_normals(dst_pts, 2.5 * voxel)
-    o3d.utility.random.seed(seed)
+    open3d().utility.random.seed(seed)
+    reg = registration()
     res = reg.registration_ransac_based_on_feature_matching(
         src,
         dst,

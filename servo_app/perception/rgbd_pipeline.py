@@ -43,10 +43,11 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, ClassVar
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame, Intrinsics
 from servo_app.perception import enhance
@@ -69,6 +70,7 @@ from servo_app.perception.register import (
     silhouette_scores,
     surface_fit,
 )
+from servo_app.perception.rgbd_params import RGBDParams
 from servo_app.perception.segment import (
     Candidate,
     ColorModel,
@@ -81,101 +83,12 @@ from servo_app.perception.segment import (
 )
 from servo_app.perception.types import ObjectPose, PoseQuality
 
+if TYPE_CHECKING:
+    from servo_app.perception.registry import EstimatorContext
+
 log = logging.getLogger(__name__)
 
 Roi = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), pixels of the full frame
-
-
-class RGBDParams(BaseModel):
-    """Parameters of ``RGBDPipeline`` (SI units; pixels where stated)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    lam: float = Field(1.0, gt=0, description="λ of eq. 5: weight of the normalised depth against colour")
-    max_nodes: int = Field(
-        500, ge=50, description="target number of grid cells (graph nodes) per ncut region"
-    )
-    focus_nodes: bool = Field(
-        True, description="tracking: graph nodes only in the focus (the grown previous silhouette)"
-    )
-    focus_margin: float = Field(
-        0.15, ge=0, description="tracking: focus growth, fraction of the previous pose's projected size"
-    )
-    tracking_max_nodes: int = Field(
-        300, ge=50, description="tracking: target number of grid cells (graph nodes) in the focus"
-    )
-    min_cell_px: int = Field(4, ge=1, description="smallest ncut cell edge (px)")
-    sigma_feature: float = Field(0.6, gt=0, description="ncut affinity scale in eq.-5 feature units")
-    sigma_space: float = Field(3.0, gt=0, description="ncut affinity spatial scale (cells)")
-    radius: int = Field(3, ge=1, description="ncut neighbourhood radius (cells)")
-    max_ncut: float = Field(
-        0.25, gt=0, description="stop splitting a segment when its best Ncut exceeds this"
-    )
-    max_segments: int = Field(10, ge=2, description="at most this many ncut leaves per region")
-    color_tol: float = Field(0.1, gt=0, description="target colour test: rg-chromaticity distance")
-    color_min_level: float = Field(20.0, ge=0, description="target colour test: minimum mean grey level")
-    prior_cell_px: int = Field(8, ge=2, description="cold start: colour-prior grid cell (px)")
-    roi_margin: float = Field(
-        0.2, ge=0, description="tracking ROI margin, fraction of the previous pose's projected size"
-    )
-    roi_margin_px: int = Field(10, ge=0, description="extra tracking ROI margin (px)")
-    prior_margin: float = Field(
-        0.35, ge=0, description="cold-start ROI margin, fraction of the colour region"
-    )
-    prior_margin_px: int = Field(12, ge=0, description="extra cold-start ROI margin (px)")
-    max_rois: int = Field(4, ge=1, description="cold start: at most this many colour-prior regions")
-    max_candidates: int = Field(3, ge=1, description="at most this many candidates evaluated per region")
-    voxel_m: float = Field(0.003, gt=0, description="voxel size of the scene cloud (m)")
-    huber_k_m: float = Field(0.002, gt=0, description="Huber threshold k of eq. 12 (m)")
-    coarse_max_corr_m: float = Field(0.012, gt=0, description="ICP correspondence distance, coarse stage (m)")
-    fine_max_corr_m: float = Field(0.004, gt=0, description="ICP correspondence distance, fine stage (m)")
-    icp_iterations: int = Field(12, ge=1, description="ICP iterations per stage (two stages)")
-    icp_max_points: int = Field(700, ge=50, description="scene points used by ICP (evenly subsampled)")
-    n_hypotheses: int = Field(4, ge=1, description="cold start: face hypotheses refined by ICP")
-    refine_iterations: int = Field(
-        6, ge=0, description="Gauss-Newton iterations on depth + silhouette residuals after ICP (0 = off)"
-    )
-    tracking_refine_iterations: int = Field(
-        4, ge=1, description="tracking: Gauss-Newton iterations from the re-centred previous pose"
-    )
-    tracking_refine_points: int = Field(
-        600, ge=20, description="tracking: scene points used by the refinement (evenly subsampled)"
-    )
-    tracking_refine_boundary: int = Field(
-        240, ge=12, description="tracking: mask contour points used by the refinement (evenly subsampled)"
-    )
-    sigma_px: float = Field(0.75, gt=0, description="silhouette residual scale (px) in the refinement")
-    sigma_depth_m: float = Field(0.001, gt=0, description="depth residual scale (m) in the refinement")
-    min_iou: float = Field(0.85, ge=0, le=1, description="minimum silhouette IoU of the fit against the mask")
-    min_fitness: float = Field(
-        0.8, ge=0, le=1, description="minimum fitness (fraction of scene points on the block)"
-    )
-    min_visible: float = Field(
-        0.6, ge=0, le=1, description="minimum visible fraction of the fitted silhouette (occlusion)"
-    )
-    max_occluded_outline: float = Field(
-        0.28, ge=0, le=1, description="largest fraction of the mask outline that may border a nearer occluder"
-    )
-    min_support: float = Field(
-        0.85, ge=0, le=1, description="minimum fraction of the visible model faces confirmed by the depth"
-    )
-    support_tol_m: float = Field(0.008, gt=0, description="depth agreement for the support test (m)")
-    max_rmse_m: float = Field(0.004, gt=0, description="maximum ICP inlier RMSE (m)")
-    min_mask_px: int = Field(40, ge=1, description="smaller masks are 'empty'")
-    min_points: int = Field(30, ge=4, description="fewer cloud points: 'too_few_points'")
-    border_px: int = Field(
-        2, ge=0, description="a mask this close to the image border is 'target_leaving_image'"
-    )
-    z_min_m: float = Field(0.1, gt=0, description="nearest valid depth (m)")
-    z_max_m: float = Field(2.0, gt=0, description="farthest valid depth (m)")
-    min_valid_depth: float = Field(0.01, ge=0, le=1, description="fraction of valid depth pixels required")
-    tracking: bool = Field(True, description="use the previous pose and an ROI when the target was just seen")
-    global_fallback: bool = Field(True, description="try FPFH+RANSAC when the model-aware start fails")
-    global_iterations: int = Field(5000, ge=100, description="RANSAC iterations of the global fallback")
-    duplicate_m: float = Field(0.015, gt=0, description="two fits closer than this are the same block (m)")
-    depth_step_m: float = Field(
-        0.02, gt=0, description="neighbour pixels farther apart in depth are on different surfaces (m)"
-    )
 
 
 @dataclass
@@ -212,58 +125,72 @@ def _add(t: dict[str, float], key: str, t0: float) -> float:
 
 
 class RGBDPipeline:
-    """Segmentation + registration of the target block in RGB-D frames, with tracking state."""
+    """Segmentation + registration of the target block in RGB-D frames, with tracking state.
+
+    Registered as estimator ``rgbd``; its config section is ``perception.rgbd`` (:class:`RGBDParams`).
+    """
+
+    Params: ClassVar[type[RGBDParams]] = RGBDParams
+    uses_depth: ClassVar[bool] = True
+    needs_depth: ClassVar[bool] = True
+
+    @classmethod
+    def from_config(cls, params: BaseModel, context: EstimatorContext) -> RGBDPipeline:
+        """The estimator for ``context.target``, resolving symmetry near ``context.T_cdes_object``."""
+        if not isinstance(params, RGBDParams):
+            raise TypeError(f"rgbd takes RGBDParams, got {type(params).__name__}")
+        return cls(context.target, params, T_cdes_object=context.T_cdes_object)
 
     def __init__(
         self,
         target: BoxTarget = DEFAULT_TARGET,
         params: RGBDParams | None = None,
-        reference_T: np.ndarray | None = None,
+        T_cdes_object: np.ndarray | None = None,
         keep_debug: bool = False,
     ) -> None:
         """
         Args:
             target: the block (size, colour).
             params: pipeline parameters (defaults if None).
-            reference_T: desired ``T_camera_object`` used to resolve the block's
+            T_cdes_object: the desired pose (4x4, m), used to resolve the block's
                 symmetry when there is no previous estimate (None: canonical).
             keep_debug: store masks etc. of the last frame in ``self.debug``.
         """
         self.target = target
         self.params = params or RGBDParams()
         p = self.params
-        self.model = BlockModel(target, spacing=min(0.003, p.voxel_m))
-        self.colour = ColorModel(target.color_rgb, p.color_tol, p.color_min_level)
+        self.model = BlockModel(target, spacing=min(0.003, p.registration.voxel_m))
+        self.colour = ColorModel(target.color_rgb, p.colour.tolerance, p.colour.min_level)
         self.seg_params = SegmentParams(
             ncut=NcutParams(
-                sigma_feature=p.sigma_feature,
-                sigma_space=p.sigma_space,
-                radius=p.radius,
-                max_ncut=p.max_ncut,
-                max_segments=p.max_segments,
+                sigma_feature=p.segmentation.feature_sigma,
+                sigma_space=p.segmentation.spatial_sigma_cells,
+                radius=p.segmentation.spatial_radius_cells,
+                max_ncut=p.segmentation.max_ncut,
+                max_segments=p.segmentation.max_segments,
             ),
-            lam=p.lam,
+            lam=p.segmentation.depth_weight,
         )
         self.icp_params = ICPParams(
-            huber_k=p.huber_k_m,
-            coarse_max_corr=p.coarse_max_corr_m,
-            fine_max_corr=p.fine_max_corr_m,
-            coarse_iterations=p.icp_iterations,
-            fine_iterations=p.icp_iterations,
+            huber_k=p.registration.huber_k_m,
+            coarse_max_corr=p.registration.coarse_max_correspondence_m,
+            fine_max_corr=p.registration.fine_max_correspondence_m,
+            coarse_iterations=p.registration.icp_iterations,
+            fine_iterations=p.registration.icp_iterations,
         )
         self.refine_params = RefineParams(
-            iterations=p.refine_iterations,
-            huber_k=p.huber_k_m,
-            sigma_depth=p.sigma_depth_m,
-            sigma_px=p.sigma_px,
+            iterations=p.registration.refine_iterations,
+            huber_k=p.registration.huber_k_m,
+            sigma_depth=p.registration.sigma_depth_m,
+            sigma_px=p.registration.sigma_px,
         )
         self.refine_params_tracking = replace(
             self.refine_params,
-            iterations=p.tracking_refine_iterations,
-            max_points=p.tracking_refine_points,
-            max_boundary=p.tracking_refine_boundary,
+            iterations=p.tracking.refine_iterations,
+            max_points=p.tracking.refine_points,
+            max_boundary=p.tracking.refine_boundary,
         )
-        self.reference_T = None if reference_T is None else np.asarray(reference_T, dtype=np.float64)
+        self.T_cdes_object = None if T_cdes_object is None else np.asarray(T_cdes_object, dtype=np.float64)
         self.keep_debug = keep_debug
         self.debug = Debug()
         self._prev: np.ndarray | None = None
@@ -276,7 +203,7 @@ class RGBDPipeline:
     @property
     def tracking(self) -> bool:
         """True when the next frame will be processed in tracking mode."""
-        return self.params.tracking and self._prev is not None
+        return self.params.tracking.enabled and self._prev is not None
 
     @property
     def previous(self) -> np.ndarray | None:
@@ -317,11 +244,11 @@ class RGBDPipeline:
         if mask.shape != frame.depth.shape:
             return ObjectPose.not_found(f"bad_mask: mask shape {mask.shape} != image {frame.depth.shape}")
         ys, xs = np.nonzero(mask)
-        if len(ys) < p.min_mask_px:
+        if len(ys) < p.segmentation.min_mask_area_px:
             return ObjectPose.not_found(f"empty_mask: {len(ys)} px")
         x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
         depth = frame.depth[y0:y1, x0:x1]
-        depth = np.where((depth > p.z_min_m) & (depth < p.z_max_m), depth, np.nan).astype(np.float32)
+        depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.nan).astype(np.float32)
         T_track = self._prev if self.tracking else None
         r = self._pose_from_mask(
             frame, mask[y0:y1, x0:x1], (int(x0), int(y0)), frame.color[y0:y1, x0:x1], depth, T_track, timings
@@ -344,7 +271,7 @@ class RGBDPipeline:
         if frame.color.ndim != 3:
             return ObjectPose.not_found("needs_color: the RGB-D pipeline segments on colour")
         d_sub = frame.depth[::4, ::4]
-        frac = float(np.count_nonzero((d_sub > p.z_min_m) & (d_sub < p.z_max_m)) / d_sub.size)
+        frac = float(np.count_nonzero((d_sub > p.depth_min_m) & (d_sub < p.depth_max_m)) / d_sub.size)
         if frac < p.min_valid_depth:
             return ObjectPose.not_found(f"no_valid_depth: {100 * frac:.1f}% valid pixels")
         t0 = _add(timings, "check", t0)
@@ -374,7 +301,9 @@ class RGBDPipeline:
         uv = K.project(c)
         x0, y0 = uv.min(axis=0)
         x1, y1 = uv.max(axis=0)
-        return self._grow((x0, y0, x1, y1), K, self.params.roi_margin, self.params.roi_margin_px)
+        return self._grow(
+            (x0, y0, x1, y1), K, self.params.tracking.roi_margin, self.params.tracking.roi_margin_px
+        )
 
     def _grow(
         self, box: tuple[float, float, float, float], K: Intrinsics, frac: float, px: int
@@ -393,7 +322,7 @@ class RGBDPipeline:
         """Cold start: boxes around connected target-coloured regions of a coarse grid."""
         p = self.params
         K = frame.intrinsics
-        c = p.prior_cell_px
+        c = p.colour.cell_px
         gh, gw = K.height // c, K.width // c
         small = cv2.resize(frame.color[: gh * c, : gw * c], (gw, gh), interpolation=cv2.INTER_AREA)
         hit = self.colour.matches(small).astype(np.uint8)
@@ -403,20 +332,20 @@ class RGBDPipeline:
         comps = [s for s in stats[1:] if s[cv2.CC_STAT_AREA] >= 6]
         comps.sort(key=lambda s: -s[cv2.CC_STAT_AREA])
         boxes: list[list[float]] = []
-        for s in comps[: 2 * p.max_rois]:
+        for s in comps[: 2 * p.colour.max_regions]:
             x, y, w, h = (int(v) for v in s[:4])
             boxes.append([x * c, y * c, (x + w) * c, (y + h) * c])
         rois = [
             r
             for b in boxes
-            if (r := self._grow(tuple(b), K, p.prior_margin, p.prior_margin_px)) is not None  # type: ignore[arg-type]
+            if (r := self._grow(tuple(b), K, p.colour.roi_margin, p.colour.roi_margin_px)) is not None  # type: ignore[arg-type]
         ]
-        return _merge_overlapping(rois)[: p.max_rois]
+        return _merge_overlapping(rois)[: p.colour.max_regions]
 
     # -- per region ----------------------------------------------------------
     def _cell_for(self, area_px: int, nodes: int) -> int:
         """Grid cell edge (px) that divides ``area_px`` into about ``nodes`` cells."""
-        return max(self.params.min_cell_px, math.ceil(math.sqrt(max(area_px, 1) / nodes)))
+        return max(self.params.segmentation.min_cell_px, math.ceil(math.sqrt(max(area_px, 1) / nodes)))
 
     def _estimate_rois(
         self, frame: Frame, rois: list[Roi], T_track: np.ndarray | None, timings: dict[str, float], mode: str
@@ -429,14 +358,16 @@ class RGBDPipeline:
             x0, y0, x1, y1 = roi
             color = frame.color[y0:y1, x0:x1]
             depth = frame.depth[y0:y1, x0:x1]  # type: ignore[index]
-            depth = np.where((depth > p.z_min_m) & (depth < p.z_max_m), depth, np.nan).astype(np.float32)
+            depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.nan).astype(
+                np.float32
+            )
             focus = None if T_track is None else self._focus(T_track, K, roi)
             if focus is None:
-                cell = self._cell_for((x1 - x0) * (y1 - y0), p.max_nodes)
-            elif p.focus_nodes:
-                cell = self._cell_for(int(np.count_nonzero(focus)), p.tracking_max_nodes)
+                cell = self._cell_for((x1 - x0) * (y1 - y0), p.segmentation.max_nodes)
+            elif p.tracking.focus_nodes:
+                cell = self._cell_for(int(np.count_nonzero(focus)), p.tracking.max_nodes)
             else:
-                cell = self._cell_for((x1 - x0) * (y1 - y0), p.tracking_max_nodes)
+                cell = self._cell_for((x1 - x0) * (y1 - y0), p.tracking.max_nodes)
             if min(x1 - x0, y1 - y0) < 3 * cell:
                 failures.append(_Result(reason="empty_mask: region too small", rank=0))
                 continue
@@ -451,21 +382,21 @@ class RGBDPipeline:
                 (x0, y0),
                 timings,
                 focus,
-                p.focus_nodes,
+                p.tracking.focus_nodes,
             )
             if not seg.candidates:
                 failures.append(self._no_candidate(seg, K))
-            for cand in seg.candidates[: p.max_candidates]:
+            for cand in seg.candidates[: p.validation.max_candidates]:
                 r = self._pose_from_candidate(frame, roi, cand, color, depth, T_track, timings)
                 (found if r.pose is not None else failures).append(r)
-        if not found and T_track is None and p.global_fallback:
+        if not found and T_track is None and p.registration.ransac_fallback:
             # the candidate that looked most like the block but did not fit: FPFH + RANSAC
             fitted = [r for r in failures if r.rank == 6 and r.retry is not None]
             if fitted:
                 r = max(fitted, key=lambda r: r.iou).retry()  # type: ignore[misc]
                 (found if r.pose is not None else failures).append(r)
         t0 = time.perf_counter()
-        found = _dedupe(found, p.duplicate_m)
+        found = _dedupe(found, p.validation.duplicate_m)
         if len(found) > 1 and T_track is not None:
             found.sort(key=lambda r: float(np.linalg.norm(r.pose.T_camera_object[:3, 3] - T_track[:3, 3])))  # type: ignore[union-attr]
             found = found[:1]
@@ -493,7 +424,7 @@ class RGBDPipeline:
             return np.ones((y1 - y0, x1 - x0), dtype=bool)
         uv = K.project(c) - (x0, y0)
         size = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
-        r = int(self.params.focus_margin * size + self.params.roi_margin_px)
+        r = int(self.params.tracking.focus_margin * size + self.params.tracking.roi_margin_px)
         grown = (uv[:, None, :] + r * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])).reshape(-1, 2)
         m = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
         hull = cv2.convexHull(np.round(grown * 4).astype(np.int32))
@@ -508,7 +439,7 @@ class RGBDPipeline:
         if len(ys):
             c = seg.grid.cell
             ox, oy = seg.grid.origin
-            b = self.params.border_px + c
+            b = self.params.segmentation.border_px + c
             if (
                 ox + xs.min() * c <= b
                 or oy + ys.min() * c <= b
@@ -572,19 +503,19 @@ class RGBDPipeline:
         res.retry = lambda: self._pose_from_mask(  # the global fallback, if every candidate fails
             frame, mask, origin, wcolor, wdepth, T_track, timings, allow_global=True
         )
-        if area < p.min_mask_px:
+        if area < p.segmentation.min_mask_area_px:
             res.reason = f"empty_mask: {area} px"
             return res
         mask = np.ascontiguousarray(mask, dtype=bool)
         bx0, by0, bw, bh = cv2.boundingRect(mask.view(np.uint8))
         bx1, by1 = bx0 + bw, by0 + bh
-        b = p.border_px
+        b = p.segmentation.border_px
         if bx0 + ox <= b or by0 + oy <= b or bx1 + ox >= K.width - b or by1 + oy >= K.height - b:
             res.reason, res.rank = "target_leaving_image: mask touches the image border", 2
             return res
         zs = wdepth[mask]
         zs = zs[np.isfinite(zs)]
-        if len(zs) < p.min_points:
+        if len(zs) < p.registration.min_points:
             res.reason, res.rank = f"too_few_points: {len(zs)} depth pixels in the mask", 1
             return res
         z_med = float(np.median(zs))
@@ -607,11 +538,11 @@ class RGBDPipeline:
         res.boundary = enhance.boundary_pixels(sub, (ox + bx0, oy + by0))
         t0 = _add(timings, "enhance", t0)
         # cloud
-        step = max(1, int(p.voxel_m * K.fx / z_med / 2))
-        pts = backproject(wdepth, K, mask, (p.z_min_m, p.z_max_m), step=step, offset=(ox, oy))
-        pts = voxel_down(pts, p.voxel_m)
+        step = max(1, int(p.registration.voxel_m * K.fx / z_med / 2))
+        pts = backproject(wdepth, K, mask, (p.depth_min_m, p.depth_max_m), step=step, offset=(ox, oy))
+        pts = voxel_down(pts, p.registration.voxel_m)
         t0 = _add(timings, "cloud", t0)
-        if len(pts) < p.min_points:
+        if len(pts) < p.registration.min_points:
             res.reason, res.rank = f"too_few_points: {len(pts)} cloud points", 4
             return res
         ext = spatial_extent(pts)
@@ -624,10 +555,10 @@ class RGBDPipeline:
         if T_track is not None:
             hyps = [recentre(T_track, pts, self.model)]
         else:
-            hyps = face_hypotheses(pts, self.model)[: p.n_hypotheses]
+            hyps = face_hypotheses(pts, self.model)[: p.registration.hypotheses]
         t0 = _add(timings, "init", t0)
         best: tuple[float, Fit, float] | None = None
-        src = to_o3d(pts[:: max(1, math.ceil(len(pts) / p.icp_max_points))])
+        src = to_o3d(pts[:: max(1, math.ceil(len(pts) / p.registration.icp_max_points))])
         for T0 in hyps:
             if T_track is None:
                 fit = icp(src, self.model, T0, self.icp_params)
@@ -635,19 +566,24 @@ class RGBDPipeline:
                 best = (1.0, Fit(T0, 0.0, math.nan, 0, "track"), 1.0)  # scored after refining
                 break
             iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
-            score = iou * fit.fitness / (1.0 + fit.rmse / p.huber_k_m)
+            score = iou * fit.fitness / (1.0 + fit.rmse / p.registration.huber_k_m)
             if best is None or score > best[0]:
                 best = (score, fit, iou)
             if iou > 0.9 and fit.fitness > 0.9:
                 break
         t0 = _add(timings, "icp" if T_track is None else "init", t0)
         if (best is None or not self._acceptable(best[1], best[2])) and allow_global:
-            T_g = global_ransac(pts, self.model, voxel=max(p.voxel_m, 0.004), iterations=p.global_iterations)
+            T_g = global_ransac(
+                pts,
+                self.model,
+                voxel=max(p.registration.voxel_m, 0.004),
+                iterations=p.registration.ransac_iterations,
+            )
             if T_g is not None:
                 fit = icp(src, self.model, T_g, self.icp_params)
                 fit = Fit(fit.T_camera_object, fit.fitness, fit.rmse, fit.inliers, "ransac+icp")
                 iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
-                score = iou * fit.fitness / (1.0 + fit.rmse / p.huber_k_m)
+                score = iou * fit.fitness / (1.0 + fit.rmse / p.registration.huber_k_m)
                 if best is None or score > best[0]:
                     best = (score, fit, iou)
             t0 = _add(timings, "global", t0)
@@ -655,18 +591,20 @@ class RGBDPipeline:
             res.reason, res.rank = "poor_fit: no initial pose", 5
             return res
         _, fit, iou = best
-        if p.refine_iterations > 0 or T_track is not None:
+        if p.registration.refine_iterations > 0 or T_track is not None:
             contour = outer_contour(mask, (ox, oy))
-            occ = occluded_contour(contour - (ox, oy), mask, wdepth, p.depth_step_m)
+            occ = occluded_contour(contour - (ox, oy), mask, wdepth, p.segmentation.depth_step_m)
             res.occluded = float(occ.mean()) if len(occ) else 0.0
             contour = contour[~occ]
             rp = self.refine_params if T_track is None else self.refine_params_tracking
             T_r = refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp)
             if np.all(np.isfinite(T_r)):
-                fit_r = surface_fit(pts, self.model, T_r, p.fine_max_corr_m)
+                fit_r = surface_fit(pts, self.model, T_r, p.registration.fine_max_correspondence_m)
                 fit = Fit(T_r, fit_r.fitness, fit_r.rmse, fit_r.inliers, fit.source)
             elif fit.source == "track":  # keep the unrefined start, scored now
-                f0 = surface_fit(pts, self.model, fit.T_camera_object, p.coarse_max_corr_m)
+                f0 = surface_fit(
+                    pts, self.model, fit.T_camera_object, p.registration.coarse_max_correspondence_m
+                )
                 fit = Fit(fit.T_camera_object, f0.fitness, f0.rmse, f0.inliers, "track")
             t0 = _add(timings, "refine_pose", t0)
         if not np.all(np.isfinite(fit.T_camera_object)):
@@ -675,7 +613,11 @@ class RGBDPipeline:
         iou, visible = silhouette_scores(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
         res.fit, res.iou = fit, iou
         if not self._acceptable(fit, iou):
-            kind = "partial_mask" if iou < p.min_iou and fit.fitness >= p.min_fitness else "poor_fit"
+            kind = (
+                "partial_mask"
+                if iou < p.validation.min_iou and fit.fitness >= p.validation.min_fitness
+                else "poor_fit"
+            )
             res.reason = (
                 f"{kind}: silhouette IoU {iou:.2f}, fitness {fit.fitness:.2f}, rmse {1000 * fit.rmse:.1f} mm"
             )
@@ -683,7 +625,7 @@ class RGBDPipeline:
             if split:  # the mask may hold a similar-coloured neighbour too: split at depth steps
                 return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
             return res
-        if visible < p.min_visible or res.occluded > p.max_occluded_outline:
+        if visible < p.validation.min_visible or res.occluded > p.validation.max_occluded_outline:
             res.reason = (
                 f"partial_mask: {100 * visible:.0f}% of the fitted silhouette visible, "
                 f"{100 * res.occluded:.0f}% of the outline behind something nearer"
@@ -691,16 +633,22 @@ class RGBDPipeline:
             res.rank = 6
             return res
         support, n_checked = depth_support(
-            self.model, fit.T_camera_object, K, frame.depth, p.support_tol_m, mask=mask, offset=(ox, oy)
+            self.model,
+            fit.T_camera_object,
+            K,
+            frame.depth,
+            p.validation.support_tol_m,
+            mask=mask,
+            offset=(ox, oy),
         )
-        if support < p.min_support:
+        if support < p.validation.min_support:
             res.reason = (
                 f"size_mismatch: depth confirms {100 * support:.0f}% of the block's visible faces "
                 f"({n_checked} samples): another object"
             )
             res.rank = 7
             return res
-        ref = T_track if T_track is not None else self.reference_T
+        ref = T_track if T_track is not None else self.T_cdes_object
         ref_name = "previous" if T_track is not None else "reference"
         T, sym = resolve_symmetry(fit.T_camera_object, self.model, ref, ref_name)
         _add(timings, "validate", t0)
@@ -731,7 +679,9 @@ class RGBDPipeline:
     ) -> _Result:
         """Pose from the depth-continuous pieces of a mask that covers more than one object."""
         t0 = time.perf_counter()
-        pieces = depth_components(mask, wdepth, self.params.depth_step_m, self.params.min_mask_px)
+        pieces = depth_components(
+            mask, wdepth, self.params.segmentation.depth_step_m, self.params.segmentation.min_mask_area_px
+        )
         _add(timings, "split", t0)
         results = [
             self._pose_from_mask(frame, m, origin, wcolor, wdepth, T_track, timings, split=False)
@@ -744,7 +694,11 @@ class RGBDPipeline:
 
     def _acceptable(self, fit: Fit, iou: float) -> bool:
         p = self.params
-        return iou >= p.min_iou and fit.fitness >= p.min_fitness and fit.rmse <= p.max_rmse_m
+        return (
+            iou >= p.validation.min_iou
+            and fit.fitness >= p.validation.min_fitness
+            and fit.rmse <= p.validation.max_rmse_m
+        )
 
     def _store_debug(self, r: _Result | None, rois: list[Roi], mode: str, shape: tuple[int, int]) -> None:
         if not self.keep_debug:

@@ -13,48 +13,66 @@ same benchmark run as ``RGBDPipeline`` for the speed ratio.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import open3d as o3d
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
+from servo_app.params import Bool, DepthRangeParams, Float, Int
 from servo_app.perception.block_model import BlockModel
-from servo_app.perception.cloud import backproject, to_o3d
+from servo_app.perception.cloud import backproject, open3d, to_o3d
 from servo_app.perception.register import ICPParams, global_ransac, icp
 from servo_app.perception.types import ObjectPose, PoseQuality
 
+if TYPE_CHECKING:
+    from servo_app.perception.registry import EstimatorContext
 
-class TraditionalParams(BaseModel):
-    """Parameters of the baseline (metres)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class TraditionalParams(DepthRangeParams):
+    """``perception.traditional``: parameters of the baseline (metres)."""
 
-    voxel_m: float = Field(0.005, gt=0, description="voxel size of the scene cloud (m)")
-    z_min_m: float = Field(0.1, gt=0, description="nearest depth used (m)")
-    z_max_m: float = Field(1.0, gt=0, description="farthest depth used (m)")
-    remove_plane: bool = Field(True, description="remove the dominant plane before registration")
-    plane_dist_m: float = Field(0.004, gt=0, description="plane inlier distance (m)")
-    max_planes: int = Field(
-        2, ge=0, description="remove up to this many support planes (larger than the block)"
+    voxel_m: Float = Field(0.005, gt=0, le=0.05, description="voxel size of the scene cloud, m")
+    remove_plane: Bool = Field(True, description="remove the dominant plane before registration")
+    plane_dist_m: Float = Field(0.004, gt=0, le=0.1, description="plane inlier distance, m")
+    max_planes: Int = Field(
+        2, ge=0, le=10, description="remove up to this many support planes (larger than the block)"
     )
-    ransac_iterations: int = Field(5000, ge=100, description="RANSAC iterations (open3d)")
-    huber_k_m: float = Field(0.002, gt=0, description="Huber k of the ICP (m)")
-    min_fitness: float = Field(0.2, ge=0, le=1, description="fraction of model points matched to accept")
-    seed: int = Field(0, description="open3d RANSAC seed (reproducible runs)")
+    ransac_iterations: Int = Field(5000, ge=100, le=10**7, description="RANSAC iterations (open3d)")
+    huber_k_m: Float = Field(0.002, gt=0, le=0.05, description="Huber k of the ICP, m")
+    min_fitness: Float = Field(0.2, ge=0, le=1, description="fraction of model points matched to accept")
 
 
 class TraditionalPipeline:
-    """Full-scene global registration + ICP (see module docstring)."""
+    """Full-scene global registration + ICP (see module docstring); estimator ``traditional``.
 
-    def __init__(self, target: BoxTarget = DEFAULT_TARGET, params: TraditionalParams | None = None) -> None:
+    Args:
+        target: the block.
+        params: ``perception.traditional``.
+        seed: open3d's RANSAC seed (reproducible runs; the config passes ``run.seed``).
+    """
+
+    Params: ClassVar[type[TraditionalParams]] = TraditionalParams
+    uses_depth: ClassVar[bool] = True
+    needs_depth: ClassVar[bool] = True
+
+    def __init__(
+        self, target: BoxTarget = DEFAULT_TARGET, params: TraditionalParams | None = None, seed: int = 0
+    ) -> None:
         self.target = target
         self.params = params or TraditionalParams()
+        self.seed = int(seed)
         self.model = BlockModel(target, spacing=0.003)
         p = self.params
         self.icp_params = ICPParams(
             huber_k=p.huber_k_m, coarse_max_corr=2 * p.voxel_m, fine_max_corr=p.voxel_m
         )
+
+    @classmethod
+    def from_config(cls, params: BaseModel, context: EstimatorContext) -> TraditionalPipeline:
+        if not isinstance(params, TraditionalParams):
+            raise TypeError(f"traditional takes TraditionalParams, got {type(params).__name__}")
+        return cls(context.target, params, seed=context.seed)
 
     def reset(self) -> None:
         """No state (present for interface parity with ``RGBDPipeline``)."""
@@ -75,7 +93,7 @@ class TraditionalPipeline:
         if frame.depth is None:
             return ObjectPose.not_found("no_depth: the traditional RGB-D baseline needs depth")
         t = time.perf_counter()
-        pts = backproject(frame.depth, frame.intrinsics, None, (p.z_min_m, p.z_max_m))
+        pts = backproject(frame.depth, frame.intrinsics, None, (p.depth_min_m, p.depth_max_m))
         timings["cloud"] = (time.perf_counter() - t) * 1e3
         if len(pts) < 100:
             return ObjectPose.not_found(f"no_valid_depth: {len(pts)} points")
@@ -84,7 +102,7 @@ class TraditionalPipeline:
         timings["voxel"] = (time.perf_counter() - t) * 1e3
         if p.remove_plane and len(pc.points) > 50:
             t = time.perf_counter()
-            o3d.utility.random.seed(p.seed)
+            open3d().utility.random.seed(self.seed)
             block_face = max(s * t for s, t in ((a, b) for a in self.target.size for b in self.target.size))
             for _ in range(p.max_planes):
                 if len(pc.points) < 50:
@@ -99,7 +117,7 @@ class TraditionalPipeline:
         if len(scene) < 30:
             return ObjectPose.not_found(f"too_few_points: {len(scene)} after plane removal")
         t = time.perf_counter()
-        T0 = global_ransac(scene, self.model, voxel=p.voxel_m, iterations=p.ransac_iterations, seed=p.seed)
+        T0 = global_ransac(scene, self.model, voxel=p.voxel_m, iterations=p.ransac_iterations, seed=self.seed)
         timings["global"] = (time.perf_counter() - t) * 1e3
         if T0 is None:
             return ObjectPose.not_found("poor_fit: global registration found nothing")

@@ -59,10 +59,13 @@ def test_round_trip_is_exact_and_readable_by_the_config(tmp_path: Path, document
     assert len(cal.metadata["per_pose"]) == 15 and cal.metadata["target"] == TargetSpec().model_dump()
     assert check_hand_eye_file(path) == []
     assert check_hand_eye_file(path, intrinsics=INTR, camera_serial=CAM.serial) == []
-    from servo_app.config import load_hand_eye_file
+    from servo_app.config import parse_config
+    from tests.fakes.configs import mock_config_data
 
-    T, meta = load_hand_eye_file(path)
-    assert np.array_equal(T, cal.T_flange_camera) and meta["calibrated"] is True
+    data = mock_config_data()
+    data["hand_eye"] = {"file": str(path)}
+    cfg = parse_config(data, "<test>")  # the config reads hand-eye files with this same reader
+    assert np.array_equal(cfg.hand_eye.T, cal.T_flange_camera) and cfg.hand_eye.metadata["calibrated"] is True
 
 
 def test_overwriting_keeps_the_previous_file(tmp_path: Path, document: dict) -> None:

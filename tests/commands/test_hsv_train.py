@@ -236,8 +236,8 @@ def _hsv_run_config(tmp_path: Path, model_file: str) -> Path:
     cfg = with_updates(
         mock_config_data(),
         {
-            "servo": {"gain": {"mode": "constant", "lambda": 6.0}, "v_max": 0.5, "omega_max": 1.0},
-            "perception.pipeline": "hsv",
+            "servo": {"pbvs": {"gain": 6.0}, "mapping": {"v_max": 0.5, "omega_max": 1.0}},
+            "perception.estimator": "hsv",
             "perception.hsv": {"model_file": model_file, "class_name": "block"},
         },
     )
@@ -246,12 +246,12 @@ def _hsv_run_config(tmp_path: Path, model_file: str) -> Path:
 
 
 def test_servo_run_with_a_trained_model_converges_in_the_mock(model, tmp_path):
-    """config perception.pipeline: hsv + model_file (relative) -> rgbd-servo run converges."""
+    """config perception.estimator: hsv + model_file (relative) -> rgbd-servo run converges."""
     shutil.copy(model[0], tmp_path / "lab_colours.json")
     code, out, err = _run_servo(_hsv_run_config(tmp_path, "lab_colours.json"))
     assert code == 0, err
     s = json.loads(out)
-    assert s["estimator"] == "HsvEstimator"
+    assert s["estimator"] == "hsv"
     assert s["converged"] and s["fused"] >= 0.9 * s["iterations"]
     assert s["final_true_error"]["t_mm"] < 3.0 and s["final_true_error"]["r_deg"] < 0.5
 

@@ -29,7 +29,7 @@ def execute(*argv: str) -> tuple[int, str, str]:
 @pytest.fixture
 def mock_cfg(tmp_path):
     data = mock_config_data()
-    data["servo"] = {"gain": {"mode": "constant", "lambda": 6.0}, "v_max": 0.5, "omega_max": 1.0}
+    data["servo"] = {"pbvs": {"gain": 6.0}, "mapping": {"v_max": 0.5, "omega_max": 1.0}}
     path = tmp_path / "mock.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -37,7 +37,7 @@ def mock_cfg(tmp_path):
 
 def test_defaults_are_the_sim_with_the_pipeline():
     a = parse()
-    assert a.config == "sim" and a.estimator == "pipeline" and a.camera == "rgbd" and a.target == "static"
+    assert a.config == "sim" and a.estimator is None and a.camera == "rgbd" and a.target == "static"
     assert a.offset is None and not a.yes and not a.dry_run
 
 
@@ -76,7 +76,7 @@ def test_json_summary_on_stdout(mock_cfg):
     )
     assert code == 0, err
     s = json.loads(out)
-    assert s["converged"] and s["gain"]["mode"] == "constant" and s["gain"]["lambda"] == 8.0
+    assert s["converged"] and s["law_params"]["gain"] == {"lambda_0": 8.0, "lambda_inf": 8.0, "slope_0": 0.0}
     assert "iter" in err  # progress goes to stderr with --json
 
 
@@ -98,7 +98,7 @@ def test_dry_run_moves_nothing(mock_cfg):
     [
         (["--offset", "1 2 3"], "6 finite numbers"),
         (["--config", "no/such.yaml"], "does not exist"),
-        (["--set", "servo.v_max=99"], "v_max"),
+        (["--set", "servo.mapping.v_max=99"], "v_max"),
     ],
 )
 def test_bad_input_is_exit_2(mock_cfg, argv, msg, capsys):
@@ -125,8 +125,8 @@ def test_planar_camera_override_on_mock(mock_cfg):
 
     cfg = load_config(mock_cfg)
     o = run_cmd.config_overrides(cfg, parse("--camera", "planar"))
-    assert o == {"camera.params.depth": False, "perception.pipeline": "planar"}
-    sim = {"camera.params.camera": "basler", "perception.pipeline": "planar"}
+    assert o == {"camera.params.depth": False, "perception.estimator": "planar"}
+    sim = {"camera.params.camera": "basler", "perception.estimator": "planar"}
     assert (
         run_cmd.config_overrides(load_config(run_cmd.resolve_config_arg("sim")), parse("--camera", "planar"))
         == sim

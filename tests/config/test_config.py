@@ -16,7 +16,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pytest
@@ -26,20 +26,20 @@ from hypothesis import strategies as st
 from pydantic import Field
 
 from drivers import PANDA_LIMITS, registry
+from drivers.camera import CameraCapabilities
 from drivers.device import BackendParams, Device
 from drivers.types import DEFAULT_TARGET, DeviceInfo
 from servo_app import cli
 from servo_app.config import (
-    DEFAULT_T_CAMERADESIRED_OBJECT,
     AppConfig,
     ConfigError,
-    GainConfig,
     default_config_path,
     dump_config,
     load_config,
     parse_config,
     rigid_transform_problem,
 )
+from servo_app.config.values import DEFAULT_T_CDES_OBJECT
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_FILES = sorted((REPO / "config").glob("*.yaml"))
@@ -60,7 +60,13 @@ class _StubDevice(Device):
 
 
 class StubCamera(_StubDevice):
+    """Stands in for every RGB-D camera backend."""
+
     backend_name = "stub-camera"
+
+    @classmethod
+    def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
+        return CameraCapabilities(has_depth=True)
 
     class Params(BackendParams):
         serial: str | None = Field(None, description="serial number")
@@ -71,11 +77,28 @@ class StubCamera(_StubDevice):
 
 
 class StubRobot(_StubDevice):
+    """Stands in for the simulated and mock arms."""
+
     backend_name = "stub-robot"
+    hardware: ClassVar[bool] = False
 
     class Params(BackendParams):
         ip: ipaddress.IPv4Address = Field(ipaddress.IPv4Address("172.16.0.2"), description="FCI address")
         timeout_s: float = Field(1.0, gt=0, description="connect timeout, s")
+
+
+class StubArm(StubRobot):
+    """Stands in for the real arms (panda, fr3): the stricter rules apply."""
+
+    hardware: ClassVar[bool] = True
+
+
+class StubPlanarCamera(StubCamera):
+    """Stands in for a colour-only camera (basler)."""
+
+    @classmethod
+    def capabilities(cls, params: BackendParams | None = None) -> CameraCapabilities:
+        return CameraCapabilities(has_depth=False)
 
 
 class StubAGV(_StubDevice):
@@ -96,15 +119,27 @@ _STUBS = {
     "robot": "tests.config.test_config:StubRobot",
     "agv": "tests.config.test_config:StubAGV",
 }
+#: Backends whose stub declares other capabilities (as the real class does).
+_STUB_OVERRIDES = {
+    ("camera", "basler"): "tests.config.test_config:StubPlanarCamera",
+    ("robot", "panda"): "tests.config.test_config:StubArm",
+    ("robot", "fr3"): "tests.config.test_config:StubArm",
+}
+
+
+def _use_stubs(monkeypatch: pytest.MonkeyPatch) -> None:
+    for kind, target in _STUBS.items():
+        for name in list(registry.BACKENDS[kind]):
+            monkeypatch.setitem(registry.BACKENDS[kind], name, _STUB_OVERRIDES.get((kind, name), target))
 
 
 @pytest.fixture
 def stubs(monkeypatch: pytest.MonkeyPatch) -> None:
     """Every registered backend name resolves to a stub; sim params to StubWorldParams."""
-    for kind, target in _STUBS.items():
-        for name in list(registry.BACKENDS[kind]):
-            monkeypatch.setitem(registry.BACKENDS[kind], name, target)
-    monkeypatch.setattr("servo_app.config.SIM_PARAMS_TARGETS", ("tests.config.test_config:StubWorldParams",))
+    _use_stubs(monkeypatch)
+    monkeypatch.setattr(
+        "servo_app.config.loader.SIM_PARAMS_TARGETS", ("tests.config.test_config:StubWorldParams",)
+    )
 
 
 def _base() -> dict[str, Any]:
@@ -114,7 +149,7 @@ def _base() -> dict[str, Any]:
         "robot": {"backend": "panda", "params": {"ip": "172.16.0.2"}},
         "agv": {"backend": "agv-serial", "params": {"port": "/dev/ttyUSB0", "baud": 115200}},
         "hand_eye": {"T_flange_camera": np.eye(4).tolist()},
-        "servo": {"gain": {"mode": "adaptive", "lambda0": 4.0, "lambda_inf": 0.4}},
+        "servo": {"pbvs": {"gain": {"lambda_0": 4.0, "lambda_inf": 0.4}}},
         "run": {"clock": "realtime"},
     }
 
@@ -166,27 +201,42 @@ INVALID: list[tuple[str, Any, str, str]] = [
     ("camera.backend", "sr3000", "camera.backend", "did you mean 'sr300'"),
     ("robot.backend", "ur5", "robot.backend", "mock, mujoco, panda"),
     ("robot.params", "172.16.0.2", "robot.params", "valid dictionary"),
-    ("servo.gain.lambda0", -1.0, "servo.gain.lambda0", "greater than 0"),
-    ("servo.gain.lambda_inf", 5.0, "servo.gain.lambda_inf", "lambda_inf < lambda0"),
-    ("servo.gain.mode", "fuzzy", "servo.gain.mode", "'constant' or 'adaptive'"),
-    ("servo.safety_factor", 1.5, "servo.safety_factor", "less than or equal to 1"),
-    ("servo.v_max", 2.0, "servo.v_max", "less than or equal to 1.7"),
-    ("servo.omega_max", 0, "servo.omega_max", "greater than 0"),
-    ("servo.rotation_tol_rad", float("nan"), "servo.rotation_tol_rad", "finite number"),
-    ("servo.stale_frame_s", float("inf"), "servo.stale_frame_s", "finite number"),
+    ("servo.pbvs.gain.lambda_0", -1.0, "servo.pbvs.gain.lambda_0", "greater than 0"),
+    ("servo.pbvs.gain.lambda_inf", 5.0, "servo.pbvs.gain", "lambda_0 >= lambda_inf"),
+    ("servo.pbvs.gain", "fast", "servo.pbvs.gain", "valid dictionary"),
+    ("servo.smoother.safety_factor", 1.5, "servo.smoother.safety_factor", "less than or equal to 1"),
+    ("servo.mapping.v_max", 2.0, "servo.mapping.v_max", "less than or equal to 1.7"),
+    ("servo.mapping.omega_max", 0, "servo.mapping.omega_max", "greater than 0"),
+    (
+        "servo.convergence.rotation_tol_rad",
+        float("nan"),
+        "servo.convergence.rotation_tol_rad",
+        "finite number",
+    ),
+    ("servo.safety.stale_frame_s", float("inf"), "servo.safety.stale_frame_s", "finite number"),
     ("camera.params.width", float("nan"), "camera.params.width", "finite number"),
-    ("servo.control_rate_hz", "fast", "servo.control_rate_hz", "valid number"),
-    ("servo.control_rate_hz", 500.0, "servo.control_rate_hz", "1000 Hz"),
+    ("servo.smoother.control_rate_hz", "fast", "servo.smoother.control_rate_hz", "valid number"),
+    ("servo.smoother.control_rate_hz", 500.0, "servo.smoother.control_rate_hz", "1000 Hz"),
     ("servo.feed_forward", "yes", "servo.feed_forward", "valid boolean"),
     ("servo.pid.kp", [1.0, 2.0, 3.0], "servo.pid.kp", "expected exactly 6 items"),
-    ("servo.pid.ki", -0.1, "servo.pid.ki", "expected a gain >= 0"),
+    ("servo.pid.ki", -0.1, "servo.pid.ki", "expected a value >= 0"),
     ("servo.pid.kd", [0, 0, 0, 0, -1, 0], "servo.pid.kd[4]", "greater than or equal to 0"),
-    ("servo.gains", {"lambda0": 1}, "servo.gains", "did you mean 'gain'"),
+    ("servo.mappings", {"v_max": 1}, "servo.mappings", "did you mean 'mapping'"),
     ("servoo", {}, "servoo", "did you mean 'servo'"),
-    ("perception.pipeline", "deep", "perception.pipeline", "'rgbd', 'planar', 'traditional' or 'hsv'"),
-    ("perception.icp.max_iterations", 2.5, "perception.icp.max_iterations", "valid integer"),
-    ("perception.icp.huber_k", 0.002, "perception.icp.huber_k", "did you mean 'huber_k_m'"),
-    ("perception.depth_max_m", 0.05, "perception.depth_max_m", "depth_max_m > depth_min_m"),
+    ("perception.estimator", "deep", "perception.estimator", "'hsv', 'planar', 'rgbd' or 'traditional'"),
+    (
+        "perception.rgbd.registration.icp_iterations",
+        2.5,
+        "perception.rgbd.registration.icp_iterations",
+        "valid integer",
+    ),
+    (
+        "perception.rgbd.registration.huber_k",
+        0.002,
+        "perception.rgbd.registration.huber_k",
+        "did you mean 'huber_k_m'",
+    ),
+    ("perception.rgbd.depth_max_m", 0.05, "perception.rgbd", "depth_max_m > depth_min_m"),
     ("perception.hsv.min_area_px", 0, "perception.hsv.min_area_px", "greater than or equal to 1"),
     ("target.size_m", [0.08, -0.05, 0.04], "target.size_m[1]", "greater than 0"),
     ("target.size_m", [0.08, 0.05], "target.size_m", "got [0.08, 0.05]; expected exactly 3 items"),
@@ -206,9 +256,9 @@ INVALID: list[tuple[str, Any, str, str]] = [
     ("run.seed", -3, "run.seed", "greater than or equal to 0"),
     ("run.max_duration_s", True, "run.max_duration_s", "valid number"),
     (
-        "servo.T_cameraDesired_object",
+        "servo.T_cdes_object",
         np.diag([1.0, -1.0, -1.0, 1.0]).tolist(),
-        "servo.T_cameraDesired_object",
+        "servo.T_cdes_object",
         "in front of the camera",
     ),
     ("sim.timestep_s", 0.0, "sim.timestep_s", "greater than 0"),
@@ -250,10 +300,10 @@ def test_cross_rules() -> None:
     err = _error(data)
     assert err.paths == ["hand_eye"] and "real robot backend 'panda'" in str(err)
     data = _base()
-    data["camera"] = {"backend": "basler"}
+    data["camera"] = {"backend": "basler"}  # its class declares: no depth
     err = _error(data)
-    assert err.paths == ["perception.pipeline"] and "colour-only" in str(err)
-    data["perception"] = {"pipeline": "planar"}
+    assert err.paths == ["perception.estimator"] and "colour only" in str(err) and "hsv, planar" in str(err)
+    data["perception"] = {"estimator": "planar"}
     assert parse_config(data).camera.backend == "basler"
 
 
@@ -261,10 +311,10 @@ def test_cross_rules() -> None:
 def test_several_problems_reported_together() -> None:
     data = _base()
     _set(data, "robot.params.ip", "nope")
-    _set(data, "servo.v_max", -1.0)
-    _set(data, "perception.pipeline", "deep")
+    _set(data, "servo.mapping.v_max", -1.0)
+    _set(data, "perception.estimator", "deep")
     err = _error(data)
-    assert sorted(err.paths) == ["perception.pipeline", "robot.params.ip", "servo.v_max"]
+    assert sorted(err.paths) == ["perception.estimator", "robot.params.ip", "servo.mapping.v_max"]
     assert "3 problems" in str(err)
     assert isinstance(err, ValueError)
 
@@ -303,11 +353,13 @@ _KEYS = [
     "hand_eye",
     "hand_eye.T_flange_camera",
     "perception",
-    "perception.icp",
+    "perception.rgbd",
+    "perception.rgbd.registration",
+    "perception.hsv.class_name",
     "servo",
-    "servo.gain",
+    "servo.pbvs.gain",
     "servo.pid.kp",
-    "servo.T_cameraDesired_object",
+    "servo.T_cdes_object",
     "run",
     "sim",
     "unknown",
@@ -353,12 +405,12 @@ robot:
 
 @pytest.mark.usefixtures("stubs")
 def test_file_error_names_file_and_line(tmp_path: Path) -> None:
-    f = _write(tmp_path / "c.yaml", MINIMAL + "servo:\n  gain:\n    lambda0: -2.0\n")
+    f = _write(tmp_path / "c.yaml", MINIMAL + "servo:\n  pbvs:\n    gain:\n      lambda_0: -2.0\n")
     with pytest.raises(ConfigError) as info:
         load_config(f)
     text = str(info.value)
     assert str(f) in text
-    assert "servo.gain.lambda0 (line 7): got -2.0; expected greater than 0" in text
+    assert "servo.pbvs.gain.lambda_0 (line 8): got -2.0; expected greater than 0" in text
     assert "1/s" in text  # the field's unit from its description
 
 
@@ -418,10 +470,10 @@ def test_hostile_yaml(tmp_path: Path, text: str, path: str, fragment: str) -> No
 @settings(max_examples=100, deadline=None)
 @given(text=st.text(alphabet=st.sampled_from(list("ab:-[]{},&*!#'\"\n 1.")), max_size=40))
 def test_fuzzed_yaml_text_gives_config_error_or_config(text: str) -> None:
-    from servo_app.config import _parse_yaml_text
+    from servo_app.config.yaml_source import parse_yaml_text
 
     try:
-        data, _ = _parse_yaml_text(text, "t.yaml")
+        data, _ = parse_yaml_text(text, "t.yaml")
         parse_config(data, "t.yaml")
     except ConfigError as exc:
         assert exc.problems
@@ -458,7 +510,7 @@ def test_hand_eye_file_relative_to_config_dir(tmp_path: Path, monkeypatch: pytes
 @pytest.mark.usefixtures("stubs")
 def test_device_param_paths_relative_to_config_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     text = "camera:\n  backend: basler\n  params:\n    intrinsics_file: cal/k.yaml\nrobot:\n  backend: mock\n"
-    f = _write(tmp_path / "conf" / "c.yaml", text + "perception:\n  pipeline: planar\n")
+    f = _write(tmp_path / "conf" / "c.yaml", text + "perception:\n  estimator: planar\n")
     monkeypatch.chdir("/")
     cfg = load_config(f)
     assert cfg.camera.validated.intrinsics_file == str(tmp_path / "conf" / "cal" / "k.yaml")
@@ -485,7 +537,7 @@ def test_hand_eye_file_missing(tmp_path: Path) -> None:
     ("content", "fragment"),
     [
         (_hand_eye_text(np.diag([1.0, -1.0, 1.0, 1.0])), "a reflection"),
-        ("method: park\n", "T_flange_camera: required key is missing"),
+        ("method: park\n", "required key T_flange_camera is missing"),
         ("T_flange_camera: [[1, 0], [0, 1]]\n", "4x4"),
         ("T_flange_camera: [1, 2\n", "not valid YAML"),
         ("- 1\n- 2\n", "expected a mapping"),
@@ -517,14 +569,14 @@ def test_hsv_model_file_relative_to_config_dir_and_reloads_from_a_dump(
     cfg = load_config(f)
     hsv = cfg.perception.hsv
     assert hsv.model_file == (tmp_path / "models" / "hs.json").resolve()
-    data = hsv.classifier_data()
+    data = hsv.classifier.to_dict()
     assert [c["name"] for c in data["classes"]] == ["block"] and data["classes"][0]["radius"] == 12.0
     assert data["min_value"] == 25  # normalised: HSClassifier.from_dict(...).to_dict()
     again = parse_config(dump_config(cfg), "dump")  # absolute path: reloads from anywhere
-    assert again.perception.hsv.classifier_data() == data
+    assert again.perception.hsv.classifier.to_dict() == data
     with pytest.raises(ConfigError, match=r"perception\.hsv\.class_name"):
         apply_overrides(cfg, {"perception.hsv.class_name": "ball"})
-    assert parse_config(MINIMAL_DATA, "m").perception.hsv.classifier_data() is None
+    assert parse_config(MINIMAL_DATA, "m").perception.hsv.classifier is None
 
 
 MINIMAL_DATA = {"camera": {"backend": "mock"}, "robot": {"backend": "mock"}}
@@ -538,8 +590,8 @@ def test_defaults_and_typed_values() -> None:
     cfg = parse_config({"camera": {"backend": "mock"}, "robot": {"backend": "mock"}})
     assert cfg.agv is None and cfg.sim is None and cfg.hand_eye is None
     assert cfg.target.box() == DEFAULT_TARGET
-    assert cfg.servo.translation_tol_m == 0.0005
-    assert cfg.servo.rotation_tol_rad == pytest.approx(math.radians(0.5))
+    assert cfg.servo.convergence.translation_tol_m == 0.0005
+    assert cfg.servo.convergence.rotation_tol_rad == pytest.approx(math.radians(0.5))
     assert cfg.servo.pid.kp == (0.5,) * 6
     # params are the backend's validated parameters with defaults filled in
     assert cfg.camera.params == {
@@ -552,13 +604,13 @@ def test_defaults_and_typed_values() -> None:
     assert isinstance(cfg.camera.validated, StubCamera.Params)
     robot = cfg.robot.create()
     assert isinstance(robot, StubRobot) and str(robot.params.ip) == "172.16.0.2" and not robot.is_open
-    lim = cfg.servo.joint_limits()
+    lim = cfg.servo.smoother.limits(PANDA_LIMITS)
     np.testing.assert_allclose(lim.dq_max, PANDA_LIMITS.dq_max * 0.5)
     np.testing.assert_allclose(lim.q_max, PANDA_LIMITS.q_max)
 
 
 def test_default_desired_pose_faces_block() -> None:
-    T = np.asarray(DEFAULT_T_CAMERADESIRED_OBJECT)
+    T = np.asarray(DEFAULT_T_CDES_OBJECT)
     assert rigid_transform_problem(T, 2.0) is None
     np.testing.assert_allclose(T[:3, 3], [0.0, 0.0, 0.3])
     np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0])  # block +z (top) points back at the camera
@@ -568,14 +620,14 @@ def test_default_desired_pose_faces_block() -> None:
 def test_pose_as_xyz_rpy() -> None:
     data = _base()
     data["hand_eye"] = {"T_flange_camera": {"xyz": [0.03, 0.0, 0.06], "rpy": [0.0, 0.0, math.pi / 2]}}
-    data["servo"]["T_cameraDesired_object"] = {"xyz": [0.0, 0.0, 0.25], "rpy": [math.pi, 0.0, 0.0]}
+    data["servo"]["T_cdes_object"] = {"xyz": [0.0, 0.0, 0.25], "rpy": [math.pi, 0.0, 0.0]}
     cfg = parse_config(data)
     T = cfg.hand_eye.T
     np.testing.assert_allclose(T[:3, 3], [0.03, 0.0, 0.06])
     np.testing.assert_allclose(T[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
-    np.testing.assert_allclose(cfg.servo.T_desired[:3, 2], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(cfg.servo.T_cdes_object)[:3, 2], [0, 0, -1], atol=1e-12)
     # stored (and dumped) as a plain 4x4 matrix
-    assert np.shape(dump_config(cfg)["servo"]["T_cameraDesired_object"]) == (4, 4)
+    assert np.shape(dump_config(cfg)["servo"]["T_cdes_object"]) == (4, 4)
     data["hand_eye"] = {"T_flange_camera": {"xyz": [0.0, 0.0], "rpy": [0, 0, 0]}}
     err = _error(data)
     assert err.paths == ["hand_eye.T_flange_camera"] and "xyz: [x, y, z] (m)" in str(err)
@@ -594,13 +646,15 @@ def test_real_mock_backend_params() -> None:
 
 
 def test_adaptive_gain_formula() -> None:
-    g = GainConfig(lambda0=4.0, lambda_inf=0.4, slope=30.0)
-    assert g.value(0.0) == pytest.approx(4.0)
-    assert g.value(1e3) == pytest.approx(0.4)
+    from servo_app.control.gain import Gain
+
+    g = Gain(lambda_0=4.0, lambda_inf=0.4, slope_0=30.0)
+    assert g(0.0) == pytest.approx(4.0)
+    assert g(1e3) == pytest.approx(0.4)
     h = 1e-7
-    assert (g.value(h) - g.value(0.0)) / h == pytest.approx(-30.0, rel=1e-4)
-    assert 0.4 < g.value(0.05) < 4.0
-    assert GainConfig(mode="constant", **{"lambda": 0.7}).value(0.3) == 0.7
+    assert (g(h) - g(0.0)) / h == pytest.approx(-30.0, rel=1e-4)
+    assert 0.4 < g(0.05) < 4.0
+    assert Gain.model_validate(0.7)(0.3) == 0.7
 
 
 @pytest.mark.usefixtures("stubs")
@@ -611,7 +665,7 @@ def test_round_trip(tmp_path: Path) -> None:
     cfg = parse_config(data, "base")
     dumped = dump_config(cfg)
     assert dumped["sim"] == {"timestep_s": 0.001, "render_width": 640}
-    assert dumped["servo"]["gain"]["lambda"] == 0.5  # alias kept in the dump
+    assert dumped["servo"]["pbvs"]["gain"] == {"lambda_0": 4.0, "lambda_inf": 0.4, "slope_0": 30.0}
     again = parse_config(copy.deepcopy(dumped), "dumped")
     assert again == cfg
     assert dump_config(again) == dumped
@@ -689,9 +743,7 @@ def test_shipped_configs_exist() -> None:
 
 def test_lab_config_schema_and_hand_eye(monkeypatch: pytest.MonkeyPatch) -> None:
     """lab.yaml's non-device parts are valid and its hand-eye file loads (stub devices)."""
-    for kind, target in _STUBS.items():
-        for name in list(registry.BACKENDS[kind]):
-            monkeypatch.setitem(registry.BACKENDS[kind], name, target)
+    _use_stubs(monkeypatch)
     data = yaml.safe_load((REPO / "config" / "lab.yaml").read_text())
     for kind in ("camera", "robot", "agv"):
         data[kind]["params"] = {}
@@ -719,7 +771,7 @@ def test_lab_validation_imports_no_vendor_library() -> None:
 # -----------------------------------------------------------------------------
 @pytest.mark.usefixtures("stubs")
 def test_cli_check_ok(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    f = _write(tmp_path / "ok.yaml", MINIMAL + "perception:\n  pipeline: hsv\n")
+    f = _write(tmp_path / "ok.yaml", MINIMAL + "perception:\n  estimator: hsv\n")
     assert cli.main(["config", "check", str(f)]) == 0
     out = capsys.readouterr().out
     assert f"OK: {f}" in out
@@ -729,11 +781,11 @@ def test_cli_check_ok(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 @pytest.mark.usefixtures("stubs")
 def test_cli_check_invalid(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     good = _write(tmp_path / "ok.yaml", MINIMAL)
-    bad = _write(tmp_path / "bad.yaml", MINIMAL + "servo:\n  safety_factor: 2\n")
+    bad = _write(tmp_path / "bad.yaml", MINIMAL + "servo:\n  smoother:\n    safety_factor: 2\n")
     assert cli.main(["config", "check", str(good), str(bad)]) == 2
     captured = capsys.readouterr()
     assert f"OK: {good}" in captured.out and "OK: " + str(bad) not in captured.out
-    assert str(bad) in captured.err and "servo.safety_factor (line 6): got 2" in captured.err
+    assert str(bad) in captured.err and "servo.smoother.safety_factor (line 7): got 2" in captured.err
 
 
 @pytest.mark.usefixtures("stubs")
@@ -742,7 +794,7 @@ def test_cli_show(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["config", "show", str(f)]) == 0
     text = capsys.readouterr().out
     shown = yaml.safe_load(text)
-    assert shown["servo"]["v_max"] == 0.25 and shown["camera"]["params"]["width"] == 640
+    assert shown["servo"]["mapping"]["v_max"] == 0.25 and shown["camera"]["params"]["width"] == 640
     assert parse_config(shown) == load_config(f)
 
 
@@ -751,14 +803,15 @@ def test_apply_overrides(tmp_path: Path) -> None:
     from servo_app.config import apply_overrides, parse_override
 
     cfg = load_config(_write(tmp_path / "ok.yaml", MINIMAL))
-    new = apply_overrides(cfg, dict([parse_override("servo.gain.lambda=0.8"), parse_override("run.seed=7")]))
-    assert new.servo.gain.lam == 0.8 and new.run.seed == 7 and cfg.run.seed == 0
+    new = apply_overrides(cfg, dict([parse_override("servo.pbvs.gain=0.8"), parse_override("run.seed=7")]))
+    assert new.servo.pbvs.gain(0.3) == 0.8 and new.run.seed == 7 and cfg.run.seed == 0
     assert new.camera.validated == cfg.camera.validated
     with pytest.raises(ConfigError) as info:
-        apply_overrides(cfg, {"servo.v_max": 5.0})
-    assert info.value.paths == ["servo.v_max"] and "with overrides servo.v_max=5.0" in str(info.value)
+        apply_overrides(cfg, {"servo.mapping.v_max": 5.0})
+    assert info.value.paths == ["servo.mapping.v_max"]
+    assert "with overrides servo.mapping.v_max=5.0" in str(info.value)
     with pytest.raises(ValueError, match="KEY=VALUE"):
-        parse_override("servo.v_max")
+        parse_override("servo.mapping.v_max")
 
 
 def test_cli_check_by_name_and_set(capsys: pytest.CaptureFixture[str]) -> None:
@@ -769,3 +822,5 @@ def test_cli_check_by_name_and_set(capsys: pytest.CaptureFixture[str]) -> None:
     assert f"OK: {REPO / 'config' / 'mock.yaml'}" in out and "servo:      pid" in out
     assert cli.main(["config", "check", "mock", "--set", "servo.law=fuzzy"]) == 2
     assert "servo.law: got 'fuzzy'" in capsys.readouterr().err
+    assert cli.main(["config", "check", "mock", "--set", "servo.v_max=0.1"]) == 2
+    assert "servo.v_max: renamed: use servo.mapping.v_max" in capsys.readouterr().err

@@ -82,7 +82,7 @@ def test_dls_bounded_at_a_singularity(kin, mapper):
     for _ in range(10):
         v_c = rng.normal(size=6) * 0.05
         cmd = mapper.map(v_c, Q_SINGULAR)
-        assert cmd.report.damping == pytest.approx(mapper.params.damping_max, rel=0.01)
+        assert cmd.report.damping == pytest.approx(mapper.params.dls_damping, rel=0.01)
         assert np.all(np.isfinite(cmd.dq))
         assert np.all(np.abs(cmd.dq) <= mapper.dq_max + 1e-12)
         assert np.linalg.norm(cmd.dq) < 0.5 * np.linalg.norm(np.linalg.pinv(J, rcond=1e-15) @ cmd.V_flange)
@@ -94,7 +94,7 @@ def test_dls_bounded_at_a_singularity(kin, mapper):
 
 
 def test_limits_never_crossed_while_pushing_into_a_limit(kin):
-    params = JointMappingParams(limit_margin=0.05, limit_horizon=0.1)
+    params = JointMappingParams(joint_margin_rad=0.05, limit_horizon_s=0.1)
     mapper = JointMapper(kin, X, params=params)
     q = PANDA_Q_READY.copy()
     dt = 1 / 30  # vision-rate integration, <= horizon

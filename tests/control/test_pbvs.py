@@ -9,7 +9,9 @@ import pytest
 
 from drivers.transforms import R_from_thetau, compose, exp6, invert, log6, make_T, thetau_from_R
 from servo_app.control.features import interaction_matrix, pose_features
-from servo_app.control.pbvs import PBVS, AdaptiveGain, PBVSParams
+from servo_app.control.gain import Gain
+from servo_app.control.pbvs import PBVS, PBVSParams
+from servo_app.control.supervision import ConvergenceParams
 from servo_app.control.symmetry import box_symmetry_group, choose_desired
 from tests.fakes.control_sim import T_CDES_OBJECT, T_OBJECT_CDES, offset_pose, run_law
 
@@ -22,7 +24,7 @@ def _rand_pose(rng: np.random.Generator, t_scale=0.2, max_angle=2.5) -> np.ndarr
 
 def test_error_decays_exponentially_at_rate_lambda_and_camera_moves_straight():
     lam = 0.8
-    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=lam, smooth_start_tau=0.0))
+    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=lam, smooth_start_s=0.0))
     t0 = np.array([0.12, -0.08, 0.05])
     T0 = offset_pose(t0, np.radians([15.0, -10.0, 20.0]))
     dt = 1e-3
@@ -43,7 +45,7 @@ def test_error_decays_exponentially_at_rate_lambda_and_camera_moves_straight():
 
 def test_control_law_is_minus_lambda_pinv_L_times_e():
     rng = np.random.default_rng(3)
-    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=0.7, smooth_start_tau=0.0))
+    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=0.7, smooth_start_s=0.0))
     for _ in range(20):
         law.reset()
         T_c_o = invert(compose(T_OBJECT_CDES, _rand_pose(rng)))
@@ -66,7 +68,7 @@ def test_interaction_matrix_matches_finite_differences():
 
 
 def test_adaptive_gain_values():
-    g = AdaptiveGain(lambda_0=4.0, lambda_inf=0.4, slope_0=30.0)
+    g = Gain(lambda_0=4.0, lambda_inf=0.4, slope_0=30.0)
     assert g(0.0) == pytest.approx(4.0)
     assert g(1e3) == pytest.approx(0.4)
     # by hand: 3.6·exp(-30·0.1/3.6) + 0.4 = 3.6·0.434598 + 0.4
@@ -75,24 +77,24 @@ def test_adaptive_gain_values():
     assert (g(h) - g(0.0)) / h == pytest.approx(-30.0, rel=1e-4)
     xs = np.linspace(0, 2, 50)
     assert np.all(np.diff([g(x) for x in xs]) < 0)
-    assert AdaptiveGain(lambda_0=1.0, lambda_inf=1.0, slope_0=5.0)(0.3) == 1.0
+    assert Gain(lambda_0=1.0, lambda_inf=1.0, slope_0=5.0)(0.3) == 1.0
     with pytest.raises(ValueError):
-        AdaptiveGain(lambda_0=0.2, lambda_inf=0.4, slope_0=1.0)
+        Gain(lambda_0=0.2, lambda_inf=0.4, slope_0=1.0)
 
 
 def test_adaptive_gain_used_by_law_and_converges_faster_than_its_lambda_inf():
-    ad = AdaptiveGain(lambda_0=2.0, lambda_inf=0.5, slope_0=10.0)
+    ad = Gain(lambda_0=2.0, lambda_inf=0.5, slope_0=10.0)
     T0 = offset_pose(np.array([0.1, 0.1, 0.05]), np.radians([10.0, 10.0, 20.0]))
     n_conv = {}
     for name, params in {
-        "adaptive": PBVSParams(adaptive=ad, smooth_start_tau=0.0),
-        "constant": PBVSParams(gain=0.5, smooth_start_tau=0.0),
+        "adaptive": PBVSParams(gain=ad, smooth_start_s=0.0),
+        "constant": PBVSParams(gain=0.5, smooth_start_s=0.0),
     }.items():
         law = PBVS(T_CDES_OBJECT, params)
         for k, (_, cmd) in enumerate(run_law(law, T0, 30.0, 1 / 30)):
             if k == 0 and name == "adaptive":
                 assert cmd.gain == pytest.approx(ad(float(np.linalg.norm(cmd.e))))
-            if cmd.converged:
+            if ConvergenceParams().met(cmd.translation_error, cmd.rotation_error):
                 n_conv[name] = k
                 break
     assert n_conv["adaptive"] < 0.7 * n_conv["constant"]
@@ -100,8 +102,8 @@ def test_adaptive_gain_used_by_law_and_converges_faster_than_its_lambda_inf():
 
 def test_smooth_start_first_command_is_zero_and_ramps():
     tau = 0.2
-    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_tau=tau))
-    raw = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_tau=0.0))
+    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_s=tau))
+    raw = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_s=0.0))
     T_c_o = invert(offset_pose(np.array([0.1, 0.0, 0.05]), np.radians([0.0, 10.0, 0.0])))
     t_start = 12.5  # arbitrary clock origin
     first = law.compute(T_c_o, t_start)
@@ -121,11 +123,26 @@ def test_convergence_thresholds_default_and_configurable():
     near = invert(offset_pose(np.array([0.0004, 0.0, 0.0]), np.radians([0.0, 0.0, 0.4])))
     far_t = invert(offset_pose(np.array([0.0006, 0.0, 0.0]), np.radians([0.0, 0.0, 0.4])))
     far_r = invert(offset_pose(np.array([0.0004, 0.0, 0.0]), np.radians([0.0, 0.0, 0.6])))
-    assert law.compute(near, 0.0).converged
-    assert not law.compute(far_t, 0.1).converged
-    assert not law.compute(far_r, 0.2).converged
-    loose = PBVS(T_CDES_OBJECT, PBVSParams(converged_translation=1e-3, converged_rotation=math.radians(1)))
-    assert loose.compute(far_r, 0.0).converged
+    strict = ConvergenceParams()
+    errors = [law.compute(T, t) for T, t in ((near, 0.0), (far_t, 0.1), (far_r, 0.2))]
+    assert [strict.met(c.translation_error, c.rotation_error) for c in errors] == [True, False, False]
+    loose = ConvergenceParams(translation_tol_m=1e-3, rotation_tol_rad=math.radians(1))
+    assert loose.met(errors[2].translation_error, errors[2].rotation_error)
+
+
+def test_gain_is_one_type_constant_as_the_degenerate_case():
+    assert Gain.model_validate(0.7) == Gain(lambda_0=0.7, lambda_inf=0.7, slope_0=0.0)
+    assert Gain.constant(0.7).is_constant and Gain.constant(0.7)(123.0) == 0.7
+    g = Gain()
+    assert not g.is_constant and g(0.0) == pytest.approx(4.0) and g(1e3) == pytest.approx(0.4)
+    # evaluated on |e|_2: the law's gain for an error e is g(|e|)
+    law = PBVS(T_CDES_OBJECT, PBVSParams(smooth_start_s=0.0))
+    cmd = law.compute(invert(offset_pose(np.array([0.03, -0.04, 0.0]), np.radians([5.0, 0.0, 0.0]))), 0.0)
+    assert cmd.gain == pytest.approx(g(float(np.linalg.norm(cmd.e))))
+    with pytest.raises(ValueError, match="lambda_0 >= lambda_inf"):
+        Gain(lambda_0=0.2, lambda_inf=0.4)
+    with pytest.raises(ValueError):
+        Gain.model_validate("0.5")  # strict: a string is not a gain
 
 
 def test_box_symmetry_groups():
@@ -165,7 +182,7 @@ def test_symmetry_choice_picks_nearest_equivalent(size, yaw_deg, expected_deg):
 
 def test_pbvs_with_symmetric_block_avoids_the_flip_and_logs_it():
     G = box_symmetry_group((0.08, 0.05, 0.04))
-    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_tau=0.0), symmetry_group=G)
+    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_s=0.0), symmetry_group=G)
     T0 = offset_pose(np.array([0.05, 0.02, 0.0]), np.array([0.0, 0.0, math.radians(160.0)]))
     notes, rot = [], []
     for _, cmd in run_law(law, T0, 8.0, 1 / 30):
@@ -179,7 +196,7 @@ def test_pbvs_with_symmetric_block_avoids_the_flip_and_logs_it():
 
 def test_measurement_flip_mid_run_is_relabelled():
     G = box_symmetry_group((0.08, 0.05, 0.04))
-    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_tau=0.0), symmetry_group=G)
+    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_s=0.0), symmetry_group=G)
     T_c_o = invert(offset_pose(np.array([0.05, 0.0, 0.0]), np.radians([0.0, 5.0, 10.0])))
     a = law.compute(T_c_o, 0.0)
     flipped = T_c_o @ make_T(G[1], np.zeros(3))  # estimator reports an equivalent labelling
@@ -198,7 +215,7 @@ def test_thetau_near_pi_is_finite_and_converges(angle_deg):
     f = pose_features(T_CDES_OBJECT, invert(T0))
     assert f.rotation_error == pytest.approx(math.radians(angle_deg), abs=1e-9)
     np.testing.assert_allclose(R_from_thetau(f.thetau), f.T_cdes_c[:3, :3], atol=1e-9)
-    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_tau=0.0))
+    law = PBVS(T_CDES_OBJECT, PBVSParams(gain=1.0, smooth_start_s=0.0))
     rot = []
     for _, cmd in run_law(law, T0, 8.0, 1 / 30):
         assert np.all(np.isfinite(cmd.v_c))

@@ -17,8 +17,8 @@ DT = 1 / 30
 
 
 def test_p_only_equals_pbvs_constant_gain():
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.9))
-    pbvs = PBVS(T_CDES_OBJECT, PBVSParams(gain=0.9, smooth_start_tau=0.0))
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.9, smooth_start_s=0.0))
+    pbvs = PBVS(T_CDES_OBJECT, PBVSParams(gain=0.9, smooth_start_s=0.0))
     for (_, a), (_, b) in zip(run_law(pid, T0, 1.0, DT), run_law(pbvs, T0, 1.0, DT), strict=True):
         np.testing.assert_allclose(a.v_c, b.v_c, atol=1e-12)
         assert a.law == "pid" and b.law == "pbvs"
@@ -86,7 +86,7 @@ def test_conditional_integration_while_output_saturated():
 
 def test_no_derivative_kick_and_filtered_derivative():
     rng = np.random.default_rng(0)
-    pd = PID(T_CDES_OBJECT, PIDParams(kp=1.0, kd=0.5, derivative_tau=0.1))
+    pd = PID(T_CDES_OBJECT, PIDParams(kp=1.0, kd=0.5, derivative_tau_s=0.1))
     p = PID(T_CDES_OBJECT, PIDParams(kp=1.0))
     T_c_o = invert(T0)
     np.testing.assert_allclose(pd.compute(T_c_o, 0.0).v_c, p.compute(T_c_o, 0.0).v_c)
@@ -105,7 +105,7 @@ def test_no_derivative_kick_and_filtered_derivative():
 def test_pid_rejects_negative_gains_and_vector_gains_work():
     with pytest.raises(ValueError):
         PIDParams(kp=-1.0)
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0)))
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=(1.0, 1.0, 1.0, 0.0, 0.0, 0.0), smooth_start_s=0.0))
     cmd = pid.compute(invert(T0), 0.0)
     assert np.allclose(cmd.v_c[3:], 0.0) and np.linalg.norm(cmd.v_c[:3]) > 0
     assert math.isfinite(cmd.gain)

@@ -31,7 +31,7 @@ def mock_config_data(width: int = 80, height: int = 60, **servo: Any) -> dict[st
         },
         "robot": {"backend": "mock", "params": {}},
         "hand_eye": {"T_flange_camera": MOCK_HAND_EYE},
-        "servo": {"gain": {"mode": "constant", "lambda": 3.0}, **servo},
+        "servo": {"pbvs": {"gain": 3.0}, **servo},
         "run": {"max_duration_s": 5.0},
     }
 
@@ -41,7 +41,7 @@ def mock_config(**kw: Any) -> AppConfig:
 
 
 def with_updates(data: dict[str, Any], updates: dict[str, Any]) -> dict[str, Any]:
-    """Deep copy of ``data`` with dotted keys set (``{"servo.v_max": 0.1}``)."""
+    """Deep copy of ``data`` with dotted keys set (``{"servo.mapping.v_max": 0.1}``)."""
     out = copy.deepcopy(data)
     for dotted, value in updates.items():
         node = out
@@ -63,7 +63,7 @@ def sim_config_data(width: int | None = None, height: int | None = None, **servo
         "robot": {"backend": "mujoco", "params": {}},
         "agv": {"backend": "mujoco", "params": {}},
         "sim": {"clock": "lockstep"},
-        "servo": {"gain": {"mode": "constant", "lambda": 3.0}, **servo},
+        "servo": {"pbvs": {"gain": 3.0}, **servo},
         "run": {"clock": "lockstep", "max_duration_s": 5.0},
     }
 

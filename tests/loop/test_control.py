@@ -19,11 +19,12 @@ import numpy as np
 import pytest
 
 from drivers.types import PANDA_LIMITS, PANDA_Q_READY
-from servo_app.control import JointSmoother, SmootherMode, check_stream
+from servo_app.control import ConvergenceParams, JointSmoother, SafetyParams, SmootherMode, check_stream
+from servo_app.control.target_filter import TargetEstimate
 from servo_app.loop import rt_tuning
 from servo_app.loop.control_thread import ControlCore, ControlThread, Mailbox, TimingStats
 from servo_app.loop.rt_tuning import GcWatch, LoopTuning, configure_current_thread, wait_until
-from servo_app.loop.target_filter import TargetEstimate
+from servo_app.loop.status import EndReason, EventKind, Hold
 from servo_app.loop.vision import VisionResult
 
 DT = 1e-3
@@ -44,9 +45,9 @@ def result(t, status="ok", e=(0.01, 0, 0, 0, 0, 0), dq=None):
     )
 
 
-def core(**kw):
+def core(convergence: ConvergenceParams | None = None, **safety):
     sm = JointSmoother(PANDA_LIMITS, DT, 0.5, q0=PANDA_Q_READY)
-    return ControlCore(sm, None, **kw)
+    return ControlCore(sm, None, safety=SafetyParams(**safety), convergence=convergence)
 
 
 def run(c, t0, n, samples):
@@ -56,7 +57,7 @@ def run(c, t0, n, samples):
 
 
 def test_per_frame_targets_stop_on_loss_and_resume():
-    c = core(lost_frames=2, stale_s=10.0)
+    c = core(lost_frames=2, stale_frame_s=5.0)
     target = np.full(7, 0.3)
     samples: list = []
     c.apply(result(0.0, dq=target), 0.0)
@@ -76,7 +77,7 @@ def test_per_frame_targets_stop_on_loss_and_resume():
 
 
 def test_stale_measurement_holds_until_a_fresh_one():
-    c = core(stale_s=0.1)
+    c = core(stale_frame_s=0.1)
     samples: list = []
     c.apply(result(0.0, dq=np.full(7, 0.2)), 0.0)
     t = run(c, 0.0, 150, samples)
@@ -99,7 +100,7 @@ def test_jump_holds_until_reacquired():
 
 
 def test_convergence_needs_settle_frames_and_ends_the_run():
-    c = core(settle_frames=3, thresholds=(5e-4, math.radians(0.5)))
+    c = core(ConvergenceParams(settle_frames=3, translation_tol_m=5e-4, rotation_tol_rad=math.radians(0.5)))
     small = (1e-4, 0, 0, 0, 0, 1e-3)
     c.apply(result(0.0, e=small, dq=np.zeros(7)), 0.0)
     c.apply(result(0.033, e=(0.01, 0, 0, 0, 0, 0), dq=np.zeros(7)), 0.033)  # breaks the streak
@@ -114,23 +115,23 @@ def test_terminal_stop_wins_and_robot_error_is_immediate():
     c = core()
     c.apply(result(0.0, dq=np.full(7, 0.3)), 0.0)
     run(c, 0.0, 100, [])
-    c.request_stop("signal: SIGINT", 0.1)
-    c.request_stop("max_time", 0.1)
-    assert c.terminal == "signal: SIGINT" and not c.done
+    c.request_stop(EndReason.SIGNAL, 0.1, "SIGINT")
+    c.request_stop(EndReason.MAX_TIME, 0.1)
+    assert c.end is EndReason.SIGNAL and c.terminal == "signal: SIGINT" and not c.done
     c.apply(result(0.1, dq=np.full(7, 0.3)), 0.1)  # a new target does not restart a terminal stop
     assert c.smoother.mode is not SmootherMode.TRACKING
     c2 = core()
     c2.on_robot_error("reflex", 0.0)
-    assert c2.done and c2.state == "robot_error"
+    assert c2.done and c2.state == "robot_error" and c2.end is EndReason.ROBOT_ERROR
 
 
 def test_camera_error_hold():
     c = core()
     c.apply(result(0.0, dq=np.zeros(7)), 0.0)
     c.on_camera_error("DeviceDisconnected: gone", 0.01)
-    assert "camera" in c.holds
+    assert Hold.CAMERA in c.holds and c.events[-1].kind is EventKind.STOP
     c.on_camera_ok(0.02)
-    assert "camera" not in c.holds
+    assert Hold.CAMERA not in c.holds
 
 
 def test_control_thread_runs_at_its_period_and_mailbox_is_fifo():

@@ -21,12 +21,12 @@ from servo_app.loop.lockstep import run_lockstep
 from servo_app.loop.scene import make_scene
 from servo_app.loop.session import RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag, handle_signals
-from servo_app.loop.stages import hand_eye_from_config
 from servo_app.loop.truth_estimator import ScriptedEstimator, TruthEstimator
+from servo_app.loop.wiring import hand_eye
 from tests.fakes.configs import mock_config_data, with_updates
 
 OFFSET = (0.03, -0.02, -0.04, 3.0, -4.0, 8.0)
-FAST = {"servo.gain.lambda": 6.0, "servo.v_max": 0.5, "servo.omega_max": 1.0}
+FAST = {"servo.pbvs.gain": 6.0, "servo.mapping.v_max": 0.5, "servo.mapping.omega_max": 1.0}
 
 
 def run_mock(
@@ -42,7 +42,7 @@ def run_mock(
     opts = {"estimator": "truth", "write_log": False, "offset": OFFSET, "max_time_s": 3.0, **options}
     with open_devices(cfg) as dev:
         kin = PandaKinematics()
-        scene = make_scene(dev, kin, hand_eye_from_config(cfg))
+        scene = make_scene(dev, kin, hand_eye(cfg))
         est = TruthEstimator(scene.truth)
         est = wrap(est) if wrap is not None else est
         session = ServoSession(cfg, dev, RunOptions(**opts), estimator=est, scene=scene)
@@ -145,7 +145,7 @@ def test_stop_flag_is_a_jerk_limited_terminal_stop():
 
     def hook(sess, t):
         if t >= 0.3:
-            flag.request("signal: SIGINT")
+            flag.request("SIGINT")
 
     session, s = run_mock(hooks=[hook], flag=flag)
     samples = assert_stream_ok(session)
@@ -198,7 +198,7 @@ def test_moving_target_tracking(feed_forward):
         target_start_s=0.2,
         feed_forward=feed_forward,
         max_time_s=2.5,
-        updates={"servo.gain.lambda": 3.0},
+        updates={"servo.pbvs.gain": 3.0},
     )
     assert_stream_ok(session)
     rows = [r for r in session.log.rows if r["t"] >= 1.5]

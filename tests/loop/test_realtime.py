@@ -19,8 +19,8 @@ from servo_app.loop.realtime import ProcessEstimator, loop_tuning_from_config, r
 from servo_app.loop.scene import make_scene
 from servo_app.loop.session import RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag
-from servo_app.loop.stages import hand_eye_from_config
 from servo_app.loop.truth_estimator import TruthEstimator
+from servo_app.loop.wiring import hand_eye
 from servo_app.perception.types import ObjectPose, PoseQuality
 from tests.fakes.configs import FixedPoseEstimator, mock_config_data, with_updates
 
@@ -38,16 +38,16 @@ def test_realtime_run_on_the_wall_clock_tracks_and_stops_cleanly(monkeypatch):
             "camera.params.clock": "wall",
             "robot.params.clock": "wall",
             "run.clock": "realtime",
-            "servo.gain.lambda": 6.0,
-            "servo.v_max": 0.5,
-            "servo.omega_max": 1.0,
+            "servo.pbvs.gain": 6.0,
+            "servo.mapping.v_max": 0.5,
+            "servo.mapping.omega_max": 1.0,
             "run.realtime_priority": 70,
         },
     )
     cfg = parse_config(data, "<rt>")
     flag = StopFlag()
     with open_devices(cfg) as dev:
-        scene = make_scene(dev, PandaKinematics(), hand_eye_from_config(cfg))
+        scene = make_scene(dev, PandaKinematics(), hand_eye(cfg))
         est = TruthEstimator(scene.truth, delay_s=0.01)  # simulated processing time in the vision thread
         opts = RunOptions(
             estimator="truth",

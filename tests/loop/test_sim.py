@@ -19,7 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 pytest.importorskip("mujoco")
 pytestmark = pytest.mark.slow
 
-FAST = {"servo.gain.lambda": 12.0, "servo.v_max": 0.5, "servo.omega_max": 1.0}
+FAST = {"servo.pbvs.gain": 12.0, "servo.mapping.v_max": 0.5, "servo.mapping.omega_max": 1.0}
 
 
 def run_sim(overrides=None, **options):
@@ -44,7 +44,7 @@ def test_truth_estimator_converges_from_the_default_offset():
 
 
 def test_rgbd_pipeline_closes_the_loop():
-    _, s = run_sim(estimator="pipeline", offset=(0.03, -0.02, -0.04, -3.0, 4.0, 8.0))
+    _, s = run_sim(offset=(0.03, -0.02, -0.04, -3.0, 4.0, 8.0))
     assert s["converged"], (s["terminal"], s["final_error"])
     assert s["fused"] >= 0.9 * s["iterations"]
     te = s["final_true_error"]  # the estimator's own bias remains (about a millimetre)

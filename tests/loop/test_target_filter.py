@@ -7,7 +7,7 @@ import pytest
 
 from drivers.transforms import R_from_thetau, exp6, invert, make_T, pose_error
 from servo_app.control import box_symmetry_group
-from servo_app.loop.target_filter import (
+from servo_app.control.target_filter import (
     ConstantVelocityFilter,
     FilterParams,
     LastMeasurement,

@@ -8,7 +8,7 @@ import pytest
 from drivers.transforms import invert, make_T, pose_error
 from drivers.types import PANDA_Q_READY
 from servo_app.control import PandaKinematics, box_symmetry_group
-from servo_app.loop.target_filter import ConstantVelocityFilter
+from servo_app.control.target_filter import ConstantVelocityFilter
 from servo_app.loop.vision import Acquisition, VisionWorker
 from servo_app.perception.types import ObjectPose, PoseQuality
 
@@ -115,7 +115,7 @@ def test_per_frame_mode_computes_the_joint_target():
 
     kin = PandaKinematics()
     T = make_T(np.diag([1.0, -1.0, -1.0]), [0.02, 0.0, 0.33])
-    law = PBVS(T_CDES_O, PBVSParams(gain=1.0, smooth_start_tau=0.0), GROUP)
+    law = PBVS(T_CDES_O, PBVSParams(gain=1.0, smooth_start_s=0.0), GROUP)
     w = VisionWorker(
         ListEstimator([T]),
         kin,
@@ -134,7 +134,7 @@ def test_per_frame_mode_computes_the_joint_target():
 
 
 def test_filter_outlier_is_reported_and_not_fused():
-    from servo_app.loop.target_filter import FilterParams
+    from servo_app.control.target_filter import FilterParams
 
     T = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.35])
     odd = make_T(np.diag([1.0, -1.0, -1.0]), [0.01, 0.0, 0.35])  # 1 cm: inside the jump limit

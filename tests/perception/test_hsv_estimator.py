@@ -1,4 +1,4 @@
-"""Config -> control stage adapters (the key names differ between the two)."""
+"""Estimators from the config: ``hsv`` (paper 2's H-S mask, then RGB-D pose or PnP) and ``traditional``."""
 
 from __future__ import annotations
 
@@ -7,131 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from drivers.types import PANDA_LIMITS
 from servo_app.config import parse_config
-from servo_app.control import PBVS, PID, PandaKinematics
-from servo_app.loop.stages import (
-    HsvEstimator,
-    PlanarEstimator,
-    estimator_from_config,
-    filter_from_config,
-    hand_eye_from_config,
-    law_from_config,
-    mapper_from_config,
-    smoother_from_config,
-    symmetry_group_from_config,
-)
-from servo_app.loop.target_filter import ConstantVelocityFilter, LastMeasurement
-from tests.fakes.configs import MOCK_HAND_EYE, mock_config_data, with_updates
+from servo_app.loop.wiring import build_estimator
+from servo_app.perception.hsv_estimator import HsvEstimator
+from tests.fakes.configs import mock_config_data, with_updates
 
 
 def cfg_with(**updates):
     return parse_config(with_updates(mock_config_data(), updates), "<test>")
 
 
-def test_adaptive_pbvs_gain_keys_are_translated():
-    cfg = cfg_with(
-        **{
-            "servo.gain": {"mode": "adaptive", "lambda0": 5.0, "lambda_inf": 0.7, "slope": 12.0},
-            "servo.smooth_start_s": 0.25,
-            "servo.translation_tol_m": 0.001,
-            "servo.rotation_tol_rad": 0.02,
-        }
-    )
-    law = law_from_config(cfg)
-    assert isinstance(law, PBVS)
-    a = law.params.adaptive
-    assert (a.lambda_0, a.lambda_inf, a.slope_0) == (5.0, 0.7, 12.0)
-    p = law.params
-    assert (p.smooth_start_tau, p.converged_translation, p.converged_rotation) == (0.25, 0.001, 0.02)
-    assert p.gain_at(0.0) == pytest.approx(5.0) and p.gain_at(10.0) == pytest.approx(0.7)
-    np.testing.assert_array_equal(law.T_cdes_object_nominal, cfg.servo.T_desired)
-
-
-def test_constant_gain_and_pid():
-    law = law_from_config(cfg_with(**{"servo.gain": {"mode": "constant", "lambda": 2.5}}))
-    assert law.params.adaptive is None and law.params.gain == 2.5
-    pid = law_from_config(
-        cfg_with(
-            **{"servo.law": "pid", "servo.pid": {"kp": 1.5, "ki": 0.2, "kd": 0.01, "derivative_tau_s": 0.1}}
-        )
-    )
-    assert isinstance(pid, PID)
-    assert pid.params.kp == (1.5,) * 6 and pid.params.ki == (0.2,) * 6 and pid.params.derivative_tau == 0.1
-
-
-def test_symmetry_group_follows_the_target_setting():
-    assert len(symmetry_group_from_config(cfg_with())) == 4  # 80 x 50 x 40 mm: D2
-    assert len(symmetry_group_from_config(cfg_with(**{"target.symmetry": "none"}))) == 1
-
-
-def test_mapper_uses_caps_margins_and_the_safety_factor():
-    cfg = cfg_with(
-        **{
-            "servo.v_max": 0.1,
-            "servo.omega_max": 0.2,
-            "servo.joint_margin_rad": 0.08,
-            "servo.limit_horizon_s": 0.3,
-            "servo.dls_damping": 0.05,
-            "servo.safety_factor": 0.4,
-        }
-    )
-    m = mapper_from_config(cfg, PandaKinematics())
-    p = m.params
-    assert (p.v_max, p.omega_max, p.limit_margin, p.limit_horizon, p.damping_max) == (
-        0.1,
-        0.2,
-        0.08,
-        0.3,
-        0.05,
-    )
-    np.testing.assert_allclose(m.dq_max, PANDA_LIMITS.dq_max * 0.4)
-    np.testing.assert_allclose(m.T_flange_camera, np.array(MOCK_HAND_EYE))
-    cmd = m.map(
-        np.array([1.0, 0, 0, 0, 0, 0]), np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
-    )
-    assert cmd.report.cartesian_scale == pytest.approx(0.1)
-
-
-def test_smoother_rate_and_limits():
-    cfg = cfg_with(**{"servo.safety_factor": 0.3, "servo.control_rate_hz": 500.0})
-    sm = smoother_from_config(cfg)
-    assert sm.dt == pytest.approx(0.002)
-    np.testing.assert_allclose(sm.limits.ddq_max, PANDA_LIMITS.ddq_max * 0.3)
-
-
-def test_filter_choice():
-    assert isinstance(filter_from_config(cfg_with()), ConstantVelocityFilter)
-    assert isinstance(filter_from_config(cfg_with(**{"servo.feed_forward": False})), LastMeasurement)
-    assert isinstance(filter_from_config(cfg_with(), feed_forward=False), LastMeasurement)
-
-
-def test_estimators():
-    from servo_app.perception.rgbd_pipeline import RGBDPipeline
-
-    cfg = cfg_with(**{"perception.depth_min_m": 0.15, "perception.segmentation.depth_weight": 2.0})
-    est = estimator_from_config(cfg)
-    assert isinstance(est, RGBDPipeline)
-    assert est.params.z_min_m == 0.15 and est.params.lam == 2.0
-    np.testing.assert_array_equal(est.reference_T, cfg.servo.T_desired)
-    assert isinstance(estimator_from_config(cfg, "planar"), PlanarEstimator)
-    with pytest.raises(ValueError, match=r"not supported.*'hsv' or 'traditional'"):
-        estimator_from_config(cfg, "stereo")
-
-
-def test_hand_eye_missing_is_a_clear_error():
-    data = mock_config_data()
-    del data["hand_eye"]
-    with pytest.raises(ValueError, match="hand-eye"):
-        hand_eye_from_config(parse_config(data, "<test>"))
-
-
-def test_rotation_tolerance_is_radians():
-    law = law_from_config(cfg_with())
-    assert law.params.converged_rotation == pytest.approx(math.radians(0.5))
-
-
-# -- perception.pipeline: hsv / traditional -----------------------------------------------------
 def _frame(depth: bool = True, seed: int = 5):
     """A rendered 640x480 RGB-D (or colour-only) frame of the block on a table and its true pose."""
     from drivers.types import Frame
@@ -165,12 +50,12 @@ def _model_file(path) -> None:
 
 
 def test_hsv_without_a_model_segments_the_target_colour_then_registers_depth_or_runs_pnp():
-    cfg = cfg_with(**{"perception.pipeline": "hsv", "perception.hsv.min_area_px": 60})
-    est = estimator_from_config(cfg)
+    cfg = cfg_with(**{"perception.estimator": "hsv", "perception.hsv.min_area_px": 60})
+    est = build_estimator(cfg)
     assert isinstance(est, HsvEstimator)
     assert est.classifier is None and est.method == "threshold" and est.min_area == 60
-    assert est.rgbd.params.z_min_m == cfg.perception.depth_min_m
-    np.testing.assert_array_equal(est.rgbd.reference_T, cfg.servo.T_desired)
+    assert est.rgbd.params is cfg.perception.rgbd  # the pose stage runs with perception.rgbd as configured
+    np.testing.assert_array_equal(est.rgbd.T_cdes_object, cfg.servo.T_cdes_object)
     frame, T = _frame(depth=True)
     pose = est.estimate(frame)
     _assert_close(pose, T, 2.0, 1.0)
@@ -187,9 +72,7 @@ def test_hsv_without_a_model_segments_the_target_colour_then_registers_depth_or_
 
 def test_hsv_min_area_px_reaches_the_segmentation():
     frame, _ = _frame()
-    est = estimator_from_config(
-        cfg_with(**{"perception.pipeline": "hsv", "perception.hsv.min_area_px": 10**6})
-    )
+    est = build_estimator(cfg_with(**{"perception.estimator": "hsv", "perception.hsv.min_area_px": 10**6}))
     pose = est.estimate(frame)
     assert (
         not pose.found
@@ -202,7 +85,7 @@ def test_hsv_never_raises_on_bad_frames():
     from drivers.types import Frame
 
     frame, _ = _frame()
-    est = estimator_from_config(cfg_with(**{"perception.pipeline": "hsv"}))
+    est = build_estimator(cfg_with(**{"perception.estimator": "hsv"}))
     grey = Frame(frame.color[..., 0].copy(), None, frame.intrinsics, 1, 2.0)
     nan = Frame(frame.color, np.full_like(frame.depth, np.nan), frame.intrinsics, 2, 3.0)
     blank = Frame(np.full_like(frame.color, 90), None, frame.intrinsics, 3, 4.0)
@@ -225,19 +108,19 @@ def test_hsv_model_file_is_resolved_loaded_and_its_class_used(tmp_path):
     data = with_updates(
         mock_config_data(),
         {
-            "perception.pipeline": "hsv",
+            "perception.estimator": "hsv",
             "perception.hsv": {"model_file": "colours.json", "class_name": "block"},
         },
     )
     cfg = parse_config(data, "<test>", base_dir=tmp_path)
     assert cfg.perception.hsv.model_file == (tmp_path / "colours.json").resolve()
-    est = estimator_from_config(cfg)
+    est = build_estimator(cfg)
     assert est.method == "hsv" and est.classifier.names == ["table", "block"] and est.class_name == "block"
     frame, T = _frame()
     _assert_close(est.estimate(frame), T, 2.0, 1.0)
     # the class named decides what is the target: the table is no block
     data["perception"]["hsv"]["class_name"] = "table"
-    pose = estimator_from_config(parse_config(data, "<test>", base_dir=tmp_path)).estimate(frame)
+    pose = build_estimator(parse_config(data, "<test>", base_dir=tmp_path)).estimate(frame)
     assert not pose.found and pose.quality.reason.startswith("target_leaving_image")
 
 
@@ -263,7 +146,7 @@ def test_hsv_model_file_is_resolved_loaded_and_its_class_used(tmp_path):
             '{"classes": [{"name": "block", "h": 10, "s": 9, "radius": 5}]}',
             {"class_name": "blok"},
             "perception.hsv.class_name",
-            "did you mean 'block'",
+            "expected one of the classes",
         ),
     ],
 )
@@ -293,39 +176,39 @@ def test_traditional_pipeline_from_the_config():
 
     cfg = cfg_with(
         **{
-            "perception.pipeline": "traditional",
-            "perception.depth_max_m": 0.9,
-            "perception.icp.huber_k_m": 0.003,
+            "perception.estimator": "traditional",
+            "perception.traditional.depth_max_m": 0.9,
+            "perception.traditional.huber_k_m": 0.003,
             "run.seed": 4,
         }
     )
-    est = estimator_from_config(cfg)
+    est = build_estimator(cfg)
     assert isinstance(est, TraditionalPipeline)
     p = est.params
-    assert (p.z_min_m, p.z_max_m, p.huber_k_m, p.seed) == (0.1, 0.9, 0.003, 4)
+    assert (p.depth_min_m, p.depth_max_m, p.huber_k_m, est.seed) == (0.1, 0.9, 0.003, 4)
     frame, T = _frame()
     pose = est.estimate(frame)  # FPFH + RANSAC on a box is unreliable (FACTS.md): locate it only
     assert pose.found and np.linalg.norm(pose.T_camera_object[:3, 3] - T[:3, 3]) < 0.015
     pose = est.estimate(_frame(depth=False)[0])
     assert not pose.found and pose.quality.reason.startswith("no_depth")
-    near = estimator_from_config(
-        cfg_with(**{"perception.pipeline": "traditional", "perception.depth_max_m": 0.2})
+    near = build_estimator(
+        cfg_with(**{"perception.estimator": "traditional", "perception.traditional.depth_max_m": 0.2})
     )
     pose = near.estimate(frame)  # the block is 0.4 m away: outside the configured depth range
     assert not pose.found and pose.quality.reason.startswith("no_valid_depth")
 
 
 def test_hsv_servo_run_in_the_mock_converges():
-    """perception.pipeline: hsv (target-colour circle, depth) closes the loop on the mock devices."""
+    """perception.estimator: hsv (target-colour circle, depth) closes the loop on the mock devices."""
     from servo_app.devices import open_devices
     from servo_app.loop.lockstep import run_lockstep
     from servo_app.loop.session import RunOptions, ServoSession
 
     updates = {
-        "servo.gain.lambda": 6.0,
-        "servo.v_max": 0.5,
-        "servo.omega_max": 1.0,
-        "perception.pipeline": "hsv",
+        "servo.pbvs.gain": 6.0,
+        "servo.mapping.v_max": 0.5,
+        "servo.mapping.omega_max": 1.0,
+        "perception.estimator": "hsv",
     }
     cfg = cfg_with(**updates)
     opts = RunOptions(write_log=False, offset=(0.03, -0.02, -0.04, 3.0, -4.0, 8.0), max_time_s=3.0)
@@ -336,13 +219,3 @@ def test_hsv_servo_run_in_the_mock_converges():
     assert s["converged"], (s["terminal"], s["stops"])
     assert s["fused"] >= 0.9 * s["iterations"] and s["stream"]["limit_violations"] == 0
     assert s["final_true_error"]["t_mm"] < 3.0 and s["final_true_error"]["r_deg"] < 0.5
-
-
-def test_filter_noise_model_follows_the_camera_not_only_the_pipeline_name():
-    from servo_app.loop.stages import default_filter_params
-
-    planar = default_filter_params("planar")
-    assert default_filter_params("hsv", has_depth=False) == planar
-    assert default_filter_params("rgbd", has_depth=False) == planar
-    assert default_filter_params("hsv", has_depth=True) == default_filter_params("rgbd")
-    assert default_filter_params("rgbd").position_sigma < planar.position_sigma

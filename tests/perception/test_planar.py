@@ -13,14 +13,8 @@ from servo_app.perception.hausdorff import (
     modified_hausdorff_points,
     point_segment_distances,
 )
-from servo_app.perception.planar import (
-    MHDObjective,
-    PlanarParams,
-    boundary_points,
-    estimate_planar_mhd,
-    estimate_planar_pnp,
-    outline_corners,
-)
+from servo_app.perception.planar import PlanarParams, estimate_planar_pnp, outline_corners
+from servo_app.perception.planar_mhd import MHDObjective, boundary_points, estimate_planar_mhd
 from servo_app.perception.synthetic import look_at_box_pose, target_scene
 from servo_app.perception.wireframe import (
     box_corners,

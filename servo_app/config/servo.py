@@ -1,0 +1,65 @@
+"""``servo``: the control law and every control stage's section, each validated by the stage's own model.
+
+``servo.law`` names an entry of :data:`~servo_app.control.registry.LAWS` and
+``servo.<law>`` is validated against that law's ``Params`` (every law's section is
+kept). The other sections are the stages' models: ``mapping``
+(:class:`~servo_app.control.joint_mapping.JointMappingParams`), ``smoother``
+(:class:`~servo_app.control.smoother.SmootherParams`), ``safety`` and
+``convergence`` (:mod:`servo_app.control.supervision`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field, create_model
+
+from servo_app.config.values import DEFAULT_T_CDES_OBJECT, DesiredPoseMatrix
+from servo_app.control.joint_mapping import JointMappingParams
+from servo_app.control.law import LawParams, PoseServoLaw
+from servo_app.control.registry import LAWS
+from servo_app.control.smoother import SmootherParams
+from servo_app.control.supervision import ConvergenceParams, SafetyParams
+from servo_app.params import Bool, StageParams
+
+
+class ServoBase(StageParams):
+    """The law-independent part of ``servo`` (the law sections come from the registry)."""
+
+    law: str
+    T_cdes_object: DesiredPoseMatrix = Field(
+        DEFAULT_T_CDES_OBJECT,
+        description="desired pose of the block in the desired camera frame c*, 4x4, m (default: 0.3 m "
+        "ahead, top face towards the camera)",
+    )
+    convergence: ConvergenceParams = Field(default_factory=ConvergenceParams)
+    safety: SafetyParams = Field(default_factory=SafetyParams)
+    mapping: JointMappingParams = Field(default_factory=JointMappingParams)
+    smoother: SmootherParams = Field(default_factory=SmootherParams)
+    feed_forward: Bool = Field(True, description="add the estimated target velocity (moving target)")
+
+    def law_params(self, name: str | None = None) -> LawParams:
+        """``servo.<name>`` (default: the configured law's)."""
+        params: LawParams = getattr(self, name or self.law)
+        return params
+
+    def law_class(self, name: str | None = None) -> type[PoseServoLaw]:
+        return LAWS.resolve(name or self.law)
+
+
+def build_servo_model() -> type[ServoBase]:
+    """The ``servo`` model of the laws registered now."""
+    classes = LAWS.classes()
+    names = tuple(classes)
+    fields: dict[str, Any] = {
+        "law": (Literal[names], Field("pbvs", description=f"control law: {' | '.join(names)}"))  # type: ignore[valid-type]
+    }
+    for name, cls in classes.items():
+        fields[name] = (
+            cls.Params,
+            Field(default_factory=cls.Params, description=f"parameters of the {name} law"),
+        )
+    return create_model("ServoConfig", __base__=ServoBase, **fields)
+
+
+ServoConfig = build_servo_model()

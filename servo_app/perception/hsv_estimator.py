@@ -1,0 +1,231 @@
+"""Estimator ``hsv``: paper 2's H-S colour segmentation, then this project's pose stages.
+
+Per frame (camera optical frame, metres):
+
+1. target mask = the largest connected component (>= ``min_area_px`` px) of the
+   class mask of the classifier in ``model_file`` (class ``class_name``, default
+   its first), or -- without a model file -- of a circle around
+   ``target.color_rgb`` in H-S (:func:`~servo_app.perception.hsv.segment_target_with_reason`);
+2. pose: with depth, the RGB-D estimator's registration of the masked cloud
+   (``RGBDPipeline.estimate_with_mask``, with the ``perception.rgbd`` parameters
+   and its tracking state); without depth (a colour-only camera or frame), planar
+   PnP on the mask's outline (``perception.planar``) with the previous pose as
+   tie-breaker.
+
+Never raises for a bad frame: an empty mask or a failed registration is a "not
+found" ``ObjectPose`` with a reason. ``quality.timings_ms`` adds ``hsv_segment``
+to the pose stage's timings; ``total`` covers both.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, Field, PrivateAttr, ValidationInfo, field_validator, model_validator
+
+from drivers.types import BoxTarget, Frame
+from servo_app.params import Float, Int, StageParams
+from servo_app.perception.hsv import (
+    ClassifierFileError,
+    HSClassifier,
+    SegmentMethod,
+    load_classifier_file,
+    segment_target_with_reason,
+)
+from servo_app.perception.planar import DEFAULT_PLANAR_PARAMS, PlanarParams, estimate_planar_pnp
+from servo_app.perception.rgbd_params import RGBDParams
+from servo_app.perception.rgbd_pipeline import RGBDPipeline
+from servo_app.perception.types import ObjectPose
+
+if TYPE_CHECKING:
+    from servo_app.perception.registry import EstimatorContext
+
+
+class HsvParams(StageParams):
+    """``perception.hsv``: the H-S classifier of paper 2 (``samples_per_class``/``coverage``: ``hsv-train``).
+
+    A relative ``model_file`` is resolved against the config file's directory; the
+    file is read and checked when the config is validated, before any device opens.
+    """
+
+    model_file: Path | None = Field(
+        None,
+        description="H-S classifier JSON written by 'rgbd-servo hsv-train'; null = a circle around "
+        "target.color_rgb",
+    )
+    class_name: str | None = Field(
+        None, description="colour class of the model that is the target; null = the model's first class"
+    )
+    min_area_px: Int = Field(15, ge=1, description="smallest connected component kept as the target, px")
+    samples_per_class: Int = Field(
+        100, ge=1, le=100000, description="hsv-train default: random labelled samples per colour class"
+    )
+    coverage: Float = Field(
+        0.97, gt=0, le=1, description="hsv-train default: fraction of a class's samples its circle covers"
+    )
+    _classifier: HSClassifier | None = PrivateAttr(default=None)
+
+    @field_validator("model_file")
+    @classmethod
+    def _readable_model(cls, value: Path | None) -> Path | None:
+        if value is not None:
+            try:
+                _classifier_at(value)
+            except ClassifierFileError as exc:
+                raise ValueError(
+                    f"got {str(value)!r}: {'; '.join(exc.problems)}; expected an H-S classifier JSON "
+                    "written by 'rgbd-servo hsv-train' (relative paths: from the config file's directory)"
+                ) from None
+        return value
+
+    @field_validator("class_name")
+    @classmethod
+    def _class_of_the_model(cls, value: str | None, info: ValidationInfo) -> str | None:
+        if value is None:
+            return None
+        model_file = info.data.get("model_file")
+        if model_file is None:
+            if "model_file" in info.data:  # not a failed model_file: there is none
+                raise ValueError(
+                    f"got {value!r} without model_file; expected a model_file whose classes include it "
+                    "(or no class_name: the target-colour circle is used)"
+                )
+            return value
+        names = _classifier_at(model_file).names
+        if value not in names:
+            raise ValueError(
+                f"got {value!r}; expected one of the classes of {model_file}: {', '.join(names)}"
+            )
+        return value
+
+    @model_validator(mode="after")
+    def _load_model(self) -> HsvParams:
+        self._classifier = None if self.model_file is None else _classifier_at(self.model_file)
+        return self
+
+    @property
+    def classifier(self) -> HSClassifier | None:
+        """The classifier of ``model_file`` (None without one)."""
+        return self._classifier
+
+
+def _classifier_at(path: Path) -> HSClassifier:
+    """The classifier in ``path``, read once per file version (re-validating a config reuses it)."""
+    st = path.stat() if path.is_file() else None
+    return _read_classifier(str(path), None if st is None else (st.st_mtime_ns, st.st_size))
+
+
+@functools.lru_cache(maxsize=16)
+def _read_classifier(path: str, version: tuple[int, int] | None) -> HSClassifier:
+    return load_classifier_file(path)
+
+
+class HsvEstimator:
+    """See the module docstring; the previous pose is its state.
+
+    Args:
+        target: the block (size for the pose, colour for the fallback circle).
+        classifier: a fitted ``HSClassifier``; None = the target-colour circle.
+        class_name: the classifier's target class (None = its first class).
+        min_area: smallest component kept as the target (px).
+        rgbd_params: parameters of the depth pose stage (defaults if None).
+        T_cdes_object: desired ``T_camera_object`` for the depth stage's symmetry choice.
+        planar_params: parameters of the colour-only pose stage (defaults if None).
+    """
+
+    Params: ClassVar[type[HsvParams]] = HsvParams
+    uses_depth: ClassVar[bool] = True
+    needs_depth: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        target: BoxTarget,
+        classifier: HSClassifier | None = None,
+        class_name: str | None = None,
+        min_area: int = 15,
+        rgbd_params: RGBDParams | None = None,
+        T_cdes_object: np.ndarray | None = None,
+        planar_params: PlanarParams | None = None,
+    ) -> None:
+        if min_area < 1:
+            raise ValueError(f"min_area must be >= 1 px, got {min_area}")
+        if classifier is not None and class_name is not None and class_name not in classifier.names:
+            raise ValueError(f"class_name {class_name!r} is not a class of the classifier {classifier.names}")
+        self.target = target
+        self.classifier = classifier
+        self.class_name = class_name
+        self.method: SegmentMethod = "hsv" if classifier is not None else "threshold"
+        self.min_area = int(min_area)
+        self.planar_params = planar_params or DEFAULT_PLANAR_PARAMS
+        self.rgbd = RGBDPipeline(target, rgbd_params, T_cdes_object=T_cdes_object)
+        self._prev: np.ndarray | None = None
+
+    @classmethod
+    def from_config(cls, params: BaseModel, context: EstimatorContext) -> HsvEstimator:
+        """``perception.hsv`` for the mask, ``perception.rgbd`` and ``perception.planar`` for the pose."""
+        if not isinstance(params, HsvParams):
+            raise TypeError(f"hsv takes HsvParams, got {type(params).__name__}")
+        rgbd, planar = context.section("rgbd"), context.section("planar")
+        if not (isinstance(rgbd, RGBDParams) and isinstance(planar, PlanarParams)):
+            raise TypeError("hsv needs the RGBDParams and PlanarParams sections of perception")
+        return cls(
+            context.target,
+            params.classifier,
+            params.class_name,
+            params.min_area_px,
+            rgbd,
+            T_cdes_object=context.T_cdes_object,
+            planar_params=planar,
+        )
+
+    def reset(self) -> None:
+        """Forget the previous pose (both stages): the next frame is a cold start."""
+        self._prev = None
+        self.rgbd.reset()
+
+    def estimate(self, frame: Frame) -> ObjectPose:
+        """``T_camera_object`` of the block in ``frame``, or not found with a reason."""
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        try:
+            pose = self._estimate(frame, timings)
+        except Exception as exc:  # never let a bad frame escape into a control loop
+            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        if not pose.found:
+            self.reset()
+        else:
+            self._prev = None if pose.T_camera_object is None else pose.T_camera_object.copy()
+        timings = {**pose.quality.timings_ms, **timings, "total": (time.perf_counter() - t0) * 1e3}
+        return pose.with_timings(timings, _t_host(frame))
+
+    def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
+        t0 = time.perf_counter()
+        mask, why = segment_target_with_reason(
+            frame,
+            self.target,
+            method=self.method,
+            classifier=self.classifier,
+            class_name=self.class_name,
+            min_area=self.min_area,
+        )
+        timings["hsv_segment"] = round((time.perf_counter() - t0) * 1e3, 3)
+        if why:
+            return ObjectPose.not_found(why)
+        if frame.depth is not None:
+            return self.rgbd.estimate_with_mask(frame, mask)
+        self.rgbd.reset()  # its tracking pose would be stale when depth returns
+        return estimate_planar_pnp(
+            frame, self.target, mask=mask, prev_T=self._prev, params=self.planar_params
+        )
+
+
+def _t_host(frame: object) -> float:
+    """``frame.t_host`` (s), 0 when a bad frame has none."""
+    try:
+        return float(getattr(frame, "t_host", 0.0))
+    except (TypeError, ValueError):
+        return 0.0

@@ -1,0 +1,122 @@
+"""``perception.rgbd``: the parameters of the paper's RGB-D estimator (``RGBDPipeline``), by stage.
+
+One model per stage of the pipeline, in frame order (units in each key's name or
+description; pixels of the full frame):
+
+* :class:`ColourPriorParams` (``colour``): the cold-start colour prior that finds
+  candidate regions;
+* :class:`SegmentationParams` (``segmentation``): the eq.-5 features and the
+  normalized cut (eqs 1-5), and the masks it may return;
+* :class:`RegistrationParams` (``registration``): the cloud, the Huber ICP (eqs
+  12-13) and the refinement on depth and silhouette;
+* :class:`TrackingParams` (``tracking``): reuse of the previous pose and region;
+* :class:`ValidationParams` (``validation``): when a fit is accepted as the block.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from servo_app.params import Bool, DepthRangeParams, Float, Int, StageParams
+
+
+class ColourPriorParams(StageParams):
+    """Cold start: cells of the target's colour mark the regions the cut looks at."""
+
+    tolerance: Float = Field(0.1, gt=0, le=1, description="rg-chromaticity distance to the target colour")
+    min_level: Float = Field(20.0, ge=0, le=255, description="minimum mean grey level of a target cell")
+    cell_px: Int = Field(8, ge=2, le=64, description="colour-prior grid cell, px")
+    roi_margin: Float = Field(0.35, ge=0, le=5, description="region growth, fraction of the colour region")
+    roi_margin_px: Int = Field(12, ge=0, le=500, description="extra region growth, px")
+    max_regions: Int = Field(4, ge=1, le=64, description="at most this many colour regions are cut")
+
+
+class SegmentationParams(StageParams):
+    """The eq.-5 feature graph and the recursive normalized cut."""
+
+    depth_weight: Float = Field(
+        1.0, ge=0, le=100, description="λ of eq. 5: weight of the normalised depth against colour"
+    )
+    feature_sigma: Float = Field(0.6, gt=0, le=100, description="affinity scale in eq.-5 feature units")
+    spatial_sigma_cells: Float = Field(3.0, gt=0, le=100, description="affinity spatial scale, cells")
+    spatial_radius_cells: Int = Field(3, ge=1, le=20, description="graph edges join cells closer than this")
+    max_ncut: Float = Field(0.25, gt=0, le=2, description="stop splitting when the best Ncut exceeds this")
+    max_segments: Int = Field(10, ge=2, le=100, description="at most this many leaves per region")
+    max_nodes: Int = Field(500, ge=50, le=20000, description="target graph nodes (cells) per region")
+    min_cell_px: Int = Field(4, ge=1, le=64, description="smallest cell edge, px")
+    min_mask_area_px: Int = Field(40, ge=1, description="smaller target masks are 'empty', px")
+    border_px: Int = Field(
+        2, ge=0, le=100, description="a mask this close to the border is leaving the view, px"
+    )
+    depth_step_m: Float = Field(
+        0.02, gt=0, le=1, description="neighbour pixels farther apart in depth are on different surfaces, m"
+    )
+
+
+class RegistrationParams(StageParams):
+    """Block model registration: cloud, Huber ICP, Gauss-Newton refinement, RANSAC fallback."""
+
+    voxel_m: Float = Field(0.003, gt=0, le=0.05, description="voxel size of the scene cloud, m")
+    huber_k_m: Float = Field(0.002, gt=0, le=0.05, description="Huber threshold k of eq. 12, m")
+    coarse_max_correspondence_m: Float = Field(
+        0.012, gt=0, le=0.2, description="ICP correspondence distance, coarse stage, m"
+    )
+    fine_max_correspondence_m: Float = Field(
+        0.004, gt=0, le=0.2, description="ICP correspondence distance, fine stage, m"
+    )
+    icp_iterations: Int = Field(12, ge=1, le=1000, description="ICP iterations per stage (two stages)")
+    icp_max_points: Int = Field(700, ge=50, le=100000, description="scene points used by ICP (subsampled)")
+    hypotheses: Int = Field(4, ge=1, le=64, description="cold start: face hypotheses refined by ICP")
+    refine_iterations: Int = Field(
+        6, ge=0, le=100, description="Gauss-Newton iterations on depth + silhouette after ICP (0 = off)"
+    )
+    sigma_px: Float = Field(0.75, gt=0, le=100, description="silhouette residual scale of the refinement, px")
+    sigma_depth_m: Float = Field(0.001, gt=0, le=1, description="depth residual scale of the refinement, m")
+    min_points: Int = Field(30, ge=4, description="fewer cloud points: 'too_few_points'")
+    ransac_fallback: Bool = Field(True, description="FPFH + RANSAC when every model-aware start fails")
+    ransac_iterations: Int = Field(5000, ge=100, le=10**7, description="RANSAC iterations of the fallback")
+
+
+class TrackingParams(StageParams):
+    """Tracking mode: the previous pose gives the region and the start of the refinement."""
+
+    enabled: Bool = Field(True, description="use the previous pose when the target was just seen")
+    roi_margin: Float = Field(0.2, ge=0, le=5, description="region growth, fraction of the projected block")
+    roi_margin_px: Int = Field(10, ge=0, le=2000, description="extra region growth, px")
+    focus_nodes: Bool = Field(True, description="graph nodes only around the previous silhouette")
+    focus_margin: Float = Field(
+        0.15, ge=0, le=5, description="growth of the focus, fraction of the projected block"
+    )
+    max_nodes: Int = Field(300, ge=50, le=20000, description="target number of graph nodes in the focus")
+    refine_iterations: Int = Field(4, ge=1, le=100, description="Gauss-Newton steps from the previous pose")
+    refine_points: Int = Field(600, ge=20, le=100000, description="scene points used by the refinement")
+    refine_boundary: Int = Field(240, ge=12, le=100000, description="mask contour points in the refinement")
+
+
+class ValidationParams(StageParams):
+    """A fit is the block only if the model explains the data."""
+
+    min_iou: Float = Field(0.85, ge=0, le=1, description="silhouette IoU of the fit against the mask")
+    min_fitness: Float = Field(0.8, ge=0, le=1, description="fraction of scene points on the block")
+    min_visible: Float = Field(0.6, ge=0, le=1, description="visible fraction of the fitted silhouette")
+    max_occluded_outline: Float = Field(
+        0.28, ge=0, le=1, description="largest fraction of the mask outline next to a nearer occluder"
+    )
+    min_support: Float = Field(
+        0.85, ge=0, le=1, description="fraction of the visible model faces confirmed by the depth"
+    )
+    support_tol_m: Float = Field(0.008, gt=0, le=0.1, description="depth agreement of the support test, m")
+    max_rmse_m: Float = Field(0.004, gt=0, le=0.1, description="largest ICP inlier RMSE, m")
+    duplicate_m: Float = Field(0.015, gt=0, le=1, description="two fits closer than this are one block, m")
+    max_candidates: Int = Field(3, ge=1, le=64, description="candidates evaluated per region")
+
+
+class RGBDParams(DepthRangeParams):
+    """``perception.rgbd``: the whole RGB-D estimator (see the module docstring for the stages)."""
+
+    min_valid_depth: Float = Field(0.01, ge=0, le=1, description="fraction of valid depth pixels required")
+    colour: ColourPriorParams = Field(default_factory=ColourPriorParams)
+    segmentation: SegmentationParams = Field(default_factory=SegmentationParams)
+    registration: RegistrationParams = Field(default_factory=RegistrationParams)
+    tracking: TrackingParams = Field(default_factory=TrackingParams)
+    validation: ValidationParams = Field(default_factory=ValidationParams)
