@@ -36,14 +36,20 @@ demo: setup
 # A test that hangs (a vendor runtime deadlocked holding the GIL) is killed by the
 # watchdog in tests/conftest.py, which leaves its name in .pytest-hung; only then
 # is the suite run once more. A failing test fails the target at once.
-test: setup
+test: setup lint
 	@rm -f .pytest-hung
 	$(VENV)/bin/python -m pytest -q || { [ -f .pytest-hung ] && \
 	  echo "*** test hung: $$(cat .pytest-hung) -- running the suite once more" && \
 	  rm -f .pytest-hung && $(VENV)/bin/python -m pytest -q; }
 
+# Quality gates, run first by `make test` (so in CI): lint, formatting, types of the checked packages.
+LINT_DIRS  := drivers servo_app calibration tests
+TYPED      := drivers servo_app/control servo_app/params.py servo_app/__init__.py \
+              servo_app/perception/registry.py servo_app/perception/types.py servo_app/loop/status.py
 lint: venv
-	$(VENV)/bin/ruff check drivers servo_app calibration tests
+	$(VENV)/bin/ruff check $(LINT_DIRS)
+	$(VENV)/bin/ruff format --check $(LINT_DIRS)
+	$(VENV)/bin/mypy $(TYPED)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

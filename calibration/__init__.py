@@ -3,7 +3,11 @@
 Modules:
 
 * :mod:`calibration.target` -- ChArUco / ArUco grid boards, detection, ``T_camera_target`` by solvePnP;
-* :mod:`calibration.handeye` -- input checks, OpenCV solvers, consistency metric, reprojection refinement;
+* :mod:`calibration.handeye` -- the solve: OpenCV solvers, method choice, outliers, verdict, result;
+* :mod:`calibration.handeye_inputs` -- samples, thresholds and errors of the solve (no OpenCV import);
+* :mod:`calibration.handeye_checks` -- input checks (units, degenerate motion, AX = XB invariants) and the
+  consistency metric;
+* :mod:`calibration.handeye_reprojection` -- reprojection error and the refinement on it;
 * :mod:`calibration.storage` -- the hand-eye YAML file (``check_hand_eye_file`` for the servo
   pre-flight) and crash-safe session folders;
 * :mod:`calibration.poses`, :mod:`calibration.motion` -- pose proposals (IK) and rate-limited moves;

@@ -1,6 +1,7 @@
-"""Eye-in-hand AX = XB calibration: checks, OpenCV solvers, consistency metric, refinement.
+"""Eye-in-hand AX = XB calibration: the solve (OpenCV methods, choice, refinement, verdict) and its result.
 
-Frames and conventions (see ``/work/shared/FACTS.md``, verified on OpenCV 5.1):
+Frames and conventions (verified on OpenCV 5.1); ``T_a_b`` is the pose of frame ``b``
+in frame ``a``, 4x4, metres:
 
 * ``T_base_flange`` (``G_i``): flange pose in the robot base frame from forward
   kinematics -- OpenCV's *gripper2base*;
@@ -14,20 +15,24 @@ Wrong inputs (inverted poses, millimetres, mismatched images) and degenerate
 motion (all rotations about one axis) make every OpenCV method return a wrong
 answer **without an error**. So :func:`solve_hand_eye`
 
-1. checks the inputs: enough poses, rigid transforms, translations in metres,
-   rotation-axis spread of the relative flange motions, and the two invariants
-   of AX = XB (rotation angle and screw pitch of A and B must agree) per pose
-   pair, which flags inverted inputs and bad samples before solving;
+1. checks the inputs (:mod:`calibration.handeye_checks`): enough poses, rigid
+   transforms, translations in metres, rotation-axis spread of the relative flange
+   motions, and the two invariants of AX = XB (rotation angle and screw pitch of A
+   and B must agree) per pose pair, which flags inverted inputs and bad samples
+   before solving;
 2. solves with TSAI, PARK, HORAUD and DANIILIDIS (ANDREFF is skipped: it is
-   unreliable, FACTS), rejecting NaN and det = -1 results;
+   unreliable), rejecting NaN and det = -1 results;
 3. scores each solution with the consistency metric -- the spread of
    ``G_i X C_i`` across poses (~0.3 mm when right, 125-670 mm when not) --
    and keeps the best; a gross spread raises :class:`HandEyeConsistencyError`
    with a diagnosis (which inversion/unit change would make the data consistent);
 4. refines ``X`` and the fixed ``T_base_target`` by minimising the reprojection
    error of all detected target points over all poses
-   (``scipy.optimize.least_squares``, Huber loss), reports per-pose residuals,
-   flags outlier poses and re-solves once without them.
+   (:mod:`calibration.handeye_reprojection`: ``scipy.optimize.least_squares``, Huber
+   loss), reports per-pose residuals, flags outlier poses and re-solves once without them.
+
+The samples, thresholds and errors live in :mod:`calibration.handeye_inputs`; every
+name in ``__all__`` can be imported from here.
 """
 
 from __future__ import annotations
@@ -38,10 +43,28 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from drivers.transforms import invert, make_T, orthonormalize, pose_error, validate_T
+from calibration.handeye_checks import (
+    Consistency,
+    MotionStats,
+    check_inputs,
+    consistency,
+    deviation,
+    motion_stats,
+)
+from calibration.handeye_inputs import (
+    HandEyeConsistencyError,
+    HandEyeError,
+    HandEyeInputError,
+    HandEyeSample,
+    Thresholds,
+    pose_labels,
+    rms,
+    stack_poses,
+)
+from calibration.handeye_reprojection import Refinement, refine_reprojection, reprojection_per_pose
+from drivers.transforms import invert, make_T, orthonormalize, pose_error
 from drivers.types import Intrinsics
 
 __all__ = [
@@ -66,7 +89,7 @@ __all__ = [
     "solve_linear",
 ]
 
-#: OpenCV hand-eye methods by name. ANDREFF is left out on purpose (FACTS: errors, NaN bugs).
+#: OpenCV hand-eye methods by name. ANDREFF is left out on purpose (it raises errors and returns NaN).
 METHODS: dict[str, int] = {
     "TSAI": cv2.CALIB_HAND_EYE_TSAI,
     "PARK": cv2.CALIB_HAND_EYE_PARK,
@@ -74,120 +97,11 @@ METHODS: dict[str, int] = {
     "DANIILIDIS": cv2.CALIB_HAND_EYE_DANIILIDIS,
 }
 DEFAULT_METHODS: tuple[str, ...] = tuple(METHODS)
-#: Lever arm (m) that converts a rotation spread into millimetres when ranking methods.
-SCORE_LEVER_M = 0.5
-#: Relative motions smaller than this (deg) have no usable rotation axis.
-MIN_PAIR_ROTATION_DEG = 3.0
 
 
 # =============================================================================
-# Data types
+# Result types
 # =============================================================================
-@dataclass(frozen=True)
-class HandEyeSample:
-    """One calibration pose.
-
-    Attributes:
-        T_base_flange: flange pose in the base frame from FK (4x4, m).
-        T_camera_target: target pose in the camera frame from solvePnP (4x4, m).
-        image_points: Nx2 detected target points (px, as seen) -- for the refinement.
-        object_points: Nx3 the same points in the target frame (m).
-        label: name used in reports (e.g. the sample's file stem).
-    """
-
-    T_base_flange: np.ndarray
-    T_camera_target: np.ndarray
-    image_points: np.ndarray | None = None
-    object_points: np.ndarray | None = None
-    label: str = ""
-
-    @property
-    def has_points(self) -> bool:
-        return (
-            self.image_points is not None
-            and self.object_points is not None
-            and len(self.image_points) == len(self.object_points) > 0
-        )
-
-
-@dataclass(frozen=True)
-class Thresholds:
-    """Limits of the pre-solve checks and of the quality verdict (SI plus mm/deg/px for residuals)."""
-
-    min_poses: int = 8
-    max_translation_m: float = 2.0  # any input translation longer than this: not metres
-    min_target_distance_m: float = 0.05  # a nearer target: not metres either
-    min_axis_spread_deg: float = 10.0  # spread of the relative flange rotation axes
-    min_rotation_deg: float = 5.0  # largest relative flange rotation
-    max_angle_mismatch_deg: float = 2.0  # median |angle(A) - angle(B)| over pose pairs
-    max_pitch_mismatch_mm: float = 20.0  # median |pitch(A) - pitch(B)| over pose pairs
-    max_self_reprojection_px: float = 20.0  # a T_camera_target must reproject its own image points
-    max_consistency_mm: float = 5.0  # RMS spread of G_i X C_i (translation) for a good result
-    max_consistency_deg: float = 1.0  # ... and its rotation spread (planar PnP rotation noise dominates)
-    gross_consistency_mm: float = 50.0  # beyond: the inputs are wrong, not noisy (raise)
-    gross_consistency_deg: float = 5.0
-    max_hand_eye_translation_m: float = 0.5  # a camera further from the flange is implausible (raise)
-    max_reprojection_px: float = 2.0  # final RMS reprojection error
-    gross_reprojection_px: float = 20.0  # beyond (before or after refining): the poses do not fit the images
-    max_std_mm: float = 2.0  # 1-sigma of X's translation from the refinement
-    max_std_deg: float = 0.3  # ... and of its rotation
-    outlier_factor: float = 3.0  # pose outlier: residual > factor * median ...
-    outlier_floor_px: float = 1.0  # ... and > this (px)
-    outlier_floor_mm: float = 2.0  # (consistency-based outliers when there are no image points)
-    max_outlier_fraction: float = 0.2  # drop at most this fraction of the poses
-
-
-class HandEyeError(ValueError):
-    """The calibration cannot be trusted; ``problems`` lists why (one sentence each)."""
-
-    def __init__(self, message: str, problems: Sequence[str] = ()) -> None:
-        self.problems = tuple(problems)
-        text = message if not self.problems else message + "\n" + "\n".join(f"  - {p}" for p in self.problems)
-        super().__init__(text)
-
-
-class HandEyeInputError(HandEyeError):
-    """The inputs fail a pre-solve check (count, units, degenerate motion, inverted poses)."""
-
-
-class HandEyeConsistencyError(HandEyeError):
-    """No method gives a consistent ``T_base_target``: the inputs are wrong (see ``problems``)."""
-
-
-@dataclass(frozen=True)
-class Consistency:
-    """Spread of ``T_base_target_i = G_i X C_i`` across poses about their mean.
-
-    ``translation_mm`` / ``rotation_deg`` are per-pose deviations from the mean
-    pose ``T_base_target``.
-    """
-
-    T_base_target: np.ndarray
-    translation_mm: np.ndarray
-    rotation_deg: np.ndarray
-
-    @property
-    def rms_mm(self) -> float:
-        return float(np.sqrt(np.mean(self.translation_mm**2)))
-
-    @property
-    def max_mm(self) -> float:
-        return float(np.max(self.translation_mm))
-
-    @property
-    def rms_deg(self) -> float:
-        return float(np.sqrt(np.mean(self.rotation_deg**2)))
-
-    @property
-    def max_deg(self) -> float:
-        return float(np.max(self.rotation_deg))
-
-    @property
-    def score_mm(self) -> float:
-        """Ranking score: RMS translation spread plus the rotation spread at ``SCORE_LEVER_M``."""
-        return self.rms_mm + math.radians(self.rms_deg) * SCORE_LEVER_M * 1e3
-
-
 @dataclass(frozen=True)
 class MethodResult:
     """One OpenCV method's answer (``T_flange_camera`` None when it failed; ``error`` says why)."""
@@ -200,34 +114,6 @@ class MethodResult:
     @property
     def ok(self) -> bool:
         return self.T_flange_camera is not None and self.consistency is not None
-
-
-@dataclass(frozen=True)
-class MotionStats:
-    """Excitation and AX = XB invariants of the relative motions between all pose pairs."""
-
-    n_pairs: int  # pairs whose flange rotation is large enough to have an axis
-    axis_spread_deg: float  # 2 atan(sqrt(l2 / l1)) of the axes' scatter matrix; 0 = one axis
-    max_rotation_deg: float  # largest relative flange rotation
-    angle_mismatch_deg: float  # median |angle(A) - angle(B)|
-    pitch_mismatch_mm: float  # median |u_A . t_A - u_B . t_B|
-    per_pose_angle_mismatch_deg: np.ndarray  # median over the pairs containing each pose
-    per_pose_pitch_mismatch_mm: np.ndarray
-
-
-@dataclass(frozen=True)
-class Refinement:
-    """Result of the reprojection refinement."""
-
-    T_flange_camera: np.ndarray
-    T_base_target: np.ndarray
-    per_pose_rms_px: np.ndarray
-    rms_px: float
-    std_translation_mm: float  # 1-sigma of X's translation (norm of the per-axis std)
-    std_rotation_deg: float  # 1-sigma of X's rotation
-    success: bool
-    message: str
-    n_evaluations: int
 
 
 @dataclass(frozen=True)
@@ -252,6 +138,8 @@ class PoseResidual:
 class HandEyeResult:
     """The calibration and everything needed to judge it.
 
+    ``T_flange_camera``: camera optical frame in the flange frame; ``T_base_target``:
+    the fixed board in the robot base frame (both 4x4, m).
     ``problems`` lists quality thresholds the result misses (empty = good);
     ``warnings`` are notes that do not fail it.
     """
@@ -344,187 +232,6 @@ def _method_line(r: MethodResult) -> str:
 
 
 # =============================================================================
-# Helpers
-# =============================================================================
-def _stack(Ts: Sequence[np.ndarray]) -> np.ndarray:
-    return np.asarray([np.asarray(T, dtype=np.float64) for T in Ts]).reshape(-1, 4, 4)
-
-
-def _angle_deg(R: np.ndarray) -> np.ndarray:
-    """Rotation angles (deg) of a stack of rotation matrices."""
-    tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    return np.degrees(np.arccos(tr))
-
-
-def consistency(
-    T_base_flange: Sequence[np.ndarray], T_camera_target: Sequence[np.ndarray], T_flange_camera: np.ndarray
-) -> Consistency:
-    """Spread of ``G_i X C_i`` across poses (mean pose, per-pose deviations in mm and deg)."""
-    G, C = _stack(T_base_flange), _stack(T_camera_target)
-    P = G @ np.asarray(T_flange_camera, dtype=np.float64) @ C
-    t = P[:, :3, 3]
-    t_mean = t.mean(axis=0)
-    R_mean = Rotation.from_matrix(P[:, :3, :3]).mean().as_matrix()
-    dR = np.einsum("ji,njk->nik", R_mean, P[:, :3, :3])
-    return Consistency(
-        T_base_target=make_T(R_mean, t_mean),
-        translation_mm=np.linalg.norm(t - t_mean, axis=1) * 1e3,
-        rotation_deg=_angle_deg(dR),
-    )
-
-
-def _relative_motions(G: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pose pairs (i, j), i < j, with A = G_i^-1 G_j and B = C_i C_j^-1 (A X = X B)."""
-    n = len(G)
-    i, j = np.triu_indices(n, k=1)
-    Gi = np.array([invert(T) for T in G])
-    Ci = np.array([invert(T) for T in C])
-    A = Gi[i] @ G[j]
-    B = C[i] @ Ci[j]
-    return np.stack([i, j], axis=1), A, B
-
-
-def _axes_and_pitch(T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    rv = Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
-    ang = np.linalg.norm(rv, axis=1)
-    axis = rv / np.maximum(ang, 1e-12)[:, None]
-    pitch = np.einsum("ni,ni->n", axis, T[:, :3, 3])
-    return np.degrees(ang), axis, pitch
-
-
-def motion_stats(T_base_flange: Sequence[np.ndarray], T_camera_target: Sequence[np.ndarray]) -> MotionStats:
-    """Rotation excitation and AX = XB invariants over all pose pairs.
-
-    For every pair, the relative flange motion A and camera motion B are
-    conjugate (A = X B X^-1), so their rotation angles and screw pitches
-    (translation along the rotation axis) must be equal whatever X is. Inverted
-    poses keep the angles but break the pitches; a mismatched image breaks both.
-    """
-    G, C = _stack(T_base_flange), _stack(T_camera_target)
-    n = len(G)
-    if n < 2:
-        z = np.zeros(n)
-        return MotionStats(0, 0.0, 0.0, 0.0, 0.0, z, z)
-    pairs, A, B = _relative_motions(G, C)
-    angA, axA, pA = _axes_and_pitch(A)
-    angB, _, pB = _axes_and_pitch(B)
-    use = angA >= MIN_PAIR_ROTATION_DEG
-    d_ang = np.abs(angA - angB)
-    d_pitch = np.abs(pA - pB) * 1e3
-    if np.count_nonzero(use) >= 2:
-        ax = axA[use]
-        lam = np.sort(np.linalg.eigvalsh(ax.T @ ax / len(ax)))[::-1]
-        spread = math.degrees(2.0 * math.atan(math.sqrt(max(lam[1], 0.0) / max(lam[0], 1e-12))))
-    else:
-        spread = 0.0
-    per_ang, per_pitch = np.full(n, np.nan), np.full(n, np.nan)
-    for k in range(n):
-        sel = use & ((pairs[:, 0] == k) | (pairs[:, 1] == k))
-        if np.any(sel):
-            per_ang[k] = float(np.median(d_ang[sel]))
-            per_pitch[k] = float(np.median(d_pitch[sel]))
-    return MotionStats(
-        n_pairs=int(np.count_nonzero(use)),
-        axis_spread_deg=spread,
-        max_rotation_deg=float(angA.max()),
-        angle_mismatch_deg=float(np.median(d_ang[use])) if np.any(use) else float("nan"),
-        pitch_mismatch_mm=float(np.median(d_pitch[use])) if np.any(use) else float("nan"),
-        per_pose_angle_mismatch_deg=per_ang,
-        per_pose_pitch_mismatch_mm=per_pitch,
-    )
-
-
-def _labels(samples: Sequence[HandEyeSample]) -> list[str]:
-    return [s.label or str(k) for k, s in enumerate(samples)]
-
-
-def check_inputs(
-    samples: Sequence[HandEyeSample],
-    thresholds: Thresholds | None = None,
-    intrinsics: Intrinsics | None = None,
-) -> tuple[list[str], MotionStats | None]:
-    """Pre-solve checks; returns (problems, motion statistics or None when not computable).
-
-    With ``intrinsics``, every sample with image points must also be reprojected
-    by its own ``T_camera_target`` (catches a cam2target pose passed as target2cam).
-    """
-    th = thresholds or Thresholds()
-    problems: list[str] = []
-    labels = _labels(samples)
-    if len(samples) < th.min_poses:
-        problems.append(f"only {len(samples)} poses; need at least {th.min_poses} (15 or more is better)")
-    for k, s in enumerate(samples):
-        for name, T in (("T_base_flange", s.T_base_flange), ("T_camera_target", s.T_camera_target)):
-            try:
-                validate_T(T, f"pose {labels[k]}: {name}", tol=1e-4)
-            except ValueError as exc:
-                problems.append(str(exc))
-    if problems:
-        return problems, None
-    G = _stack([s.T_base_flange for s in samples])
-    C = _stack([s.T_camera_target for s in samples])
-    for name, Ts in (("T_base_flange", G), ("T_camera_target", C)):
-        dist = np.linalg.norm(Ts[:, :3, 3], axis=1)
-        far = np.flatnonzero(dist > th.max_translation_m)
-        if len(far):
-            k = int(far[np.argmax(dist[far])])
-            problems.append(
-                f"{name} of pose {labels[k]} is {dist[k]:.4g} long ({len(far)} poses over "
-                f"{th.max_translation_m:g} m): translations must be in metres, not millimetres"
-            )
-    dist_c = np.linalg.norm(C[:, :3, 3], axis=1)
-    if np.median(dist_c) < th.min_target_distance_m:
-        problems.append(
-            f"the target is a median {np.median(dist_c):.4g} from the camera "
-            f"(< {th.min_target_distance_m:g} m): "
-            "T_camera_target translations must be in metres"
-        )
-    if intrinsics is not None:
-        bad = []
-        for k, s in enumerate(samples):
-            if s.has_points:
-                err = _reprojection_rms(s, C[k], intrinsics)
-                if not err <= th.max_self_reprojection_px:
-                    bad.append(f"{labels[k]} ({err:.3g} px)")
-        if bad:
-            problems.append(
-                f"T_camera_target does not reproject the detected points of pose(s) {', '.join(bad[:5])}"
-                f"{' ...' if len(bad) > 5 else ''}: pass target2cam (the solvePnP pose), in metres, "
-                "with the intrinsics the points were detected with"
-            )
-    if problems or len(samples) < 2:
-        return problems, None
-    m = motion_stats(G, C)
-    if m.max_rotation_deg < th.min_rotation_deg:
-        problems.append(
-            f"the flange rotates at most {m.max_rotation_deg:.1f} deg between poses; need >= "
-            f"{th.min_rotation_deg:g} deg (tilt the camera 10-35 deg about different axes)"
-        )
-    elif m.n_pairs < 2 or m.axis_spread_deg < th.min_axis_spread_deg:
-        problems.append(
-            f"degenerate motion: the relative rotations are all about nearly one axis "
-            f"(axis spread {m.axis_spread_deg:.1f} deg < {th.min_axis_spread_deg:g} deg); every solver is "
-            "then wrong without an error. Tilt the camera about at least two different axes"
-        )
-    if np.isfinite(m.angle_mismatch_deg) and m.angle_mismatch_deg > th.max_angle_mismatch_deg:
-        problems.append(
-            f"the rotation angles of the flange and camera motions disagree (median "
-            f"{m.angle_mismatch_deg:.2f} deg > {th.max_angle_mismatch_deg:g} deg): "
-            "images and robot poses do not "
-            "belong together (wrong order, captured while moving, or a pose is not rigid)"
-        )
-    elif np.isfinite(m.pitch_mismatch_mm) and m.pitch_mismatch_mm > th.max_pitch_mismatch_mm:
-        problems.append(
-            f"the screw translations of the flange and camera motions disagree (median "
-            f"{m.pitch_mismatch_mm:.1f} mm > {th.max_pitch_mismatch_mm:g} mm): "
-            "mixed units (mm and m) or images "
-            "that do not belong to the robot poses; pass T_base_flange (gripper2base, from FK) and "
-            "T_camera_target (target2cam, from solvePnP), both in metres"
-        )
-    return problems, m
-
-
-# =============================================================================
 # Linear solvers (OpenCV)
 # =============================================================================
 def _calibrate(G: np.ndarray, C: np.ndarray, method: str) -> np.ndarray:
@@ -558,7 +265,7 @@ def solve_linear(
     methods: Sequence[str] = DEFAULT_METHODS,
 ) -> list[MethodResult]:
     """Every method's ``T_flange_camera`` and its consistency; no input checks (see :func:`check_inputs`)."""
-    G, C = _stack(T_base_flange), _stack(T_camera_target)
+    G, C = stack_poses(T_base_flange), stack_poses(T_camera_target)
     out: list[MethodResult] = []
     for name in methods:
         if name not in METHODS:
@@ -619,79 +326,6 @@ def diagnose(G: np.ndarray, C: np.ndarray, thresholds: Thresholds | None = None)
 
 
 # =============================================================================
-# Reprojection refinement
-# =============================================================================
-def _perturb(T0: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """``T0 * [exp(d[:3]), d[3:]]`` (right perturbation: rotation vector rad, translation m)."""
-    return T0 @ make_T(Rotation.from_rotvec(d[:3]).as_matrix(), d[3:])
-
-
-def refine_reprojection(
-    samples: Sequence[HandEyeSample],
-    T_flange_camera: np.ndarray,
-    T_base_target: np.ndarray,
-    intrinsics: Intrinsics,
-    *,
-    huber_px: float = 1.0,
-) -> Refinement:
-    """Refine ``X`` and ``T_base_target`` on the reprojection error of all target points.
-
-    The model of point ``P_j`` (target frame) seen at pose ``i`` is
-    ``K * (X^-1 G_i^-1 T_base_target P_j)`` compared with the detected point
-    undistorted with the intrinsics' distortion. FK is taken as exact.
-    """
-    if not all(s.has_points for s in samples):
-        raise ValueError("every sample needs image_points and object_points for the refinement")
-    K, dist = intrinsics.K, intrinsics.dist
-    obs, obj, idx = [], [], []
-    for k, s in enumerate(samples):
-        uv = np.asarray(s.image_points, dtype=np.float64).reshape(-1, 1, 2)
-        if np.any(dist != 0):
-            uv = cv2.undistortPoints(uv, K, dist, P=K)
-        obs.append(uv.reshape(-1, 2))
-        obj.append(np.asarray(s.object_points, dtype=np.float64).reshape(-1, 3))
-        idx.append(np.full(len(obs[-1]), k))
-    uv_obs, P, pose_of = np.concatenate(obs), np.concatenate(obj), np.concatenate(idx)
-    G_inv = np.array([invert(s.T_base_flange) for s in samples])
-    X0 = np.asarray(T_flange_camera, dtype=np.float64)
-    B0 = np.asarray(T_base_target, dtype=np.float64)
-    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
-
-    def project(d: np.ndarray) -> np.ndarray:
-        X, B = _perturb(X0, d[:6]), _perturb(B0, d[6:])
-        M = invert(X) @ G_inv @ B  # (n, 4, 4): T_camera_target per pose
-        pc = np.einsum("nij,nj->ni", M[pose_of, :3, :3], P) + M[pose_of, :3, 3]
-        z = np.maximum(pc[:, 2], 1e-6)
-        return np.stack([fx * pc[:, 0] / z + cx, fy * pc[:, 1] / z + cy], axis=1)
-
-    def residuals(d: np.ndarray) -> np.ndarray:
-        return (project(d) - uv_obs).ravel()
-
-    res = least_squares(residuals, np.zeros(12), method="trf", loss="huber", f_scale=huber_px, x_scale="jac")
-    err = np.linalg.norm(project(res.x) - uv_obs, axis=1)
-    per_pose = np.array([np.sqrt(np.mean(err[pose_of == k] ** 2)) for k in range(len(samples))])
-    m, n = 2 * len(uv_obs), 12
-    std_t, std_r = float("nan"), float("nan")
-    try:
-        cov = np.linalg.inv(res.jac.T @ res.jac) * (float(np.sum(res.fun**2)) / max(m - n, 1))
-        std_r = math.degrees(math.sqrt(max(np.trace(cov[:3, :3]), 0.0)))
-        std_t = math.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0)) * 1e3
-    except np.linalg.LinAlgError:
-        pass
-    return Refinement(
-        T_flange_camera=_perturb(X0, res.x[:6]),
-        T_base_target=_perturb(B0, res.x[6:]),
-        per_pose_rms_px=per_pose,
-        rms_px=float(np.sqrt(np.mean(err**2))),
-        std_translation_mm=std_t,
-        std_rotation_deg=std_r,
-        success=bool(res.success),
-        message=str(res.message),
-        n_evaluations=int(res.nfev),
-    )
-
-
-# =============================================================================
 # The full solve
 # =============================================================================
 def solve_hand_eye(
@@ -720,14 +354,14 @@ def solve_hand_eye(
     """
     th = thresholds or Thresholds()
     samples = list(samples)
-    labels = _labels(samples)
+    labels = pose_labels(samples)
     samples = [replace(s, label=lab) for s, lab in zip(samples, labels, strict=True)]
     problems, motion = check_inputs(samples, th, intrinsics)
     if problems:
         raise HandEyeInputError("hand-eye inputs rejected before solving:", problems)
     assert motion is not None
-    G = _stack([s.T_base_flange for s in samples])
-    C = _stack([s.T_camera_target for s in samples])
+    G = stack_poses([s.T_base_flange for s in samples])
+    C = stack_poses([s.T_camera_target for s in samples])
     linear = solve_linear(G, C, methods)
     best = _best(linear)
     if best is None:
@@ -762,7 +396,7 @@ def solve_hand_eye(
     ref: Refinement | None = None
     if do_refine:
         assert intrinsics is not None
-        start = float(np.sqrt(np.mean(_reprojection_per_pose(samples, X, T_bt, intrinsics) ** 2)))
+        start = rms(reprojection_per_pose(samples, X, T_bt, intrinsics))
         if not start <= th.gross_reprojection_px:
             raise HandEyeConsistencyError(
                 f"the {best.name} solution does not reproject the detected points (RMS {start:.3g} px "
@@ -785,7 +419,7 @@ def solve_hand_eye(
         X, T_bt = ref.T_flange_camera, ref.T_base_target
 
     # Per-pose residuals under the current solution, and outliers.
-    dev_t, dev_r = _deviation(G, C, X, T_bt)
+    dev_t, dev_r = deviation(G, C, X, T_bt)
     reproj = ref.per_pose_rms_px if ref is not None else np.full(len(samples), np.nan)
     if ref is not None:
         thr = max(th.outlier_factor * float(np.median(reproj)), th.outlier_floor_px)
@@ -834,37 +468,6 @@ def solve_hand_eye(
     return replace(result, problems=tuple(_quality_problems(result)))
 
 
-def _deviation(
-    G: np.ndarray, C: np.ndarray, X: np.ndarray, T_bt: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pose (mm, deg) deviation of ``G_i X C_i`` from ``T_bt``."""
-    P = G @ X @ C
-    dt = np.linalg.norm(P[:, :3, 3] - T_bt[:3, 3], axis=1) * 1e3
-    dR = np.einsum("ji,njk->nik", T_bt[:3, :3], P[:, :3, :3])
-    return dt, _angle_deg(dR)
-
-
-def _reprojection_rms(s: HandEyeSample, T_camera_target: np.ndarray, intrinsics: Intrinsics) -> float:
-    """RMS distance (px) between ``s``'s image points and its object points seen at ``T_camera_target``."""
-    obj = np.asarray(s.object_points, dtype=np.float64).reshape(-1, 3)
-    M = np.asarray(T_camera_target, dtype=np.float64)
-    if np.any((obj @ M[:3, :3].T + M[:3, 3])[:, 2] <= 0):
-        return float("inf")  # behind the camera
-    rvec = cv2.Rodrigues(M[:3, :3].copy())[0]
-    proj = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, M[:3, 3].copy(), intrinsics.K, intrinsics.dist)[0]
-    d = proj.reshape(-1, 2) - np.asarray(s.image_points, dtype=np.float64).reshape(-1, 2)
-    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
-
-
-def _reprojection_per_pose(
-    samples: Sequence[HandEyeSample], X: np.ndarray, T_bt: np.ndarray, intrinsics: Intrinsics
-) -> np.ndarray:
-    X_inv = invert(X)
-    return np.array(
-        [_reprojection_rms(s, X_inv @ invert(s.T_base_flange) @ T_bt, intrinsics) for s in samples]
-    )
-
-
 def _with_all_poses(
     sub: HandEyeResult,
     samples: Sequence[HandEyeSample],
@@ -875,9 +478,9 @@ def _with_all_poses(
 ) -> HandEyeResult:
     """``sub`` (solved on the inliers) with residuals of every pose, the outliers marked excluded."""
     X, T_bt = sub.T_flange_camera, sub.T_base_target
-    dev_t, dev_r = _deviation(G, C, X, T_bt)
+    dev_t, dev_r = deviation(G, C, X, T_bt)
     if sub.refined and intrinsics is not None:
-        reproj = _reprojection_per_pose(samples, X, T_bt, intrinsics)
+        reproj = reprojection_per_pose(samples, X, T_bt, intrinsics)
     else:
         reproj = np.full(len(samples), np.nan)
     per_pose = tuple(

@@ -59,7 +59,8 @@ import cv2
 import numpy as np
 import yaml
 
-from calibration.handeye import HandEyeResult, Thresholds
+from calibration.handeye import HandEyeResult
+from calibration.handeye_inputs import Thresholds
 from calibration.target import TargetSpec
 from drivers.intrinsics_file import intrinsics_from_dict, intrinsics_to_dict
 from drivers.transforms import validate_T

@@ -30,14 +30,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from calibration.handeye import (
-    DEFAULT_METHODS,
-    HandEyeError,
-    HandEyeResult,
-    HandEyeSample,
-    Thresholds,
-    solve_hand_eye,
-)
+from calibration.handeye import DEFAULT_METHODS, HandEyeResult, solve_hand_eye
+from calibration.handeye_inputs import HandEyeError, HandEyeSample, Thresholds
 from calibration.motion import move_to
 from calibration.poses import PlannedPose, plan_poses
 from calibration.storage import CalibrationSession, SessionSample, hand_eye_document, save_hand_eye

@@ -49,6 +49,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from drivers import agv_protocol as proto
+from drivers.types import PlanarMotion
 
 
 class ByteLink(Protocol):
@@ -164,15 +165,9 @@ class FirmwareConfig:
 
 
 @dataclass(frozen=True)
-class FirmwareState:
+class FirmwareState(PlanarMotion):
     """Snapshot of the simulated AGV (AGV clock, odometry frame)."""
 
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
     v_set: float
     omega_set: float
     battery_frac: float

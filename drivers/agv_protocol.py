@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 from drivers.errors import ProtocolError
+from drivers.types import PlanarMotion
 
 PROTOCOL_VERSION = 1
 MAX_SENTENCE_BYTES = 96
@@ -134,39 +135,38 @@ class Command:
 
 
 @dataclass(frozen=True)
-class Stop:
-    """Host -> AGV: decelerate to rest."""
+class _SeqOnly:
+    """A message whose one field is ``seq`` (``<TYPE>,<seq>`` on the wire)."""
 
     seq: int
+    TYPE: ClassVar[str]
+
+
+@dataclass(frozen=True)
+class Stop(_SeqOnly):
+    """Host -> AGV: decelerate to rest."""
+
     TYPE: ClassVar[str] = "STP"
 
 
 @dataclass(frozen=True)
-class Ping:
+class Ping(_SeqOnly):
     """Host -> AGV: heartbeat."""
 
-    seq: int
     TYPE: ClassVar[str] = "PNG"
 
 
 @dataclass(frozen=True)
-class Ack:
+class Ack(_SeqOnly):
     """AGV -> host: sentence ``seq`` accepted."""
 
-    seq: int
     TYPE: ClassVar[str] = "ACK"
 
 
 @dataclass(frozen=True)
-class Odometry:
+class Odometry(PlanarMotion):
     """AGV -> host: AGV clock ``t`` (s), pose (m, m, rad) and measured twist (m/s, rad/s)."""
 
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
     TYPE: ClassVar[str] = "ODO"
 
 
@@ -245,7 +245,7 @@ _TEXT_FORBIDDEN = re.compile(r"[^\x20-\x7e]|[$*,]")
 def _fields(msg: Message) -> list[str]:
     if isinstance(msg, Command):
         return [_seq(msg.seq), _num(msg.v, 4), _num(msg.omega, 4)]
-    if isinstance(msg, (Stop, Ping, Ack)):
+    if isinstance(msg, _SeqOnly):
         return [_seq(msg.seq)]
     if isinstance(msg, Odometry):
         return [

@@ -115,3 +115,36 @@ class Device(abc.ABC):
     def find(cls) -> list[DeviceInfo]:
         """List attached devices this backend can open (empty if none)."""
         return []
+
+
+class FixedIdentity(Device):
+    """Base of backends whose identity is set by their class, not read from a device (mocks, simulations).
+
+    ``info()`` (once open) reports ``device_model``, ``firmware`` and
+    :meth:`_serial`; ``find()`` lists the one device such a backend can always
+    open, with ``default_serial``.
+    """
+
+    #: Model name reported by ``info()`` and ``find()``.
+    device_model: ClassVar[str]
+    #: Serial number ``find()`` lists (and ``info()`` reports unless :meth:`_serial` says otherwise).
+    default_serial: ClassVar[str]
+    firmware: ClassVar[str] = ""
+
+    def info(self) -> DeviceInfo:
+        self._require_open()
+        return self._identity(self._serial())
+
+    @classmethod
+    def find(cls) -> list[DeviceInfo]:
+        return [cls._identity(cls.default_serial)]
+
+    @classmethod
+    def _identity(cls, serial: str) -> DeviceInfo:
+        return DeviceInfo(
+            backend=cls.backend_name, model=cls.device_model, serial=serial, firmware=cls.firmware
+        )
+
+    def _serial(self) -> str:
+        """Serial number of this instance (default ``default_serial``; mocks take it from their params)."""
+        return self.default_serial

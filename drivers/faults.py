@@ -36,7 +36,7 @@ backend whose conversion forgets 0 -> NaN is caught by the ``zero`` fault.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Generic, Literal, TypeVar
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -155,9 +155,15 @@ class FaultEvent:
     detail: str = ""
 
 
-class _Injector:
-    def __init__(self, seed: int) -> None:
-        self.seed = int(seed)
+_P = TypeVar("_P", bound=FaultParams)
+
+
+class _Injector(Generic[_P]):
+    """Base of the injectors: the params it was built from, their seed, and the ``events`` log."""
+
+    def __init__(self, params: _P) -> None:
+        self._p = params
+        self.seed = int(params.seed)
         self.events: list[FaultEvent] = []
 
     def _draw(self, kind: str, key: int) -> float:
@@ -172,7 +178,7 @@ class _Injector:
         return [e for e in self.events if e.kind == kind]
 
 
-class CameraFaultInjector(_Injector):
+class CameraFaultInjector(_Injector[CameraFaultParams]):
     """Decides per frame index whether it times out, is dropped or gets a depth fault.
 
     Backend protocol (per frame ``i`` about to be delivered, ``n`` = frames
@@ -182,9 +188,8 @@ class CameraFaultInjector(_Injector):
     """
 
     def __init__(self, params: CameraFaultParams | None = None) -> None:
-        p = params if params is not None else CameraFaultParams()
-        super().__init__(p.seed)
-        self._p = p
+        super().__init__(params if params is not None else CameraFaultParams())
+        p = self._p
         self._timeouts = set(p.timeout_frames)
         self._drops = set(p.drop_frames)
         self._depth: dict[DepthFault, set[int]] = {
@@ -290,13 +295,12 @@ class CameraFaultInjector(_Injector):
         return depth
 
 
-class RobotFaultInjector(_Injector):
+class RobotFaultInjector(_Injector[RobotFaultParams]):
     """Puts an arm into an error state at a command index or a clock time (each event once)."""
 
     def __init__(self, params: RobotFaultParams | None = None) -> None:
-        p = params if params is not None else RobotFaultParams()
-        super().__init__(p.seed)
-        self._pending: list[RobotErrorEvent] = list(p.errors)
+        super().__init__(params if params is not None else RobotFaultParams())
+        self._pending: list[RobotErrorEvent] = list(self._p.errors)
 
     def inject_error(
         self,
@@ -327,14 +331,13 @@ class RobotFaultInjector(_Injector):
         return None
 
 
-class AGVFaultInjector(_Injector):
+class AGVFaultInjector(_Injector[AGVFaultParams]):
     """Link loss and named status faults of an AGV over time windows."""
 
     def __init__(self, params: AGVFaultParams | None = None) -> None:
-        p = params if params is not None else AGVFaultParams()
-        super().__init__(p.seed)
-        self._link_loss: list[TimeWindow] = list(p.link_loss)
-        self._status: list[NamedWindow] = list(p.status_faults)
+        super().__init__(params if params is not None else AGVFaultParams())
+        self._link_loss: list[TimeWindow] = list(self._p.link_loss)
+        self._status: list[NamedWindow] = list(self._p.status_faults)
         self._was_ok = True
 
     def lose_link(self, start: float, end: float | None = None) -> None:

@@ -23,11 +23,17 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Literal, Protocol
+from typing import Annotated, Literal, Protocol
+
+from pydantic import Field
 
 from drivers.device import BackendContext
 
 ClockKind = Literal["sim", "wall"]
+#: The ``clock`` config key of the mock backends (which clock ``shared_clock`` hands them).
+ClockParam = Annotated[
+    ClockKind, Field(description="'sim': deterministic shared mock clock; 'wall': real time.")
+]
 
 # Tolerance (s) for "is this frame due yet": absorbs float round-off in i / fps.
 _DUE_EPS = 1e-9

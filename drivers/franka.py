@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import dataclasses
 import logging
 import os
 import re
@@ -92,7 +93,8 @@ CONTROL_PERIOD_S = 1e-3
 #: (frankarobotics.github.io/docs/robot_specifications.html). The nominal
 #: velocity limits only hold away from the position limits (position-based
 #: velocity limits), so ``FR3Robot`` defaults to the documented *rectangular*
-#: box, inside which the velocity limits hold everywhere.
+#: box, inside which the velocity limits hold everywhere. Both share the
+#: acceleration (10 rad/s^2) and jerk (5000 rad/s^3) limits.
 FR3_LIMITS_NOMINAL = RobotLimits(
     q_min=np.array([-2.9007, -1.8361, -2.9007, -3.0770, -2.8763, 0.4398, -3.0508]),
     q_max=np.array([2.9007, 1.8361, 2.9007, -0.1169, 2.8763, 4.6216, 3.0508]),
@@ -100,12 +102,11 @@ FR3_LIMITS_NOMINAL = RobotLimits(
     ddq_max=np.full(7, 10.0),
     dddq_max=np.full(7, 5000.0),
 )
-FR3_LIMITS_RECTANGULAR = RobotLimits(
+FR3_LIMITS_RECTANGULAR = dataclasses.replace(
+    FR3_LIMITS_NOMINAL,
     q_min=np.array([-2.3476, -1.5454, -2.4937, -2.7714, -2.5100, 0.7773, -2.7045]),
     q_max=np.array([2.3476, 1.5454, 2.4937, -0.4226, 2.5100, 4.2841, 2.7045]),
     dq_max=np.array([2.0, 1.0, 1.5, 1.25, 3.0, 1.5, 3.0]),
-    ddq_max=np.full(7, 10.0),
-    dddq_max=np.full(7, 5000.0),
 )
 FR3_JOINT_NAMES = tuple(f"fr3_joint{i}" for i in range(1, 8))
 
@@ -497,6 +498,21 @@ class _FrankaArm(Robot):
         self._thread = None
         return True
 
+    def _controller_mode(self, joint_impedance: Any, cartesian_impedance: Any) -> Any:
+        """The vendor's ``ControllerMode`` value (one of the two given) selected by ``control_mode``."""
+        return joint_impedance if self.params.control_mode == "joint_impedance" else cartesian_impedance
+
+    def _cycle_command(self, velocities: Any, state: Any, duration: Any) -> tuple[Any, bool]:
+        """One robot cycle (:meth:`_on_cycle`) as the vendor command: ``(velocities(dq), motion_finished)``.
+
+        ``velocities`` is the vendor's ``JointVelocities`` class, ``state`` its robot
+        state (measured ``q`` rad, ``dq`` rad/s), ``duration`` the time since the last cycle.
+        """
+        dq, finished = self._on_cycle(state.q, state.dq, duration.to_sec())
+        cmd = velocities(dq)
+        cmd.motion_finished = finished
+        return cmd, finished
+
     def _on_cycle(self, q: Any, dq: Any, dt_s: float) -> tuple[list[float], bool]:
         """One robot cycle: cache the measured state, return (command, motion_finished)."""
         try:
@@ -584,18 +600,11 @@ class PandaRobot(_FrankaArm):
 
     def _run_motion(self) -> None:
         lf = self._libfranka()
-        mode = (
-            lf.ControllerMode.kJointImpedance
-            if self.params.control_mode == "joint_impedance"
-            else lf.ControllerMode.kCartesianImpedance
-        )
+        mode = self._controller_mode(lf.ControllerMode.kJointImpedance, lf.ControllerMode.kCartesianImpedance)
         velocities = lf.JointVelocities
 
         def callback(state: Any, duration: Any) -> Any:
-            dq, finished = self._on_cycle(state.q, state.dq, duration.to_sec())
-            cmd = velocities(dq)
-            cmd.motion_finished = finished
-            return cmd
+            return self._cycle_command(velocities, state, duration)[0]
 
         self._robot.control_joint_velocity(
             callback, mode, self.params.limit_rate, self.params.cutoff_frequency_hz
@@ -628,17 +637,11 @@ class FR3Robot(_FrankaArm):
 
     def _run_motion(self) -> None:
         lib = self._vendor_lib()
-        mode = (
-            lib.ControllerMode.JointImpedance
-            if self.params.control_mode == "joint_impedance"
-            else lib.ControllerMode.CartesianImpedance
-        )
+        mode = self._controller_mode(lib.ControllerMode.JointImpedance, lib.ControllerMode.CartesianImpedance)
         ctl = self._robot.start_joint_velocity_control(mode)
         while True:
             state, duration = ctl.readOnce()
-            dq, finished = self._on_cycle(state.q, state.dq, duration.to_sec())
-            cmd = lib.JointVelocities(dq)
-            cmd.motion_finished = finished
+            cmd, finished = self._cycle_command(lib.JointVelocities, state, duration)
             ctl.writeOnce(cmd)
             if finished:
                 return

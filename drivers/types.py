@@ -226,6 +226,25 @@ class AGVOdometry:
 
 
 @dataclass(frozen=True)
+class PlanarMotion:
+    """Planar pose and twist of a differential-drive base at time ``t`` (AGV-side state and telemetry).
+
+    ``t`` (s, on the clock of whoever produced it), ``x``, ``y`` (m) and heading
+    ``theta`` (rad) in the odometry frame, forward speed ``v`` (m/s) and yaw rate
+    ``omega`` (rad/s). Subclasses (the ``$ODO`` message, simulator states) add
+    their own fields after these. ``AGVOdometry`` is what the ``AGV`` interface
+    returns (the same quantities, ``t`` last).
+    """
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True)
 class AGVStatus:
     """AGV health: battery voltage (V) and fraction, active faults, link health."""
 

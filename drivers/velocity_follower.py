@@ -41,6 +41,7 @@ from typing import Literal
 import numpy as np
 import ruckig
 
+from drivers.ruckig_velocity import velocity_input
 from drivers.types import RobotLimits
 
 Mode = Literal["track", "hold", "timeout", "resync", "stop"]
@@ -93,13 +94,8 @@ class VelocityFollower:
         self._queue: collections.deque[np.ndarray] = collections.deque()
         self._qlock = threading.Lock()
         self._otg = ruckig.Ruckig(n, self.dt)
-        self._inp = ruckig.InputParameter(n)
+        self._inp = velocity_input(self._dq_max, self._ddq_max, self._dddq_max)
         self._out = ruckig.OutputParameter(n)
-        self._inp.control_interface = ruckig.ControlInterface.Velocity
-        self._inp.current_position = [0.0] * n
-        self._inp.max_velocity = list(self._dq_max)
-        self._inp.max_acceleration = list(self._ddq_max)
-        self._inp.max_jerk = list(self._dddq_max)
         self.reset()
 
     # -- caller side ----------------------------------------------------------------------------

@@ -12,7 +12,7 @@ The scalars are strict: YAML ``"1.0"`` is not silently a float and ``1`` is not
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
@@ -43,3 +43,13 @@ class DepthRangeParams(StageParams):
                 "expected a depth range with depth_max_m > depth_min_m"
             )
         return self
+
+
+P = TypeVar("P", bound=BaseModel)
+
+
+def expect(params: BaseModel, model: type[P], owner: str) -> P:
+    """``params`` as the ``model`` that ``owner`` takes (a stage built with another's section is a bug)."""
+    if not isinstance(params, model):
+        raise TypeError(f"{owner} takes {model.__name__}, got {type(params).__name__}")
+    return params

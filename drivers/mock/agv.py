@@ -34,10 +34,10 @@ from dataclasses import dataclass
 from pydantic import Field, model_validator
 
 from drivers.agv import AGV
-from drivers.device import BackendContext, BackendParams
+from drivers.device import BackendContext, BackendParams, FixedIdentity
 from drivers.faults import AGVFaultInjector, AGVFaultParams
-from drivers.frame_clock import ClockKind, shared_clock
-from drivers.types import AGVOdometry, AGVStatus, DeviceInfo
+from drivers.frame_clock import ClockParam, shared_clock
+from drivers.types import AGVOdometry, AGVStatus, PlanarMotion
 
 DEFAULT_SERIAL = "mock-agv-0"
 FIRMWARE = "mock-agv-1"
@@ -69,7 +69,7 @@ class MockAGVParams(BackendParams):
     battery_low_frac: float = Field(
         0.15, ge=0.0, le=1.0, description="Report 'battery_low' below this fraction."
     )
-    clock: ClockKind = Field("sim", description="'sim': deterministic shared mock clock; 'wall': real time.")
+    clock: ClockParam = "sim"
     serial: str = Field(DEFAULT_SERIAL, description="Serial number reported by info().")
     faults: AGVFaultParams = Field(default_factory=AGVFaultParams, description="Fault injection.")
 
@@ -92,18 +92,12 @@ class AGVCommand:
     delivered: bool
 
 
-@dataclass
-class _State:
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
-    battery: float
+@dataclass(frozen=True)
+class _State(PlanarMotion):
+    battery: float  # charge fraction [0, 1]
 
 
-class MockAGV(AGV):
+class MockAGV(FixedIdentity, AGV):
     """Deterministic unicycle AGV (see module doc).
 
     Extra API for tests: ``step(dt)``, ``commands`` (log of ``AGVCommand``),
@@ -111,6 +105,9 @@ class MockAGV(AGV):
     """
 
     backend_name = "mock"
+    device_model = MODEL
+    default_serial = DEFAULT_SERIAL
+    firmware = FIRMWARE
     Params = MockAGVParams
     params: MockAGVParams
 
@@ -133,13 +130,8 @@ class MockAGV(AGV):
         return _State(t=t, x=p.x0, y=p.y0, theta=p.theta0, v=0.0, omega=0.0, battery=p.battery_frac0)
 
     # -- Device ------------------------------------------------------------------
-    def info(self) -> DeviceInfo:
-        self._require_open()
-        return DeviceInfo(backend=self.backend_name, model=MODEL, serial=self._p.serial, firmware=FIRMWARE)
-
-    @classmethod
-    def find(cls) -> list[DeviceInfo]:
-        return [DeviceInfo(backend=cls.backend_name, model=MODEL, serial=DEFAULT_SERIAL, firmware=FIRMWARE)]
+    def _serial(self) -> str:
+        return self._p.serial
 
     def _open(self) -> None:
         now = self.clock.now()
@@ -164,9 +156,8 @@ class MockAGV(AGV):
         now = self.clock.now()
         h = self._p.integration_step
         while self._t0 + (self._k + 1) * h <= now + _EPS:
-            self._s = self._integrate(self._s, h)
             self._k += 1
-            self._s.t = self._t0 + self._k * h  # grid time without accumulated round-off
+            self._s = self._integrate(self._s, h, t=self._t0 + self._k * h)  # grid time: no round-off
             if self.faults.link_up(self._s.t):  # telemetry received at every grid step
                 self._last_rx = self._odom_of(self._s)
         return now
@@ -177,8 +168,8 @@ class MockAGV(AGV):
             return (0.0, 0.0)
         return self._target
 
-    def _integrate(self, s: _State, h: float) -> _State:
-        """State after ``h`` seconds from ``s`` (does not modify ``s``)."""
+    def _integrate(self, s: _State, h: float, t: float | None = None) -> _State:
+        """State after ``h`` seconds from ``s``, stamped ``t`` (default ``s.t + h``)."""
         p = self._p
         v_t, w_t = self._target_now(s.t)
         v1 = s.v + min(max(v_t - s.v, -p.a_max * h), p.a_max * h)
@@ -187,7 +178,7 @@ class MockAGV(AGV):
         th_m = s.theta + 0.5 * w_m * h
         drain = (p.battery_drain_idle + p.battery_drain_per_mps * abs(v_m)) * h
         return _State(
-            t=s.t + h,
+            t=s.t + h if t is None else t,
             x=s.x + v_m * h * math.cos(th_m),
             y=s.y + v_m * h * math.sin(th_m),
             theta=s.theta + w_m * h,

@@ -45,16 +45,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BeforeValidator, Field, model_validator
 
 from drivers.camera import Camera, CameraCapabilities
-from drivers.device import BackendContext, BackendParams
+from drivers.device import BackendContext, BackendParams, FixedIdentity
 from drivers.errors import FrameTimeout
 from drivers.faults import CameraFaultInjector, CameraFaultParams
-from drivers.frame_clock import ClockKind, FrameSchedule, shared_clock
+from drivers.frame_clock import ClockParam, FrameSchedule, shared_clock
 from drivers.intrinsics_file import PinholeParams
 from drivers.mock.render import (
     DEFAULT_AMBIENT,
@@ -166,7 +167,7 @@ class MockCameraParams(PinholeParams):
     max_range: float = Field(3.0, gt=0.0, description="Farther depth is invalid (NaN) (m).")
     color_noise_std: float = Field(0.0, ge=0.0, description="Gaussian colour noise std (0-255 units).")
     seed: int = Field(0, description="Seed of the depth and colour noise.")
-    clock: ClockKind = Field("sim", description="'sim': deterministic shared mock clock; 'wall': real time.")
+    clock: ClockParam = "sim"
     host_timestamps: Literal["monotonic", "clock"] = Field(
         "monotonic", description="Frame.t_host source: time.monotonic() or the mock clock."
     )
@@ -199,7 +200,7 @@ def raw_depth_to_metres(raw: np.ndarray, depth_unit: float) -> np.ndarray:
 
 
 # -- the backend -------------------------------------------------------------------
-class MockCamera(Camera):
+class MockCamera(FixedIdentity, Camera):
     """Synthetic RGB-D camera looking at the target box (see module doc).
 
     Extra API for tests: ``set_box_pose``, ``set_distractor_pose``, ``scene()``,
@@ -208,6 +209,9 @@ class MockCamera(Camera):
     """
 
     backend_name = "mock"
+    device_model = MODEL_RGBD
+    default_serial = DEFAULT_SERIAL
+    firmware = FIRMWARE
     has_depth = True
     Params = MockCameraParams
     params: MockCameraParams
@@ -284,21 +288,15 @@ class MockCamera(Camera):
         return self._intr
 
     def info(self) -> DeviceInfo:
-        self._require_open()
         p = self._p
-        return DeviceInfo(
-            backend=self.backend_name,
+        return replace(
+            super().info(),
             model=MODEL_RGBD if p.depth else MODEL_PLANAR,
-            serial=p.serial,
-            firmware=FIRMWARE,
             extra={"resolution": f"{p.width}x{p.height}", "fps": f"{p.fps:g}", "clock": p.clock},
         )
 
-    @classmethod
-    def find(cls) -> list[DeviceInfo]:
-        return [
-            DeviceInfo(backend=cls.backend_name, model=MODEL_RGBD, serial=DEFAULT_SERIAL, firmware=FIRMWARE)
-        ]
+    def _serial(self) -> str:
+        return self._p.serial
 
     def _open(self) -> None:
         self._schedule = FrameSchedule(self._p.fps, self.clock.now())

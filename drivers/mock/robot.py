@@ -35,14 +35,15 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field, model_validator
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+from ruckig import OutputParameter, Result, Ruckig
 
-from drivers.device import BackendContext, BackendParams
+from drivers.device import BackendContext, BackendParams, FixedIdentity
 from drivers.errors import LimitViolation, RobotError
 from drivers.faults import RobotFaultInjector, RobotFaultParams
-from drivers.frame_clock import ClockKind, shared_clock
+from drivers.frame_clock import ClockParam, shared_clock
 from drivers.robot import Robot
-from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, PANDA_Q_READY, DeviceInfo, RobotLimits, RobotState
+from drivers.ruckig_velocity import velocity_input
+from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, PANDA_Q_READY, RobotLimits, RobotState
 
 VELOCITY_DISCONTINUITY = "joint_motion_generator_velocity_discontinuity"
 ACCELERATION_DISCONTINUITY = "joint_motion_generator_acceleration_discontinuity"
@@ -79,7 +80,7 @@ class MockRobotParams(BackendParams):
     stop_scale: float = Field(
         0.9, gt=0.0, le=1.0, description="Fraction of the acceleration/jerk limits that stop() uses."
     )
-    clock: ClockKind = Field("sim", description="'sim': deterministic shared mock clock; 'wall': real time.")
+    clock: ClockParam = "sim"
     serial: str = Field(DEFAULT_SERIAL, description="Serial number reported by info().")
     faults: RobotFaultParams = Field(default_factory=RobotFaultParams, description="Fault injection.")
 
@@ -148,7 +149,7 @@ class RobotHistory:
         return len(self.t)
 
 
-class MockRobot(Robot):
+class MockRobot(FixedIdentity, Robot):
     """Deterministic joint-velocity arm (see module doc).
 
     Extra API for tests: ``history()``, ``violations``, ``error_log``,
@@ -156,6 +157,9 @@ class MockRobot(Robot):
     """
 
     backend_name = "mock"
+    device_model = "Mock arm (Panda limits)"
+    default_serial = DEFAULT_SERIAL
+    firmware = FIRMWARE
     Params = MockRobotParams
     params: MockRobotParams
 
@@ -191,25 +195,8 @@ class MockRobot(Robot):
     def control_period(self) -> float:
         return self._dt
 
-    def info(self) -> DeviceInfo:
-        self._require_open()
-        return DeviceInfo(
-            backend=self.backend_name,
-            model="Mock arm (Panda limits)",
-            serial=self._p.serial,
-            firmware=FIRMWARE,
-        )
-
-    @classmethod
-    def find(cls) -> list[DeviceInfo]:
-        return [
-            DeviceInfo(
-                backend=cls.backend_name,
-                model="Mock arm (Panda limits)",
-                serial=DEFAULT_SERIAL,
-                firmware=FIRMWARE,
-            )
-        ]
+    def _serial(self) -> str:
+        return self._p.serial
 
     # -- lifecycle -----------------------------------------------------------
     def _open(self) -> None:
@@ -349,16 +336,11 @@ class MockRobot(Robot):
         p = self._p
         n, lim = self.n_joints, self._limits
         a_max, j_max = lim.ddq_max * p.stop_scale, lim.dddq_max * p.stop_scale
-        otg, inp, out = Ruckig(n, self._dt), InputParameter(n), OutputParameter(n)
-        inp.control_interface = ControlInterface.Velocity
+        otg, out = Ruckig(n, self._dt), OutputParameter(n)
+        inp = velocity_input(lim.dq_max, a_max, j_max)  # target: rest
         inp.current_position = self._q.tolist()
         inp.current_velocity = self._dq.tolist()
         inp.current_acceleration = np.clip(self._ddq, -a_max, a_max).tolist()
-        inp.target_velocity = [0.0] * n
-        inp.target_acceleration = [0.0] * n
-        inp.max_velocity = lim.dq_max.tolist()
-        inp.max_acceleration = a_max.tolist()
-        inp.max_jerk = j_max.tolist()
         while True:
             res = otg.update(inp, out)
             if res not in (Result.Working, Result.Finished):

@@ -6,7 +6,7 @@ which only ``SimWorld`` loads):
 * ``world``: ``WorldParams`` (the ``sim:`` config section) and ``SimWorld``;
 * ``camera`` / ``robot`` / ``agv``: backends ``MujocoCamera`` / ``MujocoRobot`` /
   ``MujocoAGV`` (registry name ``mujoco``), built as ``Backend(params, context)``
-  and sharing ``context.shared("mujoco.world", ...)``;
+  and sharing ``context.shared("mujoco.world", ...)`` through ``backend.SimWorldDevice``;
 * ``truth``: ground truth for tests and benchmarks (``world.truth``);
 * ``cameras`` (camera models, intrinsics <-> MuJoCo), ``depth_noise``,
   ``gl`` (headless GL choice), ``panda_mjcf`` (URDF -> MjSpec), ``scene``,

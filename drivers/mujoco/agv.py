@@ -12,9 +12,9 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from drivers.agv import AGV
-from drivers.device import BackendContext, BackendParams
-from drivers.errors import DeviceNotOpen
-from drivers.types import AGVOdometry, AGVStatus, DeviceInfo
+from drivers.device import BackendParams, FixedIdentity
+from drivers.mujoco.backend import SimWorldDevice
+from drivers.types import AGVOdometry, AGVStatus
 
 if TYPE_CHECKING:
     from drivers.mujoco.world import SimWorld
@@ -24,53 +24,20 @@ class MujocoAGVParams(BackendParams):
     """The ``mujoco`` AGV has no keys of its own: geometry and limits are in ``sim.agv``."""
 
 
-class MujocoAGV(AGV):
+class MujocoAGV(SimWorldDevice, FixedIdentity, AGV):
     """The AGV of the simulated world (see module doc)."""
 
     backend_name = "mujoco"
+    device_model = "differential-drive AGV (MuJoCo)"
+    default_serial = "sim-agv"
     Params = MujocoAGVParams
 
-    def __init__(self, params: MujocoAGVParams | None = None, context: BackendContext | None = None):
-        super().__init__(params, context)
-        self._world: SimWorld | None = None
-
-    def _open(self) -> None:
-        from drivers.mujoco.world import shared_world
-
-        world = shared_world(self.context)
-        world.attach(self)
+    def _on_attach(self, world: SimWorld) -> None:
         self.v_max = world.params.agv.v_max
         self.omega_max = world.params.agv.omega_max
-        self._world = world
 
-    def _close(self) -> None:
-        world, self._world = self._world, None
-        if world is not None:
-            world.agv_command(0.0, 0.0)
-            world.detach(self)
-
-    def info(self) -> DeviceInfo:
-        self._require_open()
-        return DeviceInfo(
-            backend=self.backend_name, model="differential-drive AGV (MuJoCo)", serial="sim-agv"
-        )
-
-    @classmethod
-    def find(cls) -> list[DeviceInfo]:
-        return [
-            DeviceInfo(backend=cls.backend_name, model="differential-drive AGV (MuJoCo)", serial="sim-agv")
-        ]
-
-    @property
-    def world(self) -> SimWorld | None:
-        """The shared ``SimWorld`` (valid once open)."""
-        return self._world
-
-    def _sim(self) -> SimWorld:
-        """The shared ``SimWorld``; raises ``DeviceNotOpen`` before ``open()`` / after ``close()``."""
-        if self._world is None:
-            raise DeviceNotOpen("MujocoAGV is not open; call open() or use 'with'")
-        return self._world
+    def _on_detach(self, world: SimWorld) -> None:
+        world.agv_command(0.0, 0.0)
 
     def _command(self, v: float, omega: float) -> None:
         self._sim().agv_command(v, omega)

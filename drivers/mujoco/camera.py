@@ -17,6 +17,7 @@ from pydantic import Field, model_validator
 from drivers.camera import Camera, CameraCapabilities
 from drivers.device import BackendContext, BackendParams
 from drivers.errors import DeviceNotOpen
+from drivers.mujoco.backend import SimWorldDevice
 from drivers.mujoco.cameras import CameraName
 from drivers.types import DeviceInfo, Frame, Intrinsics
 
@@ -47,7 +48,7 @@ class MujocoCameraParams(BackendParams):
         return self
 
 
-class MujocoCamera(Camera):
+class MujocoCamera(SimWorldDevice, Camera):
     """A camera of the simulated world (see module doc)."""
 
     backend_name = "mujoco"
@@ -68,28 +69,15 @@ class MujocoCamera(Camera):
         super().__init__(params, context)
         self._p: MujocoCameraParams = self.params
         self.has_depth = self.capabilities(self._p).has_depth
-        self._world: SimWorld | None = None
         self._stream: CameraStream | None = None
 
-    def _open(self) -> None:
-        from drivers.mujoco.world import shared_world
+    def _on_attach(self, world: SimWorld) -> None:
+        self._stream = world.open_stream(self._p.camera, self._p.width, self._p.height)
 
-        world = shared_world(self.context)
-        world.attach(self)
-        try:
-            self._stream = world.open_stream(self._p.camera, self._p.width, self._p.height)
-        except BaseException:
-            world.detach(self)
-            raise
-        self._world = world
-
-    def _close(self) -> None:
-        world, stream = self._world, self._stream
-        self._world = self._stream = None
-        if world is not None:
-            if stream is not None:
-                world.close_stream(stream)
-            world.detach(self)
+    def _on_detach(self, world: SimWorld) -> None:
+        stream, self._stream = self._stream, None
+        if stream is not None:
+            world.close_stream(stream)
 
     def info(self) -> DeviceInfo:
         self._require_open()
@@ -109,11 +97,6 @@ class MujocoCamera(Camera):
         if self._stream is None:
             raise DeviceNotOpen("MujocoCamera is not open; intrinsics are known once open")
         return self._stream.intrinsics
-
-    @property
-    def world(self) -> SimWorld | None:
-        """The shared ``SimWorld`` (valid once open)."""
-        return self._world
 
     def _opened(self) -> tuple[SimWorld, CameraStream]:
         """The shared world and this camera's stream; raises ``DeviceNotOpen`` unless open."""

@@ -27,15 +27,17 @@ q) is on ``world.truth``, not here.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import Field
 
-from drivers.device import BackendContext, BackendParams
-from drivers.errors import DeviceNotOpen, LimitViolation, RobotError
+from drivers.device import BackendContext, BackendParams, FixedIdentity
+from drivers.errors import LimitViolation, RobotError
+from drivers.mujoco.backend import SimWorldDevice
 from drivers.robot import Robot
-from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, DeviceInfo, RobotLimits, RobotState
+from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, RobotLimits, RobotState
 
 if TYPE_CHECKING:
     from drivers.mujoco.world import SimWorld
@@ -59,17 +61,18 @@ class MujocoRobotParams(BackendParams):
     )
 
 
-class MujocoRobot(Robot):
+class MujocoRobot(SimWorldDevice, FixedIdentity, Robot):
     """The simulated Franka Panda (see module doc)."""
 
     backend_name = "mujoco"
+    device_model = "Franka Panda (MuJoCo)"
+    default_serial = "sim-panda"
     Params = MujocoRobotParams
     params: MujocoRobotParams
 
     def __init__(self, params: MujocoRobotParams | None = None, context: BackendContext | None = None):
         super().__init__(params, context)
         self._p: MujocoRobotParams = self.params
-        self._world: SimWorld | None = None
         self._error: str | None = None
         self._prev = np.zeros(7)
         self._prev2 = np.zeros(7)
@@ -84,41 +87,14 @@ class MujocoRobot(Robot):
     def limits(self) -> RobotLimits:
         return PANDA_LIMITS
 
-    def info(self) -> DeviceInfo:
-        self._require_open()
-        return DeviceInfo(backend=self.backend_name, model="Franka Panda (MuJoCo)", serial="sim-panda")
-
-    @classmethod
-    def find(cls) -> list[DeviceInfo]:
-        return [DeviceInfo(backend=cls.backend_name, model="Franka Panda (MuJoCo)", serial="sim-panda")]
-
-    @property
-    def world(self) -> SimWorld | None:
-        """The shared ``SimWorld`` (valid once open)."""
-        return self._world
-
-    def _sim(self) -> SimWorld:
-        """The shared ``SimWorld``; raises ``DeviceNotOpen`` before ``open()`` / after ``close()``."""
-        if self._world is None:
-            raise DeviceNotOpen("MujocoRobot is not open; call open() or use 'with'")
-        return self._world
-
     # -- lifecycle ---------------------------------------------------------------------
-    def _open(self) -> None:
-        from drivers.mujoco.world import shared_world
-
-        world = shared_world(self.context)
-        world.attach(self)
+    def _on_attach(self, world: SimWorld) -> None:
         self._steps_per_sample = max(1, round(self.control_period / world.dt))
-        self._world = world
         self._prev[:] = 0.0
         self._prev2[:] = 0.0
 
-    def _close(self) -> None:
-        world, self._world = self._world, None
-        if world is not None:
-            world.arm_hold()
-            world.detach(self)
+    def _on_detach(self, world: SimWorld) -> None:
+        world.arm_hold()
 
     # -- state / errors ------------------------------------------------------------------
     def _state(self) -> RobotState:
@@ -155,35 +131,46 @@ class MujocoRobot(Robot):
             )
         lim, dt = self.limits, self.control_period
         q_next = world.arm_reference() + dq * (self._steps_per_sample * world.dt)
-        bad = (q_next < lim.q_min) | (q_next > lim.q_max)
-        if np.any(bad):
-            j = int(np.argmax(bad))
-            self._set_error(POSITION_LIMITS)
-            raise LimitViolation(
+        self._refuse_if(
+            (q_next < lim.q_min) | (q_next > lim.q_max),
+            POSITION_LIMITS,
+            lambda j: (
                 f"joint {self.joint_names[j]} would reach {q_next[j]:+.4f} rad, outside "
                 f"[{lim.q_min[j]:+.4f}, {lim.q_max[j]:+.4f}] rad"
-            )
+            ),
+        )
         if self._p.discontinuity == "off":
             return
         slack = 1.0 + self._p.limit_tolerance
         acc = (dq - self._prev) / dt
-        over = np.abs(acc) > lim.ddq_max * slack
-        if np.any(over):
-            j = int(np.argmax(over))
-            self._set_error(VELOCITY_DISCONTINUITY)
-            raise LimitViolation(
+        self._refuse_if(
+            np.abs(acc) > lim.ddq_max * slack,
+            VELOCITY_DISCONTINUITY,
+            lambda j: (
                 f"joint {self.joint_names[j]} acceleration {acc[j]:+.2f} rad/s^2 exceeds "
                 f"{lim.ddq_max[j]:.2f} rad/s^2 (velocity step between samples)"
-            )
+            ),
+        )
         jerk = (dq - 2.0 * self._prev + self._prev2) / dt**2
-        over = np.abs(jerk) > lim.dddq_max * slack
-        if np.any(over):
-            j = int(np.argmax(over))
-            self._set_error(ACCELERATION_DISCONTINUITY)
-            raise LimitViolation(
+        self._refuse_if(
+            np.abs(jerk) > lim.dddq_max * slack,
+            ACCELERATION_DISCONTINUITY,
+            lambda j: (
                 f"joint {self.joint_names[j]} jerk {jerk[j]:+.1f} rad/s^3 exceeds "
                 f"{lim.dddq_max[j]:.1f} rad/s^3"
-            )
+            ),
+        )
+
+    def _refuse_if(self, bad: np.ndarray, error: str, message: Callable[[int], str]) -> None:
+        """Refuse the sample if any joint is ``bad`` (bool per joint).
+
+        Enters the error state ``error`` and raises ``LimitViolation(message(j))``
+        for the first bad joint ``j``; does nothing when no joint is bad.
+        """
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            self._set_error(error)
+            raise LimitViolation(message(j))
 
     def _command_velocity(self, dq: np.ndarray) -> None:
         self._check(dq)
@@ -200,21 +187,17 @@ class MujocoRobot(Robot):
         self._require_open()
         if self._error is not None:
             return
-        from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+        from ruckig import OutputParameter, Result, Ruckig
+
+        from drivers.ruckig_velocity import velocity_input
 
         dt, lim, s = self.control_period, self.limits, self._p.stop_scale
-        otg = Ruckig(7, dt)
-        inp, out = InputParameter(7), OutputParameter(7)
-        inp.control_interface = ControlInterface.Velocity
+        otg, out = Ruckig(7, dt), OutputParameter(7)
+        inp = velocity_input(lim.dq_max, lim.ddq_max * s, lim.dddq_max * s)  # target: rest
         world = self._sim()
         inp.current_position = world.arm_reference().tolist()
         inp.current_velocity = self._prev.tolist()
         inp.current_acceleration = ((self._prev - self._prev2) / dt).tolist()
-        inp.target_velocity = [0.0] * 7
-        inp.target_acceleration = [0.0] * 7
-        inp.max_velocity = lim.dq_max.tolist()
-        inp.max_acceleration = (lim.ddq_max * s).tolist()
-        inp.max_jerk = (lim.dddq_max * s).tolist()
         next_t = time.monotonic()
         for _ in range(100000):
             res = otg.update(inp, out)

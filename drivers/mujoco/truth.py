@@ -60,12 +60,16 @@ class Truth:
         self._w = world
 
     # -- poses -------------------------------------------------------------
-    def T_base_flange(self) -> np.ndarray:
-        """Pose of ``panda_link8`` in ``panda_link0`` (m)."""
+    def _T_base_body(self, body: int) -> np.ndarray:
+        """Pose (4x4, m) of the MuJoCo body with id ``body`` in the base frame (= MuJoCo world)."""
         w = self._w
         with w.lock:
             w.ensure_kinematics()
-            return _T(w.data.xpos[w.ids.flange_body], w.data.xmat[w.ids.flange_body])
+            return _T(w.data.xpos[body], w.data.xmat[body])
+
+    def T_base_flange(self) -> np.ndarray:
+        """Pose of ``panda_link8`` in ``panda_link0`` (m)."""
+        return self._T_base_body(self._w.ids.flange_body)
 
     def T_flange_camera(self, camera: str = "sr300") -> np.ndarray:
         """The hand-eye transform X the calibration must recover (eye-in-hand cameras)."""
@@ -85,10 +89,7 @@ class Truth:
 
     def T_base_object(self) -> np.ndarray:
         """Pose of the block (centre, edge axes) in the base frame."""
-        w = self._w
-        with w.lock:
-            w.ensure_kinematics()
-            return _T(w.data.xpos[w.ids.target_body], w.data.xmat[w.ids.target_body])
+        return self._T_base_body(self._w.ids.target_body)
 
     def T_camera_object(self, camera: str = "sr300") -> np.ndarray:
         """Pose of the block in the optical frame of ``camera``."""
@@ -106,10 +107,7 @@ class Truth:
 
     def T_base_agv(self) -> np.ndarray:
         """Pose of the AGV chassis frame (at table height under its centre) in the base frame."""
-        w = self._w
-        with w.lock:
-            w.ensure_kinematics()
-            return _T(w.data.xpos[w.ids.agv_body], w.data.xmat[w.ids.agv_body])
+        return self._T_base_body(self._w.ids.agv_body)
 
     def agv_pose(self) -> tuple[float, float, float]:
         """True planar AGV pose (x m, y m, theta rad) in the base frame."""

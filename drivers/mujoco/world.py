@@ -658,12 +658,7 @@ class SimWorld:
         self, camera: str, width: int | None = None, height: int | None = None
     ) -> np.ndarray:
         """HxW geom ids (-1 background) seen by ``camera`` now, at its native or given size."""
-        from drivers.mujoco.scene import camera_intrinsics
-
-        cam_id = self.ids.camera(camera)
-        native = camera_intrinsics(self.params, camera)
-        s = self._streams.get(camera)
-        base = s.intrinsics if s is not None else native
+        cam_id, _, base = self._render_intrinsics(camera)
         intr = base.scaled(width or base.width, height or base.height)
         return self._render_snapshot(
             cam_id, intr, base, lambda r, snap: r.render_segmentation(snap, cam_id, intr.width, intr.height)
@@ -673,12 +668,7 @@ class SimWorld:
         self, camera: str, width: int | None = None, height: int | None = None
     ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(RGB, exact depth or None) of ``camera`` now, without noise (benchmarks, debugging)."""
-        from drivers.mujoco.scene import camera_intrinsics
-
-        cam_id = self.ids.camera(camera)
-        native = camera_intrinsics(self.params, camera)
-        s = self._streams.get(camera)
-        base = s.intrinsics if s is not None else native
+        cam_id, native, base = self._render_intrinsics(camera)
         intr = native.scaled(width or native.width, height or native.height)
         return self._render_snapshot(
             cam_id,
@@ -688,6 +678,18 @@ class SimWorld:
                 snap, cam_id, intr.width, intr.height, rgb=True, depth=camera == "sr300"
             ),
         )
+
+    def _render_intrinsics(self, camera: str) -> tuple[int, Intrinsics, Intrinsics]:
+        """(MuJoCo camera id, native intrinsics, intrinsics its model has now) of ``camera``.
+
+        The model renders an open camera at its stream's intrinsics, any other at the native ones.
+        """
+        from drivers.mujoco.scene import camera_intrinsics
+
+        cam_id = self.ids.camera(camera)
+        native = camera_intrinsics(self.params, camera)
+        s = self._streams.get(camera)
+        return cam_id, native, s.intrinsics if s is not None else native
 
     def _render_snapshot(
         self, cam_id: int, intr: Intrinsics, restore: Intrinsics, fn: Callable[[SceneRenderer, Any], Any]

@@ -52,6 +52,7 @@ from drivers.types import PANDA_LIMITS, Intrinsics
 from servo_app.config import AppConfig, apply_overrides, load_config, resolve_config_arg
 from servo_app.control import time_optimal
 from servo_app.loop.scene import SceneError, offset_transform, visible
+from servo_app.loop.servo_update import ApproachCap
 
 #: The "fast" profile of the benchmark runs (config overrides).
 FAST = {"servo.pbvs.gain": 20.0, "servo.mapping.v_max": 0.5, "servo.mapping.omega_max": 1.0}
@@ -72,14 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--omega-max", type=float, default=FAST["servo.mapping.omega_max"], help="camera rate cap (rad/s)"
     )
-    p.add_argument(
-        "--approach-accel",
-        type=float,
-        nargs=2,
-        default=FAST_APPROACH,
-        metavar=("A", "ALPHA"),
-        help="braking-distance cap: linear (m/s²) and angular (rad/s²) deceleration; 0 0 = off",
-    )
+    ApproachCap.add_argument(p, FAST_APPROACH)
     p.add_argument(
         "--estimator",
         default=None,

@@ -29,12 +29,15 @@ import datetime as dt
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import ValidationError
 
-#: Camera backends that cannot show a printed calibration board.
+if TYPE_CHECKING:
+    from calibration.handeye_inputs import Thresholds
+    from calibration.target import TargetSpec
+
 #: Error of the initial hand-eye guess in synthetic mode (m, rad): the wizard must not need the truth.
 SYNTHETIC_GUESS_ERROR = ((0.008, -0.006, 0.010), (0.03, -0.02, 0.04))
 
@@ -50,7 +53,7 @@ def _add_board_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dictionary", default="DICT_5X5_100", help="cv2.aruco dictionary (default DICT_5X5_100)")
 
 
-def _spec(args: argparse.Namespace):
+def _spec(args: argparse.Namespace) -> TargetSpec:
     from calibration.target import TargetSpec
 
     try:
@@ -74,8 +77,8 @@ def _spec(args: argparse.Namespace):
         raise SystemExit(f"rgbd-servo calibrate: bad board: {msgs}") from None
 
 
-def _thresholds(args: argparse.Namespace):
-    from calibration.handeye import Thresholds
+def _thresholds(args: argparse.Namespace) -> Thresholds:
+    from calibration.handeye_inputs import Thresholds
 
     return Thresholds(
         min_poses=args.min_poses,
@@ -84,8 +87,16 @@ def _thresholds(args: argparse.Namespace):
     )
 
 
+def _add_output_args(p: argparse.ArgumentParser) -> None:
+    """``--output``/``--force`` of the commands that write a hand-eye file (the wizard and ``solve``)."""
+    p.add_argument("--output", type=Path, help="hand-eye file to write when the result is good")
+    p.add_argument(
+        "--force", action="store_true", help="write --output even when a quality threshold is missed"
+    )
+
+
 def _add_quality_args(p: argparse.ArgumentParser) -> None:
-    from calibration.handeye import Thresholds
+    from calibration.handeye_inputs import Thresholds
 
     d = Thresholds()
     g = p.add_argument_group("quality thresholds")
@@ -224,7 +235,7 @@ def _default_session_dir(log_dir: str | Path) -> Path:
 
 # -- solve / check / board --------------------------------------------------------------
 def _run_solve(args: argparse.Namespace) -> int:
-    from calibration.handeye import HandEyeError
+    from calibration.handeye_inputs import HandEyeError
     from calibration.storage import HandEyeFileError, save_hand_eye
     from calibration.wizard import solve_session
 
@@ -325,10 +336,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--manual", action="store_true", help="move the arm by hand (guiding mode); Enter captures"
     )
-    p.add_argument("--output", type=Path, help="hand-eye file to write when the result is good")
-    p.add_argument(
-        "--force", action="store_true", help="write --output even when a quality threshold is missed"
-    )
+    _add_output_args(p)
     p.add_argument("--synthetic", action="store_true", help="synthetic board camera on a mock/simulated arm")
     p.add_argument("--seed", type=int, default=0, help="pose proposal seed")
     p.add_argument("--speed", type=float, default=0.2, help="fraction of the joint limits for motion (auto)")
@@ -343,10 +351,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ss = p.add_subparsers(dest="calibrate_command", metavar="{solve,check,board}")
     s = ss.add_parser("solve", help="re-solve a saved calibration session folder")
     s.add_argument("dir", type=Path, help="session folder")
-    s.add_argument("--output", type=Path, help="hand-eye file to write when the result is good")
-    s.add_argument(
-        "--force", action="store_true", help="write --output even when a quality threshold is missed"
-    )
+    _add_output_args(s)
     s.add_argument("--no-refine", action="store_true", help="skip the reprojection refinement")
     s.add_argument("--keep-outliers", action="store_true", help="do not drop outlier poses")
     s.add_argument("--json", action="store_true", help="print JSON")

@@ -38,6 +38,7 @@ from servo_app.devices import open_devices
 from servo_app.loop.lockstep import run_lockstep
 from servo_app.loop.preflight import confirm, dry_run, preflight
 from servo_app.loop.scene import SceneError
+from servo_app.loop.servo_update import ApproachCap
 from servo_app.loop.session import DEFAULT_OFFSET, TRUTH, RunOptions, ServoSession
 from servo_app.loop.signals import StopFlag, handle_signals
 from servo_app.loop.status import EndReason, VisionStatus
@@ -293,14 +294,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="predictive",
         help="law at 1 kHz on FK + target estimate (default), or the classic per-frame law",
     )
-    p.add_argument(
-        "--approach-accel",
-        type=float,
-        nargs=2,
-        default=None,
-        metavar=("A", "ALPHA"),
-        help="braking-distance cap on the camera twist: deceleration m/s² and rad/s² (default off)",
-    )
+    ApproachCap.add_argument(p, None)
     p.add_argument(
         "--no-feed-forward", action="store_true", help="feedback only (no target-velocity feed-forward)"
     )

@@ -14,16 +14,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field, PrivateAttr, StrictStr, model_validator
 
+from servo_app.config import sections
 from servo_app.config.perception import PerceptionConfig
-from servo_app.config.sections import (
-    AGVSection,
-    CameraSection,
-    DeviceSection,
-    HandEyeConfig,
-    RobotSection,
-    RunConfig,
-    TargetConfig,
-)
 from servo_app.config.servo import ServoConfig
 from servo_app.params import StageParams
 from servo_app.perception.registry import EstimatorContext
@@ -35,19 +27,19 @@ class AppConfig(StageParams):
     """A whole run configuration (see module docstring)."""
 
     description: StrictStr = Field("", description="free text shown by 'config check'")
-    camera: CameraSection = Field(description="camera device")
-    robot: RobotSection = Field(description="arm device")
-    agv: AGVSection | None = Field(None, description="target carrier device (omit for a static target)")
+    camera: sections.CameraSection = Field(description="camera device")
+    robot: sections.RobotSection = Field(description="arm device")
+    agv: sections.AGVSection | None = Field(None, description="target carrier (omit for a static target)")
     sim: dict[str, Any] | None = Field(
         None, description="MuJoCo world parameters (drivers.mujoco WorldParams)"
     )
-    target: TargetConfig = Field(default_factory=TargetConfig)
-    hand_eye: HandEyeConfig | None = Field(
+    target: sections.TargetConfig = Field(default_factory=sections.TargetConfig)
+    hand_eye: sections.HandEyeConfig | None = Field(
         None, description="eye-in-hand calibration (required for a real robot)"
     )
     perception: PerceptionConfig = Field(default_factory=PerceptionConfig)  # type: ignore[valid-type]
     servo: ServoConfig = Field(default_factory=ServoConfig)  # type: ignore[valid-type]
-    run: RunConfig = Field(default_factory=RunConfig)
+    run: sections.RunConfig = Field(default_factory=sections.RunConfig)
 
     _source: str = PrivateAttr(default="<config>")
     _sim_params: BaseModel | None = PrivateAttr(default=None)
@@ -80,9 +72,9 @@ class AppConfig(StageParams):
         """The validated ``WorldParams`` when a ``sim`` section is present."""
         return self._sim_params
 
-    def devices(self) -> dict[str, DeviceSection]:
+    def devices(self) -> dict[str, sections.DeviceSection]:
         """The configured device sections by kind (``agv`` only when present)."""
-        out: dict[str, DeviceSection] = {"camera": self.camera, "robot": self.robot}
+        out: dict[str, sections.DeviceSection] = {"camera": self.camera, "robot": self.robot}
         if self.agv is not None:
             out["agv"] = self.agv
         return out

@@ -10,12 +10,13 @@ benchmark comparing estimators) switches with one config.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, Field, create_model
+from pydantic import BaseModel
 
 from drivers.types import BoxTarget
+from servo_app.config.values import registry_sections
 from servo_app.params import StageParams
 from servo_app.perception.registry import ESTIMATORS, EstimatorClass, EstimatorContext
 
@@ -45,20 +46,9 @@ class PerceptionBase(StageParams):
 
 def build_perception_model() -> type[PerceptionBase]:
     """The ``perception`` model of the estimators registered now (imports each estimator module)."""
-    classes = ESTIMATORS.classes()
-    names = tuple(classes)
-    fields: dict[str, Any] = {
-        "estimator": (
-            Literal[names],  # type: ignore[valid-type]
-            Field("rgbd", description=f"pose estimator: {' | '.join(names)}"),
-        )
-    }
-    for name, cls in classes.items():
-        fields[name] = (
-            cls.Params,
-            Field(default_factory=cls.Params, description=f"parameters of the {name} estimator"),
-        )
-    return create_model("PerceptionConfig", __base__=PerceptionBase, **fields)
+    return registry_sections(
+        "PerceptionConfig", PerceptionBase, ESTIMATORS.classes(), "estimator", "rgbd", "estimator"
+    )
 
 
 PerceptionConfig = build_perception_model()

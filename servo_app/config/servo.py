@@ -10,11 +10,9 @@ kept). The other sections are the stages' models: ``mapping``
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from pydantic import Field
 
-from pydantic import Field, create_model
-
-from servo_app.config.values import DEFAULT_T_CDES_OBJECT, DesiredPoseMatrix
+from servo_app.config.values import DEFAULT_T_CDES_OBJECT, DesiredPoseMatrix, registry_sections
 from servo_app.control.joint_mapping import JointMappingParams
 from servo_app.control.law import LawParams, PoseServoLaw
 from servo_app.control.registry import LAWS
@@ -49,17 +47,7 @@ class ServoBase(StageParams):
 
 def build_servo_model() -> type[ServoBase]:
     """The ``servo`` model of the laws registered now."""
-    classes = LAWS.classes()
-    names = tuple(classes)
-    fields: dict[str, Any] = {
-        "law": (Literal[names], Field("pbvs", description=f"control law: {' | '.join(names)}"))  # type: ignore[valid-type]
-    }
-    for name, cls in classes.items():
-        fields[name] = (
-            cls.Params,
-            Field(default_factory=cls.Params, description=f"parameters of the {name} law"),
-        )
-    return create_model("ServoConfig", __base__=ServoBase, **fields)
+    return registry_sections("ServoConfig", ServoBase, LAWS.classes(), "law", "pbvs", "law")
 
 
 ServoConfig = build_servo_model()

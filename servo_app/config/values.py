@@ -10,12 +10,14 @@ import difflib
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
-from pydantic import AfterValidator, BeforeValidator, ValidationInfo
+from pydantic import AfterValidator, BaseModel, BeforeValidator, Field, ValidationInfo, create_model
 
 from drivers.transforms import T_from_xyz_rpy
+
+BaseModelT = TypeVar("BaseModelT", bound=BaseModel)
 
 #: Maximum plausible camera offset from the flange (m) for a hand-eye transform.
 HAND_EYE_MAX_TRANSLATION_M = 0.5
@@ -163,3 +165,29 @@ def resolve_param_paths(params: Mapping[str, Any], base_dir: Path) -> dict[str, 
             value = str(path if path.is_absolute() else (base_dir / path).resolve())
         out[key] = value
     return out
+
+
+def registry_sections(
+    model_name: str,
+    base: type[BaseModelT],
+    classes: Mapping[str, Any],
+    selector: str,
+    default: str,
+    what: str,
+) -> type[BaseModelT]:
+    """A config model with a ``selector`` key naming one of ``classes`` and one section per class.
+
+    ``classes`` maps registry names to classes with a ``Params`` model: the section
+    ``<name>`` is validated against it (its defaults when absent), as a device's
+    ``params`` are against its backend's ``Params``.
+    """
+    names = tuple(classes)
+    fields: dict[str, Any] = {
+        selector: (Literal[names], Field(default, description=f"{what}: {' | '.join(names)}")),  # type: ignore[valid-type]
+    }
+    for name, cls in classes.items():
+        fields[name] = (
+            cls.Params,
+            Field(default_factory=cls.Params, description=f"parameters of the {name} {what}"),
+        )
+    return create_model(model_name, __base__=base, **fields)

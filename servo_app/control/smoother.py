@@ -16,7 +16,7 @@ Why these hold by construction:
   ``|q̈(t)| <= q̈max`` and ``|q⃛(t)| <= q⃛max``. The finite-difference acceleration
   over a sample is the mean of q̈(t) over that interval (<= q̈max), and the
   difference of two consecutive means is the mean of ``q̈(t) - q̈(t-dt)`` (<= q⃛max·dt).
-* Ruckig's velocity interface does **not** enforce ``max_velocity`` (FACTS.md), so
+* Ruckig's velocity interface does **not** enforce ``max_velocity``, so
   targets are limited to ``|q̇| <= q̇max`` by scaling the whole target vector
   (which keeps its direction). A target within the limit can still be
   overshot while a large acceleration ramps down (by up to q̈²/(2q⃛)), so the
@@ -39,7 +39,7 @@ time-optimal jerk-limited profile, then holds (mode ``stopped``) until
 :meth:`JointSmoother.resume`; targets set meanwhile are kept for the resume.
 
 Final sample: the stream reaches exactly 0 at the end of a stop and holds 0 --
-a legitimate velocity command. FACTS.md reports that an exact zero as the
+a legitimate velocity command. An exact zero as the
 *last* sample of a libfranka motion once triggered communication errors (the
 workaround was 1e-6): pass ``stopped_value=1e-6`` to hold that value instead
 (the 0 -> 1e-6 step is far inside the limits). The robot backend owns the
@@ -59,6 +59,7 @@ import numpy as np
 import ruckig
 from pydantic import Field
 
+from drivers.ruckig_velocity import velocity_input
 from drivers.types import RobotLimits
 from servo_app.params import Float, StageParams
 
@@ -245,16 +246,8 @@ class JointSmoother:
         )
 
     def _make_input(self, sync: ruckig.Synchronization) -> ruckig.InputParameter:
-        inp = ruckig.InputParameter(self.n)
-        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp = velocity_input(self._V, self._A, self._J)
         inp.synchronization = sync
-        inp.max_velocity = self._V.tolist()
-        inp.max_acceleration = self._A.tolist()
-        inp.max_jerk = self._J.tolist()
-        inp.current_position = [0.0] * self.n
-        inp.current_velocity = [0.0] * self.n
-        inp.current_acceleration = [0.0] * self.n
-        inp.target_velocity = [0.0] * self.n
         return inp
 
     # -- state --------------------------------------------------------------

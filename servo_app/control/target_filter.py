@@ -30,8 +30,11 @@ estimate by 180°.
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
+from typing import ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -102,6 +105,46 @@ class TargetEstimate:
         return T
 
 
+class FilterOutcome(str, Enum):
+    """What :meth:`TargetFilter.update` did with a measurement."""
+
+    NONE = ""
+    FUSED = "fused"
+    OLD = "old"  # older than the estimate: ignored
+    OUTLIER = "outlier"  # innovation beyond the gate: rejected
+
+
+class TargetFilter(abc.ABC):
+    """A base-frame estimate of the target pose (see module docstring); one interface, two estimators."""
+
+    #: True when :meth:`predict` extrapolates with an estimated twist (velocity feed-forward).
+    feed_forward: ClassVar[bool]
+
+    def __init__(self, symmetry_group: Sequence[np.ndarray] | None = None) -> None:
+        self.symmetry_group = tuple(np.asarray(S, dtype=float) for S in (symmetry_group or [np.eye(3)]))
+        self.initialized = False
+        self.n_updates = 0
+        self.last_outcome = FilterOutcome.NONE
+
+    def align(self, T_base_object: np.ndarray, t: float) -> np.ndarray:
+        """The symmetric equivalent of a measurement nearest the estimate at ``t`` (s)."""
+        if not self.initialized or len(self.symmetry_group) < 2:
+            return np.asarray(T_base_object, dtype=np.float64)
+        return align_to_reference(T_base_object, self.predict(t).T_base_object, self.symmetry_group)[0]
+
+    @abc.abstractmethod
+    def reset(self, T_base_object: np.ndarray | None = None, t: float = 0.0) -> None:
+        """Forget everything; with a pose (4x4, m), start from it at time ``t`` (s)."""
+
+    @abc.abstractmethod
+    def update(self, T_base_object: np.ndarray, t: float) -> bool:
+        """Fuse a measurement taken at ``t`` (s); False when it was not fused (see ``last_outcome``)."""
+
+    @abc.abstractmethod
+    def predict(self, t: float) -> TargetEstimate:
+        """The estimate at time ``t`` (s)."""
+
+
 class _Block2:
     """Shared-covariance (value, rate) Kalman filter of three axes."""
 
@@ -133,7 +176,7 @@ class _Block2:
         return K
 
 
-class ConstantVelocityFilter:
+class ConstantVelocityFilter(TargetFilter):
     """Constant-velocity Kalman filter on ``T_base_object`` (see module docstring)."""
 
     feed_forward = True
@@ -141,15 +184,12 @@ class ConstantVelocityFilter:
     def __init__(
         self, params: FilterParams | None = None, symmetry_group: Sequence[np.ndarray] | None = None
     ) -> None:
+        super().__init__(symmetry_group)
         self.params = params or FilterParams()
         p = self.params
         self._pos = _Block2(p.position_sigma, p.accel_psd, p.initial_velocity_sigma)
         self._rot = _Block2(p.rotation_sigma, p.alpha_psd, p.initial_omega_sigma)
-        self.symmetry_group = tuple(np.asarray(S, dtype=float) for S in (symmetry_group or [np.eye(3)]))
-        self.initialized = False
-        self.n_updates = 0
         self.n_rejected = 0
-        self.last_outcome = ""
         self._rejected = 0
         self._p = np.zeros(3)
         self._v = np.zeros(3)
@@ -175,13 +215,6 @@ class ConstantVelocityFilter:
         self.initialized = True
         self.n_updates = 1
 
-    def align(self, T_base_object: np.ndarray, t: float) -> np.ndarray:
-        """The symmetric equivalent of a measurement nearest the prediction at ``t``."""
-        if not self.initialized or len(self.symmetry_group) < 2:
-            return np.asarray(T_base_object, dtype=np.float64)
-        ref = self.predict(t).T_base_object
-        return align_to_reference(T_base_object, ref, self.symmetry_group)[0]
-
     def update(self, T_base_object: np.ndarray, t: float) -> bool:
         """Fuse a measurement taken at time ``t`` (s); False when not fused.
 
@@ -193,11 +226,11 @@ class ConstantVelocityFilter:
         t = float(t)
         if not self.initialized:
             self.reset(T, t)
-            self.last_outcome = "fused"
+            self.last_outcome = FilterOutcome.FUSED
             return True
         dt = t - self._t
         if dt < 0.0:
-            self.last_outcome = "old"
+            self.last_outcome = FilterOutcome.OLD
             return False
         T = self.align(T, t)
         # predict
@@ -214,7 +247,7 @@ class ConstantVelocityFilter:
             if max(d_pos, d_rot) > gate:
                 self._rejected += 1
                 self.n_rejected += 1
-                self.last_outcome = "outlier"
+                self.last_outcome = FilterOutcome.OUTLIER
                 return False
         self._rejected = 0
         # correct
@@ -226,7 +259,7 @@ class ConstantVelocityFilter:
         self._w = self._w + K[1] * r
         self._t = t
         self.n_updates += 1
-        self.last_outcome = "fused"
+        self.last_outcome = FilterOutcome.FUSED
         return True
 
     def predict(self, t: float) -> TargetEstimate:
@@ -245,16 +278,13 @@ class ConstantVelocityFilter:
         return float(np.sqrt(self._pos.P[1, 1])), float(np.sqrt(self._rot.P[1, 1]))
 
 
-class LastMeasurement:
+class LastMeasurement(TargetFilter):
     """Feedback-only estimate: the newest measurement, held, with zero velocity."""
 
     feed_forward = False
 
     def __init__(self, symmetry_group: Sequence[np.ndarray] | None = None) -> None:
-        self.symmetry_group = tuple(np.asarray(S, dtype=float) for S in (symmetry_group or [np.eye(3)]))
-        self.initialized = False
-        self.n_updates = 0
-        self.last_outcome = ""
+        super().__init__(symmetry_group)
         self._T = np.eye(4)
         self._t = 0.0
 
@@ -268,17 +298,12 @@ class LastMeasurement:
         self.initialized = True
         self.n_updates = 1
 
-    def align(self, T_base_object: np.ndarray, t: float) -> np.ndarray:
-        if not self.initialized or len(self.symmetry_group) < 2:
-            return np.asarray(T_base_object, dtype=np.float64)
-        return align_to_reference(T_base_object, self._T, self.symmetry_group)[0]
-
     def update(self, T_base_object: np.ndarray, t: float) -> bool:
         T = validate_T(T_base_object, "T_base_object")
         if self.initialized and float(t) < self._t:
-            self.last_outcome = "old"
+            self.last_outcome = FilterOutcome.OLD
             return False
-        self.last_outcome = "fused"
+        self.last_outcome = FilterOutcome.FUSED
         self._T = self.align(T, t).copy()
         self._t = float(t)
         self.initialized = True
@@ -289,9 +314,6 @@ class LastMeasurement:
         if not self.initialized:
             raise RuntimeError("the target estimate has no measurement yet")
         return TargetEstimate(self._T.copy(), np.zeros(3), np.zeros(3), float(t), self._t)
-
-
-TargetFilter = ConstantVelocityFilter | LastMeasurement
 
 
 def camera_twist_following(

@@ -24,6 +24,7 @@ next frame) is kept as the "per_frame" mode of :class:`servo_app.loop.vision.Vis
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,19 @@ class ApproachCap(BaseModel):
         0.0, ge=0, description="Braking deceleration of the camera origin (m/s²); 0 = off."
     )
     angular_accel: float = Field(0.0, ge=0, description="Braking angular deceleration (rad/s²); 0 = off.")
+
+    @staticmethod
+    def add_argument(parser: argparse.ArgumentParser, default: tuple[float, float] | None) -> None:
+        """The command-line option ``--approach-accel A ALPHA`` (m/s², rad/s²; ``0 0`` = off)."""
+        parser.add_argument(
+            "--approach-accel",
+            type=float,
+            nargs=2,
+            default=default,
+            metavar=("A", "ALPHA"),
+            help="braking-distance cap on the camera twist: linear (m/s²) and angular (rad/s²) deceleration; "
+            f"0 0 = off (default {'off' if default is None else ' '.join(map(str, default))})",
+        )
 
     def factor(self, v_c: np.ndarray, t_err: float, r_err: float) -> float:
         k = 1.0

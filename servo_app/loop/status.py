@@ -10,7 +10,14 @@ from __future__ import annotations
 from enum import Enum
 
 
-class VisionStatus(str, Enum):
+class _Vocabulary(str, Enum):
+    """A ``str`` enum that prints as its value."""
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class VisionStatus(_Vocabulary):
     """What one camera frame produced (:class:`~servo_app.loop.vision.VisionResult`)."""
 
     OK = "ok"
@@ -32,11 +39,8 @@ class VisionStatus(str, Enum):
     def fused(self) -> bool:
         return self in (VisionStatus.OK, VisionStatus.REACQUIRED)
 
-    def __str__(self) -> str:
-        return self.value
 
-
-class Hold(str, Enum):
+class Hold(_Vocabulary):
     """A recoverable stop: the arm decelerates and waits until the cause clears."""
 
     LOST = "lost"
@@ -48,11 +52,8 @@ class Hold(str, Enum):
     CAMERA = "camera"
     """Reading frames failed (timeout, disconnect)."""
 
-    def __str__(self) -> str:
-        return self.value
 
-
-class EndReason(str, Enum):
+class EndReason(_Vocabulary):
     """Why a run ended (a terminal stop; the detail string says more)."""
 
     CONVERGED = "converged"
@@ -61,11 +62,8 @@ class EndReason(str, Enum):
     INTERNAL_ERROR = "internal_error"
     ROBOT_ERROR = "robot_error"
 
-    def __str__(self) -> str:
-        return self.value
 
-
-class EventKind(str, Enum):
+class EventKind(_Vocabulary):
     """Kinds of run-log events."""
 
     STOP = "stop"
@@ -75,16 +73,10 @@ class EventKind(str, Enum):
     CONVERGED = "converged"
     ROBOT_ERROR = "robot_error"
 
-    def __str__(self) -> str:
-        return self.value
 
-
-class CheckLevel(str, Enum):
+class CheckLevel(_Vocabulary):
     """Outcome of one pre-flight check."""
 
     OK = "ok"
     WARNING = "warning"
     ERROR = "error"
-
-    def __str__(self) -> str:
-        return self.value

@@ -42,7 +42,7 @@ from drivers.types import Frame
 from servo_app.control import JointMapper, PandaKinematics, PoseServoLaw, pose_features
 from servo_app.control.supervision import SafetyParams
 from servo_app.control.symmetry import align_to_reference, choose_desired
-from servo_app.control.target_filter import TargetEstimate, TargetFilter
+from servo_app.control.target_filter import FilterOutcome, TargetEstimate, TargetFilter
 from servo_app.loop.status import VisionStatus
 from servo_app.perception.registry import PoseEstimator
 from servo_app.perception.types import ObjectPose
@@ -262,7 +262,7 @@ class VisionWorker:
                 self.state = Acquisition.REACQUIRING
                 return self._reject(index, t, T_c_o, T_b_o, t0, timings, VisionStatus.JUMP, dt, dr)
             if not self.filter.update(T_b_o, t):
-                if getattr(self.filter, "last_outcome", "") == "outlier":
+                if self.filter.last_outcome is FilterOutcome.OUTLIER:
                     self.state = Acquisition.TRACKING
                     return VisionResult(
                         index,
@@ -288,16 +288,16 @@ class VisionWorker:
             t,
             status,
             reason,
-            T_c_o,
-            T_b_o,
-            est,
-            e,
-            e_raw,
-            dq,
-            v_c,
-            time.perf_counter() - t0,
-            timings,
-            law_note,
+            T_camera_object=T_c_o,
+            T_base_object=T_b_o,
+            estimate=est,
+            e=e,
+            e_raw=e_raw,
+            dq_target=dq,
+            v_c=v_c,
+            processing_s=time.perf_counter() - t0,
+            timings_ms=timings,
+            symmetry_note=law_note,
         )
 
     def _align(self, T: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -323,16 +323,7 @@ class VisionWorker:
             f"{np.degrees(self.safety.pose_jump_rad):.0f} deg)"
         )
         return VisionResult(
-            index,
-            t,
-            status,
-            reason,
-            T_c_o,
-            T_b_o,
-            None,
-            None,
-            processing_s=time.perf_counter() - t0,
-            timings_ms=timings,
+            index, t, status, reason, T_c_o, T_b_o, processing_s=time.perf_counter() - t0, timings_ms=timings
         )
 
     def _error_and_law(

@@ -11,7 +11,7 @@ Training (paper 001): n = 100 random labelled samples per colour; the class
 centre is the mean (circular mean for H); the radius covers most samples -- here
 the ``coverage`` quantile of the sample distances times ``radius_margin``.
 
-Dim light (measured on the MuJoCo stereo frames, issue 4): camera read noise is
+Dim light (measured on the MuJoCo stereo frames): camera read noise is
 additive in RGB, so the H-S scatter of one colour grows like 1 / V -- on the
 block's shaded faces in dim light (V = 40-60) the S spread is ~12 against ~4 on
 lit faces (V = 130-160), around the same centre. The circle learned from 100
@@ -58,7 +58,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -522,23 +522,7 @@ def segment_target_with_reason(
     return mask, ""
 
 
-def segment_target(
-    frame: Frame,
-    target: BoxTarget | None = None,
-    *,
-    method: SegmentMethod = "auto",
-    classifier: HSClassifier | None = None,
-    class_name: str | None = None,
-    min_area: int = 15,
-    threshold_radius: float = 28.0,
-) -> np.ndarray:
-    """Boolean target mask (all False when nothing was found); see ``segment_target_with_reason``."""
-    return segment_target_with_reason(
-        frame,
-        target,
-        method=method,
-        classifier=classifier,
-        class_name=class_name,
-        min_area=min_area,
-        threshold_radius=threshold_radius,
-    )[0]
+def segment_target(frame: Frame, target: BoxTarget | None = None, **options: Any) -> np.ndarray:
+    """Boolean target mask (all False when nothing was found); ``options`` and the rules as
+    :func:`segment_target_with_reason`."""
+    return segment_target_with_reason(frame, target, **options)[0]

@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import BaseModel, Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
 from drivers.types import BoxTarget, Frame
-from servo_app.params import Float, Int, StageParams
+from servo_app.params import Float, Int, StageParams, expect
 from servo_app.perception.hsv import (
     ClassifierFileError,
     HSClassifier,
@@ -39,7 +39,7 @@ from servo_app.perception.hsv import (
 from servo_app.perception.planar import DEFAULT_PLANAR_PARAMS, PlanarParams, estimate_planar_pnp
 from servo_app.perception.rgbd_params import RGBDParams
 from servo_app.perception.rgbd_pipeline import RGBDPipeline
-from servo_app.perception.types import ObjectPose
+from servo_app.perception.types import ObjectPose, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
@@ -167,11 +167,9 @@ class HsvEstimator:
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> HsvEstimator:
         """``perception.hsv`` for the mask, ``perception.rgbd`` and ``perception.planar`` for the pose."""
-        if not isinstance(params, HsvParams):
-            raise TypeError(f"hsv takes HsvParams, got {type(params).__name__}")
-        rgbd, planar = context.section("rgbd"), context.section("planar")
-        if not (isinstance(rgbd, RGBDParams) and isinstance(planar, PlanarParams)):
-            raise TypeError("hsv needs the RGBDParams and PlanarParams sections of perception")
+        params = expect(params, HsvParams, "hsv")
+        rgbd = expect(context.section("rgbd"), RGBDParams, "hsv's pose stage")
+        planar = expect(context.section("planar"), PlanarParams, "hsv's colour-only pose stage")
         return cls(
             context.target,
             params.classifier,
@@ -190,11 +188,7 @@ class HsvEstimator:
     def estimate(self, frame: Frame) -> ObjectPose:
         """``T_camera_object`` of the block in ``frame``, or not found with a reason."""
         t0 = time.perf_counter()
-        timings: dict[str, float] = {}
-        try:
-            pose = self._estimate(frame, timings)
-        except Exception as exc:  # never let a bad frame escape into a control loop
-            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        pose, timings = guarded("hsv estimator", lambda t: self._estimate(frame, t))
         if not pose.found:
             self.reset()
         else:

@@ -139,6 +139,33 @@ def elapsed_ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
+def accepted_pose(
+    frame: Frame, T: np.ndarray, quality: PoseQuality, error_px: float, limit_px: float, reason: str
+) -> ObjectPose:
+    """The pose with ``quality`` if its image error is within ``limit_px``, else "not found".
+
+    ``reason`` is formatted with ``error`` and ``limit`` (px); the not-found result keeps
+    the quality's mask area, ``rmse`` and timings.
+    """
+    if error_px > limit_px:
+        return ObjectPose.not_found(
+            reason.format(error=error_px, limit=limit_px),
+            frame.t_host,
+            mask_area=quality.mask_area,
+            rmse=quality.rmse,
+            timings_ms=quality.timings_ms,
+        )
+    return ObjectPose(T, quality, frame.t_host)
+
+
+def not_found_on_error(frame: Frame, exc: Exception, timings: dict[str, float], t0: float) -> ObjectPose:
+    """The "not found" result for an exception inside an estimator (never into the control loop)."""
+    timings["total"] = elapsed_ms(t0)
+    return ObjectPose.not_found(
+        f"internal_error: {type(exc).__name__}: {exc}", frame.t_host, timings_ms=timings
+    )
+
+
 def target_blob(
     frame: Frame,
     target: BoxTarget,
@@ -582,28 +609,18 @@ def estimate_planar_pnp(
         iou = _outline_consistent(T, und, target.size, K_ideal)
         T, sym = choose_symmetric(T, prev, target.size)
         timings["total"] = elapsed_ms(t0)
-        if rms > params.max_reproj_px:
-            return ObjectPose.not_found(
-                f"pnp_residual: {rms:.2f} px > {params.max_reproj_px} px",
-                frame.t_host,
-                mask_area=area,
-                rmse=rms,
-                timings_ms=timings,
-            )
-        q = PoseQuality(
-            found=True,
-            inliers=len(corners),
-            fitness=iou,
-            rmse=rms,
-            mask_area=area,
-            symmetry=sym
+        symmetry = (
+            sym
             + ("; corners matched to the previous pose" if tracked else f"; {len(results)} hypotheses")
-            + (f", {len(ties)} near-tied" if len(ties) > 1 else ""),
-            timings_ms=timings,
+            + (f", {len(ties)} near-tied" if len(ties) > 1 else "")
         )
-        return ObjectPose(T, q, frame.t_host)
+        return accepted_pose(
+            frame,
+            T,
+            PoseQuality(True, "", len(corners), iou, rms, area, symmetry, timings),
+            rms,
+            params.max_reproj_px,
+            "pnp_residual: {error:.2f} px > {limit} px",
+        )
     except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:  # never into the control loop
-        timings["total"] = elapsed_ms(t0)
-        return ObjectPose.not_found(
-            f"internal_error: {type(exc).__name__}: {exc}", frame.t_host, timings_ms=timings
-        )
+        return not_found_on_error(frame, exc, timings, t0)

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from drivers.types import BoxTarget, Frame
+from servo_app.params import expect
 from servo_app.perception.planar import PlanarParams, estimate_planar_pnp
 from servo_app.perception.planar_mhd import estimate_planar_mhd
 from servo_app.perception.types import ObjectPose
@@ -43,9 +44,7 @@ class PlanarEstimator:
 
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> PlanarEstimator:
-        if not isinstance(params, PlanarParams):
-            raise TypeError(f"planar takes PlanarParams, got {type(params).__name__}")
-        return cls(context.target, params, seed=context.seed)
+        return cls(context.target, expect(params, PlanarParams, "planar"), seed=context.seed)
 
     def reset(self) -> None:
         """Forget the previous pose."""

@@ -32,9 +32,11 @@ from servo_app.perception.hsv import HSClassifier
 from servo_app.perception.planar import (
     DEFAULT_PLANAR_PARAMS,
     PlanarParams,
+    accepted_pose,
     choose_symmetric,
     elapsed_ms,
     estimate_planar_pnp,
+    not_found_on_error,
     target_blob,
     valid_T,
 )
@@ -256,16 +258,7 @@ def estimate_planar_mhd(
         samples = sample_segments(wf.a, wf.b, params.sample_step_px)
         fit = float(np.mean(field.lookup(samples) <= 2.0)) if len(samples) else 0.0
         timings["total"] = elapsed_ms(t0)
-        outline = obj.outline_mhd(T)
-        if outline > params.max_mhd_px:
-            return ObjectPose.not_found(
-                f"mhd_too_large: {outline:.2f} px (outline) > {params.max_mhd_px} px",
-                frame.t_host,
-                mask_area=area,
-                rmse=mhd,
-                timings_ms=timings,
-            )
-        q = PoseQuality(
+        quality = PoseQuality(
             found=True,
             inliers=int((d <= 2.0).sum()),
             fitness=fit,
@@ -274,12 +267,16 @@ def estimate_planar_mhd(
             symmetry=f"{sym}; started from {start_name}; {obj.n_eval} evaluations",
             timings_ms=timings,
         )
-        return ObjectPose(T, q, frame.t_host)
+        outline = obj.outline_mhd(T)
+        reason = "mhd_too_large: {error:.2f} px (outline) > {limit} px"
+        pose = accepted_pose(frame, T, quality, outline, params.max_mhd_px, reason)
+        if not pose.found:  # report the full MHD, as the found pose does
+            pose = ObjectPose.not_found(
+                pose.quality.reason, frame.t_host, mask_area=area, rmse=mhd, timings_ms=timings
+            )
+        return pose
     except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
-        timings["total"] = elapsed_ms(t0)
-        return ObjectPose.not_found(
-            f"internal_error: {type(exc).__name__}: {exc}", frame.t_host, timings_ms=timings
-        )
+        return not_found_on_error(frame, exc, timings, t0)
 
 
 def _anneal(

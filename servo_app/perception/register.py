@@ -3,7 +3,7 @@
 Pipeline, all points in the camera optical frame (metres):
 
 1. **Model-aware initialisation** (replaces the paper's RANSAC as the first
-   choice, see ../shared/FACTS.md): fit the dominant plane of the segment
+   choice): fit the dominant plane of the segment
    (open3d ``segment_plane``), take the minimum-area rectangle of its inliers in
    the plane (in metres), match the rectangle to the block's three face types,
    and place the block behind that face. Several hypotheses (face type,
@@ -26,7 +26,7 @@ Validation uses the silhouette IoU of the fitted block against the mask
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -256,17 +256,9 @@ def silhouette_mask(
     return m.astype(bool)
 
 
-def silhouette_iou(
-    model: BlockModel,
-    T_camera_object: np.ndarray,
-    K: Intrinsics,
-    mask: np.ndarray,
-    offset=(0, 0),
-    depth: np.ndarray | None = None,
-    step: float = 0.01,
-) -> float:
-    """IoU of the block's silhouette with ``mask``; see ``silhouette_scores``."""
-    return silhouette_scores(model, T_camera_object, K, mask, offset, depth, step)[0]
+def silhouette_iou(model: BlockModel, T_camera_object: np.ndarray, *args: Any, **kwargs: Any) -> float:
+    """IoU of the block's silhouette with the mask; arguments as :func:`silhouette_scores`."""
+    return silhouette_scores(model, T_camera_object, *args, **kwargs)[0]
 
 
 def silhouette_scores(

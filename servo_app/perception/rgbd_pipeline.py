@@ -50,6 +50,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame, Intrinsics
+from servo_app.params import expect
 from servo_app.perception import enhance
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.cloud import backproject, to_o3d, voxel_down
@@ -81,7 +82,7 @@ from servo_app.perception.segment import (
     segment,
     spatial_extent,
 )
-from servo_app.perception.types import ObjectPose, PoseQuality
+from servo_app.perception.types import ObjectPose, PoseQuality, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
@@ -118,6 +119,10 @@ class _Result:
     occluded: float = 0.0  # fraction of the mask outline next to something nearer
 
 
+def _index(frame: object) -> object:
+    return getattr(frame, "index", "?")
+
+
 def _add(t: dict[str, float], key: str, t0: float) -> float:
     now = time.perf_counter()
     t[key] = t.get(key, 0.0) + (now - t0) * 1e3
@@ -137,9 +142,7 @@ class RGBDPipeline:
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> RGBDPipeline:
         """The estimator for ``context.target``, resolving symmetry near ``context.T_cdes_object``."""
-        if not isinstance(params, RGBDParams):
-            raise TypeError(f"rgbd takes RGBDParams, got {type(params).__name__}")
-        return cls(context.target, params, T_cdes_object=context.T_cdes_object)
+        return cls(context.target, expect(params, RGBDParams, "rgbd"), T_cdes_object=context.T_cdes_object)
 
     def __init__(
         self,
@@ -214,12 +217,9 @@ class RGBDPipeline:
     def estimate(self, frame: Frame) -> ObjectPose:
         """Pose of the block in ``frame`` (camera optical frame), or not found with a reason."""
         t_start = time.perf_counter()
-        timings: dict[str, float] = {}
-        try:
-            pose = self._estimate(frame, timings)
-        except Exception as exc:  # never let a bad frame escape into a control loop
-            log.exception("RGB-D pipeline failed on frame %s", getattr(frame, "index", "?"))
-            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        pose, timings = guarded(
+            f"RGB-D pipeline on frame {_index(frame)}", lambda t: self._estimate(frame, t)
+        )
         return self._finish(frame, pose, timings, t_start)
 
     def estimate_with_mask(self, frame: Frame, mask: np.ndarray) -> ObjectPose:
@@ -229,12 +229,10 @@ class RGBDPipeline:
         tracking state is used and updated the same way. Never raises.
         """
         t_start = time.perf_counter()
-        timings: dict[str, float] = {}
-        try:
-            pose = self._estimate_masked(frame, np.asarray(mask, dtype=bool), timings)
-        except Exception as exc:
-            log.exception("RGB-D pipeline (given mask) failed on frame %s", getattr(frame, "index", "?"))
-            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        pose, timings = guarded(
+            f"RGB-D pipeline (given mask) on frame {_index(frame)}",
+            lambda t: self._estimate_masked(frame, np.asarray(mask, dtype=bool), t),
+        )
         return self._finish(frame, pose, timings, t_start)
 
     def _estimate_masked(self, frame: Frame, mask: np.ndarray, timings: dict[str, float]) -> ObjectPose:

@@ -271,42 +271,24 @@ class StereoCentroidLocator:
         uv_l, uv_r = _undistort(left, c_l), _undistort(right, c_r)
         area_l, area_r = int(blobs[0].sum()), int(blobs[1].sum())
         epi = float(epipolar_distance(self.F, np.array([uv_l]), np.array([uv_r]))[0])
-        if epi > self.max_epipolar_px:
+        seen = (uv_l, uv_r, area_l, area_r, epi)
+
+        def failed(reason: str) -> StereoObservation:
             timings["total"] = (time.perf_counter() - t0) * 1e3
-            return StereoObservation(
-                False,
-                f"epipolar_mismatch: {epi:.1f} px > {self.max_epipolar_px} px",
-                None,
-                uv_l,
-                uv_r,
-                area_l,
-                area_r,
-                epi,
-                timings,
-            )
+            return StereoObservation(False, reason, None, *seen, timings)
+
+        if epi > self.max_epipolar_px:
+            return failed(f"epipolar_mismatch: {epi:.1f} px > {self.max_epipolar_px} px")
         try:
             p = triangulate_points(self.P_left, self.P_right, np.array([uv_l]), np.array([uv_r]))[0]
         except ValueError as exc:
-            return StereoObservation(
-                False, f"triangulation_failed: {exc}", None, uv_l, uv_r, area_l, area_r, epi, timings
-            )
+            return failed(f"triangulation_failed: {exc}")
         timings["triangulate"] = (time.perf_counter() - t1) * 1e3
         if not np.all(np.isfinite(p)) or p[2] <= 0:
-            timings["total"] = (time.perf_counter() - t0) * 1e3
-            return StereoObservation(
-                False,
-                "triangulation_failed: point behind the cameras",
-                None,
-                uv_l,
-                uv_r,
-                area_l,
-                area_r,
-                epi,
-                timings,
-            )
+            return failed("triangulation_failed: point behind the cameras")
         if self.mode == "centroid":
             timings["total"] = (time.perf_counter() - t0) * 1e3
-            return StereoObservation(True, "", p, uv_l, uv_r, area_l, area_r, epi, timings)
+            return StereoObservation(True, "", p, *seen, timings)
         return self._vertices(left, right, blobs, (p, uv_l, uv_r, area_l, area_r, epi), timings, t0)
 
     def _vertices(self, left, right, blobs, base, timings, t0) -> StereoObservation:

@@ -19,11 +19,11 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
-from servo_app.params import Bool, DepthRangeParams, Float, Int
+from servo_app.params import Bool, DepthRangeParams, Float, Int, expect
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.cloud import backproject, open3d, to_o3d
 from servo_app.perception.register import ICPParams, global_ransac, icp
-from servo_app.perception.types import ObjectPose, PoseQuality
+from servo_app.perception.types import ObjectPose, PoseQuality, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
@@ -70,9 +70,7 @@ class TraditionalPipeline:
 
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> TraditionalPipeline:
-        if not isinstance(params, TraditionalParams):
-            raise TypeError(f"traditional takes TraditionalParams, got {type(params).__name__}")
-        return cls(context.target, params, seed=context.seed)
+        return cls(context.target, expect(params, TraditionalParams, "traditional"), seed=context.seed)
 
     def reset(self) -> None:
         """No state (present for interface parity with ``RGBDPipeline``)."""
@@ -80,11 +78,7 @@ class TraditionalPipeline:
     def estimate(self, frame: Frame) -> ObjectPose:
         """``T_camera_object`` or not found with a reason; never raises for a bad frame."""
         t0 = time.perf_counter()
-        timings: dict[str, float] = {}
-        try:
-            pose = self._estimate(frame, timings)
-        except Exception as exc:  # a control loop must never see an exception from a frame
-            pose = ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}")
+        pose, timings = guarded("traditional baseline", lambda t: self._estimate(frame, t))
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return pose.with_timings(timings, frame.t_host)
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -71,3 +75,17 @@ class ObjectPose:
             replace(self.quality, timings_ms=rounded),
             self.t_frame if t_frame is None else t_frame,
         )
+
+
+def guarded(what: str, step: Callable[[dict[str, float]], ObjectPose]) -> tuple[ObjectPose, dict[str, float]]:
+    """Run one estimation ``step(timings)``; (its pose, the stage timings it recorded in ms).
+
+    An exception is logged and becomes ``not_found("internal_error: ...")``: a bad frame
+    never escapes an estimator into a control loop.
+    """
+    timings: dict[str, float] = {}
+    try:
+        return step(timings), timings
+    except Exception as exc:
+        log.exception("%s failed", what)
+        return ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}"), timings

@@ -42,8 +42,33 @@ def kin() -> PandaKinematics:
     return PandaKinematics()
 
 
-def _rig(kin: PandaKinematics, robot: MockRobot, target: CalibrationTarget, **kw) -> SyntheticRig:
-    return SyntheticRig.facing_board(X_TRUE, robot.state().q, kin.fk, target, **kw)
+def _open_mock_robot() -> MockRobot:
+    robot = MockRobot()
+    robot.open()
+    return robot
+
+
+def _open_board_camera(kin: PandaKinematics, robot, board_offset_m=None):
+    """The synthetic camera on ``robot``'s flange (mount ``X_TRUE``), opened; the board faces the
+    arm's current pose, moved by ``board_offset_m`` (base frame, m) when given."""
+    target = CalibrationTarget()
+    rig = SyntheticRig.facing_board(X_TRUE, robot.state().q, kin.fk, target)
+    if board_offset_m is not None:
+        rig.T_base_target = compose(rig.T_base_target, make_T(np.eye(3), board_offset_m))
+    camera = rig.camera(robot, target=target)
+    camera.open()
+    return camera
+
+
+def _run_wizard(robot, session: Path, kin: PandaKinematics, console=None, board_offset_m=None, **kw):
+    """``run_wizard`` on ``robot`` with the synthetic board camera (``_open_board_camera``), starting
+    from the hand-eye guess ``X_GUESS``; returns (result, console: a new ``ScriptedConsole`` by default)."""
+    console = ScriptedConsole() if console is None else console
+    camera = _open_board_camera(kin, robot, board_offset_m)
+    res = run_wizard(
+        camera, robot, session, kinematics=kin, T_flange_camera_guess=X_GUESS, console=console, **kw
+    )
+    return res, console
 
 
 def _err(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
@@ -93,23 +118,9 @@ def test_detection_failures_are_explained() -> None:
 @pytest.fixture(scope="module")
 def auto_run(tmp_path_factory: pytest.TempPathFactory, kin: PandaKinematics):
     tmp = tmp_path_factory.mktemp("wizard")
-    robot = MockRobot()
-    robot.open()
-    target = CalibrationTarget()
-    rig = _rig(kin, robot, target)
-    camera = rig.camera(robot, target=target)
-    camera.open()
-    console = ScriptedConsole()
-    res = run_wizard(
-        camera,
-        robot,
-        tmp / "session",
-        kinematics=kin,
-        T_flange_camera_guess=X_GUESS,
-        options=WizardOptions(n_poses=12, seed=3, **FAST),
-        console=console,
-        output=tmp / "hand_eye.yaml",
-    )
+    robot = _open_mock_robot()
+    options = WizardOptions(n_poses=12, seed=3, **FAST)
+    res, console = _run_wizard(robot, tmp / "session", kin, options=options, output=tmp / "hand_eye.yaml")
     return res, robot, console, tmp
 
 
@@ -200,20 +211,10 @@ class Operator(ScriptedConsole):
 
 
 def test_wizard_manual_mode(tmp_path: Path, kin: PandaKinematics) -> None:
-    robot = MockRobot()
-    robot.open()
-    target = CalibrationTarget()
-    camera = _rig(kin, robot, target).camera(robot, target=target)
-    camera.open()
+    robot = _open_mock_robot()
     op = Operator(robot, skip=3)
-    res = run_wizard(
-        camera,
-        robot,
-        tmp_path / "s",
-        kinematics=kin,
-        T_flange_camera_guess=X_GUESS,
-        options=WizardOptions(n_poses=9, manual=True, seed=1),
-        console=op,
+    res, _ = _run_wizard(
+        robot, tmp_path / "s", kin, op, options=WizardOptions(n_poses=9, manual=True, seed=1)
     )
     assert res.ok, op.text
     assert res.n_captured == 9  # start + 8 of 9 planned (one skipped)
@@ -225,39 +226,17 @@ def test_wizard_manual_mode(tmp_path: Path, kin: PandaKinematics) -> None:
 
 
 def test_wizard_without_the_board_in_view(tmp_path: Path, kin: PandaKinematics) -> None:
-    robot = MockRobot()
-    robot.open()
-    target = CalibrationTarget()
-    rig = _rig(kin, robot, target)
-    rig.T_base_target = compose(rig.T_base_target, make_T(np.eye(3), (2.0, 0.0, 0.0)))  # 2 m to the side
-    camera = rig.camera(robot, target=target)
-    camera.open()
-    con = ScriptedConsole()
-    res = run_wizard(
-        camera, robot, tmp_path / "s", kinematics=kin, T_flange_camera_guess=X_GUESS, console=con
-    )
+    robot = _open_mock_robot()
+    res, _ = _run_wizard(robot, tmp_path / "s", kin, board_offset_m=(2.0, 0.0, 0.0))  # 2 m to the side
     assert not res.ok and res.solve is None and "not visible" in res.error
     assert robot.commands_executed == 0  # nothing moved
     assert len(CalibrationSession.open(tmp_path / "s").samples()) == 1  # the failed capture is still kept
 
 
 def test_wizard_reports_a_failed_solve(tmp_path: Path, kin: PandaKinematics) -> None:
-    robot = MockRobot()
-    robot.open()
-    target = CalibrationTarget()
-    camera = _rig(kin, robot, target).camera(robot, target=target)
-    camera.open()
-    con = ScriptedConsole()
-    res = run_wizard(
-        camera,
-        robot,
-        tmp_path / "s",
-        kinematics=kin,
-        T_flange_camera_guess=X_GUESS,
-        options=WizardOptions(n_poses=4, **FAST),
-        console=con,
-        output=tmp_path / "he.yaml",
-    )
+    robot = _open_mock_robot()
+    options = WizardOptions(n_poses=4, **FAST)
+    res, con = _run_wizard(robot, tmp_path / "s", kin, options=options, output=tmp_path / "he.yaml")
     assert res.solve is None and "only 5 poses" in res.error
     assert not (tmp_path / "he.yaml").exists()
     assert "FAILED" in (tmp_path / "s" / "report.txt").read_text()
@@ -274,19 +253,7 @@ def test_wizard_on_the_mujoco_arm(
     from drivers.mujoco.robot import MujocoRobot
 
     with MujocoRobot(None, BackendContext()) as robot:
-        target = CalibrationTarget()
-        camera = _rig(kin, robot, target).camera(robot, target=target)
-        camera.open()
-        con = ScriptedConsole()
-        res = run_wizard(
-            camera,
-            robot,
-            tmp_path / "s",
-            kinematics=kin,
-            T_flange_camera_guess=X_GUESS,
-            options=WizardOptions(n_poses=10, seed=2, **FAST),
-            console=con,
-        )
+        res, con = _run_wizard(robot, tmp_path / "s", kin, options=WizardOptions(n_poses=10, seed=2, **FAST))
         assert robot.error() is None
     assert res.ok, con.text
     et, er = _err(X_TRUE, res.solve.result.T_flange_camera)

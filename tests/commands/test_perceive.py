@@ -20,6 +20,15 @@ from tests.fakes.perception_synth import K, box_pose, render_frame
 T_TRUE = box_pose(0.42, (0.01, -0.01), 0.6, (0.25, -0.15))
 
 
+#: The saved frame's files (names in the ``files`` folder) per option; tests change or add some.
+FRAME_FILES = {"--color": "color.png", "--depth": "depth.npy", "--intrinsics": "cam.yaml"}
+
+
+def _file_args(files, opts: dict[str, str | None]) -> list[str]:
+    """``[option, files / name, ...]`` for each option of ``opts`` whose name is not None."""
+    return [x for k, v in opts.items() if v is not None for x in (k, str(files / v))]
+
+
 def _run(argv: list[str], capsys) -> tuple[int, dict]:
     ap = argparse.ArgumentParser()
     perceive.register(ap.add_subparsers(dest="command"))
@@ -46,23 +55,8 @@ def files(tmp_path_factory):
 
 
 def test_rgbd_on_a_16_bit_png_prints_the_pose_and_writes_debug_images(files, capsys) -> None:
-    code, doc = _run(
-        [
-            "--color",
-            str(files / "color.png"),
-            "--depth",
-            str(files / "depth.png"),
-            "--depth-scale",
-            "0.0001",
-            "--intrinsics",
-            str(files / "cam.yaml"),
-            "--target",
-            str(files / "block.yaml"),
-            "--debug-dir",
-            str(files / "dbg"),
-        ],
-        capsys,
-    )
+    opts = {**FRAME_FILES, "--depth": "depth.png", "--target": "block.yaml", "--debug-dir": "dbg"}
+    code, doc = _run([*_file_args(files, opts), "--depth-scale", "0.0001"], capsys)
     assert code == 0 and doc["found"] and doc["pipeline"] == "rgbd"
     T = np.array(doc["T_camera_object"])
     et, er = symmetric_error(T, T_TRUE, (0.08, 0.05, 0.04))
@@ -87,36 +81,14 @@ def test_rgbd_on_a_16_bit_png_prints_the_pose_and_writes_debug_images(files, cap
 
 
 def test_npy_depth_and_the_hsv_segmenter(files, capsys) -> None:
-    code, doc = _run(
-        [
-            "--color",
-            str(files / "color.png"),
-            "--depth",
-            str(files / "depth.npy"),
-            "--intrinsics",
-            str(files / "cam.yaml"),
-            "--pipeline",
-            "hsv",
-        ],
-        capsys,
-    )
+    code, doc = _run([*_file_args(files, FRAME_FILES), "--pipeline", "hsv"], capsys)
     assert code == 0 and doc["found"]
     et, er = symmetric_error(np.array(doc["T_camera_object"]), T_TRUE, (0.08, 0.05, 0.04))
     assert et < 0.003 and er < math.radians(2.0)
 
 
 def test_not_found_exits_1_with_a_reason(files, capsys) -> None:
-    code, doc = _run(
-        [
-            "--color",
-            str(files / "empty.png"),
-            "--depth",
-            str(files / "depth.npy"),
-            "--intrinsics",
-            str(files / "cam.yaml"),
-        ],
-        capsys,
-    )
+    code, doc = _run(_file_args(files, {**FRAME_FILES, "--color": "empty.png"}), capsys)
     assert code == 1 and doc["found"] is False and doc["reason"].startswith("empty_mask")
     assert "T_camera_object" not in doc
 
@@ -134,9 +106,7 @@ def test_not_found_exits_1_with_a_reason(files, capsys) -> None:
 def test_unusable_input_exits_2(files, capsys, change) -> None:
     (files / "bad_target.yaml").write_text("size_m: [0.08, 0.05, 0.04]\ncolour: red\n")
     save_intrinsics(files / "small.yaml", K.scaled(320, 240))
-    opts = {"--color": "color.png", "--depth": "depth.npy", "--intrinsics": "cam.yaml", **change}
-    argv = [x for k, v in opts.items() if v is not None for x in (k, str(files / v))]
-    code, doc = _run(argv, capsys)
+    code, doc = _run(_file_args(files, {**FRAME_FILES, **change}), capsys)
     assert code == 2 and doc["found"] is False and doc["reason"].startswith("bad_input")
 
 

@@ -39,32 +39,33 @@ def test_fk_matches_panda_geometry(kin):
     np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0], atol=1e-6)
 
 
-def test_local_jacobian_matches_finite_differences_of_fk(kin):
-    rng = np.random.default_rng(1)
-    h = 1e-6
+#: Step of the central differences (rad).
+H_FD = 1e-6
+
+
+def _jacobian_cases(kin: PandaKinematics, seed: int, frame: str):
+    """(J, T, steps) at 10 random configurations q: ``kin.jacobian(q, frame)``, ``kin.fk(q)`` and,
+    per joint i, (T(q + h e_i), T(q - h e_i)) for central differences with h = ``H_FD``."""
+    rng = np.random.default_rng(seed)
     for _ in range(10):
         q = _random_q(rng)
-        J = kin.jacobian(q, "local")
-        T = kin.fk(q)
+        steps = [(kin.fk(q + dq), kin.fk(q - dq)) for dq in H_FD * np.eye(7)]
+        yield kin.jacobian(q, frame), kin.fk(q), steps
+
+
+def test_local_jacobian_matches_finite_differences_of_fk(kin):
+    h = H_FD
+    for J, T, steps in _jacobian_cases(kin, 1, "local"):
         J_fd = np.zeros((6, 7))
-        for i in range(7):
-            dq = np.zeros(7)
-            dq[i] = h
-            J_fd[:, i] = (log6(invert(T) @ kin.fk(q + dq)) - log6(invert(T) @ kin.fk(q - dq))) / (2 * h)
+        for i, (Tp, Tm) in enumerate(steps):
+            J_fd[:, i] = (log6(invert(T) @ Tp) - log6(invert(T) @ Tm)) / (2 * h)
         np.testing.assert_allclose(J, J_fd, atol=1e-7)
 
 
 def test_world_aligned_jacobian_matches_finite_differences(kin):
-    rng = np.random.default_rng(2)
-    h = 1e-6
-    for _ in range(10):
-        q = _random_q(rng)
-        J = kin.jacobian(q, "local_world_aligned")
-        T = kin.fk(q)
-        for i in range(7):
-            dq = np.zeros(7)
-            dq[i] = h
-            Tp, Tm = kin.fk(q + dq), kin.fk(q - dq)
+    h = H_FD
+    for J, T, steps in _jacobian_cases(kin, 2, "local_world_aligned"):
+        for i, (Tp, Tm) in enumerate(steps):
             np.testing.assert_allclose(J[:3, i], (Tp[:3, 3] - Tm[:3, 3]) / (2 * h), atol=1e-7)
             w = (thetau_from_R(Tp[:3, :3] @ T[:3, :3].T) - thetau_from_R(Tm[:3, :3] @ T[:3, :3].T)) / (2 * h)
             np.testing.assert_allclose(J[3:, i], w, atol=1e-7)

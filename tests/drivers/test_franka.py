@@ -25,15 +25,9 @@ import numpy as np
 import pydantic
 import pytest
 
-from drivers import registry
+from drivers import franka, registry
 from drivers.errors import BackendUnavailable, DeviceNotFound, LimitViolation, NotActive, RobotError
-from drivers.franka import (
-    FR3_LIMITS_RECTANGULAR,
-    ZERO_VELOCITY_EPS,
-    FR3Robot,
-    PandaRobot,
-    translate_franka_error,
-)
+from drivers.franka import FR3Robot, PandaRobot
 from drivers.types import PANDA_LIMITS, PANDA_Q_READY
 from tests.fakes.libfranka import PANDA_FAKE_PARAMS
 
@@ -101,7 +95,9 @@ def test_command_stream_reaches_libfranka_unchanged(fake_libfranka, panda):
     assert fake_libfranka.control_calls[0][1:] == (True, 100.0)
     sent = np.array(fake_libfranka.sent[1:])
     assert sent.shape == profile.shape
-    assert np.allclose(sent, profile, rtol=0, atol=ZERO_VELOCITY_EPS)  # exact, up to the zero workaround
+    assert np.allclose(
+        sent, profile, rtol=0, atol=franka.ZERO_VELOCITY_EPS
+    )  # exact, up to the zero workaround
     stats = panda.stream_stats()
     assert stats.tracked == len(profile) and stats.dropped == 0 and stats.resyncs == 0
     # the measured state seen by the caller is the fake robot's
@@ -133,7 +129,7 @@ def test_timeout_decelerates_to_zero_within_limits(fake_libfranka, panda):
     # holds the last command until the timeout, then brakes to rest
     assert np.allclose(after[: timeout_cycles - 1, 0], 1.5, atol=1e-6)
     assert after[timeout_cycles + 5, 0] < 1.5
-    assert np.all(np.abs(after[-50:]) <= ZERO_VELOCITY_EPS)
+    assert np.all(np.abs(after[-50:]) <= franka.ZERO_VELOCITY_EPS)
     _assert_within_limits(np.array(fake_libfranka.sent))
     assert panda.stream_stats().timeouts == 1 and panda.error() is None
     # a fresh stream from rest is tracked exactly again (same motion: no start-up lag)
@@ -286,7 +282,7 @@ def test_missing_vendor_package_names_it(monkeypatch):
     ],
 )
 def test_error_translation(message, backend, kind, name, text):
-    err, got_name = translate_franka_error(
+    err, got_name = franka.translate_franka_error(
         RuntimeError(message), backend=backend, ip="10.0.0.2", during="control"
     )
     assert isinstance(err, kind)
@@ -316,7 +312,7 @@ def test_fr3_follows_a_smooth_profile_on_franky_sim(franky_sim):
     with robot:
         # libfranka's constructor raises its calling thread to SCHED_FIFO 99; open() undoes that
         assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
-        assert np.all(robot.limits.dq_max == FR3_LIMITS_RECTANGULAR.dq_max)
+        assert np.all(robot.limits.dq_max == franka.FR3_LIMITS_RECTANGULAR.dq_max)
         q0 = robot.state().q
         T, n = 0.8, 800
         amp = np.array([0.0, 0.15, 0.0, -0.2, 0.0, 0.25, 0.0])  # joints 2, 4, 6 (joint 7 chatters)

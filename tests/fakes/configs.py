@@ -40,15 +40,29 @@ def mock_config(**kw: Any) -> AppConfig:
     return parse_config(mock_config_data(**kw), "<loop-test mock>")
 
 
+def set_key(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``data["a"]["b"]["c"] = value`` for ``dotted = "a.b.c"`` (missing sections are added)."""
+    *parents, last = dotted.split(".")
+    node = data
+    for key in parents:
+        node = node.setdefault(key, {})
+    node[last] = value
+
+
+def delete_key(data: dict[str, Any], dotted: str) -> None:
+    """``del data["a"]["b"]["c"]`` for ``dotted = "a.b.c"``."""
+    *parents, last = dotted.split(".")
+    node = data
+    for key in parents:
+        node = node[key]
+    del node[last]
+
+
 def with_updates(data: dict[str, Any], updates: dict[str, Any]) -> dict[str, Any]:
     """Deep copy of ``data`` with dotted keys set (``{"servo.mapping.v_max": 0.1}``)."""
     out = copy.deepcopy(data)
     for dotted, value in updates.items():
-        node = out
-        *parents, last = dotted.split(".")
-        for k in parents:
-            node = node.setdefault(k, {})
-        node[last] = value
+        set_key(out, dotted, value)
     return out
 
 

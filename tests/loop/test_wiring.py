@@ -13,16 +13,7 @@ from drivers.types import PANDA_LIMITS
 from servo_app.config import ConfigError, parse_config
 from servo_app.control import LAWS, PBVS, PID, Gain, PandaKinematics
 from servo_app.control.target_filter import ConstantVelocityFilter, LastMeasurement
-from servo_app.loop.wiring import (
-    build_estimator,
-    build_filter,
-    build_law,
-    build_mapper,
-    build_smoother,
-    default_filter_params,
-    hand_eye,
-    symmetry_group,
-)
+from servo_app.loop import wiring
 from servo_app.perception.registry import ESTIMATORS
 from tests.fakes.configs import MOCK_HAND_EYE, mock_config_data, with_updates
 
@@ -79,7 +70,7 @@ def test_every_key_of_an_estimator_section_reaches_the_estimator(name: str) -> N
     assert len(changes) >= 3, f"{name}: no keys found to change"
     for path, value in changes:
         cfg = cfg_with(**{f"perception.{name}.{'.'.join(path)}": value})
-        est = build_estimator(cfg, name)
+        est = wiring.build_estimator(cfg, name)
         params = est.params if hasattr(est, "params") else None
         if name == "hsv":  # its pose stage parameters come from perception.rgbd; its own are attributes
             params = cfg.perception.hsv
@@ -89,7 +80,7 @@ def test_every_key_of_an_estimator_section_reaches_the_estimator(name: str) -> N
 
 def test_the_rgbd_estimator_holds_the_config_section_itself() -> None:
     cfg = cfg_with(**{"perception.rgbd.segmentation.depth_weight": 2.0, "perception.rgbd.depth_min_m": 0.15})
-    est = build_estimator(cfg)
+    est = wiring.build_estimator(cfg)
     assert est.params is cfg.perception.rgbd  # no second parameter tree, no translation
     assert est.params.segmentation.depth_weight == 2.0 and est.params.depth_min_m == 0.15
     np.testing.assert_array_equal(est.T_cdes_object, cfg.servo.T_cdes_object)
@@ -103,7 +94,7 @@ def test_every_key_of_a_law_section_reaches_the_law(law: str) -> None:
         cfg = parse_config(
             with_updates(data, {"servo.law": law, f"servo.{law}.{'.'.join(path)}": value}), "<t>"
         )
-        built = build_law(cfg)
+        built = wiring.build_law(cfg)
         assert built.params is cfg.servo.law_params() and _get(built.params, path) == value
 
 
@@ -111,23 +102,23 @@ def test_every_mapping_and_smoother_key_reaches_its_stage() -> None:
     kin = PandaKinematics()
     for path, value in _leaf_changes(type(cfg_with().servo.mapping)):
         cfg = cfg_with(**{f"servo.mapping.{'.'.join(path)}": value})
-        assert _get(build_mapper(cfg, kin).params, path) == value
+        assert _get(wiring.build_mapper(cfg, kin).params, path) == value
     cfg = cfg_with(**{"servo.smoother.safety_factor": 0.3, "servo.smoother.control_rate_hz": 500.0})
-    sm = build_smoother(cfg)
+    sm = wiring.build_smoother(cfg)
     assert sm.dt == pytest.approx(0.002)
     np.testing.assert_allclose(sm.limits.ddq_max, PANDA_LIMITS.ddq_max * 0.3)
 
 
 def test_the_gain_is_one_type_and_a_number_means_constant() -> None:
-    law = build_law(cfg_with(**{"servo.pbvs.gain": 2.5}))
+    law = wiring.build_law(cfg_with(**{"servo.pbvs.gain": 2.5}))
     assert isinstance(law, PBVS) and law.params.gain == Gain.constant(2.5)
-    adaptive = build_law(
+    adaptive = wiring.build_law(
         cfg_with(**{"servo.pbvs.gain": {"lambda_0": 5.0, "lambda_inf": 0.7, "slope_0": 12.0}})
     )
     g = adaptive.params.gain
     assert g(0.0) == pytest.approx(5.0) and g(10.0) == pytest.approx(0.7)
     np.testing.assert_array_equal(adaptive.T_cdes_object_nominal, np.asarray(cfg_with().servo.T_cdes_object))
-    pid = build_law(
+    pid = wiring.build_law(
         cfg_with(
             **{"servo.law": "pid", "servo.pid": {"kp": 1.5, "ki": 0.2, "kd": 0.01, "derivative_tau_s": 0.1}}
         )
@@ -155,13 +146,13 @@ def test_a_renamed_key_is_one_clear_error_naming_its_replacement(
 
 
 def test_symmetry_group_follows_the_target_setting() -> None:
-    assert len(symmetry_group(cfg_with())) == 4  # 80 x 50 x 40 mm: D2
-    assert len(symmetry_group(cfg_with(**{"target.symmetry": "none"}))) == 1
+    assert len(wiring.symmetry_group(cfg_with())) == 4  # 80 x 50 x 40 mm: D2
+    assert len(wiring.symmetry_group(cfg_with(**{"target.symmetry": "none"}))) == 1
 
 
 def test_mapper_caps_and_the_smoothers_scaled_velocity_limits() -> None:
     cfg = cfg_with(**{"servo.mapping.v_max": 0.1, "servo.smoother.safety_factor": 0.4})
-    m = build_mapper(cfg, PandaKinematics())
+    m = wiring.build_mapper(cfg, PandaKinematics())
     np.testing.assert_allclose(m.dq_max, PANDA_LIMITS.dq_max * 0.4)  # the same bound the smoother enforces
     np.testing.assert_allclose(m.T_flange_camera, np.array(MOCK_HAND_EYE))
     q = np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
@@ -169,24 +160,24 @@ def test_mapper_caps_and_the_smoothers_scaled_velocity_limits() -> None:
 
 
 def test_filter_choice() -> None:
-    assert isinstance(build_filter(cfg_with()), ConstantVelocityFilter)
-    assert isinstance(build_filter(cfg_with(**{"servo.feed_forward": False})), LastMeasurement)
-    assert isinstance(build_filter(cfg_with(), feed_forward=False), LastMeasurement)
+    assert isinstance(wiring.build_filter(cfg_with()), ConstantVelocityFilter)
+    assert isinstance(wiring.build_filter(cfg_with(**{"servo.feed_forward": False})), LastMeasurement)
+    assert isinstance(wiring.build_filter(cfg_with(), feed_forward=False), LastMeasurement)
 
 
 def test_filter_noise_model_follows_the_camera_and_the_estimators_use_of_depth() -> None:
-    planar = default_filter_params("planar")
-    assert default_filter_params("hsv", has_depth=False) == planar
-    assert default_filter_params("rgbd", has_depth=False) == planar
-    assert default_filter_params("hsv", has_depth=True) == default_filter_params("rgbd")
-    assert default_filter_params("rgbd").position_sigma < planar.position_sigma
+    planar = wiring.default_filter_params("planar")
+    assert wiring.default_filter_params("hsv", has_depth=False) == planar
+    assert wiring.default_filter_params("rgbd", has_depth=False) == planar
+    assert wiring.default_filter_params("hsv", has_depth=True) == wiring.default_filter_params("rgbd")
+    assert wiring.default_filter_params("rgbd").position_sigma < planar.position_sigma
 
 
 def test_an_unknown_estimator_is_a_clear_error() -> None:
     with pytest.raises(ConfigError, match=r"perception\.estimator.*'rgbd'"):
         cfg_with(**{"perception.estimator": "stereo"})
     with pytest.raises(KeyError, match=r"unknown estimator 'stereo'.*known estimators: hsv, planar"):
-        build_estimator(cfg_with(), "stereo")
+        wiring.build_estimator(cfg_with(), "stereo")
 
 
 def test_an_estimator_that_needs_depth_is_refused_on_a_colour_only_camera() -> None:
@@ -200,4 +191,4 @@ def test_hand_eye_missing_is_a_clear_error() -> None:
     data = mock_config_data()
     del data["hand_eye"]
     with pytest.raises(ValueError, match="hand-eye"):
-        hand_eye(parse_config(data, "<test>"))
+        wiring.hand_eye(parse_config(data, "<test>"))

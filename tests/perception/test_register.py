@@ -7,20 +7,9 @@ import pytest
 
 from drivers.transforms import R_from_thetau, compose, make_T, pose_error
 from drivers.types import DEFAULT_TARGET, BoxTarget
+from servo_app.perception import register
 from servo_app.perception.block_model import BlockModel, box_symmetries
 from servo_app.perception.cloud import backproject, voxel_down
-from servo_app.perception.register import (
-    ICPParams,
-    box_sdf,
-    depth_support,
-    face_hypotheses,
-    icp,
-    outer_contour,
-    recentre,
-    refine_pose,
-    resolve_symmetry,
-    silhouette_iou,
-)
 from tests.fakes.perception_synth import box_pose, render_frame
 
 MODEL = BlockModel(DEFAULT_TARGET)
@@ -74,7 +63,7 @@ def test_cached_face_statistics_match_the_samples() -> None:
 def test_box_sdf_is_the_euclidean_distance_to_the_surface() -> None:
     h = np.array([0.04, 0.025, 0.02])
     p = np.array([[0.0, 0.0, 0.03], [0.05, 0.0, 0.0], [0.05, 0.035, 0.0], [0.0, 0.0, 0.0], [0.03, 0.0, 0.0]])
-    sd, g = box_sdf(p, h)
+    sd, g = register.box_sdf(p, h)
     np.testing.assert_allclose(sd, [0.01, 0.01, np.hypot(0.01, 0.01), -0.02, -0.01], atol=1e-12)
     np.testing.assert_allclose(g[0], [0, 0, 1])
     np.testing.assert_allclose(g[4], [1, 0, 0])
@@ -83,9 +72,9 @@ def test_box_sdf_is_the_euclidean_distance_to_the_surface() -> None:
 def test_symmetry_resolution_picks_the_pose_nearest_the_reference() -> None:
     T = box_pose(0.4, yaw=0.2)
     flipped = T @ make_T(MODEL.symmetries[2], np.zeros(3))
-    chosen, label = resolve_symmetry(flipped, MODEL, T, "previous")
+    chosen, label = register.resolve_symmetry(flipped, MODEL, T, "previous")
     assert np.allclose(chosen, T, atol=1e-9) and "nearest previous" in label
-    canon, label = resolve_symmetry(flipped, MODEL, None)
+    canon, label = register.resolve_symmetry(flipped, MODEL, None)
     assert canon[2, 2] < 0 and "canonical" in label  # object +z toward the camera (-z_camera)
 
 
@@ -94,15 +83,20 @@ def test_face_hypotheses_then_huber_icp_then_refinement_recover_the_pose(tilt) -
     T = box_pose(0.42, (0.01, -0.02), 0.7, tilt)
     frame, mask = render_frame(T, seed=4)
     pts = _cloud(frame, mask)
-    hyps = face_hypotheses(pts, MODEL)
+    hyps = register.face_hypotheses(pts, MODEL)
     assert len(hyps) == 6
-    best = min(_sym_err(icp(pts, MODEL, H, ICPParams()).T_camera_object, T) for H in hyps[:4])
+    best = min(
+        _sym_err(register.icp(pts, MODEL, H, register.ICPParams()).T_camera_object, T) for H in hyps[:4]
+    )
     assert best[0] < 0.004 and best[1] < np.radians(3)
     fit = min(
-        (icp(pts, MODEL, H, ICPParams()) for H in hyps[:4]), key=lambda f: _sym_err(f.T_camera_object, T)
+        (register.icp(pts, MODEL, H, register.ICPParams()) for H in hyps[:4]),
+        key=lambda f: _sym_err(f.T_camera_object, T),
     )
     assert fit.fitness > 0.9 and fit.rmse < 0.003
-    T_r = refine_pose(pts, MODEL, fit.T_camera_object, frame.intrinsics, outer_contour(mask))
+    T_r = register.refine_pose(
+        pts, MODEL, fit.T_camera_object, frame.intrinsics, register.outer_contour(mask)
+    )
     et, er = _sym_err(T_r, T)
     assert et < 0.001 and er < np.radians(0.7)
 
@@ -113,10 +107,10 @@ def test_refinement_fixes_the_in_plane_offset_that_depth_alone_cannot() -> None:
     frame, mask = render_frame(T, seed=5)
     pts = _cloud(frame, mask)
     shifted = compose(T, make_T(R_from_thetau([0.0, 0.0, 0.03]), [0.003, -0.002, 0.0]))
-    T_r = refine_pose(pts, MODEL, shifted, frame.intrinsics, outer_contour(mask))
+    T_r = register.refine_pose(pts, MODEL, shifted, frame.intrinsics, register.outer_contour(mask))
     assert _sym_err(T_r, T)[0] < 0.0007 and _sym_err(T_r, T)[1] < np.radians(0.5)
-    assert silhouette_iou(MODEL, T_r, frame.intrinsics, mask) > 0.95
-    assert silhouette_iou(MODEL, shifted, frame.intrinsics, mask) < silhouette_iou(
+    assert register.silhouette_iou(MODEL, T_r, frame.intrinsics, mask) > 0.95
+    assert register.silhouette_iou(MODEL, shifted, frame.intrinsics, mask) < register.silhouette_iou(
         MODEL, T_r, frame.intrinsics, mask
     )
 
@@ -127,16 +121,16 @@ def test_recentre_predicts_a_translation() -> None:
     pts = _cloud(frame, mask)
     prev = compose(make_T(np.eye(3), [0.012, -0.008, 0.01]), T)
     before = np.linalg.norm(prev[:3, 3] - T[:3, 3])
-    assert np.linalg.norm(recentre(prev, pts, MODEL)[:3, 3] - T[:3, 3]) < 0.5 * before
+    assert np.linalg.norm(register.recentre(prev, pts, MODEL)[:3, 3] - T[:3, 3]) < 0.5 * before
 
 
 def test_depth_support_rejects_a_block_fitted_to_a_smaller_object() -> None:
     T = box_pose(0.4, (0.0, 0.0), 0.3, (0.1, 0.1))
     frame, _ = render_frame(T, seed=7)
-    s_true, n = depth_support(MODEL, T, frame.intrinsics, frame.depth)
+    s_true, n = register.depth_support(MODEL, T, frame.intrinsics, frame.depth)
     assert s_true > 0.95 and n > 100
     cube = BoxTarget((0.05, 0.05, 0.05), DEFAULT_TARGET.color_rgb)
     T_cube = box_pose(0.4, (0.0, 0.0), 0.3, (0.1, 0.1), size=cube.size)
     frame_c, _ = render_frame(T_cube, target=cube, seed=7)
-    s_cube, _ = depth_support(MODEL, T_cube, frame_c.intrinsics, frame_c.depth)
+    s_cube, _ = register.depth_support(MODEL, T_cube, frame_c.intrinsics, frame_c.depth)
     assert s_cube < 0.85
