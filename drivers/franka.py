@@ -1,6 +1,6 @@
 """Franka arms in joint-velocity control: ``PandaRobot`` (backend ``panda``) and ``FR3Robot`` (``fr3``).
 
-Which library talks to which robot (see ``../shared/FACTS.md``):
+Which library talks to which robot:
 
 * Panda / FER (system >= 4.2.1) needs libfranka 0.9.x, shipped by the PyPI
   package ``panda-python`` (import ``panda_py``); libfranka >= 0.10 is FR3-only.
@@ -49,7 +49,7 @@ moving) or ``RobotError`` with the libfranka error name (``error()``) and advice
 ``recover()`` runs automatic error recovery.
 
 Exact zeros are sent as ``ZERO_VELOCITY_EPS`` while a motion is active (franka_ros
-issue #35: holding an exact zero velocity triggered communication errors).
+users report that holding an exact zero velocity triggered communication errors).
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -101,16 +102,8 @@ class _FlatIntrinsics(PinholeParams):
     def to_intrinsics(self) -> Intrinsics:
         coeffs = self.coeffs if self.coeffs is not None else self.distortion
         model = self.model or ("plumb_bob" if coeffs and any(coeffs) else "none")
-        return Intrinsics(
-            fx=self.fx,
-            fy=self.fy,
-            cx=self.cx,
-            cy=self.cy,
-            width=self.width,
-            height=self.height,
-            model=model,
-            coeffs=tuple(float(c) for c in coeffs) if coeffs is not None else (0.0,) * 5,
-        )
+        dist = tuple(float(c) for c in coeffs) if coeffs is not None else (0.0,) * 5
+        return replace(self.intrinsics(), model=model, coeffs=dist)
 
 
 def _from_ros(doc: dict[str, Any]) -> dict[str, Any]:

@@ -42,18 +42,11 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field, model_validator
 
+from drivers import errors
 from drivers._lazy import require
 from drivers.camera import DeviceReportedCamera
 from drivers.device import BackendParams
 from drivers.device_select import select_device
-from drivers.errors import (
-    BackendUnavailable,
-    DeviceDisconnected,
-    DeviceNotFound,
-    DeviceNotOpen,
-    DriverError,
-    FrameTimeout,
-)
 from drivers.types import DeviceInfo, DistortionModel, Frame, Intrinsics
 from drivers.vendor_conflicts import pylon_libusb_loaded
 
@@ -98,14 +91,14 @@ _TO_RS_MODEL: dict[DistortionModel, str] = {
 _PLAYBACK_POLL_S = 0.05
 
 
-class EndOfStream(FrameTimeout):
+class EndOfStream(errors.FrameTimeout):
     """A playback file has no more frames (``playback_repeat=False``)."""
 
 
 def load_pyrealsense2() -> ModuleType:
-    """Import ``pyrealsense2`` or raise ``BackendUnavailable`` saying what to install."""
+    """Import ``pyrealsense2`` or raise ``errors.BackendUnavailable`` saying what to install."""
     if "pyrealsense2" not in sys.modules and pylon_libusb_loaded():
-        raise BackendUnavailable(
+        raise errors.BackendUnavailable(
             "backend 'sr300': pyrealsense2 cannot be imported after pylon has enumerated cameras in this "
             "process (pylon's bundled libusb makes librealsense crash on load). Open/find the sr300 "
             "camera before the basler one, or use drivers.basler, which imports pyrealsense2 first."
@@ -125,7 +118,7 @@ def intrinsics_from_rs(ri: Any) -> Intrinsics:
     coeffs = tuple(float(c) for c in ri.coeffs)
     if name not in _FROM_RS_MODEL:
         if any(coeffs):
-            raise DriverError(
+            raise errors.DriverError(
                 f"sr300: distortion model '{name}' is not supported by drivers.Intrinsics "
                 f"(supported: {sorted(_FROM_RS_MODEL)})"
             )
@@ -172,7 +165,7 @@ def _stop_pipeline(pipe: Any, playback: Any = None) -> None:
 
     librealsense can deadlock (and spin its reader threads at 100 % CPU) in
     ``pipeline.stop()`` while a non-real-time playback blocks on a full queue
-    (librealsense issues #3126, #6340, #10312). Switching the playback back to
+    (reported several times against librealsense). Switching the playback back to
     real-time pacing before ``stop()`` lets the reader drain (``pause()`` itself
     can time out after 10 s in non-real-time mode, librealsense #12518).
     """
@@ -314,7 +307,7 @@ class SR300Camera(DeviceReportedCamera):
         if p.playback_file is not None:
             path = Path(p.playback_file)
             if not path.is_file():
-                raise DeviceNotFound(f"sr300: playback file '{path}' does not exist")
+                raise errors.DeviceNotFound(f"sr300: playback file '{path}' does not exist")
             # Looping is done here (restart at the end) rather than by librealsense's
             # repeat_playback, whose syncer drops framesets at every wrap.
             cfg.enable_device_from_file(str(path), repeat_playback=False)
@@ -331,7 +324,7 @@ class SR300Camera(DeviceReportedCamera):
         try:
             profile = self._start(rs, pipe, cfg)
         except RuntimeError as exc:
-            raise DriverError(self._start_error(exc)) from exc
+            raise errors.DriverError(self._start_error(exc)) from exc
         try:
             self._configure(rs, p, profile)
         except BaseException:
@@ -356,7 +349,7 @@ class SR300Camera(DeviceReportedCamera):
             # librealsense while holding the GIL (seen here: a non-SR300 file, a size mismatch).
             info = _device_info(rs, dev)
             if not p.allow_other_models and not is_sr300(info.model):
-                raise DeviceNotFound(_not_sr300_message(info.model, info.serial, p.playback_file))
+                raise errors.DeviceNotFound(_not_sr300_message(info.model, info.serial, p.playback_file))
             self._check_file_modes(
                 p,
                 resolved.get_stream(rs.stream.color).as_video_stream_profile(),
@@ -374,10 +367,10 @@ class SR300Camera(DeviceReportedCamera):
         found = [_device_info(rs, d) for d in self._ctx.query_devices()]
         accept = None if p.allow_other_models else (lambda d: is_sr300(d.model))
         if p.serial is None and accept is not None and found and not any(accept(d) for d in found):
-            raise DeviceNotFound(_not_sr300_message(found[0].model, found[0].serial))
+            raise errors.DeviceNotFound(_not_sr300_message(found[0].model, found[0].serial))
         dev = select_device(found, backend="sr300", serial=p.serial, accept=accept, what="RealSense SR300")
         if not p.allow_other_models and not is_sr300(dev.model):
-            raise DeviceNotFound(_not_sr300_message(dev.model, dev.serial))
+            raise errors.DeviceNotFound(_not_sr300_message(dev.model, dev.serial))
         return dev
 
     def _configure(self, rs: ModuleType, p: SR300Camera.Params, profile: Any) -> None:
@@ -414,7 +407,7 @@ class SR300Camera(DeviceReportedCamera):
             if k in p.model_fields_set and getattr(p, k) != v
         ]
         if bad:
-            raise DriverError(
+            raise errors.DriverError(
                 f"sr300: playback file '{p.playback_file}' does not match the config: {', '.join(bad)}"
             )
 
@@ -425,12 +418,12 @@ class SR300Camera(DeviceReportedCamera):
         if p.laser_power is not None:
             sensor = device.first_depth_sensor()
             if not sensor.supports(rs.option.laser_power):
-                raise DriverError(
+                raise errors.DriverError(
                     f"sr300: {self._info.model if self._info else 'device'} has no laser_power option"
                 )
             rng = sensor.get_option_range(rs.option.laser_power)
             if not rng.min <= p.laser_power <= rng.max:
-                raise DriverError(f"sr300: laser_power {p.laser_power} outside [{rng.min}, {rng.max}]")
+                raise errors.DriverError(f"sr300: laser_power {p.laser_power} outside [{rng.min}, {rng.max}]")
             sensor.set_option(rs.option.laser_power, float(p.laser_power))
 
     def _start_error(self, exc: Exception) -> str:
@@ -490,7 +483,7 @@ class SR300Camera(DeviceReportedCamera):
             try:
                 fs = self._pipe.poll_for_frames()
             except RuntimeError as exc:
-                raise DeviceDisconnected(f"sr300: {exc}") from exc
+                raise errors.DeviceDisconnected(f"sr300: {exc}") from exc
             if not fs:
                 break
             if fs.size() >= 2:
@@ -534,12 +527,12 @@ class SR300Camera(DeviceReportedCamera):
                 if ended:  # stopped and one more slice brought nothing: drained
                     return None
         except RuntimeError as exc:
-            raise DeviceDisconnected(f"sr300: librealsense stopped delivering frames: {exc}") from exc
+            raise errors.DeviceDisconnected(f"sr300: librealsense stopped delivering frames: {exc}") from exc
 
     def _pyrealsense2(self) -> ModuleType:
         """The ``pyrealsense2`` module imported by ``open()``."""
         if self._rs is None:
-            raise DeviceNotOpen("sr300: camera is not open; call open() or use 'with'")
+            raise errors.DeviceNotOpen("sr300: camera is not open; call open() or use 'with'")
         return self._rs
 
     def _ended(self) -> bool:
@@ -549,7 +542,7 @@ class SR300Camera(DeviceReportedCamera):
 
     def _check_alive(self) -> None:
         if self._removed.is_set():
-            raise DeviceDisconnected(
+            raise errors.DeviceDisconnected(
                 f"sr300: camera serial {self._info.serial if self._info else '?'} was removed"
             )
 
@@ -557,7 +550,7 @@ class SR300Camera(DeviceReportedCamera):
         self._check_alive()
         if self._ended():
             raise EndOfStream(f"sr300: end of playback file '{self.params.playback_file}'")
-        raise FrameTimeout(f"sr300: no frameset within {timeout:.3f} s")
+        raise errors.FrameTimeout(f"sr300: no frameset within {timeout:.3f} s")
 
     def _to_frame(self, fs: Any) -> Frame | None:
         """Aligned Frame from a frameset, or None for an incomplete one (first/after a jump)."""

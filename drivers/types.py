@@ -170,6 +170,20 @@ class RobotLimits:
 
 
 #: Franka Emika Panda (FER) joint limits, J1..J7, from Franka's documentation.
+def joint_vector(x: object, n: int, name: str = "q") -> np.ndarray:
+    """``x`` as a finite float64 vector of ``n`` joint values (rad, rad/s...).
+
+    Raises:
+        ValueError: naming ``name``, the expected shape, or the non-finite values.
+    """
+    v = np.asarray(x, dtype=np.float64)
+    if v.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
 PANDA_LIMITS = RobotLimits(
     q_min=np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]),
     q_max=np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]),

@@ -5,7 +5,7 @@ Models (numbers documented on each class):
 * ``sr300``: Intel RealSense SR300-like RGB-D camera, eye-in-hand. Colour
   640x480 at 30 Hz with fx = fy = 617.2 px, cx = 318.4 px, cy = 241.6 px
   (OpenCV convention). A real SR300 colour stream reports fx ~ 616-618 px at
-  640x480 (e.g. 308.2 px at 320x240 in librealsense issue #10838) and no
+  640x480 (e.g. 308.2 px at 320x240, as reported by librealsense users) and no
   distortion; the principal point is set a few px off-centre as on a real
   unit so that a wrong pixel-centre convention would show. Depth is aligned
   to colour (same intrinsics), metric, with the noise of ``depth_noise``.

@@ -2,7 +2,7 @@
 
 MuJoCo's Python renderer needs an OpenGL context. On a machine without a
 display there are two headless options (both are software llvmpipe on a CPU
-machine, see ../shared/FACTS.md):
+machine):
 
 * ``egl``: Debian packages ``libegl1`` + ``libegl-mesa0`` + ``libgl1`` (present on a
   stock image), loaded through PyOpenGL's EGL platform;

@@ -1,6 +1,6 @@
 """Franka Panda as a MuJoCo ``MjSpec``, built from example-robot-data's URDF.
 
-Recipe (../shared/FACTS.md "MuJoCo from the URDF"): rewrite ``package://`` mesh
+Recipe (MuJoCo does not load the Panda URDF as it is): rewrite ``package://`` mesh
 paths to absolute ones, add ``<mujoco><compiler discardvisual="true"/></mujoco>``
 (MuJoCo has no DAE decoder, so the collision STLs are also what is rendered),
 load with ``MjSpec``. On top of that:

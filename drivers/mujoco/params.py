@@ -56,7 +56,7 @@ class ArmParams(BackendParams):
     q0: tuple[float, ...] = Field(tuple(float(v) for v in PANDA_Q_READY), description="initial joints (rad)")
     kv: tuple[float, ...] = Field(
         (100.0, 100.0, 100.0, 100.0, 20.0, 20.0, 10.0),
-        description="velocity-servo gains per joint (N m s/rad); FACTS: stable with implicitfast",
+        description="velocity-servo gains per joint (N m s/rad); stable with the implicitfast integrator",
     )
     kp: tuple[float, ...] = Field(
         (2000.0, 2000.0, 2000.0, 2000.0, 400.0, 400.0, 200.0),

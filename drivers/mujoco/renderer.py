@@ -8,7 +8,7 @@ one ``MjvScene``. A single ``mjr_render`` pass yields both colour and depth.
 
 Depth: MuJoCo 4 uses a reversed-Z depth buffer; the metric z-depth along the
 optical axis is ``z = n f / (raw (f - n) + n)`` with the near/far planes
-``n = znear * extent`` and ``f = zfar * extent`` (../shared/FACTS.md).
+``n = znear * extent`` and ``f = zfar * extent``.
 Background pixels come out at ``f`` (10 m), i.e. out of any sensor range.
 """
 

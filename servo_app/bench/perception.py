@@ -57,7 +57,7 @@ TARGETS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--frames", type=int, default=100, help="RGB-D frames (>= 100 for the issue's targets)"
+        "--frames", type=int, default=100, help="RGB-D frames (>= 100 for the accuracy targets)"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes and noise")
     parser.add_argument(

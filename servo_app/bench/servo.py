@@ -147,14 +147,20 @@ def _config(args: argparse.Namespace) -> AppConfig:
     )
 
 
-def _run(cfg: AppConfig, args: argparse.Namespace, **options: Any) -> dict:
+def _say(text: str) -> None:
+    """A progress line on stderr (stdout carries the JSON)."""
+    print(f"bench servo: {text}", file=sys.stderr, flush=True)
+
+
+def _run(cfg: AppConfig, args: argparse.Namespace, name: str, out_dir: Path, **options: Any) -> dict:
+    """One lockstep run named ``name`` (logged under ``out_dir/name``) with the bench's common options."""
     from servo_app.devices import open_devices
     from servo_app.loop.lockstep import run_lockstep
-    from servo_app.loop.servo_update import ApproachCap
     from servo_app.loop.session import RunOptions, ServoSession
 
     a, alpha = args.approach_accel
     options.setdefault("approach", ApproachCap(linear_accel=a, angular_accel=alpha))
+    options.update(estimator=args.estimator, vision_latency_s=args.latency, name=name, log_dir=out_dir / name)
 
     with open_devices(cfg) as dev:
         session = ServoSession(cfg, dev, RunOptions(**options))
@@ -177,18 +183,9 @@ def bench_static(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dic
             break
         k = len(runs)
         try:
-            s = _run(
-                cfg,
-                args,
-                estimator=args.estimator,
-                offset=off,
-                max_time_s=args.max_time,
-                vision_latency_s=args.latency,
-                log_dir=out_dir / f"static-{k}",
-                name=f"static-{k}",
-            )
+            s = _run(cfg, args, f"static-{k}", out_dir, offset=off, max_time_s=args.max_time)
         except SceneError as exc:  # unreachable start: draw the next one
-            print(f"bench servo: offset {off} skipped: {exc}", file=sys.stderr, flush=True)
+            _say(f"offset {off} skipped: {exc}")
             continue
         to = time_optimal(np.array(s["q_start"]), np.array(s["q_final"]), limits)
         t_conv = s["time_to_converge_s"]
@@ -211,11 +208,9 @@ def bench_static(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dic
         }
         runs.append(rec)
         overlay.append((f"#{k} {rec['offset_mm']:.0f} mm {rec['offset_deg']:.0f}°", s["_rows"]))
-        print(
-            f"bench servo: static #{k}: {rec['offset_mm']} mm / {rec['offset_deg']} deg -> "
-            f"converged {rec['converged']} in {t_conv} s, ratio {rec['ratio']}",
-            file=sys.stderr,
-            flush=True,
+        _say(
+            f"static #{k}: {rec['offset_mm']} mm / {rec['offset_deg']} deg -> "
+            f"converged {rec['converged']} in {t_conv} s, ratio {rec['ratio']}"
         )
     ratios = [r["ratio"] for r in runs if r["ratio"] is not None]
     its = [r["iterations"] for r in runs if r["iterations"] is not None]
@@ -249,14 +244,12 @@ def bench_reference(args: argparse.Namespace, offset: tuple[float, ...], out_dir
         s = _run(
             cfg,
             args,
-            estimator=args.estimator,
+            f"reference-{name}",
+            out_dir,
             offset=offset,
             servo_update=mode,
             approach=ApproachCap(),
             max_time_s=20.0,
-            vision_latency_s=args.latency,
-            log_dir=out_dir / f"reference-{name}",
-            name=name,
         )
         out[name] = {
             "servo_update": mode,
@@ -269,11 +262,7 @@ def bench_reference(args: argparse.Namespace, offset: tuple[float, ...], out_dir
             "final_true_error": s["final_true_error"],
             "log_dir": s["log_dir"],
         }
-        print(
-            f"bench servo: reference {name}: {out[name]['iterations']} iterations",
-            file=sys.stderr,
-            flush=True,
-        )
+        _say(f"reference {name}: {out[name]['iterations']} iterations")
     return out
 
 
@@ -284,19 +273,16 @@ def bench_moving(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dic
     t_settle = 2.0
     out["window_s"] = [t_settle, args.moving_time]
     for name, ff in (("feed_forward", True), ("feedback_only", False)):
+        moving = {"target": "moving", "target_speed": 0.05, "target_start_s": 0.3}
         s = _run(
             cfg,
             args,
-            estimator=args.estimator,
-            offset=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-            target="moving",
-            target_speed=0.05,
-            target_start_s=0.3,
+            f"moving-{name}",
+            out_dir,
+            offset=(0.0,) * 6,
             feed_forward=ff,
             max_time_s=args.moving_time,
-            vision_latency_s=args.latency,
-            log_dir=out_dir / f"moving-{name}",
-            name=f"moving-{name}",
+            **moving,
         )
         rows = [r for r in s["_rows"] if r["t"] >= t_settle and r.get("e_t") is not None]
         true_t = np.array([r["true_e_t"] for r in rows if r.get("true_e_t") is not None])
@@ -312,11 +298,7 @@ def bench_moving(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dic
             "log_dir": s["log_dir"],
             "plots": s["plots"],
         }
-        print(
-            f"bench servo: moving {name}: mean true error {out[name]['true_error_mm_mean']} mm",
-            file=sys.stderr,
-            flush=True,
-        )
+        _say(f"moving {name}: mean true error {out[name]['true_error_mm_mean']} mm")
     return out
 
 
@@ -550,14 +532,12 @@ def bench_jitter(
                 for v in variants:
                     tuning, pcpus = table[v]
                     block[v] = r = _jitter_once(cfg, perception, seconds, every, tuning, pcpus)
-                    print(
-                        f"bench servo: jitter servo_every={every} perception={mode} {v}: "
+                    _say(
+                        f"jitter servo_every={every} perception={mode} {v}: "
                         f"dev p50/p99/p99.9/max {r['period_dev_ms_p50']}/{r['period_dev_ms_p99']}/"
                         f"{r['period_dev_ms_p999']}/{r['period_dev_ms_max']} ms, late p99 "
                         f"{r.get('late_ms_p99')} ms, >0.5 ms {r['cycles_over_0_5ms']}, "
-                        f"{r['scheduling']['policy']}",
-                        file=sys.stderr,
-                        flush=True,
+                        f"{r['scheduling']['policy']}"
                     )
                 res[f"servo_every_{every}"][mode] = block
         finally:

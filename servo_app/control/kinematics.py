@@ -29,6 +29,7 @@ import pinocchio as pin
 
 from drivers import panda_model
 from drivers.transforms import invert, log6
+from drivers.types import joint_vector
 
 Reference = Literal["local", "local_world_aligned"]
 
@@ -92,12 +93,7 @@ class PandaKinematics:
         return np.array(self.model.upperPositionLimit)
 
     def _q(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64)
-        if q.shape != (self.nq,):
-            raise ValueError(f"q must have shape ({self.nq},), got {q.shape}")
-        if not np.all(np.isfinite(q)):
-            raise ValueError(f"q must be finite, got {q}")
-        return q
+        return joint_vector(q, self.nq, "q")
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """``T_base_flange`` (4x4, m) at joint positions ``q`` (rad)."""

@@ -60,7 +60,7 @@ import ruckig
 from pydantic import Field
 
 from drivers.ruckig_velocity import velocity_input
-from drivers.types import RobotLimits
+from drivers.types import RobotLimits, joint_vector
 from servo_app.params import Float, StageParams
 
 _SYNC = {
@@ -283,12 +283,7 @@ class JointSmoother:
         return np.array(self._target)
 
     def _vec(self, x: np.ndarray, name: str) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float64)
-        if x.shape != (self.n,):
-            raise ValueError(f"{name} must have shape ({self.n},), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"{name} must be finite, got {x}")
-        return x
+        return joint_vector(x, self.n, name)
 
     def set_target(self, dq_target: np.ndarray) -> float:
         """New joint-velocity target (rad/s); returns the scale (<= 1) applied to fit the limits.

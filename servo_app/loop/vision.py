@@ -283,21 +283,9 @@ class VisionWorker:
         e_raw, e, dq, v_c, law_note = self._error_and_law(
             T_c_o, T_c_o_est, t, status is VisionStatus.REACQUIRED
         )
+        dt = time.perf_counter() - t0
         return VisionResult(
-            index,
-            t,
-            status,
-            reason,
-            T_camera_object=T_c_o,
-            T_base_object=T_b_o,
-            estimate=est,
-            e=e,
-            e_raw=e_raw,
-            dq_target=dq,
-            v_c=v_c,
-            processing_s=time.perf_counter() - t0,
-            timings_ms=timings,
-            symmetry_note=law_note,
+            index, t, status, reason, T_c_o, T_b_o, est, e, e_raw, dq, v_c, dt, timings, law_note
         )
 
     def _align(self, T: np.ndarray, ref: np.ndarray) -> np.ndarray:

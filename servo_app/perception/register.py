@@ -35,21 +35,14 @@ from drivers.transforms import invert
 from drivers.types import Intrinsics
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.cloud import open3d, registration, to_o3d, voxel_down, with_normals
+from servo_app.perception.rgbd_params import RegistrationParams
 
 if TYPE_CHECKING:
     import open3d as o3d
 
 
-@dataclass(frozen=True)
-class ICPParams:
-    """ICP settings: distances in metres."""
-
-    huber_k: float = 0.002
-    coarse_max_corr: float = 0.012
-    fine_max_corr: float = 0.004
-    coarse_iterations: int = 12
-    fine_iterations: int = 12
-    visible_cos: float = -0.1
+#: A model face counts as visible when its normal's cosine to the viewing ray is below this.
+VISIBLE_COS = -0.1
 
 
 @dataclass(frozen=True)
@@ -160,26 +153,28 @@ def icp(
     scene: np.ndarray | o3d.geometry.PointCloud,
     model: BlockModel,
     T_init: np.ndarray,
-    params: ICPParams,
+    params: RegistrationParams,
     coarse: bool = True,
 ) -> Fit:
-    """Point-to-plane ICP with a Huber kernel, scene (camera frame) onto the block's visible faces.
+    """Point-to-plane Huber ICP (eqs 12-13): scene (camera frame) onto the block's visible faces.
 
     Runs a coarse stage (skipped when ``coarse`` is False, e.g. when tracking from
-    the previous pose) then a fine stage (correspondence distances from ``params``);
-    the visible faces are re-selected between stages. Returns the fit of the fine
-    stage (fitness = fraction of scene points within ``fine_max_corr``).
+    the previous pose) then a fine stage, ``params.icp_iterations`` each, with the
+    correspondence distances of ``params`` (m); the visible faces are re-selected
+    between stages. Returns the fit of the fine stage (fitness = fraction of scene
+    points within ``fine_max_correspondence_m``).
     """
     reg = registration()
     src = scene if isinstance(scene, open3d().geometry.PointCloud) else to_o3d(scene)
-    est = reg.TransformationEstimationPointToPlane(reg.HuberLoss(k=params.huber_k))
+    est = reg.TransformationEstimationPointToPlane(reg.HuberLoss(k=params.huber_k_m))
     T_oc = invert(T_init)
-    stages = [(params.fine_max_corr, params.fine_iterations)]
+    stages = [params.fine_max_correspondence_m]
     if coarse:
-        stages.insert(0, (params.coarse_max_corr, params.coarse_iterations))
+        stages.insert(0, params.coarse_max_correspondence_m)
     res = None
-    for max_corr, iters in stages:
-        target = _model_cloud(model, invert(T_oc), params.visible_cos)
+    iters = params.icp_iterations
+    for max_corr in stages:
+        target = _model_cloud(model, invert(T_oc), VISIBLE_COS)
         crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=iters)
         res = reg.registration_icp(src, target, max_corr, T_oc, est, crit)
         T_oc = np.asarray(res.transformation)

@@ -57,7 +57,6 @@ from servo_app.perception.cloud import backproject, to_o3d, voxel_down
 from servo_app.perception.ncut import NcutParams
 from servo_app.perception.register import (
     Fit,
-    ICPParams,
     RefineParams,
     depth_support,
     face_hypotheses,
@@ -173,13 +172,6 @@ class RGBDPipeline:
                 max_segments=p.segmentation.max_segments,
             ),
             lam=p.segmentation.depth_weight,
-        )
-        self.icp_params = ICPParams(
-            huber_k=p.registration.huber_k_m,
-            coarse_max_corr=p.registration.coarse_max_correspondence_m,
-            fine_max_corr=p.registration.fine_max_correspondence_m,
-            coarse_iterations=p.registration.icp_iterations,
-            fine_iterations=p.registration.icp_iterations,
         )
         self.refine_params = RefineParams(
             iterations=p.registration.refine_iterations,
@@ -498,6 +490,10 @@ class RGBDPipeline:
         t0 = time.perf_counter()
         area = int(np.count_nonzero(mask))
         res = _Result(mask=mask, roi=(ox, oy, ox + w, oy + h), mask_area=area)
+
+        def piece_pose(piece: np.ndarray) -> _Result:
+            return self._pose_from_mask(frame, piece, origin, wcolor, wdepth, T_track, timings, split=False)
+
         res.retry = lambda: self._pose_from_mask(  # the global fallback, if every candidate fails
             frame, mask, origin, wcolor, wdepth, T_track, timings, allow_global=True
         )
@@ -547,7 +543,7 @@ class RGBDPipeline:
         if ext > self.seg_params.extent_factor * float(np.linalg.norm(self.target.size)):
             res.reason, res.rank = f"size_mismatch: segment spans {1000 * ext:.0f} mm", 4
             if split:  # e.g. a similar-coloured object in front of the block: split at depth steps
-                return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
+                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
             return res
         # initial poses
         if T_track is not None:
@@ -559,7 +555,7 @@ class RGBDPipeline:
         src = to_o3d(pts[:: max(1, math.ceil(len(pts) / p.registration.icp_max_points))])
         for T0 in hyps:
             if T_track is None:
-                fit = icp(src, self.model, T0, self.icp_params)
+                fit = icp(src, self.model, T0, p.registration)
             else:  # tracking: the refinement below registers from the re-centred previous pose
                 best = (1.0, Fit(T0, 0.0, math.nan, 0, "track"), 1.0)  # scored after refining
                 break
@@ -578,7 +574,7 @@ class RGBDPipeline:
                 iterations=p.registration.ransac_iterations,
             )
             if T_g is not None:
-                fit = icp(src, self.model, T_g, self.icp_params)
+                fit = icp(src, self.model, T_g, p.registration)
                 fit = Fit(fit.T_camera_object, fit.fitness, fit.rmse, fit.inliers, "ransac+icp")
                 iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
                 score = iou * fit.fitness / (1.0 + fit.rmse / p.registration.huber_k_m)
@@ -621,7 +617,7 @@ class RGBDPipeline:
             )
             res.rank = 6
             if split:  # the mask may hold a similar-coloured neighbour too: split at depth steps
-                return self._split_and_retry(frame, mask, origin, wcolor, wdepth, T_track, timings, res)
+                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
             return res
         if visible < p.validation.min_visible or res.occluded > p.validation.max_occluded_outline:
             res.reason = (
@@ -666,25 +662,22 @@ class RGBDPipeline:
 
     def _split_and_retry(
         self,
-        frame: Frame,
         mask: np.ndarray,
-        origin: tuple[int, int],
-        wcolor: np.ndarray,
         wdepth: np.ndarray,
-        T_track: np.ndarray | None,
         timings: dict[str, float],
         failed: _Result,
+        pose_of: Callable[[np.ndarray], _Result],
     ) -> _Result:
-        """Pose from the depth-continuous pieces of a mask that covers more than one object."""
+        """Pose from the depth-continuous pieces of a mask that covers more than one object.
+
+        ``pose_of(piece)`` runs the registration on one piece of ``mask`` (same window).
+        """
         t0 = time.perf_counter()
         pieces = depth_components(
             mask, wdepth, self.params.segmentation.depth_step_m, self.params.segmentation.min_mask_area_px
         )
         _add(timings, "split", t0)
-        results = [
-            self._pose_from_mask(frame, m, origin, wcolor, wdepth, T_track, timings, split=False)
-            for m in pieces[:3]
-        ]
+        results = [pose_of(m) for m in pieces[:3]]
         found = [r for r in results if r.pose is not None]
         if found:
             return max(found, key=lambda r: r.iou)

@@ -22,7 +22,8 @@ from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
 from servo_app.params import Bool, DepthRangeParams, Float, Int, expect
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.cloud import backproject, open3d, to_o3d
-from servo_app.perception.register import ICPParams, global_ransac, icp
+from servo_app.perception.register import global_ransac, icp
+from servo_app.perception.rgbd_params import RegistrationParams
 from servo_app.perception.types import ObjectPose, PoseQuality, guarded
 
 if TYPE_CHECKING:
@@ -64,8 +65,11 @@ class TraditionalPipeline:
         self.seed = int(seed)
         self.model = BlockModel(target, spacing=0.003)
         p = self.params
-        self.icp_params = ICPParams(
-            huber_k=p.huber_k_m, coarse_max_corr=2 * p.voxel_m, fine_max_corr=p.voxel_m
+        # the RGB-D estimator's registration stage, at this baseline's scene resolution
+        self.registration = RegistrationParams(
+            huber_k_m=p.huber_k_m,
+            coarse_max_correspondence_m=2 * p.voxel_m,
+            fine_max_correspondence_m=p.voxel_m,
         )
 
     @classmethod
@@ -122,7 +126,7 @@ class TraditionalPipeline:
         near = scene[np.linalg.norm(scene - c, axis=1) < 0.75 * float(np.linalg.norm(self.target.size))]
         if len(near) < 20:
             return ObjectPose.not_found("poor_fit: no scene points near the global estimate")
-        fit = icp(near, self.model, T0, self.icp_params)
+        fit = icp(near, self.model, T0, self.registration)
         timings["icp"] = (time.perf_counter() - t) * 1e3
         if not np.all(np.isfinite(fit.T_camera_object)) or fit.fitness < p.min_fitness:
             return ObjectPose.not_found(f"poor_fit: ICP fitness {fit.fitness:.2f}")

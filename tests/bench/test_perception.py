@@ -16,7 +16,7 @@ def test_traditional_baseline_returns_an_object_pose() -> None:
     frame, _ = render_frame(T, seed=31)
     pose = TraditionalPipeline(params=TraditionalParams(), seed=1).estimate(frame)
     assert {"cloud", "voxel", "plane", "global", "total"} <= set(pose.quality.timings_ms)
-    if pose.found:  # RANSAC on FPFH is not reliable on a box (../shared/FACTS.md); it must not crash
+    if pose.found:  # RANSAC on FPFH is not reliable on a box; it must not crash
         assert np.all(np.isfinite(pose.T_camera_object))
     empty = TraditionalPipeline().estimate(type(frame)(frame.color, None, frame.intrinsics, 0, 0.0))
     assert not empty.found and empty.quality.reason.startswith("no_depth")

@@ -99,7 +99,7 @@ def test_consistency_metric_separates_right_from_wrong(ds: SyntheticDataset) -> 
     }.items():
         best = min((m.consistency.rms_mm for m in solve_linear(g, c) if m.ok), default=math.inf)
         print(f"{name}: best method leaves {best:.0f} mm of spread")
-        assert best > Thresholds().gross_consistency_mm > 40 * right.rms_mm, name  # FACTS: 125-670 mm
+        assert best > Thresholds().gross_consistency_mm > 40 * right.rms_mm, name  # wrong: 125-670 mm
 
 
 def test_degenerate_rotations_about_one_axis_are_rejected(ds: SyntheticDataset) -> None:

@@ -1,6 +1,6 @@
 """Basler backend through the real pylon runtime's camera emulator (no camera, no mocks).
 
-Import order: FACTS say ``PYLON_CAMEMU`` must be set before importing pypylon.
+Import order: ``PYLON_CAMEMU`` must be set before pypylon is imported.
 With pypylon 26.10 here the variable is read at every enumeration/device
 creation instead (checked: 2 -> 1 -> 0 -> 4 cameras in one process), so these
 in-process tests cannot be polluted by an earlier ``import pypylon``; the

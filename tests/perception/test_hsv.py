@@ -155,7 +155,7 @@ def _shaded_block(rng, sigma=2.0):
 
 
 def test_closing_recovers_noise_scattered_dim_face_without_taking_neighbours():
-    """Issue 4: on a dim face the read noise throws isolated pixels out of the H-S circle."""
+    """On a dim face the read noise throws isolated pixels out of the H-S circle."""
     img, truth, shaded, magenta = _shaded_block(np.random.default_rng(0))
     h, s, _ = rgb_to_hs(np.array([PINK], np.uint8))
     circle = [ColourClass("target", float(h[0]), float(s[0]), 18.0)]  # r as learned in the bench

@@ -187,7 +187,7 @@ def test_traditional_pipeline_from_the_config():
     p = est.params
     assert (p.depth_min_m, p.depth_max_m, p.huber_k_m, est.seed) == (0.1, 0.9, 0.003, 4)
     frame, T = _frame()
-    pose = est.estimate(frame)  # FPFH + RANSAC on a box is unreliable (FACTS.md): locate it only
+    pose = est.estimate(frame)  # FPFH + RANSAC on a box is unreliable: locate it only
     assert pose.found and np.linalg.norm(pose.T_camera_object[:3, 3] - T[:3, 3]) < 0.015
     pose = est.estimate(_frame(depth=False)[0])
     assert not pose.found and pose.quality.reason.startswith("no_depth")

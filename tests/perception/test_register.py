@@ -10,6 +10,7 @@ from drivers.types import DEFAULT_TARGET, BoxTarget
 from servo_app.perception import register
 from servo_app.perception.block_model import BlockModel, box_symmetries
 from servo_app.perception.cloud import backproject, voxel_down
+from servo_app.perception.rgbd_params import RegistrationParams
 from tests.fakes.perception_synth import box_pose, render_frame
 
 MODEL = BlockModel(DEFAULT_TARGET)
@@ -86,11 +87,11 @@ def test_face_hypotheses_then_huber_icp_then_refinement_recover_the_pose(tilt) -
     hyps = register.face_hypotheses(pts, MODEL)
     assert len(hyps) == 6
     best = min(
-        _sym_err(register.icp(pts, MODEL, H, register.ICPParams()).T_camera_object, T) for H in hyps[:4]
+        _sym_err(register.icp(pts, MODEL, H, RegistrationParams()).T_camera_object, T) for H in hyps[:4]
     )
     assert best[0] < 0.004 and best[1] < np.radians(3)
     fit = min(
-        (register.icp(pts, MODEL, H, register.ICPParams()) for H in hyps[:4]),
+        (register.icp(pts, MODEL, H, RegistrationParams()) for H in hyps[:4]),
         key=lambda f: _sym_err(f.T_camera_object, T),
     )
     assert fit.fitness > 0.9 and fit.rmse < 0.003
