@@ -20,7 +20,7 @@ target when none is named (``perceive --hsv-model``, ``perception.hsv`` without
 and ``perception.hsv.coverage`` of ``--config`` (else 100 and 0.97).
 
 ``--out`` gets ``HSClassifier.to_dict()`` as JSON plus a ``training`` record; use
-it as ``perception.hsv.model_file`` or ``rgbd-servo perceive --pipeline hsv --hsv-model``.
+it as ``perception.hsv.model_file`` or ``rgbd-servo perceive --estimator hsv --hsv-model``.
 stdout gets JSON: per class its circles (``h`` in OpenCV units [0, 180), ``s`` and
 ``radius`` in [0, 255]) and the precision / recall of its (closed) class mask on
 the training pixels. The negatives of a class are the pixels outside its masks on

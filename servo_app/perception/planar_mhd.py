@@ -23,7 +23,6 @@ import time
 
 import cv2
 import numpy as np
-from scipy.optimize import dual_annealing, minimize
 
 from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
 from servo_app.perception.components import outer_contour
@@ -290,6 +289,8 @@ def _anneal(
     seed: int = 0,
 ) -> tuple[np.ndarray, float, MHDObjective]:
     """Simulated annealing + Nelder-Mead polish of the MHD around ``T0``: (pose, eq.-10 MHD px, objective)."""
+    from scipy.optimize import dual_annealing, minimize  # on first use: importing it costs ~0.1 s
+
     obj = MHDObjective(pts, field, T0, size, K, params)
     r = np.radians(params.search_rotation_deg)
     half = np.array([*params.search_translation_m, r, r, r])

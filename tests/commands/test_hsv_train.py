@@ -179,7 +179,7 @@ def _perceive(argv, capsys):
 @pytest.mark.parametrize("depth, tol_mm, tol_deg", [(True, 2.0, 1.0), (False, 3.0, 1.5)])
 def test_model_round_trip_through_perceive(data, model, capsys, depth, tol_mm, tol_deg):
     d, _ = data
-    argv = ["--color", str(d / "test.png"), "--intrinsics", str(d / "cam.yaml"), "--pipeline", "hsv"]
+    argv = ["--color", str(d / "test.png"), "--intrinsics", str(d / "cam.yaml"), "--estimator", "hsv"]
     argv += ["--hsv-model", str(model[0])]
     if depth:
         argv += ["--depth", str(d / "test_depth.npy")]
