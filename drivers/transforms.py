@@ -34,6 +34,22 @@ def make_T(R: ArrayLike, t: ArrayLike) -> np.ndarray:
     return T
 
 
+def look_at(eye: ArrayLike, target: ArrayLike, roll: float = 0.0) -> np.ndarray:
+    """``T_world_camera`` of an OpenCV optical frame at ``eye`` (m) with +z toward ``target``.
+
+    ``roll`` (rad) turns the camera about its optical axis; the unrolled x axis is
+    perpendicular to world x (world y when looking along x).
+    """
+    z = np.asarray(target, dtype=float) - np.asarray(eye, dtype=float)
+    z /= np.linalg.norm(z)
+    a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(roll), np.sin(roll)
+    return make_T(np.stack([c * x + s * y, -s * x + c * y, z], axis=1), eye)
+
+
 def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid transform: ``invert(T_a_b) == T_b_a``."""
     T = np.asarray(T, dtype=np.float64)

@@ -24,6 +24,9 @@ Sections of the JSON result:
 
 ``--source mock`` (or when the MuJoCo world cannot be built) renders the
 frames with the mock camera's ray-caster instead and says so in ``source``.
+
+``--scenes randomized`` runs the held-out randomized-scene benchmark of
+``servo_app.bench.perception_random`` instead of the sections above.
 """
 
 from __future__ import annotations
@@ -57,7 +60,16 @@ TARGETS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--frames", type=int, default=100, help="RGB-D frames (>= 100 for the accuracy targets)"
+        "--scenes",
+        choices=["fixed", "randomized"],
+        default="fixed",
+        help="fixed: the sections below (MuJoCo world); randomized: the held-out randomized-scene benchmark",
+    )
+    parser.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        help="RGB-D frames (default 100, >= 100 for the accuracy targets; randomized scenes: default 500)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes and noise")
     parser.add_argument(
@@ -81,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["traditional", "segmentation", "planar", "hsv_stereo"],
         help="leave a section out (repeatable)",
     )
+    from servo_app.bench.perception_random import add_arguments as add_randomized_arguments
+
+    add_randomized_arguments(parser)
 
 
 def _stats(values, scale: float = 1.0) -> dict:
@@ -388,6 +403,12 @@ def _meets(rgbd: dict, ratio: float | None) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
+    if getattr(args, "scenes", "fixed") == "randomized":
+        from servo_app.bench.perception_random import run_randomized
+
+        return run_randomized(args)
+    if getattr(args, "frames", None) is None:
+        args.frames = 100
     target = DEFAULT_TARGET
     t0 = time.perf_counter()
     frames, info = _load_frames(args, target)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.transforms import R_from_thetau, compose, invert, make_T
+from drivers.transforms import R_from_thetau, compose, invert, look_at, make_T
 from drivers.types import PANDA_Q_READY, BoxTarget, Frame
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.register import silhouette_mask
@@ -51,18 +51,6 @@ class TruthFrame:
     sequence: int
     step: int
     distractor_px: int  # pixels of similar-colour distractors in view
-
-
-def look_at(eye: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
-    """``T_base_camera`` (OpenCV optical: z toward ``target``) with a roll about the optical axis (rad)."""
-    z = np.asarray(target, float) - np.asarray(eye, float)
-    z /= np.linalg.norm(z)
-    a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(a, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    c, s = np.cos(roll), np.sin(roll)
-    return make_T(np.stack([c * x + s * y, -s * x + c * y, z], axis=1), eye)
 
 
 class ArmIK:
