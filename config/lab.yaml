@@ -19,7 +19,7 @@ camera:
     fps: 30                      # stream rate (frames/s)
 
 # Alternative planar (colour-only) camera: a Basler GigE camera. Use it with
-# perception.pipeline: planar (or hsv) and its own intrinsics file.
+# perception.estimator: planar (or hsv) and its own intrinsics file.
 # camera:
 #   backend: basler
 #   params:
@@ -58,10 +58,17 @@ perception:
   rgbd:
     depth_min_m: 0.2             # nearest valid depth (m); the SR300 ranges from ~0.2 m
     depth_max_m: 1.0             # ignore depth beyond (m)
+    colour:
+      spread: 0.05               # rg-chromaticity std of target.color_rgb under your lights, before learning
+    regions:
+      plane_tol_m: 0.005         # this close to the table / AGV deck is support, not the block (m)
     segmentation:
       depth_weight: 1.0          # lambda of eq 5 (unitless)
     registration:
       huber_k_m: 0.002           # Huber threshold k (m)
+      correct_depth_scale: true  # measure the SR300's depth scale on the block's height and correct it
+    validation:
+      max_scale_error: 0.03      # a larger depth-scale or intrinsics disagreement: inconsistent_scale, no pose
     tracking:
       enabled: true              # previous pose + region between frames
   traditional:

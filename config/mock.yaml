@@ -65,9 +65,12 @@ perception:
   rgbd:                  # the paper's RGB-D estimator, by stage (defaults shown for the main keys)
     depth_min_m: 0.1     # nearest valid depth (m)
     depth_max_m: 1.5     # farthest valid depth (m)
-    colour:              # cold start: cells of the target colour mark the regions to cut
-      tolerance: 0.1     # rg-chromaticity distance to target.color_rgb
-      cell_px: 8         # colour-prior grid cell (px)
+    colour:              # the target colour model, learned from confirmed detections
+      spread: 0.05       # rg-chromaticity std of target.color_rgb before learning (white balance, light)
+      likelihood_ratio: 2.0     # p(colour | target) / p(colour | background) of a pixel told by colour alone
+    regions:             # cold start: block-sized target-like regions off the support plane
+      cell_px: 8         # whole-frame search grid cell (px)
+      plane_tol_m: 0.005 # this close to the support plane (table, deck) is support, not target (m)
     segmentation:        # eq. 5 features + recursive normalized cut (eqs 1-5)
       depth_weight: 1.0  # lambda of eq 5: depth vs colour weight (unitless; the paper uses 1)
       feature_sigma: 0.6 # affinity width on the eq-5 feature distance (feature units)

@@ -52,6 +52,17 @@ RENAMED: dict[str, str] = {
     "perception.icp": "perception.rgbd.registration (max_iterations -> icp_iterations, "
     "max_correspondence_m -> coarse_max_correspondence_m)",
     "perception.tracking": "perception.rgbd.tracking",
+    "perception.rgbd.colour.tolerance": "perception.rgbd.colour.spread and max_distance (the target colour "
+    "is a learned model, judged against the scene)",
+    "perception.rgbd.colour.cell_px": "perception.rgbd.regions.cell_px",
+    "perception.rgbd.colour.roi_margin": "perception.rgbd.regions.roi_margin",
+    "perception.rgbd.colour.roi_margin_px": "perception.rgbd.regions.roi_margin_px",
+    "perception.rgbd.colour.max_regions": "perception.rgbd.regions.max_regions",
+    "perception.traditional.remove_plane": "perception.rgbd.regions.plane_tol_m (the baseline shares the "
+    "RGB-D estimator's colour prior and support plane)",
+    "perception.traditional.plane_dist_m": "perception.rgbd.regions.plane_tol_m",
+    "perception.traditional.max_planes": "perception.rgbd.regions (one support plane, shared with rgbd)",
+    "perception.traditional.min_fitness": "perception.rgbd.validation (the baseline shares the block check)",
     "servo.gain": f"servo.pbvs.gain: {_GAIN}",
     "servo.pbvs.gain.mode": f"servo.pbvs.gain: {_GAIN}",
     "servo.pbvs.gain.lambda": f"servo.pbvs.gain: {_GAIN}",

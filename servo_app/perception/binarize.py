@@ -14,7 +14,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from servo_app.perception.segment import chromaticity
+from servo_app.perception.colour_model import chromaticity
 
 
 def otsu_threshold(values: np.ndarray) -> int:
@@ -27,7 +27,9 @@ def otsu_threshold(values: np.ndarray) -> int:
 
 def target_similarity(color: np.ndarray, target_rgb: tuple[int, int, int]) -> np.ndarray:
     """uint8 image, 255 where the rg-chromaticity equals the target's, falling off with distance."""
-    d = np.linalg.norm(chromaticity(color) - chromaticity(np.asarray(target_rgb, np.float32)), axis=-1)
+    r, g, _ = chromaticity(color)
+    r0, g0, _ = chromaticity(np.asarray([[target_rgb]], np.float32))
+    d = np.hypot(r - r0[0, 0], g - g0[0, 0])
     return np.clip(255.0 * (1.0 - d / 0.5), 0, 255).astype(np.uint8)
 
 

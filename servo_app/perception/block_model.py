@@ -91,6 +91,11 @@ class BlockModel:
         object.__setattr__(self, "face_centroids", sums / np.maximum(counts, 1.0)[:, None])
         object.__setattr__(self, "_interior", {})
 
+    def scaled(self, factor: float) -> BlockModel:
+        """The same block ``factor`` times larger (same colour and sample spacing)."""
+        size = tuple(float(v) * factor for v in self.target.size)
+        return BlockModel(BoxTarget(size, self.target.color_rgb), self.spacing)  # type: ignore[arg-type]
+
     @property
     def half(self) -> np.ndarray:
         """Half edge lengths (m) along object x, y, z."""

@@ -29,15 +29,17 @@ def largest_component(mask: np.ndarray, min_area: int = 15) -> np.ndarray:
     Paper 001 rejects small areas (th = 15 px) and keeps the biggest blob.
     Returns an all-False mask when no component is large enough.
     """
+    found = largest_components(mask, min_area, 1)
+    return found[0] if found else np.zeros(np.shape(mask), dtype=bool)
+
+
+def largest_components(mask: np.ndarray, min_area: int = 15, n: int = 3) -> list[np.ndarray]:
+    """The ``n`` largest 8-connected components with at least ``min_area`` px each, largest first."""
     m = _as_u8(mask)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-    if n <= 1:
-        return np.zeros(m.shape, dtype=bool)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     areas = stats[1:, cv2.CC_STAT_AREA]
-    k = int(np.argmax(areas))
-    if areas[k] < min_area:
-        return np.zeros(m.shape, dtype=bool)
-    return labels == k + 1
+    order = np.argsort(-areas, kind="stable")[:n]
+    return [labels == k + 1 for k in order if areas[k] >= min_area]
 
 
 def outer_contour(mask: np.ndarray) -> np.ndarray:

@@ -64,7 +64,7 @@ import cv2
 import numpy as np
 
 from drivers.types import BoxTarget, Frame
-from servo_app.perception.components import largest_component
+from servo_app.perception.components import largest_components
 
 H_PERIOD = 180.0  # OpenCV 8-bit hue period
 #: a k-circle mixture replaces fewer circles only if it covers <= 1/3 of their H-S area
@@ -496,16 +496,43 @@ def segment_target_with_reason(
     ``"auto"`` picks ``"hsv"`` when a classifier is given. Never raises on bad
     frames: reasons are ``"mono_frame"``, ``"empty_mask"``, ``"bad_frame"``.
     """
+    masks, why = segment_candidates_with_reason(
+        frame,
+        target,
+        method=method,
+        classifier=classifier,
+        class_name=class_name,
+        min_area=min_area,
+        threshold_radius=threshold_radius,
+        n=1,
+    )
+    return (masks[0] if masks else np.zeros(np.shape(frame.color)[:2], dtype=bool)), why
+
+
+def segment_candidates_with_reason(
+    frame: Frame,
+    target: BoxTarget | None = None,
+    *,
+    method: SegmentMethod = "auto",
+    classifier: HSClassifier | None = None,
+    class_name: str | None = None,
+    min_area: int = 15,
+    threshold_radius: float = 28.0,
+    n: int = 3,
+) -> tuple[list[np.ndarray], str]:
+    """The ``n`` largest components of the class mask, largest first, and ``""`` or a reason.
+
+    As :func:`segment_target_with_reason` (same methods and reasons), for a pose stage
+    that can tell the block from other objects of its colour by their size.
+    """
     from drivers.types import DEFAULT_TARGET
 
-    shape = np.shape(frame.color)[:2]
-    empty = np.zeros(shape, dtype=bool)
     if frame.is_mono:
-        return empty, "mono_frame: colour segmentation needs an RGB frame (pass a mask instead)"
+        return [], "mono_frame: colour segmentation needs an RGB frame (pass a mask instead)"
     try:
         if method == "hsv" or (method == "auto" and classifier is not None):
             if classifier is None:
-                return empty, "bad_config: method='hsv' needs a fitted HSClassifier"
+                return [], "bad_config: method='hsv' needs a fitted HSClassifier"
             name = class_name or classifier.names[0]
             raw = classifier.predict_mask(frame.color, name)
         elif method in ("threshold", "auto"):
@@ -513,13 +540,13 @@ def segment_target_with_reason(
                 frame.color, "target"
             )
         else:
-            return empty, f"bad_config: unknown segmentation method {method!r}"
+            return [], f"bad_config: unknown segmentation method {method!r}"
     except (ValueError, KeyError, RuntimeError) as exc:
-        return empty, f"bad_frame: {exc}"
-    mask = largest_component(raw, min_area)
-    if not mask.any():
-        return mask, f"empty_mask: no target-coloured blob of >= {min_area} px"
-    return mask, ""
+        return [], f"bad_frame: {exc}"
+    masks = largest_components(raw, min_area, n)
+    if not masks:
+        return [], f"empty_mask: no target-coloured blob of >= {min_area} px"
+    return masks, ""
 
 
 def segment_target(frame: Frame, target: BoxTarget | None = None, **options: Any) -> np.ndarray:

@@ -2,15 +2,18 @@
 
 Per frame (camera optical frame, metres):
 
-1. target mask = the largest connected component (>= ``min_area_px`` px) of the
-   class mask of the classifier in ``model_file`` (class ``class_name``, default
-   its first), or -- without a model file -- of a circle around
-   ``target.color_rgb`` in H-S (:func:`~servo_app.perception.hsv.segment_target_with_reason`);
+1. target masks = the largest connected components (>= ``min_area_px`` px) of
+   the class mask of the classifier in ``model_file`` (class ``class_name``,
+   default its first), or -- without a model file -- of a circle around
+   ``target.color_rgb`` in H-S (:func:`~servo_app.perception.hsv.segment_candidates_with_reason`):
+   the ``candidates`` largest with depth, the largest without;
 2. pose: with depth, the RGB-D estimator's registration of the masked cloud
-   (``RGBDPipeline.estimate_with_mask``, with the ``perception.rgbd`` parameters
-   and its tracking state); without depth (a colour-only camera or frame), planar
-   PnP on the mask's outline (``perception.planar``) with the previous pose as
-   tie-breaker.
+   (``RGBDPipeline.estimate_with_masks``, with the ``perception.rgbd``
+   parameters and its tracking state): the first blob that passes its model
+   check -- size, shape, depth and silhouette -- is the block, so a larger
+   object of the block's colour is rejected, not reported; without depth (a
+   colour-only camera or frame), planar PnP on the largest blob's outline
+   (``perception.planar``) with the previous pose as tie-breaker.
 
 Never raises for a bad frame: an empty mask or a failed registration is a "not
 found" ``ObjectPose`` with a reason. ``quality.timings_ms`` adds ``hsv_segment``
@@ -34,7 +37,7 @@ from servo_app.perception.hsv import (
     HSClassifier,
     SegmentMethod,
     load_classifier_file,
-    segment_target_with_reason,
+    segment_candidates_with_reason,
 )
 from servo_app.perception.planar import DEFAULT_PLANAR_PARAMS, PlanarParams, estimate_planar_pnp
 from servo_app.perception.rgbd_params import RGBDParams
@@ -61,6 +64,12 @@ class HsvParams(StageParams):
         None, description="colour class of the model that is the target; null = the model's first class"
     )
     min_area_px: Int = Field(15, ge=1, description="smallest connected component kept as the target, px")
+    candidates: Int = Field(
+        3,
+        ge=1,
+        le=20,
+        description="with depth: the largest blobs tried by the pose stage, largest first (paper 2: 1)",
+    )
     samples_per_class: Int = Field(
         100, ge=1, le=100000, description="hsv-train default: random labelled samples per colour class"
     )
@@ -132,6 +141,7 @@ class HsvEstimator:
         classifier: a fitted ``HSClassifier``; None = the target-colour circle.
         class_name: the classifier's target class (None = its first class).
         min_area: smallest component kept as the target (px).
+        candidates: with depth, how many of the largest components the pose stage tries.
         rgbd_params: parameters of the depth pose stage (defaults if None).
         T_cdes_object: desired ``T_camera_object`` for the depth stage's symmetry choice.
         planar_params: parameters of the colour-only pose stage (defaults if None).
@@ -147,6 +157,7 @@ class HsvEstimator:
         classifier: HSClassifier | None = None,
         class_name: str | None = None,
         min_area: int = 15,
+        candidates: int = 3,
         rgbd_params: RGBDParams | None = None,
         T_cdes_object: np.ndarray | None = None,
         planar_params: PlanarParams | None = None,
@@ -160,6 +171,9 @@ class HsvEstimator:
         self.class_name = class_name
         self.method: SegmentMethod = "hsv" if classifier is not None else "threshold"
         self.min_area = int(min_area)
+        if candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {candidates}")
+        self.candidates = int(candidates)
         self.planar_params = planar_params or DEFAULT_PLANAR_PARAMS
         self.rgbd = RGBDPipeline(target, rgbd_params, T_cdes_object=T_cdes_object)
         self._prev: np.ndarray | None = None
@@ -175,6 +189,7 @@ class HsvEstimator:
             params.classifier,
             params.class_name,
             params.min_area_px,
+            params.candidates,
             rgbd,
             T_cdes_object=context.T_cdes_object,
             planar_params=planar,
@@ -198,22 +213,23 @@ class HsvEstimator:
 
     def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
         t0 = time.perf_counter()
-        mask, why = segment_target_with_reason(
+        masks, why = segment_candidates_with_reason(
             frame,
             self.target,
             method=self.method,
             classifier=self.classifier,
             class_name=self.class_name,
             min_area=self.min_area,
+            n=self.candidates if frame.depth is not None else 1,
         )
         timings["hsv_segment"] = round((time.perf_counter() - t0) * 1e3, 3)
         if why:
             return ObjectPose.not_found(why)
         if frame.depth is not None:
-            return self.rgbd.estimate_with_mask(frame, mask)
+            return self.rgbd.estimate_with_masks(frame, masks)
         self.rgbd.reset()  # its tracking pose would be stale when depth returns
         return estimate_planar_pnp(
-            frame, self.target, mask=mask, prev_T=self._prev, params=self.planar_params
+            frame, self.target, mask=masks[0], prev_T=self._prev, params=self.planar_params
         )
 
 

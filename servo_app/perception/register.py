@@ -25,6 +25,7 @@ Validation uses the silhouette IoU of the fitted block against the mask
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -196,8 +197,16 @@ def global_ransac(
     iterations: int = 20000,
     seed: int = 0,
     mutual_filter: bool = False,
+    confidence: float = 0.999,
 ) -> np.ndarray | None:
-    """FPFH + RANSAC registration of the block's full surface to the scene: ``T_camera_object`` or None."""
+    """FPFH + RANSAC registration of the block's full surface to the scene: ``T_camera_object`` or None.
+
+    Open3D's global registration: both clouds voxel down-sampled (``voxel``, m),
+    normals within 2.5 and FPFH within 5 voxels, correspondences by feature
+    matching (``mutual_filter``: mutual nearest neighbours only), 3-point RANSAC
+    with the edge-length (0.9) and distance (1.5 voxels) checkers, at most
+    ``iterations`` until ``confidence``.
+    """
     src_pts = voxel_down(model.points, voxel)
     dst_pts = voxel_down(scene, voxel)
     if len(dst_pts) < 20:
@@ -224,7 +233,7 @@ def global_ransac(
             reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
             reg.CorrespondenceCheckerBasedOnDistance(1.5 * voxel),
         ],
-        reg.RANSACConvergenceCriteria(iterations, 0.999),
+        reg.RANSACConvergenceCriteria(iterations, confidence),
     )
     T = np.asarray(res.transformation)
     if res.fitness <= 0 or not np.all(np.isfinite(T)):
@@ -237,18 +246,34 @@ def global_ransac(
 def silhouette_mask(
     model: BlockModel, T_camera_object: np.ndarray, K: Intrinsics, shape: tuple[int, int], offset=(0, 0)
 ) -> np.ndarray:
-    """Bool mask of the block's projected silhouette (convex hull of its corners).
+    """Bool mask of the block's projected silhouette: the pixels whose centre lies inside it.
 
-    ``shape`` (h, w) and ``offset`` (x0, y0) describe an image window (ROI).
+    The silhouette is the convex hull of the projected corners; ``shape`` (h, w) and
+    ``offset`` (x0, y0) describe an image window (ROI). Unbiased: a pixel is in when
+    more than half of it would be (OpenCV's polygon fill also takes every pixel the
+    outline touches, half a pixel more all round).
     """
     c = model.silhouette_corners(T_camera_object)
-    m = np.zeros(shape, dtype=np.uint8)
+    m = np.zeros(shape, dtype=bool)
     if np.any(c[:, 2] <= 1e-3):
-        return m.astype(bool)
+        return m
     uv = K.project(c) - np.asarray(offset, dtype=float)
-    hull = cv2.convexHull(np.round(uv * 4).astype(np.int32))
-    cv2.fillConvexPoly(m, hull, 1, lineType=cv2.LINE_8, shift=2)
-    return m.astype(bool)
+    poly = uv[_hull_order(uv)]
+    x0, y0 = (max(0, int(np.floor(v)) - 1) for v in poly.min(axis=0))
+    x1 = min(shape[1], int(np.ceil(poly[:, 0].max())) + 2)
+    y1 = min(shape[0], int(np.ceil(poly[:, 1].max())) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return m
+    sub = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+    local = np.round((poly - (x0, y0)) * 4).astype(np.int32)
+    cv2.fillConvexPoly(sub, local, 1, lineType=cv2.LINE_8, shift=2)  # every pixel the outline touches
+    edge = sub & ~cv2.erode(sub, np.ones((3, 3), np.uint8), borderValue=0)
+    ys, xs = np.nonzero(edge)
+    if len(ys):  # keep the outline pixels whose centre is inside
+        centres = np.stack([xs + x0, ys + y0], axis=1).astype(np.float64)
+        sub[ys, xs] = polygon_signed_distance(poly, centres) < 0
+    m[y0:y1, x0:x1] = sub.view(bool)
+    return m
 
 
 def silhouette_iou(model: BlockModel, T_camera_object: np.ndarray, *args: Any, **kwargs: Any) -> float:
@@ -472,7 +497,52 @@ def refine_pose(
     The pose is updated on the right, ``T <- T [R(w), v]`` with delta = (v, w) in the
     object frame (a first-order retraction of SE(3), exact enough for these small steps).
     """
+    return _gauss_newton(points, model, T_init, K, contour_px, params, with_scale=False)[0]
+
+
+def refine_pose_and_scale(
+    points: np.ndarray,
+    model: BlockModel,
+    T_init: np.ndarray,
+    K: Intrinsics,
+    contour_px: np.ndarray,
+    params: RefineParams = RefineParams(),
+) -> tuple[np.ndarray, float, float]:
+    """``refine_pose`` with one more unknown: the block's size factor ``s`` (model edges ``s`` x nominal).
+
+    The same depth and silhouette residuals, the block's half-extents ``s`` times the
+    nominal ones (the box scaled about its centre). With the camera calibrated, ``s``
+    is 1 to within the noise; a depth scale ``k`` off scales the cloud and the
+    silhouette-at-measured-depth alike (``s ~ k``), wrong focal lengths scale the
+    silhouette and the cloud's lateral extent (``s ~ 1 / f``).
+
+    Returns (T, s, sigma_s): ``sigma_s`` is the standard deviation of ``s`` from the
+    Gauss-Newton normal equations (residuals at their ``sigma_depth``/``sigma_px``
+    scales): about 0.002 for a block 150 px long, 0.02 at 15 px.
+    """
+    T, s, H = _gauss_newton(points, model, T_init, K, contour_px, params, with_scale=True)
+    try:
+        var = float(np.linalg.inv(H)[6, 6]) * s * s
+    except np.linalg.LinAlgError:
+        var = math.inf
+    return T, s, math.sqrt(max(var, 0.0))
+
+
+def _gauss_newton(
+    points: np.ndarray,
+    model: BlockModel,
+    T_init: np.ndarray,
+    K: Intrinsics,
+    contour_px: np.ndarray,
+    params: RefineParams,
+    with_scale: bool,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """The iterations of ``refine_pose`` (6 unknowns) or ``refine_pose_and_scale`` (7: + log s).
+
+    Returns (T, s, H): H is the last normal matrix (unknowns: v, w and log s).
+    """
     T = np.asarray(T_init, dtype=np.float64).copy()
+    scale = 1.0
     half = model.half
     corners = model.target.corners()
     b = np.asarray(contour_px, dtype=np.float64)
@@ -483,21 +553,29 @@ def refine_pose(
         pts = pts[:: int(np.ceil(len(pts) / params.max_points))]
     k_d = params.huber_k / params.sigma_depth
     k_s = params.huber_px / params.sigma_px
-    ridge = 1e-6 / 6 * np.eye(6)
+    n = 7 if with_scale else 6
+    ridge = 1e-6 / n * np.eye(n)
+    H = np.eye(n)
     for _ in range(params.iterations):
         R, t = T[:3, :3], T[:3, 3]
         p = (pts - t) @ R  # object frame
-        sd, g = box_sdf(p, half)
-        Jd = np.concatenate([-g, _cross_rows(g, p)], axis=1) / params.sigma_depth
+        sd, g = box_sdf(p, scale * half)
+        cols = [-g, _cross_rows(g, p)]
+        if with_scale:  # d sd / d log s: the faces move out by s h along their normals
+            cols.append(-(np.abs(g) * (scale * half)).sum(axis=1, keepdims=True))
+        Jd = np.concatenate(cols, axis=1) / params.sigma_depth
         rd = sd / params.sigma_depth
         wd = np.minimum(1.0, k_d / np.maximum(np.abs(rd), 1e-12))
         JdW = Jd * wd[:, None]
         H = JdW.T @ Jd
         grad = JdW.T @ rd
         if len(b) >= 6:
-            uv = _project_corner_stack(T @ _FD_STEPS, corners, K)  # (7, 8, 2)
+            c = scale * corners
+            uv = _project_corner_stack(T @ _FD_STEPS, c, K)  # (7, 8, 2)
+            if with_scale:
+                uv = np.concatenate([uv, _project_corner_stack(T[None], c * (1 + _FD_EPS), K)])
             order = _hull_order(uv[0])
-            sd_all = (polygon_signed_distance(uv[:, order], b) + 0.5) / params.sigma_px  # (M, 7)
+            sd_all = (polygon_signed_distance(uv[:, order], b) + 0.5) / params.sigma_px  # (M, 7 or 8)
             rs = sd_all[:, 0]
             Js = (sd_all[:, 1:] - rs[:, None]) / _FD_EPS
             ws = np.minimum(1.0, k_s / np.maximum(np.abs(rs), 1e-12))
@@ -511,10 +589,12 @@ def refine_pose(
             break
         if not np.all(np.isfinite(delta)):
             break
-        T = T @ _delta_matrix(delta)
+        T = T @ _delta_matrix(delta[:6])
+        if with_scale:
+            scale *= float(np.exp(np.clip(delta[6], -0.2, 0.2)))
         if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:]) < 1e-5:
             break
-    return T
+    return T, scale, H
 
 
 def surface_fit(points: np.ndarray, model: BlockModel, T_camera_object: np.ndarray, max_dist: float) -> Fit:

@@ -3,8 +3,10 @@
 One model per stage of the pipeline, in frame order (units in each key's name or
 description; pixels of the full frame):
 
-* :class:`ColourPriorParams` (``colour``): the cold-start colour prior that finds
-  candidate regions;
+* :class:`~servo_app.perception.colour_model.ColourParams` (``colour``): the
+  target's colour model, learned from confirmed detections;
+* :class:`~servo_app.perception.cold_regions.RegionParams` (``regions``): the
+  cold-start search for block-sized target-like regions off the support plane;
 * :class:`SegmentationParams` (``segmentation``): the eq.-5 features and the
   normalized cut (eqs 1-5), and the masks it may return;
 * :class:`RegistrationParams` (``registration``): the cloud, the Huber ICP (eqs
@@ -18,17 +20,8 @@ from __future__ import annotations
 from pydantic import Field
 
 from servo_app.params import Bool, DepthRangeParams, Float, Int, StageParams
-
-
-class ColourPriorParams(StageParams):
-    """Cold start: cells of the target's colour mark the regions the cut looks at."""
-
-    tolerance: Float = Field(0.1, gt=0, le=1, description="rg-chromaticity distance to the target colour")
-    min_level: Float = Field(20.0, ge=0, le=255, description="minimum mean grey level of a target cell")
-    cell_px: Int = Field(8, ge=2, le=64, description="colour-prior grid cell, px")
-    roi_margin: Float = Field(0.35, ge=0, le=5, description="region growth, fraction of the colour region")
-    roi_margin_px: Int = Field(12, ge=0, le=500, description="extra region growth, px")
-    max_regions: Int = Field(4, ge=1, le=64, description="at most this many colour regions are cut")
+from servo_app.perception.cold_regions import RegionParams
+from servo_app.perception.colour_model import ColourParams
 
 
 class SegmentationParams(StageParams):
@@ -47,6 +40,12 @@ class SegmentationParams(StageParams):
     min_mask_area_px: Int = Field(40, ge=1, description="smaller target masks are 'empty', px")
     border_px: Int = Field(
         2, ge=0, le=100, description="a mask this close to the border is leaving the view, px"
+    )
+    edge_band_px: Int = Field(
+        1,
+        ge=0,
+        le=5,
+        description="outline pixels re-decided by their target/background colour mix, px (0 = off)",
     )
     depth_step_m: Float = Field(
         0.02, gt=0, le=1, description="neighbour pixels farther apart in depth are on different surfaces, m"
@@ -69,6 +68,22 @@ class RegistrationParams(StageParams):
     hypotheses: Int = Field(4, ge=1, le=64, description="cold start: face hypotheses refined by ICP")
     refine_iterations: Int = Field(
         6, ge=0, le=100, description="Gauss-Newton iterations on depth + silhouette after ICP (0 = off)"
+    )
+    estimate_scale: Bool = Field(
+        True,
+        description="the refinement also fits the block's size factor s (checked against "
+        "validation.max_scale_error)",
+    )
+    correct_depth_scale: Bool = Field(
+        True,
+        description="measure the depth scale by the block's height above its support plane and divide the "
+        "pose by it (see validation.max_scale_error)",
+    )
+    scale_min_px: Float = Field(
+        60.0,
+        ge=0,
+        le=10000,
+        description="fit s only when the block is at least this long in the image, px (1 px < 2 %)",
     )
     sigma_px: Float = Field(0.75, gt=0, le=100, description="silhouette residual scale of the refinement, px")
     sigma_depth_m: Float = Field(0.001, gt=0, le=1, description="depth residual scale of the refinement, m")
@@ -107,6 +122,24 @@ class ValidationParams(StageParams):
     )
     support_tol_m: Float = Field(0.008, gt=0, le=0.1, description="depth agreement of the support test, m")
     max_rmse_m: Float = Field(0.004, gt=0, le=0.1, description="largest ICP inlier RMSE, m")
+    max_scale_error: Float = Field(
+        0.03,
+        gt=0,
+        le=1,
+        description="a block size factor s with |s - 1| above this (+ 3 std of s): 'inconsistent_scale'",
+    )
+    max_calibration_error: Float = Field(
+        0.15,
+        gt=0,
+        le=1,
+        description="|s - 1| above this is another object ('size_mismatch'), not a calibration error",
+    )
+    max_colour_distance: Float = Field(
+        0.1,
+        gt=0,
+        le=1,
+        description="the mask's median rg-chromaticity at most this far from the (learned) target colour",
+    )
     duplicate_m: Float = Field(0.015, gt=0, le=1, description="two fits closer than this are one block, m")
     max_candidates: Int = Field(3, ge=1, le=64, description="candidates evaluated per region")
 
@@ -115,7 +148,8 @@ class RGBDParams(DepthRangeParams):
     """``perception.rgbd``: the whole RGB-D estimator (see the module docstring for the stages)."""
 
     min_valid_depth: Float = Field(0.01, ge=0, le=1, description="fraction of valid depth pixels required")
-    colour: ColourPriorParams = Field(default_factory=ColourPriorParams)
+    colour: ColourParams = Field(default_factory=ColourParams)
+    regions: RegionParams = Field(default_factory=RegionParams)
     segmentation: SegmentationParams = Field(default_factory=SegmentationParams)
     registration: RegistrationParams = Field(default_factory=RegistrationParams)
     tracking: TrackingParams = Field(default_factory=TrackingParams)

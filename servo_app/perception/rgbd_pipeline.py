@@ -2,17 +2,21 @@
 
 ``RGBDPipeline(target, params).estimate(frame) -> ObjectPose`` runs, per frame:
 
-1. regions of interest: in **tracking mode** (the target was found in the
-   previous frame) the projection of the previous pose, grown by a margin;
-   otherwise (**cold start**) the connected regions of target-coloured cells of
-   a coarse colour-prior grid;
+1. the frame's target cue (``cold_regions.frame_cue``): the support plane of a
+   coarse depth grid, and the learned target colour against this scene
+   (``colour_model``); then the regions of interest: in **tracking mode** (the
+   target was found in the previous frame) the projection of the previous pose,
+   grown by a margin; otherwise (**cold start**) the block-sized groups of
+   target-like cells (``cold_regions.find_regions``);
 2. per region, the eq.-5 cell features and the guided recursive normalized cut
    (``segment``), then full-resolution refinement of each candidate mask; in
    tracking mode the graph covers only the *focus* (the previous silhouette
    grown by ``focus_margin``) with ``tracking_max_nodes`` cells, so the cut is
    smaller, not skipped;
-3. gray restoration + histogram equalisation of the target (eqs. 6-8) and its
-   boundary (kept for debugging and for the planar matcher);
+3. the mask's outline put where the colour is half-way between target and
+   background (``mask_edges``); with ``keep_debug``, gray restoration +
+   histogram equalisation of the target (eqs. 6-8) and its boundary, for the
+   debug images;
 4. the segmented depth as a point cloud (camera frame, metres, voxel down-sampled);
 5. cold start: model-aware face hypotheses (dominant plane + minimum-area
    rectangle), point-to-plane ICP with a Huber kernel (eqs. 12-13, open3d),
@@ -21,19 +25,26 @@
    loss (a correspondence-free point-to-surface ICP) plus the mask contour's
    distance to the projected block outline (the point-to-segment idea of eqs.
    10-11), which fixes the in-plane position and rotation that depth alone
-   leaves weak (one visible face). Tracking starts these steps from the previous
-   pose re-centred on the cloud and skips the open3d ICP (whose point-to-plane
-   system is singular when only the top face is seen);
-6. validation (silhouette IoU against the mask, fitness, RMSE, and how much of
-   the block's visible surface the depth confirms: a similar-coloured cube or
-   plate is rejected), symmetry resolution (nearest the previous estimate,
-   else the reference/desired pose, else canonical).
+   leaves weak (one visible face); the block's size factor is a seventh
+   unknown, and the depth scale is measured by the block's height above its
+   support (``depth_scale``) and divided out. Tracking starts these steps from
+   the previous pose re-centred on the cloud and skips the open3d ICP (whose
+   point-to-plane system is singular when only the top face is seen);
+6. the block check (``model_check``: silhouette IoU, fitness, RMSE, depth
+   support, size factor and depth scale), the mask's median colour against the
+   target's, symmetry resolution (nearest the previous estimate, else the
+   reference/desired pose, else canonical).
+
+A confirmed detection teaches the colour model its pixels (``TargetColour.learn``);
+``reset`` forgets it.
 
 It never raises for a bad frame and never returns a NaN pose: anything wrong
 gives ``ObjectPose.not_found(reason)``. Reasons (prefix before ":"):
 ``no_depth``, ``needs_color``, ``no_valid_depth``, ``empty_mask``,
 ``partial_mask``, ``target_leaving_image``, ``size_mismatch``,
-``too_few_points``, ``poor_fit``, ``ambiguous_target``, ``internal_error``.
+``inconsistent_scale`` (the depth scale or the intrinsics disagree with the
+block's known size), ``colour_mismatch``, ``too_few_points``, ``poor_fit``,
+``ambiguous_target``, ``internal_error``.
 """
 
 from __future__ import annotations
@@ -41,7 +52,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, ClassVar
 
@@ -54,26 +65,36 @@ from servo_app.params import expect
 from servo_app.perception import enhance
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.cloud import backproject, to_o3d, voxel_down
+from servo_app.perception.cold_regions import (
+    BlockAreas,
+    Roi,
+    find_regions,
+    frame_cue,
+    frame_support,
+    grow_box,
+)
+from servo_app.perception.colour_model import TargetColour
+from servo_app.perception.depth_scale import depth_scale_from_height
+from servo_app.perception.mask_edges import settle_boundary
+from servo_app.perception.model_check import RANK_FIT, check_block, fit_acceptable
 from servo_app.perception.ncut import NcutParams
 from servo_app.perception.register import (
     Fit,
     RefineParams,
-    depth_support,
     face_hypotheses,
     global_ransac,
     icp,
     outer_contour,
     recentre,
     refine_pose,
+    refine_pose_and_scale,
     resolve_symmetry,
     silhouette_iou,
-    silhouette_scores,
     surface_fit,
 )
 from servo_app.perception.rgbd_params import RGBDParams
 from servo_app.perception.segment import (
     Candidate,
-    ColorModel,
     SegmentParams,
     depth_components,
     occluded_contour,
@@ -81,14 +102,14 @@ from servo_app.perception.segment import (
     segment,
     spatial_extent,
 )
+from servo_app.perception.support_plane import Plane, refit_plane
+from servo_app.perception.target_cue import TargetCue
 from servo_app.perception.types import ObjectPose, PoseQuality, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
 
 log = logging.getLogger(__name__)
-
-Roi = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), pixels of the full frame
 
 
 @dataclass
@@ -100,6 +121,20 @@ class Debug:
     equalized: np.ndarray | None = None  # uint8 full frame, 0 outside the target
     rois: list[Roi] = field(default_factory=list)
     mode: str = ""
+
+
+@dataclass(frozen=True)
+class _Sizes:
+    """What the refinement measured of the block's size (NaN: not measured).
+
+    ``scale``: its size factor against the nominal block, in true depth units;
+    ``depth_scale``: the depth camera's scale from its height above the support.
+    """
+
+    scale: float = math.nan
+    scale_sigma: float = math.nan
+    depth_scale: float = math.nan
+    depth_scale_sigma: float = math.nan
 
 
 @dataclass
@@ -116,6 +151,7 @@ class _Result:
     mask_area: int = 0
     retry: Callable[[], _Result] | None = None
     occluded: float = 0.0  # fraction of the mask outline next to something nearer
+    colour_distance: float = math.inf  # rg distance of the mask's median colour to the target's
 
 
 def _index(frame: object) -> object:
@@ -162,7 +198,8 @@ class RGBDPipeline:
         self.params = params or RGBDParams()
         p = self.params
         self.model = BlockModel(target, spacing=min(0.003, p.registration.voxel_m))
-        self.colour = ColorModel(target.color_rgb, p.colour.tolerance, p.colour.min_level)
+        self.colour = TargetColour(target.color_rgb, p.colour)
+        self.block_areas = BlockAreas.of(target.size)
         self.seg_params = SegmentParams(
             ncut=NcutParams(
                 sigma_feature=p.segmentation.feature_sigma,
@@ -192,8 +229,9 @@ class RGBDPipeline:
 
     # -- state ---------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the previous pose: the next frame is a cold start."""
+        """Forget the previous pose and the learned colour: the next frame is a cold start."""
         self._prev = None
+        self.colour.reset()
 
     @property
     def tracking(self) -> bool:
@@ -220,31 +258,59 @@ class RGBDPipeline:
         Runs enhancement, cloud, registration and validation as ``estimate`` does;
         tracking state is used and updated the same way. Never raises.
         """
+        return self.estimate_with_masks(frame, [mask])
+
+    def estimate_with_masks(self, frame: Frame, masks: Sequence[np.ndarray]) -> ObjectPose:
+        """Pose from the first of several candidate masks that is the block (``estimate_with_mask``).
+
+        E.g. the largest blobs of a colour classifier, largest first: a same-coloured
+        object of another size or shape fails the model check and the next is tried.
+        The most informative failure is reported when none is the block.
+        """
         t_start = time.perf_counter()
         pose, timings = guarded(
-            f"RGB-D pipeline (given mask) on frame {_index(frame)}",
-            lambda t: self._estimate_masked(frame, np.asarray(mask, dtype=bool), t),
+            f"RGB-D pipeline (given masks) on frame {_index(frame)}",
+            lambda t: self._estimate_masked(frame, [np.asarray(m, dtype=bool) for m in masks], t),
         )
         return self._finish(frame, pose, timings, t_start)
 
-    def _estimate_masked(self, frame: Frame, mask: np.ndarray, timings: dict[str, float]) -> ObjectPose:
+    def _estimate_masked(
+        self, frame: Frame, masks: list[np.ndarray], timings: dict[str, float]
+    ) -> ObjectPose:
         p = self.params
         if frame.depth is None:
             return ObjectPose.not_found("no_depth: this pipeline needs an RGB-D frame")
-        if mask.shape != frame.depth.shape:
-            return ObjectPose.not_found(f"bad_mask: mask shape {mask.shape} != image {frame.depth.shape}")
-        ys, xs = np.nonzero(mask)
-        if len(ys) < p.segmentation.min_mask_area_px:
-            return ObjectPose.not_found(f"empty_mask: {len(ys)} px")
-        x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
-        depth = frame.depth[y0:y1, x0:x1]
-        depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.nan).astype(np.float32)
         T_track = self._prev if self.tracking else None
-        r = self._pose_from_mask(
-            frame, mask[y0:y1, x0:x1], (int(x0), int(y0)), frame.color[y0:y1, x0:x1], depth, T_track, timings
+        failures: list[_Result] = []
+        plane = frame_support(
+            frame.depth, frame.intrinsics, self.block_areas, p.regions, (p.depth_min_m, p.depth_max_m)
         )
-        self._store_debug(r, [(int(x0), int(y0), int(x1), int(y1))], "mask", frame.color.shape[:2])
-        return r.pose if r.pose is not None else ObjectPose.not_found(r.reason, mask_area=r.mask_area)
+        for mask in masks:
+            if mask.shape != frame.depth.shape:
+                return ObjectPose.not_found(f"bad_mask: mask shape {mask.shape} != image {frame.depth.shape}")
+            ys, xs = np.nonzero(mask)
+            if len(ys) < p.segmentation.min_mask_area_px:
+                failures.append(_Result(reason=f"empty_mask: {len(ys)} px", mask_area=len(ys)))
+                continue
+            pad = 8  # room for the outline's background (``settle_boundary``)
+            h, w = mask.shape
+            x0, y0 = max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad)
+            x1, y1 = min(w, int(xs.max()) + 1 + pad), min(h, int(ys.max()) + 1 + pad)
+            depth = frame.depth[y0:y1, x0:x1]
+            depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.nan).astype(
+                np.float32
+            )
+            r = self._pose_from_mask(
+                frame, mask[y0:y1, x0:x1], (x0, y0), frame.color[y0:y1, x0:x1], depth, T_track, timings, plane
+            )
+            self._store_debug(r, [(x0, y0, x1, y1)], "mask", frame.color.shape[:2])
+            if r.pose is not None:
+                return r.pose
+            failures.append(r)
+        if not failures:
+            return ObjectPose.not_found("empty_mask: no mask given")
+        best = max(failures, key=lambda r: r.rank)
+        return ObjectPose.not_found(best.reason, mask_area=best.mask_area)
 
     def _finish(
         self, frame: Frame, pose: ObjectPose, timings: dict[str, float], t_start: float
@@ -269,16 +335,24 @@ class RGBDPipeline:
             assert self._prev is not None
             roi = self._roi_from_pose(self._prev, frame.intrinsics)
             if roi is not None:
-                res = self._estimate_rois(frame, [roi], self._prev, timings, mode="tracking")
+                window = grow_box(roi, frame.intrinsics, 0.5, 0)  # the block's surroundings
+                cue = self._cue(frame, window)[0]
+                t0 = _add(timings, "cue", t0)
+                res = self._estimate_rois(frame, cue, [roi], self._prev, timings, mode="tracking")
                 if res.pose is not None:
                     return res.pose
             t0 = time.perf_counter()
-        rois = self._colour_rois(frame)
+        cue, cell_rgb, cell_z = self._cue(frame, None)
+        t0 = _add(timings, "cue", t0)
+        cold = find_regions(
+            cue, cell_rgb, cell_z, frame.intrinsics, self.block_areas, p.regions, p.segmentation.border_px
+        )
+        rois = _merge_overlapping([r.roi for r in cold.regions])
         t0 = _add(timings, "prior", t0)
         if not rois:
             self._store_debug(None, [], "cold", frame.color.shape[:2])
-            return ObjectPose.not_found("empty_mask: no target-coloured region in the image")
-        res = self._estimate_rois(frame, rois, None, timings, mode="cold")
+            return ObjectPose.not_found(cold.reason())
+        res = self._estimate_rois(frame, cue, rois, None, timings, mode="cold")
         if res.pose is not None:
             return res.pose
         return ObjectPose.not_found(res.reason or "empty_mask", mask_area=res.mask_area)
@@ -291,46 +365,9 @@ class RGBDPipeline:
         uv = K.project(c)
         x0, y0 = uv.min(axis=0)
         x1, y1 = uv.max(axis=0)
-        return self._grow(
+        return grow_box(
             (x0, y0, x1, y1), K, self.params.tracking.roi_margin, self.params.tracking.roi_margin_px
         )
-
-    def _grow(
-        self, box: tuple[float, float, float, float], K: Intrinsics, frac: float, px: int
-    ) -> Roi | None:
-        """``box`` (x0, y0, x1, y1) grown by ``frac`` of its size + ``px`` each side, clipped to the image."""
-        x0, y0, x1, y1 = box
-        mx = frac * (x1 - x0) + px
-        my = frac * (y1 - y0) + px
-        X0, Y0 = max(0, math.floor(x0 - mx)), max(0, math.floor(y0 - my))
-        X1, Y1 = min(K.width, math.ceil(x1 + mx)), min(K.height, math.ceil(y1 + my))
-        if X1 - X0 < 8 or Y1 - Y0 < 8:
-            return None
-        return X0, Y0, X1, Y1
-
-    def _colour_rois(self, frame: Frame) -> list[Roi]:
-        """Cold start: boxes around connected target-coloured regions of a coarse grid."""
-        p = self.params
-        K = frame.intrinsics
-        c = p.colour.cell_px
-        gh, gw = K.height // c, K.width // c
-        small = cv2.resize(frame.color[: gh * c, : gw * c], (gw, gh), interpolation=cv2.INTER_AREA)
-        hit = self.colour.matches(small).astype(np.uint8)
-        _, _, stats, _ = cv2.connectedComponentsWithStats(
-            cv2.dilate(hit, np.ones((3, 3), np.uint8)), connectivity=8
-        )
-        comps = [s for s in stats[1:] if s[cv2.CC_STAT_AREA] >= 6]
-        comps.sort(key=lambda s: -s[cv2.CC_STAT_AREA])
-        boxes: list[list[float]] = []
-        for s in comps[: 2 * p.colour.max_regions]:
-            x, y, w, h = (int(v) for v in s[:4])
-            boxes.append([x * c, y * c, (x + w) * c, (y + h) * c])
-        rois = [
-            r
-            for b in boxes
-            if (r := self._grow(tuple(b), K, p.colour.roi_margin, p.colour.roi_margin_px)) is not None  # type: ignore[arg-type]
-        ]
-        return _merge_overlapping(rois)[: p.colour.max_regions]
 
     # -- per region ----------------------------------------------------------
     def _cell_for(self, area_px: int, nodes: int) -> int:
@@ -338,7 +375,13 @@ class RGBDPipeline:
         return max(self.params.segmentation.min_cell_px, math.ceil(math.sqrt(max(area_px, 1) / nodes)))
 
     def _estimate_rois(
-        self, frame: Frame, rois: list[Roi], T_track: np.ndarray | None, timings: dict[str, float], mode: str
+        self,
+        frame: Frame,
+        cue: TargetCue,
+        rois: list[Roi],
+        T_track: np.ndarray | None,
+        timings: dict[str, float],
+        mode: str,
     ) -> _Result:
         p = self.params
         K = frame.intrinsics
@@ -365,7 +408,7 @@ class RGBDPipeline:
                 color,
                 depth,
                 K,
-                self.colour,
+                cue,
                 self.target.size,
                 cell,
                 self.seg_params,
@@ -377,22 +420,27 @@ class RGBDPipeline:
             if not seg.candidates:
                 failures.append(self._no_candidate(seg, K))
             for cand in seg.candidates[: p.validation.max_candidates]:
-                r = self._pose_from_candidate(frame, roi, cand, color, depth, T_track, timings)
+                r = self._pose_from_candidate(frame, cue, roi, cand, color, depth, T_track, timings)
                 (found if r.pose is not None else failures).append(r)
         if not found and T_track is None and p.registration.ransac_fallback:
             # the candidate that looked most like the block but did not fit: FPFH + RANSAC
-            fitted = [r for r in failures if r.rank == 6 and r.retry is not None]
+            fitted = [r for r in failures if r.rank == RANK_FIT and r.retry is not None]
             if fitted:
                 r = max(fitted, key=lambda r: r.iou).retry()  # type: ignore[misc]
                 (found if r.pose is not None else failures).append(r)
         t0 = time.perf_counter()
         found = _dedupe(found, p.validation.duplicate_m)
+        if len(found) > 1:  # one block-shaped object clearly nearer the target's colour than the others
+            found.sort(key=lambda r: r.colour_distance)
+            if found[0].colour_distance < 0.5 * found[1].colour_distance:
+                found = found[:1]
         if len(found) > 1 and T_track is not None:
             found.sort(key=lambda r: float(np.linalg.norm(r.pose.T_camera_object[:3, 3] - T_track[:3, 3])))  # type: ignore[union-attr]
             found = found[:1]
         _add(timings, "select", t0)
         if len(found) == 1:
             r = found[0]
+            self._learn_colour(frame, r)
             self._store_debug(r, rois, mode, frame.color.shape[:2])
             return r
         if len(found) > 1:
@@ -444,6 +492,7 @@ class RGBDPipeline:
     def _pose_from_candidate(
         self,
         frame: Frame,
+        cue: TargetCue,
         roi: Roi,
         cand: Candidate,
         color: np.ndarray,
@@ -452,7 +501,7 @@ class RGBDPipeline:
         timings: dict[str, float],
     ) -> _Result:
         t0 = time.perf_counter()
-        mask, (wx, wy) = refine_mask(cand, color, depth, self.colour, self.seg_params.depth_jump)
+        mask, (wx, wy) = refine_mask(cand, color, depth, cue, self.seg_params.depth_jump)
         h, w = mask.shape
         _add(timings, "refine", t0)
         return self._pose_from_mask(
@@ -463,6 +512,7 @@ class RGBDPipeline:
             depth[wy : wy + h, wx : wx + w],
             T_track,
             timings,
+            cue.plane,
         )
 
     def _pose_from_mask(
@@ -474,10 +524,13 @@ class RGBDPipeline:
         wdepth: np.ndarray,
         T_track: np.ndarray | None,
         timings: dict[str, float],
+        plane: Plane | None,
         allow_global: bool = False,
         split: bool = True,
     ) -> _Result:
         """Everything after segmentation, on a window (``mask``, colour, depth) at ``origin`` (x, y).
+
+        ``plane``: the frame's support plane (for the depth scale), None if none was found.
 
         ``allow_global``: try FPFH+RANSAC when the model-aware starts fail validation.
         ``split``: when the mask spans more than one block, split it at depth steps
@@ -492,20 +545,27 @@ class RGBDPipeline:
         res = _Result(mask=mask, roi=(ox, oy, ox + w, oy + h), mask_area=area)
 
         def piece_pose(piece: np.ndarray) -> _Result:
-            return self._pose_from_mask(frame, piece, origin, wcolor, wdepth, T_track, timings, split=False)
+            return self._pose_from_mask(
+                frame, piece, origin, wcolor, wdepth, T_track, timings, plane, split=False
+            )
 
         res.retry = lambda: self._pose_from_mask(  # the global fallback, if every candidate fails
-            frame, mask, origin, wcolor, wdepth, T_track, timings, allow_global=True
+            frame, mask, origin, wcolor, wdepth, T_track, timings, plane, allow_global=True
         )
         if area < p.segmentation.min_mask_area_px:
             res.reason = f"empty_mask: {area} px"
             return res
-        mask = np.ascontiguousarray(mask, dtype=bool)
+        mask = settle_boundary(np.ascontiguousarray(mask, dtype=bool), wcolor, p.segmentation.edge_band_px)
+        t0 = _add(timings, "edges", t0)
+        area = int(np.count_nonzero(mask))
+        res.mask, res.mask_area = mask, area
         bx0, by0, bw, bh = cv2.boundingRect(mask.view(np.uint8))
         bx1, by1 = bx0 + bw, by0 + bh
         b = p.segmentation.border_px
         if bx0 + ox <= b or by0 + oy <= b or bx1 + ox >= K.width - b or by1 + oy >= K.height - b:
             res.reason, res.rank = "target_leaving_image: mask touches the image border", 2
+            if split:  # a same-coloured object at the border, touching the block in the image
+                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
             return res
         zs = wdepth[mask]
         zs = zs[np.isfinite(zs)]
@@ -525,12 +585,15 @@ class RGBDPipeline:
                 f"size_mismatch: {area} px > {a_max:.0f} px for the block at {z_med:.2f} m",
                 3,
             )
+            if split:  # the block and a same-coloured object touching it in the image
+                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
             return res
         # gray restoration + equalisation + boundary (eqs. 6-8)
-        sub = mask[by0:by1, bx0:bx1]
-        res.equalized = enhance.equalize_region(enhance.gray(wcolor[by0:by1, bx0:bx1]), sub)
-        res.boundary = enhance.boundary_pixels(sub, (ox + bx0, oy + by0))
-        t0 = _add(timings, "enhance", t0)
+        if self.keep_debug:  # their outputs are for debug images, not used by the registration
+            sub = mask[by0:by1, bx0:bx1]
+            res.equalized = enhance.equalize_region(enhance.gray(wcolor[by0:by1, bx0:bx1]), sub)
+            res.boundary = enhance.boundary_pixels(sub, (ox + bx0, oy + by0))
+            t0 = _add(timings, "enhance", t0)
         # cloud
         step = max(1, int(p.registration.voxel_m * K.fx / z_med / 2))
         pts = backproject(wdepth, K, mask, (p.depth_min_m, p.depth_max_m), step=step, offset=(ox, oy))
@@ -566,7 +629,7 @@ class RGBDPipeline:
             if iou > 0.9 and fit.fitness > 0.9:
                 break
         t0 = _add(timings, "icp" if T_track is None else "init", t0)
-        if (best is None or not self._acceptable(best[1], best[2])) and allow_global:
+        if (best is None or not fit_acceptable(best[1], best[2], p.validation)) and allow_global:
             T_g = global_ransac(
                 pts,
                 self.model,
@@ -585,62 +648,46 @@ class RGBDPipeline:
             res.reason, res.rank = "poor_fit: no initial pose", 5
             return res
         _, fit, iou = best
+        contour = outer_contour(mask, (ox, oy))
+        occ = occluded_contour(contour - (ox, oy), mask, wdepth, p.segmentation.depth_step_m)
+        res.occluded = float(occ.mean()) if len(occ) else 0.0
+        contour = contour[~occ]  # the block's own outline: where nothing nearer hides it
+        sizes = _Sizes()
         if p.registration.refine_iterations > 0 or T_track is not None:
-            contour = outer_contour(mask, (ox, oy))
-            occ = occluded_contour(contour - (ox, oy), mask, wdepth, p.segmentation.depth_step_m)
-            res.occluded = float(occ.mean()) if len(occ) else 0.0
-            contour = contour[~occ]
-            rp = self.refine_params if T_track is None else self.refine_params_tracking
-            T_r = refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp)
-            if np.all(np.isfinite(T_r)):
-                fit_r = surface_fit(pts, self.model, T_r, p.registration.fine_max_correspondence_m)
-                fit = Fit(T_r, fit_r.fitness, fit_r.rmse, fit_r.inliers, fit.source)
-            elif fit.source == "track":  # keep the unrefined start, scored now
-                f0 = surface_fit(
-                    pts, self.model, fit.T_camera_object, p.registration.coarse_max_correspondence_m
-                )
-                fit = Fit(fit.T_camera_object, f0.fitness, f0.rmse, f0.inliers, "track")
+            local = None if plane is None else self._local_support(plane, mask, wdepth, K, (ox, oy))
+            fit, sizes, pts = self._refine(pts, fit, K, contour, T_track, local)
             t0 = _add(timings, "refine_pose", t0)
         if not np.all(np.isfinite(fit.T_camera_object)):
             res.reason, res.rank = "poor_fit: non-finite pose", 5
             return res
-        iou, visible = silhouette_scores(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
-        res.fit, res.iou = fit, iou
-        if not self._acceptable(fit, iou):
-            kind = (
-                "partial_mask"
-                if iou < p.validation.min_iou and fit.fitness >= p.validation.min_fitness
-                else "poor_fit"
-            )
-            res.reason = (
-                f"{kind}: silhouette IoU {iou:.2f}, fitness {fit.fitness:.2f}, rmse {1000 * fit.rmse:.1f} mm"
-            )
-            res.rank = 6
-            if split:  # the mask may hold a similar-coloured neighbour too: split at depth steps
+        k = sizes.depth_scale
+        depth = frame.depth if math.isnan(k) else frame.depth / np.float32(k)
+        verdict = check_block(
+            self._model_of_size(sizes.scale),
+            fit,
+            K,
+            mask,
+            (ox, oy),
+            depth,
+            p.validation,
+            res.occluded,
+            sizes.scale,
+            sizes.scale_sigma,
+            k,
+            sizes.depth_scale_sigma,
+        )
+        res.fit, res.iou = fit, verdict.iou
+        if not verdict.ok:
+            res.reason, res.rank = verdict.reason, verdict.rank
+            if verdict.fit_failed and split:  # the mask may hold a similar-coloured neighbour too
                 return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
             return res
-        if visible < p.validation.min_visible or res.occluded > p.validation.max_occluded_outline:
+        res.colour_distance = self.colour.region_distance(wcolor[mask])
+        if res.colour_distance > p.validation.max_colour_distance:
             res.reason = (
-                f"partial_mask: {100 * visible:.0f}% of the fitted silhouette visible, "
-                f"{100 * res.occluded:.0f}% of the outline behind something nearer"
+                f"colour_mismatch: a block-shaped object {res.colour_distance:.3f} rg from the target colour"
             )
-            res.rank = 6
-            return res
-        support, n_checked = depth_support(
-            self.model,
-            fit.T_camera_object,
-            K,
-            frame.depth,
-            p.validation.support_tol_m,
-            mask=mask,
-            offset=(ox, oy),
-        )
-        if support < p.validation.min_support:
-            res.reason = (
-                f"size_mismatch: depth confirms {100 * support:.0f}% of the block's visible faces "
-                f"({n_checked} samples): another object"
-            )
-            res.rank = 7
+            res.rank = RANK_FIT + 1
             return res
         ref = T_track if T_track is not None else self.T_cdes_object
         ref_name = "previous" if T_track is not None else "reference"
@@ -655,10 +702,67 @@ class RGBDPipeline:
                 rmse=fit.rmse,
                 mask_area=area,
                 symmetry=sym + ("" if fit.source in ("icp", "track") else f"; init {fit.source}"),
+                scale=sizes.scale,
+                depth_scale=sizes.depth_scale,
             ),
             frame.t_host,
         )
         return res
+
+    def _refine(
+        self,
+        pts: np.ndarray,
+        fit: Fit,
+        K: Intrinsics,
+        contour: np.ndarray,
+        T_track: np.ndarray | None,
+        plane: Plane | None,
+    ) -> tuple[Fit, _Sizes, np.ndarray]:
+        """Gauss-Newton on depth + silhouette from ``fit``; the sizes; the cloud in true depth units.
+
+        With ``registration.estimate_scale`` (and the block at least ``scale_min_px``
+        long) the block's size factor is a seventh unknown; with
+        ``correct_depth_scale`` the depth scale is measured by the block's height
+        above ``plane`` (``depth_scale``) and the pose and the cloud are divided by it.
+        """
+        p = self.params
+        rp = self.refine_params if T_track is None else self.refine_params_tracking
+        sizes = _Sizes()
+        if p.registration.estimate_scale and self._image_length(fit.T_camera_object, K) >= (
+            p.registration.scale_min_px
+        ):
+            T_r, s_fit, s_sigma = refine_pose_and_scale(pts, self.model, fit.T_camera_object, K, contour, rp)
+        else:
+            T_r, s_fit, s_sigma = (
+                refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp),
+                math.nan,
+                math.nan,
+            )
+        if not np.all(np.isfinite(T_r)) or not (math.isnan(s_fit) or 0.5 < s_fit < 2.0):
+            if fit.source == "track":  # keep the unrefined start, scored now
+                f0 = surface_fit(
+                    pts, self.model, fit.T_camera_object, p.registration.coarse_max_correspondence_m
+                )
+                fit = Fit(fit.T_camera_object, f0.fitness, f0.rmse, f0.inliers, "track")
+            return fit, sizes, pts
+        k, k_sigma = math.nan, math.nan
+        if p.registration.correct_depth_scale:
+            k, k_sigma = depth_scale_from_height(pts, plane, T_r, self.target.size)
+            if not abs(k - 1.0) <= p.validation.max_calibration_error:
+                k, k_sigma = math.nan, math.nan
+        if not math.isnan(k):  # the data in true units: depth / k
+            pts = pts / k
+            T_r = T_r.copy()
+            T_r[:3, 3] /= k
+        sizes = _Sizes(
+            scale=s_fit if math.isnan(k) else s_fit / k,
+            scale_sigma=s_sigma,
+            depth_scale=k,
+            depth_scale_sigma=k_sigma,
+        )
+        model = self._model_of_size(sizes.scale)  # scored as the block of the fitted size
+        fit_r = surface_fit(pts, model, T_r, p.registration.fine_max_correspondence_m)
+        return Fit(T_r, fit_r.fitness, fit_r.rmse, fit_r.inliers, fit.source), sizes, pts
 
     def _split_and_retry(
         self,
@@ -683,13 +787,54 @@ class RGBDPipeline:
             return max(found, key=lambda r: r.iou)
         return max([failed, *results], key=lambda r: r.rank)
 
-    def _acceptable(self, fit: Fit, iou: float) -> bool:
+    def _cue(self, frame: Frame, window: Roi | None) -> tuple[TargetCue, np.ndarray, np.ndarray]:
+        """The target cue of ``frame`` (or of ``window`` of it) and the coarse grid (``frame_cue``)."""
         p = self.params
-        return (
-            iou >= p.validation.min_iou
-            and fit.fitness >= p.validation.min_fitness
-            and fit.rmse <= p.validation.max_rmse_m
+        return frame_cue(
+            frame.color,
+            frame.depth,  # type: ignore[arg-type]
+            frame.intrinsics,
+            self.colour,
+            self.block_areas,
+            p.regions,
+            (p.depth_min_m, p.depth_max_m),
+            window,
         )
+
+    def _local_support(
+        self, plane: Plane, mask: np.ndarray, wdepth: np.ndarray, K: Intrinsics, origin: tuple[int, int]
+    ) -> Plane:
+        """The support plane refit on the window's depth around (not under) the mask (``refit_plane``)."""
+        p = self.params
+        ring = ~(cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0)
+        pts = backproject(wdepth, K, ring, (p.depth_min_m, p.depth_max_m), step=2, offset=origin)
+        return refit_plane(pts, plane, tol=p.regions.plane_tol_m)
+
+    def _model_of_size(self, scale: float) -> BlockModel:
+        """The block model at the fitted size factor (the nominal one when it is ~1 or unknown).
+
+        The check then asks whether the data are *a* block of this shape; its size is
+        judged on its own (``inconsistent_scale``), which says more than a poor IoU.
+        """
+        if math.isnan(scale) or abs(scale - 1.0) < 0.005 or not 0.5 < scale < 2.0:
+            return self.model
+        return self.model.scaled(scale)
+
+    def _image_length(self, T: np.ndarray, K: Intrinsics) -> float:
+        """Longest extent (px) of the block's projected silhouette at ``T`` (0 behind the camera)."""
+        c = self.model.silhouette_corners(T)
+        if np.any(c[:, 2] <= 1e-3):
+            return 0.0
+        uv = K.project(c)
+        return float(np.max(uv.max(axis=0) - uv.min(axis=0)))
+
+    def _learn_colour(self, frame: Frame, r: _Result) -> None:
+        """Move the target colour model towards the pixels of a confirmed detection."""
+        if r.mask is None or r.roi is None:
+            return
+        x0, y0, _, _ = r.roi
+        h, w = r.mask.shape
+        self.colour.learn(frame.color[y0 : y0 + h, x0 : x0 + w][r.mask])
 
     def _store_debug(self, r: _Result | None, rois: list[Roi], mode: str, shape: tuple[int, int]) -> None:
         if not self.keep_debug:

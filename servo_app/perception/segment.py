@@ -17,8 +17,9 @@ Steps (all image coordinates are pixels of the full frame unless a crop
    feature) inside or outside the candidate; then the largest connected
    component is kept.
 
-"Target-coloured" is a test in rg-chromaticity (R, G over R+G+B), which does
-not change with the shading of the faces.
+"Target-coloured" is the frame's :class:`~servo_app.perception.target_cue.TargetCue`:
+the learned colour against this scene (rg-chromaticity, which does not change
+with the shading of the faces), off the support plane.
 """
 
 from __future__ import annotations
@@ -32,54 +33,7 @@ import numpy as np
 from drivers.types import Intrinsics
 from servo_app.perception.features import CellGrid, FeatureScales, cell_grid, feature_scales, pixel_features
 from servo_app.perception.ncut import NcutParams, grid_graph, recursive_ncut
-
-
-@dataclass(frozen=True)
-class ColorModel:
-    """Target colour test: rg-chromaticity within ``tol`` of the target's, brightness >= ``min_level``."""
-
-    rgb: tuple[int, int, int]
-    tol: float = 0.06
-    min_level: float = 20.0
-
-    @property
-    def chroma(self) -> np.ndarray:
-        return chromaticity(np.asarray(self.rgb, dtype=np.float32))
-
-    def matches(self, rgb: np.ndarray) -> np.ndarray:
-        """Bool array over ``rgb[..., 3]`` (0..255 floats or uint8).
-
-        ``||(R, G) / S - (r0, g0)|| < tol`` and ``S / 3 >= min_level`` with S = R + G + B,
-        evaluated without the division as ``(R - r0 S)^2 + (G - g0 S)^2 < tol^2 S^2``
-        (black, S = 0, has the chromaticity (1/3, 1/3)).
-        """
-        rgb = np.asarray(rgb)
-        if rgb.ndim == 3 and rgb.dtype == np.uint8 and rgb.flags.c_contiguous:
-            r, g, b = (p.astype(np.float32) for p in cv2.split(rgb))
-        else:
-            f = rgb.astype(np.float32, copy=False)
-            r, g, b = f[..., 0], f[..., 1], f[..., 2]
-        s = r + g + b
-        r0, g0 = (float(v) for v in self.chroma)
-        dr = r - r0 * s
-        dg = g - g0 * s
-        dr *= dr
-        dg *= dg
-        dr += dg
-        ok = dr < (self.tol * self.tol) * (s * s)
-        ok &= s >= 3.0 * self.min_level
-        if self.min_level <= 0 and float(np.hypot(1 / 3 - r0, 1 / 3 - g0)) < self.tol:
-            ok |= s == 0  # black is grey, and grey is within tol of the target
-        return ok
-
-
-def chromaticity(rgb: np.ndarray) -> np.ndarray:
-    """(r, g) = (R, G) / (R + G + B) over the last axis; (1/3, 1/3) for black."""
-    rgb = np.asarray(rgb, dtype=np.float32)
-    s = rgb.sum(axis=-1, keepdims=True)
-    safe = np.where(s > 0, s, 1.0)
-    out = rgb[..., :2] / safe
-    return np.where(s > 0, out, 1.0 / 3.0)
+from servo_app.perception.target_cue import TargetCue
 
 
 @dataclass(frozen=True)
@@ -177,7 +131,7 @@ def segment(
     color: np.ndarray,
     depth: np.ndarray,
     K: Intrinsics,
-    colour: ColorModel,
+    cue: TargetCue,
     block_size: tuple[float, float, float],
     cell: int,
     params: SegmentParams,
@@ -191,7 +145,7 @@ def segment(
     Args:
         color, depth: the region (a crop of the frame starting at ``origin``).
         K: intrinsics of the full frame.
-        colour: the target colour test.
+        cue: the frame's target test (colour against the scene, off the support).
         block_size: the block's edge lengths (m): its space diagonal bounds the extent of
             one block, its smallest face the area of a block worth splitting for.
         cell: cell size (px).
@@ -219,7 +173,7 @@ def segment(
             nodes &= fc
     t1 = time.perf_counter()
     g, _ = grid_graph(grid.feat, nodes, params.ncut)
-    tl_cell = colour.matches(grid.rgb) & nodes
+    tl_cell = cue.likely(grid.rgb, grid.z, cell, origin) & nodes
     tl = tl_cell[nodes]
     pts_grid = _cell_points(grid, K)
     pts = pts_grid[nodes]
@@ -432,7 +386,7 @@ def refine_mask(
     cand: Candidate,
     color: np.ndarray,
     depth: np.ndarray,
-    colour: ColorModel | None = None,
+    cue: TargetCue | None = None,
     depth_jump: float = 0.012,
     mixed_std: float = 6.0,
 ) -> tuple[np.ndarray, tuple[int, int]]:
@@ -440,13 +394,14 @@ def refine_mask(
 
     Cells well inside (outside) the candidate keep their coarse label; pixels of
     the cells on the candidate's boundary (one cell either side) go to the target
-    when they pass the ``colour`` test (chromaticity, which shading does not
-    change) and their depth is in the candidate's range (+- ``depth_jump``) or
-    invalid -- a similar-coloured object in front of the block fails the depth
-    test; without ``colour``, when they are nearer an inside leaf prototype in
-    eq.-5 feature space (colour only where depth is NaN). Cells whose colour standard deviation is below
-    ``mixed_std`` grey levels contain no boundary and are decided as a whole from
-    their mean; uniform candidate cells that fail the colour test are dropped.
+    when they pass the ``cue`` (colour against the scene, off the support) and
+    their depth is in the candidate's range (+- ``depth_jump``) or invalid -- a
+    similar-coloured object in front of the block fails the depth test; without
+    ``cue``, when they are nearer an inside leaf prototype in eq.-5 feature
+    space (colour only where depth is NaN). Cells whose colour standard
+    deviation is below ``mixed_std`` grey levels contain no boundary and are
+    decided as a whole from their mean; uniform candidate cells that fail the
+    cue are dropped.
     The largest 4-connected component is kept, then grown by the target-coloured
     pixels connected to it within one cell whose depth is invalid or within the
     candidate's depth range (+- ``depth_jump``).
@@ -487,17 +442,20 @@ def refine_mask(
     uniform = _cell_color_std(col, c, band.shape) <= mixed_std
     code = cm.copy()  # 0 out, 1 in, 2 per pixel
     like = None  # per pixel: the target's colour, at the candidate's depth (or none)
-    if colour is not None:
-        cell_ok = colour.matches(grid.rgb[cy0:cy1, cx0:cx1])
+    ox, oy = grid.origin
+    if cue is not None:
+        cell_ok = cue.likely(grid.rgb[cy0:cy1, cx0:cx1], grid.z[cy0:cy1, cx0:cx1], c, (ox + wx0, oy + wy0))
         code[cells & uniform & ~cell_ok] = 0  # a uniform cell not of the target's colour
         with np.errstate(invalid="ignore"):
-            like = colour.matches(col) & ((dep > z_lo) & (dep < z_hi) | ~np.isfinite(dep))
+            like = cue.likely(col, dep, 1, (ox + wx0, oy + wy0)) & (
+                (dep > z_lo) & (dep < z_hi) | ~np.isfinite(dep)
+            )
     if len(in_means) and len(out_means):
         bcells = band & has_depth
         mixed = bcells & ~uniform
         whole = bcells & uniform
         if np.any(whole):
-            if colour is not None:
+            if cue is not None:
                 zw = grid.z[cy0:cy1, cx0:cx1][whole]
                 with np.errstate(invalid="ignore"):
                     inside_w = cell_ok[whole] & (((zw > z_lo) & (zw < z_hi)) | ~np.isfinite(zw))
@@ -582,20 +540,40 @@ def depth_components(mask: np.ndarray, depth: np.ndarray, step: float, min_px: i
     return out
 
 
-def occluded_contour(contour: np.ndarray, mask: np.ndarray, depth: np.ndarray, step: float) -> np.ndarray:
+def occluded_contour(
+    contour: np.ndarray, mask: np.ndarray, depth: np.ndarray, step: float, radius: int = 3
+) -> np.ndarray:
     """Bool per contour pixel (u, v in ``mask`` coordinates): something nearer lies just outside it.
 
     The mask outline there is an occluding object's edge, not the block's
-    silhouette; the silhouette refinement must not pull the block onto it.
+    silhouette; the silhouette refinement must not pull the block onto it. In the
+    (2 ``radius`` + 1)-px square around the contour pixel, the outside is nearer
+    when the 25th percentile of its depths is more than ``step`` (m) in front of
+    the median depth of the mask pixels. Percentile and median, not the extremes:
+    flying pixels at a depth edge and a depth image shifted by a pixel or two
+    against the colour one put single block depths outside the mask and table
+    depths inside it.
     """
     if len(contour) == 0:
         return np.zeros(0, dtype=bool)
-    outside = np.where(~mask & np.isfinite(depth), depth, np.inf).astype(np.float32)
-    nearest = cv2.erode(outside, np.ones((7, 7), np.uint8), borderType=cv2.BORDER_REPLICATE)
-    inside = np.where(mask & np.isfinite(depth), depth, -np.inf).astype(np.float32)
-    local = cv2.dilate(
-        inside, np.ones((7, 7), np.uint8), borderType=cv2.BORDER_REPLICATE
-    )  # block depth nearby
-    u = np.clip(np.round(contour[:, 0]).astype(int), 0, mask.shape[1] - 1)
-    v = np.clip(np.round(contour[:, 1]).astype(int), 0, mask.shape[0] - 1)
-    return nearest[v, u] < local[v, u] - step
+    h, w = mask.shape
+    u = np.clip(np.round(contour[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(contour[:, 1]).astype(int), 0, h - 1)
+    offs = np.arange(-radius, radius + 1)
+    uu = np.clip(u[:, None, None] + offs[None, None, :], 0, w - 1)
+    vv = np.clip(v[:, None, None] + offs[None, :, None], 0, h - 1)
+    z = depth[vv, uu].reshape(len(u), -1)
+    inside = mask[vv, uu].reshape(len(u), -1)
+    z_in = _nan_quantile(np.where(inside, z, np.nan), 0.5)
+    z_out = _nan_quantile(np.where(~inside, z, np.nan), 0.25)
+    with np.errstate(invalid="ignore"):
+        return z_out < z_in - step  # NaN (no depth on a side): not occluded
+
+
+def _nan_quantile(x: np.ndarray, q: float) -> np.ndarray:
+    """Per row of ``x`` (n, m): the ``q`` quantile of its finite values (lower), NaN when none."""
+    srt = np.sort(x, axis=1)  # NaN last
+    n = np.isfinite(srt).sum(axis=1)
+    k = np.clip(np.floor(q * (n - 1)).astype(int), 0, x.shape[1] - 1)
+    out = np.take_along_axis(srt, k[:, None], axis=1)[:, 0]
+    return np.where(n > 0, out, np.nan)

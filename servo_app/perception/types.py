@@ -25,6 +25,12 @@ class PoseQuality:
         mask_area: pixels in the target mask.
         symmetry: which equivalent pose of a symmetric block was chosen and why.
         timings_ms: per-stage wall time in milliseconds.
+        scale: the block size factor that best explains the depth and the silhouette
+            (1 = the nominal block; NaN when not checked): far from 1 means the
+            intrinsics or the depth scale disagree with the block's known size.
+        depth_scale: what the depth read against the truth, measured by the block's
+            height above its support plane (NaN when not measured); the pose is
+            already corrected for it.
     """
 
     found: bool
@@ -35,6 +41,8 @@ class PoseQuality:
     mask_area: int = 0
     symmetry: str = ""
     timings_ms: dict[str, float] = field(default_factory=dict)
+    scale: float = float("nan")
+    depth_scale: float = float("nan")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ def test_traditional_baseline_returns_an_object_pose() -> None:
     T = box_pose(0.4, (0.0, 0.0), 0.5, (0.3, 0.2))
     frame, _ = render_frame(T, seed=31)
     pose = TraditionalPipeline(params=TraditionalParams(), seed=1).estimate(frame)
-    assert {"cloud", "voxel", "plane", "global", "total"} <= set(pose.quality.timings_ms)
+    assert {"prior", "cloud", "global", "icp", "validate", "total"} <= set(pose.quality.timings_ms)
     if pose.found:  # RANSAC on FPFH is not reliable on a box; it must not crash
         assert np.all(np.isfinite(pose.T_camera_object))
     empty = TraditionalPipeline().estimate(type(frame)(frame.color, None, frame.intrinsics, 0, 0.0))

@@ -71,11 +71,20 @@ def test_every_key_of_an_estimator_section_reaches_the_estimator(name: str) -> N
     for path, value in changes:
         cfg = cfg_with(**{f"perception.{name}.{'.'.join(path)}": value})
         est = wiring.build_estimator(cfg, name)
-        params = est.params if hasattr(est, "params") else None
-        if name == "hsv":  # its pose stage parameters come from perception.rgbd; its own are attributes
-            params = cfg.perception.hsv
-            assert est.min_area == cfg.perception.hsv.min_area_px
-        assert _get(params, path) == value, f"perception.{name}.{'.'.join(path)} did not arrive"
+        key = f"perception.{name}.{'.'.join(path)}"
+        if name == "hsv":  # its own keys are attributes; its pose stage runs with perception.rgbd
+            assert est.rgbd.params is cfg.perception.rgbd
+            arrived = {
+                "min_area_px": est.min_area,
+                "candidates": est.candidates,
+                # hsv-train's defaults, read by that command from this section
+                "samples_per_class": cfg.perception.hsv.samples_per_class,
+                "coverage": cfg.perception.hsv.coverage,
+            }
+            assert path[0] in arrived, f"{key}: no check of where it goes"
+            assert arrived[path[0]] == value, f"{key} did not arrive"
+            continue
+        assert _get(est.params, path) == value, f"{key} did not arrive"
 
 
 def test_the_rgbd_estimator_holds_the_config_section_itself() -> None:

@@ -70,6 +70,22 @@ def test_hsv_without_a_model_segments_the_target_colour_then_registers_depth_or_
     assert est._prev is None
 
 
+def test_hsv_rejects_a_larger_object_of_the_block_colour_and_takes_the_block():
+    """A bigger box of the block's exact colour is the largest blob; the pose stage rejects its size."""
+    from drivers.types import DEFAULT_TARGET
+    from tests.fakes.perception_synth import box_pose, distractor_beside, render_frame
+
+    T = box_pose(0.45, (-0.05, 0.0), 0.3, (0.2, 0.0))
+    big = distractor_beside(T, (0.13, 0.08, 0.05), DEFAULT_TARGET.color_rgb, (0.14, 0.0))
+    frame, _ = render_frame(T, distractors=(big,), seed=14)
+    one = build_estimator(cfg_with(**{"perception.estimator": "hsv", "perception.hsv.candidates": 1}))
+    pose = one.estimate(frame)  # paper 2's largest blob only: the big box, rejected -- never reported
+    assert not pose.found and pose.quality.reason.split(":")[0] in ("size_mismatch", "inconsistent_scale")
+    est = build_estimator(cfg_with(**{"perception.estimator": "hsv"}))
+    assert est.candidates == 3
+    _assert_close(est.estimate(frame), T, 2.0, 1.0)
+
+
 def test_hsv_min_area_px_reaches_the_segmentation():
     frame, _ = _frame()
     est = build_estimator(cfg_with(**{"perception.estimator": "hsv", "perception.hsv.min_area_px": 10**6}))
@@ -174,21 +190,29 @@ def test_hsv_class_name_needs_a_model_file():
 def test_traditional_pipeline_from_the_config():
     from servo_app.perception.traditional import TraditionalPipeline
 
-    cfg = cfg_with(
-        **{
-            "perception.estimator": "traditional",
-            "perception.traditional.depth_max_m": 0.9,
-            "perception.traditional.huber_k_m": 0.003,
-            "run.seed": 4,
-        }
-    )
-    est = build_estimator(cfg)
+    def baseline(seed: int) -> TraditionalPipeline:
+        return build_estimator(
+            cfg_with(
+                **{
+                    "perception.estimator": "traditional",
+                    "perception.traditional.depth_max_m": 0.9,
+                    "perception.traditional.huber_k_m": 0.003,
+                    "run.seed": seed,
+                }
+            )
+        )
+
+    est = baseline(2)
     assert isinstance(est, TraditionalPipeline)
     p = est.params
-    assert (p.depth_min_m, p.depth_max_m, p.huber_k_m, est.seed) == (0.1, 0.9, 0.003, 4)
+    assert (p.depth_min_m, p.depth_max_m, p.huber_k_m, est.seed) == (0.1, 0.9, 0.003, 2)
     frame, T = _frame()
-    pose = est.estimate(frame)  # FPFH + RANSAC on a box is unreliable: locate it only
-    assert pose.found and np.linalg.norm(pose.T_camera_object[:3, 3] - T[:3, 3]) < 0.015
+    pose = est.estimate(frame)
+    assert pose.found and np.linalg.norm(pose.T_camera_object[:3, 3] - T[:3, 3]) < 0.005
+    # RANSAC on a box's faces is seed-sensitive: with this seed every run swaps the block's
+    # axes; the block check rejects that fit -- the baseline never reports it as a pose
+    wrong = baseline(4).estimate(frame)
+    assert not wrong.found and wrong.quality.reason.split(":")[0] in ("partial_mask", "poor_fit")
     pose = est.estimate(_frame(depth=False)[0])
     assert not pose.found and pose.quality.reason.startswith("no_depth")
     near = build_estimator(

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from servo_app.perception.cold_regions import BlockAreas, RegionParams, frame_cue
+from servo_app.perception.colour_model import TargetColour
 from servo_app.perception.ncut import (
     NcutParams,
     best_threshold,
@@ -14,10 +16,8 @@ from servo_app.perception.ncut import (
     recursive_ncut,
 )
 from servo_app.perception.segment import (
-    ColorModel,
     SegmentParams,
     _split_disconnected,
-    chromaticity,
     depth_components,
     segment,
     spatial_extent,
@@ -106,20 +106,6 @@ def test_grid_graph_weights_are_the_affinity_of_eq_11() -> None:
     assert set(got) == set(want)
     assert all(abs(got[k] - want[k]) < 1e-9 for k in want)
     np.testing.assert_allclose(g.degree, g.W.toarray().sum(axis=1))
-
-
-def test_colour_test_is_the_chromaticity_distance() -> None:
-    rng = np.random.default_rng(5)
-    rgb = rng.integers(0, 256, (50, 60, 3), dtype=np.uint8)
-    rgb[:5] = 0
-    rgb[5:20] = (np.array([235, 110, 170]) * rng.uniform(0.1, 1.1, (15, 60, 1))).clip(0, 255).astype(np.uint8)
-    for model in (ColorModel((235, 110, 170), 0.1, 20.0), ColorModel((90, 90, 90), 0.05, 0.0)):
-        d = np.linalg.norm(chromaticity(rgb) - model.chroma, axis=-1)
-        want = (d < model.tol) & (rgb.astype(np.float32).mean(axis=-1) >= model.min_level)
-        assert want.any() and not want.all()
-        np.testing.assert_array_equal(model.matches(rgb), want)
-        np.testing.assert_array_equal(model.matches(rgb[:, ::2]), want[:, ::2])  # strided
-        np.testing.assert_array_equal(model.matches(rgb.reshape(-1, 3).astype(float)), want.ravel())
 
 
 def test_leaves_are_split_into_depth_connected_regions() -> None:
@@ -234,12 +220,22 @@ def test_guided_segmentation_separates_similar_colour_objects_at_other_depths() 
     T = box_pose(0.42, (0.0, 0.0), 0.4, (0.2, -0.1))
     plate = distractor_beside(T, (0.08, 0.06, 0.012), (240, 120, 175), (0.12, 0.0), lift=0.06)
     frame, truth = render_frame(T, distractors=(plate,), seed=3)
+    size = (0.08, 0.05, 0.04)
+    cue, _, _ = frame_cue(
+        frame.color,
+        frame.depth,
+        frame.intrinsics,
+        TargetColour((235, 110, 170)),
+        BlockAreas.of(size),
+        RegionParams(),
+        (0.1, 1.5),
+    )
     seg = segment(
         frame.color,
         frame.depth,
         frame.intrinsics,
-        ColorModel((235, 110, 170)),
-        (0.08, 0.05, 0.04),
+        cue,
+        size,
         12,
         SegmentParams(),
     )

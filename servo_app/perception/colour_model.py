@@ -1,0 +1,206 @@
+"""The target's colour, learned and judged against the scene: a likelihood ratio on chromaticity.
+
+Chromaticity ``c = (R, G) / (R + G + B)`` does not change with the shading of a
+face, so the block's faces share one. The test of a pixel (or cell) is:
+
+* **the target**: a Gaussian in chromaticity, ``N(μ, Σ)``. It starts at the
+  nominal ``target.color_rgb`` with the isotropic spread ``spread`` (what white
+  balance and the light's colour may do to it) and is **learned** from every
+  confirmed detection (``learn``): an exponential average of the block's own
+  pixels, its mean held within ``max_learned_shift`` of the nominal colour and its
+  spread between a sensor-noise floor and ``spread``;
+* **the background**: a histogram of the chromaticity of cells known not to be the
+  block -- the support plane it stands on, when one is found, else the whole frame
+  -- smoothed, with a floor (``for_scene``);
+* the **gate**: within ``max_distance`` Mahalanobis units of ``μ`` and bright
+  enough (``min_level``) -- what the target's colour may look like at all;
+* **distinct**: the gate and ``p(c | target) / p(c | background) >=
+  likelihood_ratio`` -- the colour alone tells the pixel from this scene's
+  background: a pink block on a grey table is distinct, a wood table a few
+  hundredths of chromaticity from the block's pink is not (its pixels then need
+  the geometry of :mod:`~servo_app.perception.target_cue`).
+
+Colour is never the only test: the RGB-D estimator also checks the support
+plane, the block's size and shape, and the model fit before it reports a pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from servo_app.params import Float, Int, StageParams
+
+#: Smallest chromaticity std the learned model may reach (sensor noise on a face, rg units).
+MIN_SPREAD = 0.008
+
+
+class ColourParams(StageParams):
+    """``perception.rgbd.colour``: the target colour model (chromaticity, rg units)."""
+
+    spread: Float = Field(
+        0.05,
+        gt=0,
+        le=0.3,
+        description="std of the target rg-chromaticity before learning (WB, light colour)",
+    )
+    max_distance: Float = Field(
+        3.0, gt=0, le=10, description="farther from the target colour (Mahalanobis units) is never the target"
+    )
+    likelihood_ratio: Float = Field(
+        2.0, gt=0, le=1e6, description="p(c | target) / p(c | background) a target-like pixel must reach"
+    )
+    min_level: Float = Field(20.0, ge=0, le=255, description="minimum mean grey level of a target pixel")
+    background_bins: Int = Field(48, ge=8, le=256, description="bins per chromaticity axis of the background")
+    learn_rate: Float = Field(
+        0.2,
+        ge=0,
+        le=1,
+        description="weight of a confirmed detection in the learned colour (0 = off)",
+    )
+    max_learned_shift: Float = Field(
+        0.06, ge=0, le=0.3, description="the learned mean stays this close to the nominal colour (rg units)"
+    )
+
+
+def chromaticity(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(r, g, S) per pixel of ``rgb[..., 3]``: chromaticity (float32) and S = R + G + B (black: 1/3, 1/3)."""
+    if rgb.ndim == 3 and rgb.dtype == np.uint8 and rgb.flags.c_contiguous:
+        R, G, B = (p.astype(np.float32) for p in cv2.split(rgb))
+    else:
+        f = np.asarray(rgb, dtype=np.float32)
+        R, G, B = f[..., 0], f[..., 1], f[..., 2]
+    s = R + G + B
+    inv = np.where(s > 0, 1.0 / np.maximum(s, 1e-6), 0.0).astype(np.float32)
+    r = np.where(s > 0, R * inv, 1.0 / 3.0).astype(np.float32)
+    g = np.where(s > 0, G * inv, 1.0 / 3.0).astype(np.float32)
+    return r, g, s
+
+
+class SceneColour:
+    """The colour tests of one frame: the target model against this scene's background (module doc)."""
+
+    def __init__(
+        self, mean: np.ndarray, cov: np.ndarray, log_ratio: np.ndarray, params: ColourParams
+    ) -> None:
+        self.mean = mean
+        self.inv_cov = np.linalg.inv(cov)
+        self._log_ratio = log_ratio  # (bins, bins): log p(target) - log p(background) per bin
+        self.params = params
+        self._log_tau = float(np.log(params.likelihood_ratio))
+
+    def _scores(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r, g, s = chromaticity(rgb)
+        dr, dg = r - self.mean[0], g - self.mean[1]
+        a, b, c = self.inv_cov[0, 0], self.inv_cov[0, 1], self.inv_cov[1, 1]
+        m2 = a * dr * dr + 2 * b * dr * dg + c * dg * dg
+        n = self._log_ratio.shape[0]
+        ir = np.clip((r * n).astype(np.int32), 0, n - 1)
+        ig = np.clip((g * n).astype(np.int32), 0, n - 1)
+        return m2, self._log_ratio[ir, ig], s
+
+    def tests(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(gate, distinct) bools over ``rgb[..., 3]`` (0..255, uint8 or float).
+
+        ``gate``: within ``max_distance`` of the target colour and at least ``min_level``
+        bright; ``distinct``: ``gate`` and ``p(c | target) / p(c | background) >=
+        likelihood_ratio`` -- the colour alone tells the pixel from this scene's background.
+        """
+        m2, lr, s = self._scores(rgb)
+        p = self.params
+        gate = (m2 <= p.max_distance**2) & (s >= 3.0 * p.min_level)
+        return gate, gate & (lr >= self._log_tau)
+
+    def gate(self, rgb: np.ndarray) -> np.ndarray:
+        """Bool over ``rgb[..., 3]``: could be the target by colour (see :meth:`tests`)."""
+        return self.tests(rgb)[0]
+
+    def distance(self, rgb: np.ndarray) -> np.ndarray:
+        """Mahalanobis distance of each colour to the target's (chromaticity units of its spread)."""
+        return np.sqrt(self._scores(rgb)[0])
+
+
+class TargetColour:
+    """The target's chromaticity model, with the state learned from confirmed detections (see module doc)."""
+
+    def __init__(self, rgb: tuple[int, int, int], params: ColourParams | None = None) -> None:
+        self.params = params or ColourParams()
+        r, g, _ = chromaticity(np.asarray([[rgb]], dtype=np.float32))
+        self.nominal = np.array([float(r[0, 0]), float(g[0, 0])])
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget what was learned: back to the nominal colour and spread."""
+        self.mean = self.nominal.copy()
+        self.cov = np.eye(2) * self.params.spread**2
+        self.n_learned = 0
+
+    def learn(self, rgb_pixels: np.ndarray) -> None:
+        """Move the model towards a confirmed detection's pixels (N, 3), within the configured bounds."""
+        p = self.params
+        if p.learn_rate <= 0 or len(rgb_pixels) < 20:
+            return
+        r, g, s = chromaticity(np.asarray(rgb_pixels, dtype=np.float32).reshape(-1, 1, 3))
+        ok = (s >= 3.0 * p.min_level).ravel()
+        if ok.sum() < 20:
+            return
+        c = np.stack([r.ravel()[ok], g.ravel()[ok]], axis=1).astype(np.float64)
+        m = np.median(c, axis=0)
+        a = p.learn_rate
+        mean = (1 - a) * self.mean + a * m
+        shift = mean - self.nominal
+        norm = float(np.linalg.norm(shift))
+        if norm > p.max_learned_shift:
+            mean = self.nominal + shift * (p.max_learned_shift / norm)
+        cov = (1 - a) * self.cov + a * np.cov(c.T)
+        w, v = np.linalg.eigh(cov)
+        w = np.clip(w, MIN_SPREAD**2, p.spread**2)
+        self.mean, self.cov = mean, (v * w) @ v.T
+        self.n_learned += 1
+
+    def region_distance(self, rgb_pixels: np.ndarray) -> float:
+        """rg distance of the median chromaticity of ``rgb_pixels`` (N, 3) to the model's mean (inf: none).
+
+        A region-level test: the median of hundreds of pixels is far steadier than
+        any one of them, so it can be held much closer to the target than the
+        per-pixel gate. Pixels darker than ``min_level`` are ignored.
+        """
+        r, g, s = chromaticity(np.asarray(rgb_pixels, dtype=np.float32).reshape(-1, 1, 3))
+        ok = (s >= 3.0 * self.params.min_level).ravel()
+        if int(ok.sum()) < 10:
+            return math.inf
+        c = np.array([np.median(r.ravel()[ok]), np.median(g.ravel()[ok])])
+        return float(np.linalg.norm(c - self.mean))
+
+    def for_scene(self, cell_rgb: np.ndarray, support: np.ndarray | None = None) -> SceneColour:
+        """The test for one frame from its cell-mean colours (gh, gw, 3) and its support-plane cells.
+
+        ``support`` (gh, gw) bool marks the cells of the plane the block stands on: when
+        there are enough of them they are the background sample, else the whole frame is.
+        """
+        p = self.params
+        r, g, s = chromaticity(np.ascontiguousarray(cell_rgb, dtype=np.float32))
+        valid = s >= 3.0 * p.min_level
+        sample = valid
+        if support is not None and int((valid & support).sum()) >= 50:
+            sample = valid & support
+        n = p.background_bins
+        ir = np.clip((r[sample] * n).astype(np.int64), 0, n - 1)
+        ig = np.clip((g[sample] * n).astype(np.int64), 0, n - 1)
+        counts = np.bincount(ir * n + ig, minlength=n * n).reshape(n, n).astype(np.float32)
+        hist = cv2.GaussianBlur(counts, (5, 5), 1.0)
+        total = max(float(hist.sum()), 1.0)
+        area = 1.0 / (n * n)
+        floor = 0.05 / 0.5  # 5 % of the mass spread over the chromaticity triangle (area 1/2)
+        p_bg = hist / (total * area) + floor
+        centres = (np.arange(n) + 0.5) / n
+        cr, cg = np.meshgrid(centres, centres, indexing="ij")
+        d = np.stack([cr - self.mean[0], cg - self.mean[1]], axis=-1)
+        inv = np.linalg.inv(self.cov)
+        m2 = np.einsum("...i,ij,...j->...", d, inv, d)
+        log_pt = -0.5 * m2 - np.log(2 * np.pi * np.sqrt(np.linalg.det(self.cov)))
+        log_ratio = (log_pt - np.log(p_bg)).astype(np.float32)
+        return SceneColour(self.mean.copy(), self.cov.copy(), log_ratio, p)

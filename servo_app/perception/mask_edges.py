@@ -1,0 +1,61 @@
+"""Put a target mask's outline where the colour is half-way between the target and its background.
+
+Optics blur, chroma subsampling (YUY2 averages the colour of pixel pairs) and
+motion blur mix the target's colour into the pixels just outside it. A colour
+test that accepts a pixel with a little of the target's colour in it therefore
+grows the mask by a pixel or so all round -- enough to bias the silhouette of a
+150 px block by ~1 % (its apparent size, hence its distance or the depth-scale
+check). For a symmetric blur the true edge is where a pixel is half target,
+half background, so each pixel within ``band`` px of the outline is re-decided
+by its mixing fraction
+
+    alpha = ((c - b) . (t - b)) / |t - b|^2,   in the mask  <=>  alpha >= 0.5,
+
+with ``c`` its colour, ``t`` the mean colour of the mask pixels more than
+``band`` px inside within a ``window`` x ``window`` neighbourhood (the adjacent
+face: faces are shaded differently) and ``b`` the mean of the non-mask pixels
+more than ``band`` px outside it. Pixels whose ``|t - b|`` is below
+``min_contrast`` grey levels (the colours do not tell them apart) keep their
+label. Colours are RGB 0..255; the mask and the image are the same window.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def settle_boundary(
+    mask: np.ndarray,
+    color: np.ndarray,
+    band: int = 1,
+    window: int = 7,
+    min_contrast: float = 12.0,
+) -> np.ndarray:
+    """The bool ``mask`` (h, w) with its outline pixels re-decided on ``color`` (h, w, 3) (module doc)."""
+    if band <= 0 or not np.any(mask):
+        return mask
+    m8 = np.ascontiguousarray(mask, dtype=np.uint8)
+    k_band = np.ones((2 * band + 1, 2 * band + 1), np.uint8)
+    k_core = np.ones((2 * band + 3, 2 * band + 3), np.uint8)
+    edge = (cv2.dilate(m8, k_band) > 0) & ~(cv2.erode(m8, k_band, borderValue=0) > 0)
+    if not np.any(edge):
+        return mask
+    inside = cv2.erode(m8, k_core, borderValue=0).astype(np.float32)
+    outside = (1 - cv2.dilate(m8, k_core)).astype(np.float32)
+    col = np.asarray(color, dtype=np.float32)
+    size = (window, window)
+    n_in = cv2.boxFilter(inside, -1, size, normalize=False)
+    n_out = cv2.boxFilter(outside, -1, size, normalize=False)
+    ys, xs = np.nonzero(edge & (n_in > 0) & (n_out > 0))
+    if len(ys) == 0:
+        return mask
+    t = cv2.boxFilter(col * inside[..., None], -1, size, normalize=False)[ys, xs] / n_in[ys, xs, None]
+    b = cv2.boxFilter(col * outside[..., None], -1, size, normalize=False)[ys, xs] / n_out[ys, xs, None]
+    d = t - b
+    contrast2 = np.einsum("ij,ij->i", d, d)
+    alpha = np.einsum("ij,ij->i", col[ys, xs] - b, d) / np.maximum(contrast2, 1e-6)
+    decided = contrast2 >= min_contrast**2
+    out = np.asarray(mask, dtype=bool).copy()
+    out[ys[decided], xs[decided]] = alpha[decided] >= 0.5
+    return out
