@@ -82,7 +82,7 @@ perception:
       huber_k_m: 0.002   # Huber loss threshold k of eq 12 (m)
       icp_iterations: 12 # ICP iterations per stage (two stages)
       voxel_m: 0.003     # scene-cloud voxel (m)
-      ransac_fallback: true     # FPFH + RANSAC when the model-aware start fails
+      ransac_fallback: false    # FPFH + RANSAC when the model-aware start fails (slow)
     tracking:
       enabled: true      # reuse the previous pose + region when the target was seen last frame
       roi_margin_px: 10  # extra margin around the projected previous pose (px)

@@ -143,7 +143,8 @@ class TargetColour:
         p = self.params
         if p.learn_rate <= 0 or len(rgb_pixels) < 20:
             return
-        r, g, s = chromaticity(np.asarray(rgb_pixels, dtype=np.float32).reshape(-1, 1, 3))
+        step = max(1, len(rgb_pixels) // 2000)  # a couple of thousand pixels say as much as all
+        r, g, s = chromaticity(np.asarray(rgb_pixels[::step], dtype=np.float32).reshape(-1, 1, 3))
         ok = (s >= 3.0 * p.min_level).ravel()
         if ok.sum() < 20:
             return

@@ -65,7 +65,7 @@ class RegistrationParams(StageParams):
     )
     icp_iterations: Int = Field(12, ge=1, le=1000, description="ICP iterations per stage (two stages)")
     icp_max_points: Int = Field(700, ge=50, le=100000, description="scene points used by ICP (subsampled)")
-    hypotheses: Int = Field(4, ge=1, le=64, description="cold start: face hypotheses refined by ICP")
+    hypotheses: Int = Field(2, ge=1, le=64, description="cold start: face hypotheses refined by ICP")
     refine_iterations: Int = Field(
         6, ge=0, le=100, description="Gauss-Newton iterations on depth + silhouette after ICP (0 = off)"
     )
@@ -88,7 +88,9 @@ class RegistrationParams(StageParams):
     sigma_px: Float = Field(0.75, gt=0, le=100, description="silhouette residual scale of the refinement, px")
     sigma_depth_m: Float = Field(0.001, gt=0, le=1, description="depth residual scale of the refinement, m")
     min_points: Int = Field(30, ge=4, description="fewer cloud points: 'too_few_points'")
-    ransac_fallback: Bool = Field(True, description="FPFH + RANSAC when every model-aware start fails")
+    ransac_fallback: Bool = Field(
+        False, description="FPFH + RANSAC when every model-aware start fails (slow; rescued no tuning frame)"
+    )
     ransac_iterations: Int = Field(5000, ge=100, le=10**7, description="RANSAC iterations of the fallback")
 
 
@@ -142,6 +144,12 @@ class ValidationParams(StageParams):
     )
     duplicate_m: Float = Field(0.015, gt=0, le=1, description="two fits closer than this are one block, m")
     max_candidates: Int = Field(3, ge=1, le=64, description="candidates evaluated per region")
+    max_fits: Int = Field(
+        4,
+        ge=1,
+        le=100,
+        description="registrations per frame, over all regions, pieces and the RANSAC fallback",
+    )
 
 
 class RGBDParams(DepthRangeParams):

@@ -152,6 +152,7 @@ class _Result:
     retry: Callable[[], _Result] | None = None
     occluded: float = 0.0  # fraction of the mask outline next to something nearer
     colour_distance: float = math.inf  # rg distance of the mask's median colour to the target's
+    unchecked: bool = False  # not registered: the frame's registration budget was spent
 
 
 def _index(frame: object) -> object:
@@ -226,6 +227,8 @@ class RGBDPipeline:
         self.keep_debug = keep_debug
         self.debug = Debug()
         self._prev: np.ndarray | None = None
+        self._scaled_models: dict[float, BlockModel] = {}
+        self._fits_left = self.params.validation.max_fits  # registrations left in this frame
 
     # -- state ---------------------------------------------------------------
     def reset(self) -> None:
@@ -278,6 +281,7 @@ class RGBDPipeline:
         self, frame: Frame, masks: list[np.ndarray], timings: dict[str, float]
     ) -> ObjectPose:
         p = self.params
+        self._fits_left = p.validation.max_fits
         if frame.depth is None:
             return ObjectPose.not_found("no_depth: this pipeline needs an RGB-D frame")
         T_track = self._prev if self.tracking else None
@@ -321,6 +325,7 @@ class RGBDPipeline:
 
     def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
         p = self.params
+        self._fits_left = p.validation.max_fits
         t0 = time.perf_counter()
         if frame.depth is None:
             return ObjectPose.not_found("no_depth: this pipeline needs an RGB-D frame")
@@ -422,7 +427,7 @@ class RGBDPipeline:
             for cand in seg.candidates[: p.validation.max_candidates]:
                 r = self._pose_from_candidate(frame, cue, roi, cand, color, depth, T_track, timings)
                 (found if r.pose is not None else failures).append(r)
-        if not found and T_track is None and p.registration.ransac_fallback:
+        if not found and T_track is None and p.registration.ransac_fallback and self._fits_left > 0:
             # the candidate that looked most like the block but did not fit: FPFH + RANSAC
             fitted = [r for r in failures if r.rank == RANK_FIT and r.retry is not None]
             if fitted:
@@ -438,6 +443,15 @@ class RGBDPipeline:
             found.sort(key=lambda r: float(np.linalg.norm(r.pose.T_camera_object[:3, 3] - T_track[:3, 3])))  # type: ignore[union-attr]
             found = found[:1]
         _add(timings, "select", t0)
+        unchecked = sum(r.unchecked for r in failures)
+        if len(found) == 1 and unchecked and T_track is None:
+            # a block was found, but a candidate that might be a second one was never checked
+            self._store_debug(found[0], rois, mode, frame.color.shape[:2])
+            return _Result(
+                reason=f"ambiguous_target: {unchecked} more candidate(s) left unchecked "
+                f"(validation.max_fits = {p.validation.max_fits})",
+                rank=9,
+            )
         if len(found) == 1:
             r = found[0]
             self._learn_colour(frame, r)
@@ -608,6 +622,11 @@ class RGBDPipeline:
             if split:  # e.g. a similar-coloured object in front of the block: split at depth steps
                 return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
             return res
+        if self._fits_left <= 0:  # the frame's work budget: this candidate is not registered
+            res.reason, res.rank = f"poor_fit: not registered ({p.validation.max_fits} fits per frame)", 4
+            res.unchecked = True
+            return res
+        self._fits_left -= 1
         # initial poses
         if T_track is not None:
             hyps = [recentre(T_track, pts, self.model)]
@@ -818,7 +837,13 @@ class RGBDPipeline:
         """
         if math.isnan(scale) or abs(scale - 1.0) < 0.005 or not 0.5 < scale < 2.0:
             return self.model
-        return self.model.scaled(scale)
+        key = round(scale / 0.005) * 0.005  # models cached in steps of 0.5 %
+        model = self._scaled_models.get(key)
+        if model is None:
+            if len(self._scaled_models) > 64:
+                self._scaled_models.clear()
+            model = self._scaled_models[key] = self.model.scaled(key)
+        return model
 
     def _image_length(self, T: np.ndarray, K: Intrinsics) -> float:
         """Longest extent (px) of the block's projected silhouette at ``T`` (0 behind the camera)."""

@@ -296,3 +296,32 @@ def test_params_are_validated() -> None:
         RGBDParams(voxel_m=-1.0)
     with pytest.raises(ValueError):
         RGBDParams(bogus=1)  # type: ignore[call-arg]
+
+
+def test_the_registration_budget_bounds_the_work_and_never_hides_a_second_block(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``validation.max_fits`` caps registrations per frame; a candidate left unchecked is never ignored."""
+    import servo_app.perception.rgbd_pipeline as rgbd_pipeline
+
+    T = box_pose(0.42, (-0.05, 0.0), 0.3)
+    twin = distractor_beside(T, SIZE, DEFAULT_TARGET.color_rgb, (0.12, 0.0))
+    frame, _ = render_frame(T, distractors=(twin,), seed=10)
+    calls: list[int] = []
+    hypotheses = rgbd_pipeline.face_hypotheses
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return hypotheses(*args, **kwargs)
+
+    monkeypatch.setattr(rgbd_pipeline, "face_hypotheses", counting)
+    one = RGBDPipeline(DEFAULT_TARGET, RGBDParams.model_validate({"validation": {"max_fits": 1}}))
+    pose = one.estimate(frame)
+    assert len(calls) == 1
+    assert not pose.found
+    assert pose.quality.reason.startswith("ambiguous_target") and "max_fits" in pose.quality.reason
+    # with the default budget both blocks are registered, and both are found
+    calls.clear()
+    pose = RGBDPipeline(DEFAULT_TARGET).estimate(frame)
+    assert len(calls) == 2
+    assert pose.quality.reason.startswith("ambiguous_target: 2 blocks")
