@@ -72,12 +72,13 @@ def chromaticity(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         R, G, B = (p.astype(np.float32) for p in cv2.split(rgb))
     else:
         f = np.asarray(rgb, dtype=np.float32)
-        R, G, B = f[..., 0], f[..., 1], f[..., 2]
+        R, G, B = (np.array(f[..., i]) for i in range(3))
     s = R + G + B
-    inv = np.where(s > 0, 1.0 / np.maximum(s, 1e-6), 0.0).astype(np.float32)
-    r = np.where(s > 0, R * inv, 1.0 / 3.0).astype(np.float32)
-    g = np.where(s > 0, G * inv, 1.0 / 3.0).astype(np.float32)
-    return r, g, s
+    black = s <= 0
+    inv = 1.0 / np.where(black, np.float32(3), s)
+    if black.any():
+        R[black], G[black] = 1.0, 1.0
+    return R * inv, G * inv, s
 
 
 class SceneColour:
@@ -93,14 +94,16 @@ class SceneColour:
         self._log_tau = float(np.log(params.likelihood_ratio))
 
     def _scores(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(squared Mahalanobis distance to the target, log likelihood ratio, S) per pixel, float32."""
         r, g, s = chromaticity(rgb)
-        dr, dg = r - self.mean[0], g - self.mean[1]
-        a, b, c = self.inv_cov[0, 0], self.inv_cov[0, 1], self.inv_cov[1, 1]
-        m2 = a * dr * dr + 2 * b * dr * dg + c * dg * dg
+        f32 = np.float32
+        dr, dg = r - f32(self.mean[0]), g - f32(self.mean[1])
+        a, b, c = (f32(v) for v in (self.inv_cov[0, 0], 2 * self.inv_cov[0, 1], self.inv_cov[1, 1]))
+        m2 = (a * dr + b * dg) * dr + c * (dg * dg)
         n = self._log_ratio.shape[0]
-        ir = np.clip((r * n).astype(np.int32), 0, n - 1)
-        ig = np.clip((g * n).astype(np.int32), 0, n - 1)
-        return m2, self._log_ratio[ir, ig], s
+        ir = np.minimum(r * f32(n), f32(n - 1)).astype(np.int32)  # r, g in [0, 1]
+        ig = np.minimum(g * f32(n), f32(n - 1)).astype(np.int32)
+        return m2, np.take(self._log_ratio, ir * n + ig), s
 
     def tests(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(gate, distinct) bools over ``rgb[..., 3]`` (0..255, uint8 or float).

@@ -100,6 +100,13 @@ class TrackingParams(StageParams):
     enabled: Bool = Field(True, description="use the previous pose when the target was just seen")
     roi_margin: Float = Field(0.2, ge=0, le=5, description="region growth, fraction of the projected block")
     roi_margin_px: Int = Field(10, ge=0, le=2000, description="extra region growth, px")
+    predicted_mask: Bool = Field(
+        True,
+        description="mask: the colour cue inside the previous silhouette (normalized cut if it fails)",
+    )
+    depth_margin_m: Float = Field(
+        0.02, gt=0, le=1, description="predicted mask: allowed depth change since the previous frame, m"
+    )
     focus_nodes: Bool = Field(True, description="graph nodes only around the previous silhouette")
     focus_margin: Float = Field(
         0.15, ge=0, le=5, description="growth of the focus, fraction of the projected block"

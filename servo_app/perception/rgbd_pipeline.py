@@ -104,6 +104,7 @@ from servo_app.perception.segment import (
 )
 from servo_app.perception.support_plane import Plane, refit_plane
 from servo_app.perception.target_cue import TargetCue
+from servo_app.perception.track_mask import predicted_mask
 from servo_app.perception.types import ObjectPose, PoseQuality, guarded
 
 if TYPE_CHECKING:
@@ -343,6 +344,13 @@ class RGBDPipeline:
                 window = grow_box(roi, frame.intrinsics, 0.5, 0)  # the block's surroundings
                 cue = self._cue(frame, window)[0]
                 t0 = _add(timings, "cue", t0)
+                if p.tracking.predicted_mask:
+                    res = self._track_predicted(frame, cue, roi, self._prev, timings)
+                    if res.pose is not None:
+                        self._learn_colour(frame, res)
+                        self._store_debug(res, [roi], "tracking", frame.color.shape[:2])
+                        return res.pose
+                    self._fits_left = p.validation.max_fits
                 res = self._estimate_rois(frame, cue, [roi], self._prev, timings, mode="tracking")
                 if res.pose is not None:
                     return res.pose
@@ -465,25 +473,58 @@ class RGBDPipeline:
         return best
 
     def _focus(self, T: np.ndarray, K: Intrinsics, roi: Roi) -> np.ndarray:
-        """Tracking: the previous pose's silhouette in ``roi``, grown by the focus margin (bool, ROI pixels).
+        """Tracking: the previous silhouette in ``roi``, grown by the focus margin (bool, ROI pixels)."""
+        return self._silhouette(T, K, roi, grow=True)
+
+    def _silhouette(self, T: np.ndarray, K: Intrinsics, roi: Roi, grow: bool) -> np.ndarray:
+        """The block's silhouette at ``T`` in ``roi`` (bool, ROI pixels), grown by the focus margin if asked.
 
         The silhouette is the convex hull of the projected corners, so its dilation by
         a square of half-width r is the hull of the corners shifted by (+-r, +-r).
+        All True when a corner is behind the camera or the hull misses the ROI.
         """
         x0, y0, x1, y1 = roi
         c = self.model.silhouette_corners(T)
         if np.any(c[:, 2] <= 1e-3):
             return np.ones((y1 - y0, x1 - x0), dtype=bool)
         uv = K.project(c) - (x0, y0)
-        size = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
-        r = int(self.params.tracking.focus_margin * size + self.params.tracking.roi_margin_px)
-        grown = (uv[:, None, :] + r * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])).reshape(-1, 2)
+        if grow:
+            size = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
+            r = int(self.params.tracking.focus_margin * size + self.params.tracking.roi_margin_px)
+            uv = (uv[:, None, :] + r * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])).reshape(-1, 2)
         m = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
-        hull = cv2.convexHull(np.round(grown * 4).astype(np.int32))
+        hull = cv2.convexHull(np.round(uv * 4).astype(np.int32))
         cv2.fillConvexPoly(m, hull, 1, lineType=cv2.LINE_8, shift=2)
         if not m.any():
             return np.ones(m.shape, dtype=bool)
         return m.view(bool)
+
+    def _track_predicted(
+        self, frame: Frame, cue: TargetCue, roi: Roi, T_prev: np.ndarray, timings: dict[str, float]
+    ) -> _Result:
+        """Tracking from the mask predicted by the previous pose (``track_mask``), no normalized cut."""
+        p = self.params
+        K = frame.intrinsics
+        t0 = time.perf_counter()
+        x0, y0, x1, y1 = roi
+        color = frame.color[y0:y1, x0:x1]
+        depth = frame.depth[y0:y1, x0:x1]  # type: ignore[index]
+        depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.nan).astype(np.float32)
+        z = self.model.silhouette_corners(T_prev)[:, 2]
+        mask = predicted_mask(
+            cue,
+            color,
+            depth,
+            (x0, y0),
+            self._silhouette(T_prev, K, roi, grow=False),
+            self._silhouette(T_prev, K, roi, grow=True),
+            (float(z.min()), float(z.max())),
+            p.tracking.depth_margin_m,
+        )
+        _add(timings, "predict", t0)
+        return self._pose_from_mask(
+            frame, mask, (x0, y0), color, depth, T_prev, timings, cue.plane, split=False
+        )
 
     def _no_candidate(self, seg, K: Intrinsics) -> _Result:
         """Why a region gave no candidate: target colour at the image border, else nothing block-like."""

@@ -30,6 +30,21 @@ class Plane:
         """Signed distance (m) of points (..., 3) from the plane, > 0 on the camera's side."""
         return p @ self.n + self.d
 
+    def grid_height(
+        self, z: np.ndarray, cell: int, K: Intrinsics, origin: tuple[int, int] = (0, 0)
+    ) -> np.ndarray:
+        """``height`` of the back-projected centres of ``cell``-px cells with depth ``z`` (gh, gw), m.
+
+        The same as ``height(cell_points(z, cell, K, origin))`` without the (gh, gw, 3)
+        points: n . (z ray) + d = z (a_u + b_v + n_z) + d, separable in u and v.
+        """
+        gh, gw = z.shape
+        u = origin[0] + (np.arange(gw) + 0.5) * cell - 0.5
+        v = origin[1] + (np.arange(gh) + 0.5) * cell - 0.5
+        a = (self.n[0] * (u - K.cx) / K.fx).astype(np.float32)
+        b = (self.n[1] * (v - K.cy) / K.fy + self.n[2]).astype(np.float32)
+        return z * (a[None, :] + b[:, None]) + np.float32(self.d)
+
 
 def refit_plane(points: np.ndarray, plane: Plane, tol: float = 0.006, min_points: int = 50) -> Plane:
     """``plane`` refit by least squares to the ``points`` (N, 3) within ``tol`` (m) of it.

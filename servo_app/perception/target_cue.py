@@ -26,7 +26,7 @@ import numpy as np
 
 from drivers.types import Intrinsics
 from servo_app.perception.colour_model import SceneColour
-from servo_app.perception.support_plane import Plane, cell_points
+from servo_app.perception.support_plane import Plane
 
 
 @dataclass(frozen=True)
@@ -46,9 +46,8 @@ class TargetCue:
         valid = np.isfinite(z)
         if self.plane is None:
             return valid
-        pts = cell_points(z, cell, self.K, origin)
         with np.errstate(invalid="ignore"):
-            return valid & (self.plane.height(pts) > self.plane_tol_m)
+            return valid & (self.plane.grid_height(z, cell, self.K, origin) > self.plane_tol_m)
 
     def likely(
         self, rgb: np.ndarray, z: np.ndarray, cell: int = 1, origin: tuple[int, int] = (0, 0)

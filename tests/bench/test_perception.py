@@ -47,7 +47,7 @@ def test_bench_on_mock_frames_reports_every_section() -> None:
     assert r["success_rate"] >= 5 / 6
     assert r["translation_mm"]["median"] < 2.0 and r["rotation_deg"]["median"] < 1.0
     assert r["cold"]["latency_ms"]["n"] >= 3 and r["tracking"]["latency_ms"]["n"] >= 1
-    assert "ncut" in r["tracking"]["stage_median_ms"]
+    assert "predict" in r["tracking"]["stage_median_ms"]
     assert r["timing_passes"] == 2 and len(r["pass_median_ms"]) == 2
     assert r["cold"]["latency_ms"]["n"] + r["tracking"]["latency_ms"]["n"] == 2 * 6  # both passes timed
     assert doc["traditional"]["frames"] == 6 and "latency_ms" in doc["traditional"]

@@ -60,11 +60,10 @@ def test_cold_start_then_tracking_is_accurate(pipe: RGBDPipeline, z, yaw, tilt) 
     et2, er2 = _err(pose2, T2)
     assert et2 < 1.0 and er2 < 1.0
     assert "prior" not in pose2.quality.timings_ms  # the ROI from the previous pose was enough
-    # tracking makes the paper's stages cheaper, it does not skip them: the cue (around the
-    # block), normalized cut, cloud, Huber refinement and validation all ran
-    assert {"cue", "features", "ncut", "refine", "cloud", "refine_pose", "validate"} <= set(
-        pose2.quality.timings_ms
-    )
+    # tracking predicts the mask from the previous pose (no normalized cut), then the cloud,
+    # Huber refinement and the block check run as on a cold start
+    assert {"cue", "predict", "edges", "cloud", "refine_pose", "validate"} <= set(pose2.quality.timings_ms)
+    assert "ncut" not in pose2.quality.timings_ms
     assert "nearest previous" in pose2.quality.symmetry
     assert np.allclose(pipe.previous, pose2.T_camera_object)
 
@@ -83,11 +82,16 @@ def test_debug_keeps_the_equalised_target_and_its_boundary() -> None:
     assert dbg.mask[v, u].all() and dbg.equalized[dbg.mask].max() == 255
 
 
-def test_tracking_graph_covers_only_the_focus_and_a_jump_beyond_it_falls_back_to_a_cold_start() -> None:
-    """Tracking segments the grown previous silhouette; a jump far beyond it still finds the block."""
+@pytest.mark.parametrize("predicted", [True, False])
+def test_tracking_covers_only_the_focus_and_a_jump_beyond_it_falls_back_to_a_cold_start(
+    predicted: bool,
+) -> None:
+    """Tracking segments the grown previous silhouette (predicted mask, or the normalized cut on it);
+    a jump far beyond it still finds the block."""
     T = box_pose(0.4, (0.0, 0.0), 0.6, (0.1, 0.0))
     frame, _ = render_frame(T, seed=40)
-    pipe = RGBDPipeline(DEFAULT_TARGET, keep_debug=True)
+    params = RGBDParams.model_validate({"tracking": {"predicted_mask": predicted}})
+    pipe = RGBDPipeline(DEFAULT_TARGET, params=params, keep_debug=True)
     assert pipe.estimate(frame).found
     x0, y0, x1, y1 = pipe._roi_from_pose(pipe.previous, K)  # the tracking ROI of the next frame
     focus = pipe._focus(pipe.previous, K, (x0, y0, x1, y1))
@@ -96,6 +100,8 @@ def test_tracking_graph_covers_only_the_focus_and_a_jump_beyond_it_falls_back_to
     frame2, mask2 = render_frame(compose(step, T), seed=41)
     pose2 = pipe.estimate(frame2)
     assert pose2.found and "prior" not in pose2.quality.timings_ms
+    assert ("ncut" in pose2.quality.timings_ms) is not predicted
+    assert ("predict" in pose2.quality.timings_ms) is predicted
     assert pipe.debug.mode == "tracking"
     m = pipe.debug.mask
     assert np.count_nonzero(m & mask2) / np.count_nonzero(m | mask2) > 0.9
