@@ -93,4 +93,6 @@ class AppConfig(StageParams):
 
     def estimator_context(self) -> EstimatorContext:
         """The block, the desired pose and the seed every estimator is built for."""
-        return self.perception.context(self.target.box(), self.servo.T_cdes_object, self.run.seed)
+        return self.perception.context(
+            self.target.box(), self.servo.T_cdes_object, self.run.seed, self.target.symmetry
+        )

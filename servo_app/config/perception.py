@@ -19,6 +19,7 @@ from drivers.types import BoxTarget
 from servo_app.config.values import registry_sections
 from servo_app.params import StageParams
 from servo_app.perception.registry import ESTIMATORS, EstimatorClass, EstimatorContext
+from servo_app.perception.types import SymmetryMode
 
 
 class PerceptionBase(StageParams):
@@ -37,10 +38,12 @@ class PerceptionBase(StageParams):
     def estimator_class(self, name: str | None = None) -> EstimatorClass:
         return ESTIMATORS.resolve(name or self.estimator)
 
-    def context(self, target: BoxTarget, T_cdes_object: Any, seed: int) -> EstimatorContext:
+    def context(
+        self, target: BoxTarget, T_cdes_object: Any, seed: int, symmetry: SymmetryMode = "nearest_previous"
+    ) -> EstimatorContext:
         """What :meth:`EstimatorClass.from_config` needs besides its own section."""
         return EstimatorContext(
-            target, np.asarray(T_cdes_object, dtype=np.float64), int(seed), self.sections()
+            target, np.asarray(T_cdes_object, dtype=np.float64), int(seed), symmetry, self.sections()
         )
 
 

@@ -27,6 +27,7 @@ from drivers.device import BackendContext, BackendParams, Device
 from drivers.types import DEFAULT_TARGET, BoxTarget
 from servo_app.config.values import HandEyeMatrix, resolve_config_relative
 from servo_app.params import Bool, Float, Int, StageParams
+from servo_app.perception.types import SymmetryMode
 
 
 # -- devices ------------------------------------------------------------------
@@ -107,7 +108,7 @@ class TargetConfig(StageParams):
         Annotated[int, Strict(), Field(ge=0, le=255)],
         Annotated[int, Strict(), Field(ge=0, le=255)],
     ] = Field(DEFAULT_TARGET.color_rgb, description="sRGB colour of the faces, 0..255 each")
-    symmetry: Literal["nearest_previous", "nearest_desired", "none"] = Field(
+    symmetry: SymmetryMode = Field(
         "nearest_previous",
         description=(
             "which of the block's equivalent (symmetric) poses to report: the one nearest the previous "

@@ -42,7 +42,8 @@ from servo_app.perception.hsv import (
 from servo_app.perception.planar import DEFAULT_PLANAR_PARAMS, PlanarParams, estimate_planar_pnp
 from servo_app.perception.rgbd_params import RGBDParams
 from servo_app.perception.rgbd_pipeline import RGBDPipeline
-from servo_app.perception.types import ObjectPose, guarded
+from servo_app.perception.symmetry_choice import choose_equivalent
+from servo_app.perception.types import ObjectPose, SymmetryMode, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
@@ -143,8 +144,9 @@ class HsvEstimator:
         min_area: smallest component kept as the target (px).
         candidates: with depth, how many of the largest components the pose stage tries.
         rgbd_params: parameters of the depth pose stage (defaults if None).
-        T_cdes_object: desired ``T_camera_object`` for the depth stage's symmetry choice.
+        T_cdes_object: desired ``T_camera_object`` for the symmetry choice.
         planar_params: parameters of the colour-only pose stage (defaults if None).
+        symmetry: which equivalent pose to report (``symmetry_choice``).
     """
 
     Params: ClassVar[type[HsvParams]] = HsvParams
@@ -161,6 +163,7 @@ class HsvEstimator:
         rgbd_params: RGBDParams | None = None,
         T_cdes_object: np.ndarray | None = None,
         planar_params: PlanarParams | None = None,
+        symmetry: SymmetryMode = "nearest_previous",
     ) -> None:
         if min_area < 1:
             raise ValueError(f"min_area must be >= 1 px, got {min_area}")
@@ -175,7 +178,9 @@ class HsvEstimator:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.candidates = int(candidates)
         self.planar_params = planar_params or DEFAULT_PLANAR_PARAMS
-        self.rgbd = RGBDPipeline(target, rgbd_params, T_cdes_object=T_cdes_object)
+        self.rgbd = RGBDPipeline(target, rgbd_params, T_cdes_object=T_cdes_object, symmetry=symmetry)
+        self.symmetry: SymmetryMode = symmetry
+        self.T_cdes_object = self.rgbd.T_cdes_object
         self._prev: np.ndarray | None = None
 
     @classmethod
@@ -193,6 +198,7 @@ class HsvEstimator:
             rgbd,
             T_cdes_object=context.T_cdes_object,
             planar_params=planar,
+            symmetry=context.symmetry,
         )
 
     def reset(self) -> None:
@@ -228,9 +234,10 @@ class HsvEstimator:
         if frame.depth is not None:
             return self.rgbd.estimate_with_masks(frame, masks)
         self.rgbd.reset()  # its tracking pose would be stale when depth returns
-        return estimate_planar_pnp(
+        pose = estimate_planar_pnp(
             frame, self.target, mask=masks[0], prev_T=self._prev, params=self.planar_params
         )
+        return choose_equivalent(pose, self.target.size, self.symmetry, self._prev, self.T_cdes_object)
 
 
 def _t_host(frame: object) -> float:

@@ -31,7 +31,7 @@ from pydantic import BaseModel
 
 from drivers.registry import Registry
 from drivers.types import BoxTarget, Frame
-from servo_app.perception.types import ObjectPose
+from servo_app.perception.types import ObjectPose, SymmetryMode
 
 
 @runtime_checkable
@@ -52,6 +52,8 @@ class EstimatorContext:
         T_cdes_object: desired pose of the block in the camera frame (4x4, m); estimators use
             it to choose among the block's symmetric poses before they have a previous one.
         seed: seed of any randomised step (RANSAC), for reproducible runs.
+        symmetry: ``target.symmetry``, which equivalent pose of the block to report
+            (``servo_app.perception.symmetry_choice``).
         sections: every estimator's validated parameters by name (``perception.<name>``), for
             estimators that reuse another's stage (``hsv`` takes its pose stage from ``rgbd``).
     """
@@ -59,6 +61,7 @@ class EstimatorContext:
     target: BoxTarget
     T_cdes_object: np.ndarray | None = None
     seed: int = 0
+    symmetry: SymmetryMode = "nearest_previous"
     sections: Mapping[str, BaseModel] = field(default_factory=dict)
 
     def section(self, name: str) -> BaseModel:

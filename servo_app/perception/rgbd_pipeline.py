@@ -103,9 +103,10 @@ from servo_app.perception.segment import (
     spatial_extent,
 )
 from servo_app.perception.support_plane import Plane, refit_plane
+from servo_app.perception.symmetry_choice import symmetry_reference
 from servo_app.perception.target_cue import TargetCue
 from servo_app.perception.track_mask import predicted_mask
-from servo_app.perception.types import ObjectPose, PoseQuality, guarded
+from servo_app.perception.types import ObjectPose, PoseQuality, SymmetryMode, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
@@ -179,7 +180,12 @@ class RGBDPipeline:
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> RGBDPipeline:
         """The estimator for ``context.target``, resolving symmetry near ``context.T_cdes_object``."""
-        return cls(context.target, expect(params, RGBDParams, "rgbd"), T_cdes_object=context.T_cdes_object)
+        return cls(
+            context.target,
+            expect(params, RGBDParams, "rgbd"),
+            T_cdes_object=context.T_cdes_object,
+            symmetry=context.symmetry,
+        )
 
     def __init__(
         self,
@@ -187,6 +193,7 @@ class RGBDPipeline:
         params: RGBDParams | None = None,
         T_cdes_object: np.ndarray | None = None,
         keep_debug: bool = False,
+        symmetry: SymmetryMode = "nearest_previous",
     ) -> None:
         """
         Args:
@@ -195,6 +202,7 @@ class RGBDPipeline:
             T_cdes_object: the desired pose (4x4, m), used to resolve the block's
                 symmetry when there is no previous estimate (None: canonical).
             keep_debug: store masks etc. of the last frame in ``self.debug``.
+            symmetry: which equivalent pose to report (``symmetry_choice``).
         """
         self.target = target
         self.params = params or RGBDParams()
@@ -226,6 +234,8 @@ class RGBDPipeline:
         )
         self.T_cdes_object = None if T_cdes_object is None else np.asarray(T_cdes_object, dtype=np.float64)
         self.keep_debug = keep_debug
+        self.symmetry: SymmetryMode = symmetry
+        symmetry_reference(symmetry, None, None)  # a bad mode fails here, not on the first frame
         self.debug = Debug()
         self._prev: np.ndarray | None = None
         self._scaled_models: dict[float, BlockModel] = {}
@@ -749,8 +759,7 @@ class RGBDPipeline:
             )
             res.rank = RANK_FIT + 1
             return res
-        ref = T_track if T_track is not None else self.T_cdes_object
-        ref_name = "previous" if T_track is not None else "reference"
+        ref, ref_name = symmetry_reference(self.symmetry, T_track, self.T_cdes_object)
         T, sym = resolve_symmetry(fit.T_camera_object, self.model, ref, ref_name)
         _add(timings, "validate", t0)
         res.pose = ObjectPose(

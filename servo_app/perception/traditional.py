@@ -53,7 +53,8 @@ from servo_app.perception.register import (
     silhouette_iou,
 )
 from servo_app.perception.rgbd_params import RegistrationParams, RGBDParams
-from servo_app.perception.types import ObjectPose, PoseQuality, guarded
+from servo_app.perception.symmetry_choice import choose_equivalent, symmetry_reference
+from servo_app.perception.types import ObjectPose, PoseQuality, SymmetryMode, guarded
 
 if TYPE_CHECKING:
     from servo_app.perception.registry import EstimatorContext
@@ -85,6 +86,8 @@ class TraditionalPipeline:
         params: ``perception.traditional``.
         seed: Open3D's RANSAC seed (reproducible runs; the config passes ``run.seed``).
         rgbd: ``perception.rgbd``, for the colour prior and the block check.
+        T_cdes_object: the desired pose (4x4, m), for ``symmetry``; None: not known.
+        symmetry: which equivalent pose to report (``symmetry_choice``).
     """
 
     Params: ClassVar[type[TraditionalParams]] = TraditionalParams
@@ -97,8 +100,14 @@ class TraditionalPipeline:
         params: TraditionalParams | None = None,
         seed: int = 0,
         rgbd: RGBDParams | None = None,
+        T_cdes_object: np.ndarray | None = None,
+        symmetry: SymmetryMode = "nearest_previous",
     ) -> None:
+        symmetry_reference(symmetry, None, None)  # a bad mode fails here
         self.target = target
+        self.symmetry: SymmetryMode = symmetry
+        self.T_cdes_object = None if T_cdes_object is None else np.asarray(T_cdes_object, dtype=np.float64)
+        self._prev: np.ndarray | None = None
         self.params = params or TraditionalParams()
         self.rgbd = rgbd or RGBDParams()
         self.seed = int(seed)
@@ -121,15 +130,25 @@ class TraditionalPipeline:
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> TraditionalPipeline:
         rgbd = expect(context.section("rgbd"), RGBDParams, "traditional's colour prior and block check")
-        return cls(context.target, expect(params, TraditionalParams, "traditional"), context.seed, rgbd)
+        return cls(
+            context.target,
+            expect(params, TraditionalParams, "traditional"),
+            context.seed,
+            rgbd,
+            T_cdes_object=context.T_cdes_object,
+            symmetry=context.symmetry,
+        )
 
     def reset(self) -> None:
-        """No state (present for interface parity with ``RGBDPipeline``)."""
+        """Forget the previous pose (used only to choose among the block's equivalent poses)."""
+        self._prev = None
 
     def estimate(self, frame: Frame) -> ObjectPose:
         """``T_camera_object`` or not found with a reason; never raises for a bad frame."""
         t0 = time.perf_counter()
         pose, timings = guarded("traditional baseline", lambda t: self._estimate(frame, t))
+        pose = choose_equivalent(pose, self.target.size, self.symmetry, self._prev, self.T_cdes_object)
+        self._prev = None if pose.T_camera_object is None else pose.T_camera_object.copy()
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return pose.with_timings(timings, frame.t_host)
 

@@ -5,10 +5,15 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+#: ``target.symmetry``: which equivalent pose of the symmetric block an estimator reports
+#: (``servo_app.perception.symmetry_choice``).
+SymmetryMode = Literal["nearest_previous", "nearest_desired", "none"]
 
 
 @dataclass(frozen=True)

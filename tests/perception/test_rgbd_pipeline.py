@@ -129,7 +129,7 @@ def test_reference_pose_resolves_the_symmetry_on_a_cold_start() -> None:
     frame, _ = render_frame(T, seed=4)
     flipped_ref = T @ make_T(np.diag([-1.0, -1.0, 1.0]), np.zeros(3))  # 180 deg about object z
     pose = RGBDPipeline(DEFAULT_TARGET, T_cdes_object=flipped_ref).estimate(frame)
-    assert pose.found and "nearest reference" in pose.quality.symmetry
+    assert pose.found and "nearest desired" in pose.quality.symmetry
     assert np.allclose(pose.T_camera_object[:3, :3], flipped_ref[:3, :3], atol=0.03)
 
 
