@@ -35,7 +35,18 @@ def settle_boundary(
     """The bool ``mask`` (h, w) with its outline pixels re-decided on ``color`` (h, w, 3) (module doc)."""
     if band <= 0 or not np.any(mask):
         return mask
+    # only the mask's bounding box, grown by what the filters below reach, can change
     m8 = np.ascontiguousarray(mask, dtype=np.uint8)
+    x, y, w, h = cv2.boundingRect(m8)
+    r = window // 2 + band + 2
+    x0, y0 = max(0, x - r), max(0, y - r)
+    x1, y1 = min(mask.shape[1], x + w + r), min(mask.shape[0], y + h + r)
+    if (x1 - x0) * (y1 - y0) < 0.8 * mask.size:
+        out = np.asarray(mask, dtype=bool).copy()
+        out[y0:y1, x0:x1] = settle_boundary(
+            mask[y0:y1, x0:x1], color[y0:y1, x0:x1], band, window, min_contrast
+        )
+        return out
     k_band = np.ones((2 * band + 1, 2 * band + 1), np.uint8)
     k_core = np.ones((2 * band + 3, 2 * band + 3), np.uint8)
     edge = (cv2.dilate(m8, k_band) > 0) & ~(cv2.erode(m8, k_band, borderValue=0) > 0)
