@@ -1,22 +1,20 @@
-"""Reference AGV firmware simulator speaking protocol v1 (``drivers.agv_protocol``).
+"""Reference AGV firmware simulator speaking protocol v2 (``drivers.agv_protocol``).
 
 It plays the AGV end of a serial link, so the host side (``SerialAGV``) can be
-exercised through a real pseudo-terminal or a real serial port, without an AGV:
+exercised through a real pseudo-terminal or a real serial port, without an AGV.
+The protocol (handshake, sequence check, watchdog, clamping, replies) is the
+AGV program's own ``drivers.agv_firmware.FirmwareProtocol``; this module adds
+the physics in place of the motors:
 
 * unicycle kinematics integrated at ``rate_hz`` with acceleration limits
-  (``accel_max`` m/s^2, ``alpha_max`` rad/s^2) towards the commanded (v, omega),
-  clamped to the firmware's own ``v_max`` / ``omega_max`` (fault ``command_clamped``
-  and ``$ERR,5`` when a command had to be clamped);
-* watchdog: no valid ``$CMD``/``$STP``/``$PNG`` for ``watchdog_s`` -> setpoint 0
-  and fault ``watchdog`` until the next valid ``$CMD``;
+  (``accel_max`` m/s^2, ``alpha_max`` rad/s^2) towards the setpoint (v, omega);
 * battery: charge drains with an idle power plus a speed-proportional term;
   voltage is linear between ``battery_v_empty`` and ``battery_v_full``; fault
   ``low_battery`` below ``low_battery_frac``, motion disabled at 0 (``battery_empty``);
-* ``$ODO`` at ``odo_rate_hz``, ``$STA`` at ``status_rate_hz``, ``$ACK`` for each
-  accepted host sentence, ``$ERR`` for rejected ones (``reply_errors``);
+* ``$ODO`` at ``odo_rate_hz``, ``$STA`` at ``status_rate_hz``, during a session;
 * fault injection for tests: ``inject_raw(bytes)``, ``corrupt_checksums(n)``,
   ``drop_rx`` (ignore everything the host sends, as with a broken RX wire),
-  ``estop``.
+  ``estop``, ``FirmwareConfig.protocol_version`` (an AGV of another version).
 
 Malformed input never crashes it and never changes the setpoint.
 
@@ -37,109 +35,27 @@ Use from a shell (lab users testing the host side)::
 from __future__ import annotations
 
 import argparse
-import contextlib
-import errno
-import math
-import os
-import select
 import threading
 import time
-import tty
 from dataclasses import dataclass
-from typing import Protocol
 
 from drivers import agv_protocol as proto
+from drivers.agv_firmware import FirmwareLimits, FirmwareProtocol, every, serve
+from drivers.agv_kinematics import arc_step, ramp
+from drivers.agv_links import ByteLink, FdLink, PtyPair, SerialLink, open_pty_pair
 from drivers.types import PlanarMotion
 
-
-class ByteLink(Protocol):
-    """What the simulator needs from its end of the line."""
-
-    def read_available(self, timeout_s: float) -> bytes: ...
-
-    def write(self, data: bytes) -> None: ...
-
-    def close(self) -> None: ...
-
-
-class FdLink:
-    """A raw file descriptor (pty master, or any tty fd)."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-
-    def read_available(self, timeout_s: float) -> bytes:
-        ready, _, _ = select.select([self.fd], [], [], max(timeout_s, 0.0))
-        if not ready:
-            return b""
-        try:
-            return os.read(self.fd, 4096)
-        except OSError as exc:
-            if exc.errno != errno.EIO:  # EIO: no process has the slave open right now
-                raise
-            time.sleep(max(timeout_s, 0.001))
-            return b""
-
-    def write(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            n = os.write(self.fd, view)
-            view = view[n:]
-
-    def close(self) -> None:
-        with contextlib.suppress(OSError):
-            os.close(self.fd)
-
-
-class SerialLink:
-    """A pyserial port (for running the simulator on real serial hardware)."""
-
-    def __init__(self, port: str, baud: int) -> None:
-        import serial  # pyserial is a core dependency; imported here to keep the module light
-
-        self._ser = serial.Serial(port, baud, timeout=0.0)
-
-    def read_available(self, timeout_s: float) -> bytes:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            data = self._ser.read(self._ser.in_waiting or 1)
-            if data or time.monotonic() >= deadline:
-                return data
-            time.sleep(0.001)
-
-    def write(self, data: bytes) -> None:
-        self._ser.write(data)
-
-    def close(self) -> None:
-        self._ser.close()
-
-
-@dataclass
-class PtyPair:
-    """A pseudo-terminal in raw mode: ``master_fd`` for the simulator, ``path`` for the host.
-
-    The slave end is kept open here (``slave_fd``) so the master never sees EIO
-    while the host has not opened it yet or reopens it.
-    """
-
-    master_fd: int
-    slave_fd: int
-    path: str
-
-    def close_slave(self) -> None:
-        with contextlib.suppress(OSError):
-            os.close(self.slave_fd)
-
-
-def open_pty_pair() -> PtyPair:
-    """Create a raw-mode pty (no echo, no line editing) before anyone opens the slave.
-
-    Raw mode matters: with the default canonical mode the slave would echo the
-    simulator's output back to it.
-    """
-    master_fd, slave_fd = os.openpty()
-    tty.setraw(slave_fd)
-    return PtyPair(master_fd, slave_fd, os.ttyname(slave_fd))
+__all__ = [
+    "AGVFirmwareSim",
+    "ByteLink",
+    "FdLink",
+    "FirmwareConfig",
+    "FirmwareState",
+    "PtyPair",
+    "SerialLink",
+    "main",
+    "open_pty_pair",
+]
 
 
 @dataclass
@@ -162,6 +78,7 @@ class FirmwareConfig:
     drive_power_w_per_mps: float = 60.0
     low_battery_frac: float = 0.15
     reply_errors: bool = True
+    protocol_version: int = proto.PROTOCOL_VERSION
 
 
 @dataclass(frozen=True)
@@ -177,31 +94,32 @@ class FirmwareState(PlanarMotion):
     rx_errors: int
 
 
-def _approach(x: float, target: float, step: float) -> float:
-    return target if abs(target - x) <= step else x + math.copysign(step, target - x)
-
-
 class AGVFirmwareSim:
     """Simulated AGV firmware on one end of a byte link (pty master fd, or ``ByteLink``)."""
 
     def __init__(self, link: int | ByteLink, config: FirmwareConfig | None = None) -> None:
         self.link: ByteLink = FdLink(link) if isinstance(link, int) else link
         self.cfg = config or FirmwareConfig()
-        self.decoder = proto.SentenceDecoder(accept=proto.HOST_TO_AGV)
+        cfg = self.cfg
+        self.protocol = FirmwareProtocol(
+            "agv-firmware-sim",
+            FirmwareLimits(cfg.v_max, cfg.omega_max, cfg.watchdog_s),
+            reply_errors=cfg.reply_errors,
+            version=cfg.protocol_version,
+        )
+        self.decoder = self.protocol.decoder
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._running = False
         self._closed = False
-        # kinematic state
+        # kinematic state (AGV clock, odometry frame)
         self._t = 0.0
         self._x = self._y = self._theta = 0.0
         self._v = self._omega = 0.0
-        self._v_set = self._omega_set = 0.0
-        self._battery = self.cfg.battery_frac0
-        self._faults = 0
-        self._last_rx_t = 0.0  # AGV clock of the last valid host sentence
-        self._last_rx_error_t = -1e9
-        self._commands = self._acks = 0
+        self._battery = cfg.battery_frac0
+        self._k = 0
+        self._odo_every = every(cfg.odo_rate_hz, cfg.rate_hz)
+        self._sta_every = every(cfg.status_rate_hz, cfg.rate_hz)
         # fault injection
         self.drop_rx = False
         self.estop = False
@@ -244,12 +162,13 @@ class AGVFirmwareSim:
             self._pending_raw.append(bytes(data))
 
     def corrupt_checksums(self, n: int) -> None:
-        """Send the next ``n`` sentences with a wrong checksum."""
+        """Send the next ``n`` sentences with a wrong CRC."""
         with self._lock:
             self._corrupt += int(n)
 
     def state(self) -> FirmwareState:
         with self._lock:
+            p = self.protocol
             return FirmwareState(
                 self._t,
                 self._x,
@@ -257,13 +176,13 @@ class AGVFirmwareSim:
                 self._theta,
                 self._v,
                 self._omega,
-                self._v_set,
-                self._omega_set,
+                p.setpoint[0],
+                p.setpoint[1],
                 self._battery,
-                self._faults,
-                self._commands,
-                self._acks,
-                self.decoder.stats.total_errors,
+                p.faults,
+                p.commands,
+                p.acks,
+                p.rx_errors,
             )
 
     # -- simulation -----------------------------------------------------------------------------
@@ -272,128 +191,68 @@ class AGVFirmwareSim:
         cfg = self.cfg
         with self._lock:
             self._t += dt
-            if self._t - self._last_rx_t > cfg.watchdog_s:
-                if not self._faults & proto.fault_mask("watchdog"):
-                    self._faults |= proto.fault_mask("watchdog")
-                self._v_set = self._omega_set = 0.0
-            if self.estop:
-                self._faults |= proto.fault_mask("estop")
-            else:
-                self._faults &= ~proto.fault_mask("estop")
-            if self._t - self._last_rx_error_t > 1.0:
-                self._faults &= ~proto.fault_mask("rx_errors")
-            # battery
+            p = self.protocol
+            p.tick(self._t)
+            p.set_fault("estop", self.estop)
             power = cfg.idle_power_w + cfg.drive_power_w_per_mps * abs(self._v)
             self._battery = max(0.0, self._battery - power * dt / cfg.battery_capacity_j)
-            low = proto.fault_mask("low_battery")
-            self._faults = self._faults | low if self._battery < cfg.low_battery_frac else self._faults & ~low
+            p.set_fault("low_battery", self._battery < cfg.low_battery_frac)
             if self._battery <= 0.0:
-                self._faults |= proto.fault_mask("battery_empty")
+                p.set_fault("battery_empty", True)
             blocked = self.estop or self._battery <= 0.0
-            v_t = 0.0 if blocked else self._v_set
-            w_t = 0.0 if blocked else self._omega_set
-            self._v = _approach(self._v, v_t, cfg.accel_max * dt)
-            self._omega = _approach(self._omega, w_t, cfg.alpha_max * dt)
-            # exact unicycle integration over dt for constant (v, omega)
-            th = self._theta
-            if abs(self._omega) > 1e-9:
-                r = self._v / self._omega
-                self._x += r * (math.sin(th + self._omega * dt) - math.sin(th))
-                self._y -= r * (math.cos(th + self._omega * dt) - math.cos(th))
-            else:
-                self._x += self._v * dt * math.cos(th)
-                self._y += self._v * dt * math.sin(th)
-            self._theta = math.atan2(math.sin(th + self._omega * dt), math.cos(th + self._omega * dt))
+            v_t, w_t = (0.0, 0.0) if blocked else p.setpoint
+            self._v = ramp(self._v, v_t, cfg.accel_max * dt)
+            self._omega = ramp(self._omega, w_t, cfg.alpha_max * dt)
+            self._x, self._y, self._theta = arc_step(
+                self._x, self._y, self._theta, self._v * dt, self._omega * dt
+            )
 
     def handle(self, data: bytes) -> list[bytes]:
-        """Process bytes from the host; returns the reply sentences (no I/O)."""
-        replies: list[bytes] = []
+        """Process bytes from the host; returns the encoded reply sentences (no I/O)."""
         if self.drop_rx:
-            return replies
-        for item in self.decoder.feed(data):
-            with self._lock:
-                if isinstance(item, proto.FrameError):
-                    self._last_rx_error_t = self._t
-                    self._faults |= proto.fault_mask("rx_errors")
-                    if self.cfg.reply_errors and item.kind != "noise":
-                        code = {"checksum": 1, "unknown_sentence": 3, "bad_value": 4}.get(item.kind, 2)
-                        replies.append(self._out(proto.AgvError(code, str(item))))
-                    continue
-                # the decoder accepts HOST_TO_AGV only; anything else became a FrameError above
-                assert isinstance(item, (proto.Command, proto.Stop, proto.Ping)), item
-                self._last_rx_t = self._t
-                if isinstance(item, proto.Command):
-                    self._commands += 1
-                    v = max(-self.cfg.v_max, min(self.cfg.v_max, item.v))
-                    w = max(-self.cfg.omega_max, min(self.cfg.omega_max, item.omega))
-                    clamped = proto.fault_mask("command_clamped")
-                    if (v, w) != (item.v, item.omega):
-                        self._faults |= clamped
-                        if self.cfg.reply_errors:
-                            replies.append(
-                                self._out(proto.AgvError(5, f"command clamped to {v:.3f} {w:.3f}"))
-                            )
-                    else:
-                        self._faults &= ~clamped
-                    self._v_set, self._omega_set = v, w
-                    self._faults &= ~proto.fault_mask("watchdog")
-                elif isinstance(item, proto.Stop):
-                    self._v_set = self._omega_set = 0.0
-                self._acks += 1
-                replies.append(self._out(proto.Ack(item.seq)))
-        return replies
+            return []
+        with self._lock:
+            return [self._out(m) for m in self.protocol.receive(data, self._t)]
+
+    def tick(self) -> list[bytes]:
+        """One integration step of ``1 / rate_hz`` s, and the telemetry due (``FirmwareEnd``)."""
+        self.step(1.0 / self.cfg.rate_hz)
+        self._k += 1
+        out = []
+        with self._lock:
+            raw, self._pending_raw = b"".join(self._pending_raw), []
+        if raw:
+            out.append(raw)
+        if self.protocol.session:  # telemetry only to a host that completed the handshake
+            if self._k % self._odo_every == 0:
+                out.append(self.odometry_sentence())
+            if self._k % self._sta_every == 0:
+                out.append(self.status_sentence())
+        return out
 
     def odometry_sentence(self) -> bytes:
         with self._lock:
-            return self._out(proto.Odometry(self._t, self._x, self._y, self._theta, self._v, self._omega))
+            return self._out(
+                self.protocol.odometry(self._t, self._x, self._y, self._theta, self._v, self._omega)
+            )
 
     def status_sentence(self) -> bytes:
         with self._lock:
             span = self.cfg.battery_v_full - self.cfg.battery_v_empty
             volts = self.cfg.battery_v_empty + span * self._battery
-            return self._out(proto.Status(volts, self._battery, self._faults))
+            return self._out(self.protocol.status(self._t, volts, self._battery))
 
     def _out(self, msg: proto.Message) -> bytes:
-        """Encode, applying a pending checksum corruption (lock held)."""
+        """Encode, applying a pending CRC corruption (lock held)."""
         if self._corrupt > 0:
             self._corrupt -= 1
-            body = proto.encode(msg)[1:-5]
+            body = proto.encode(msg)[1:-7]
             return proto.frame(body, bad_checksum=True)
         return proto.encode(msg)
 
-    def _take_raw(self) -> bytes:
-        with self._lock:
-            raw, self._pending_raw = b"".join(self._pending_raw), []
-            return raw
-
     def _run(self) -> None:
-        cfg = self.cfg
-        dt = 1.0 / cfg.rate_hz
-        odo_every = max(1, round(cfg.rate_hz / cfg.odo_rate_hz))
-        sta_every = max(1, round(cfg.rate_hz / cfg.status_rate_hz))
-        t_next = time.monotonic()
-        k = 0
         try:
-            while self._running:
-                out = []
-                for reply in self.handle(self.link.read_available(max(0.0, t_next - time.monotonic()))):
-                    out.append(reply)
-                now = time.monotonic()
-                if now - t_next > 1.0:  # suspended for a long time: do not replay it
-                    t_next = now
-                while now >= t_next:  # catch up step by step, so the AGV clock tracks real time
-                    self.step(dt)
-                    k += 1
-                    t_next += dt
-                    raw = self._take_raw()
-                    if raw:
-                        out.append(raw)
-                    if k % odo_every == 0:
-                        out.append(self.odometry_sentence())
-                    if k % sta_every == 0:
-                        out.append(self.status_sentence())
-                if out:
-                    self.link.write(b"".join(out))
+            serve(self.link, self, 1.0 / self.cfg.rate_hz, lambda: self._running)
         except OSError as exc:  # link closed under us
             self.link_error = str(exc)
         finally:
@@ -402,7 +261,7 @@ class AGVFirmwareSim:
 
 def main(argv: list[str] | None = None) -> None:
     """Command-line entry: run the simulator on a new pty or on a serial port until Ctrl+C."""
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     where = ap.add_mutually_exclusive_group(required=True)
     where.add_argument("--pty", action="store_true", help="create a pseudo-terminal and print its path")
     where.add_argument("--port", help="serial device to serve (e.g. /dev/ttyUSB1 via a null-modem cable)")

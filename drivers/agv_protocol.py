@@ -1,47 +1,73 @@
-"""AGV serial protocol v1: pure framing, encoding and parsing (no I/O).
+"""AGV serial protocol v2: pure framing, encoding and parsing (no I/O).
 
-The host (``drivers.agv_serial.SerialAGV``) and the AGV firmware
-(``drivers.agv_firmware_sim`` is the reference implementation) exchange
-NMEA-style ASCII sentences over a serial line (8N1, default 115200 baud)::
+The host (``drivers.agv_serial.SerialAGV``, state machine ``drivers.agv_host_link``)
+and the AGV (``drivers.agv_firmware``: the AGV program ``drivers.agv_pi`` and the
+simulator ``drivers.agv_firmware_sim``) exchange NMEA-style ASCII sentences over
+a serial line (8N1, default 115200 baud)::
 
-    $<TYPE>,<field>,<field>...*HH\\r\\n
+    $<TYPE>,<field>,<field>...*HHHH\\r\\n
 
 * ``TYPE`` is three upper-case letters; fields are comma separated.
-* ``HH`` is the XOR of every byte strictly between ``$`` and ``*``, as two
-  upper-case hex digits (lower case is accepted on input).
+* ``HHHH`` is the CRC-16/CCITT-FALSE (polynomial 0x1021, initial value 0xFFFF,
+  no reflection, no final XOR; check value 0x29B1 for ``123456789``) of every
+  byte strictly between ``$`` and ``*``, as four upper-case hex digits. It
+  detects every error of 1, 2 or an odd number of bits and every burst of up to
+  16 bits in a sentence (the XOR checksum of v1 missed two flips of the same bit).
 * The terminator is ``\\n``; a preceding ``\\r`` is optional and ignored.
 * A sentence is at most ``MAX_SENTENCE_BYTES`` (96) bytes from ``$`` to ``\\n``.
 * Only printable ASCII (0x20-0x7E) is allowed inside a sentence.
 * Numbers are plain decimals (``-0.25``, ``12``): no exponent, no ``nan``/``inf``,
-  no ``_``. Integers are unsigned decimals. SI units everywhere.
+  no ``_``. Integers are unsigned decimals. SI units everywhere. ``t`` is the
+  AGV's clock (s since it started, never negative, never going backwards).
 
-Host -> AGV:
+Host -> AGV (``seq`` is the host's 16-bit counter, +1 per sentence, wrapping):
 
 ========================================  =========================================================
-``$CMD,<seq>,<v>,<omega>*HH``             set forward speed v (m/s) and yaw rate omega (rad/s)
-``$STP,<seq>*HH``                         decelerate to rest (same as CMD 0,0)
-``$PNG,<seq>*HH``                         heartbeat (keeps the watchdog fed, changes nothing)
+``$HEL,<version>,<seq>*HHHH``             handshake: the host speaks protocol ``version``
+``$CMD,<seq>,<v>,<omega>*HHHH``           set forward speed v (m/s) and yaw rate omega (rad/s)
+``$STP,<seq>*HHHH``                       decelerate to rest (same as CMD 0,0); always accepted
+``$PNG,<seq>*HHHH``                       heartbeat (keeps the watchdog fed, changes nothing)
 ========================================  =========================================================
 
 AGV -> host:
 
-==================================================  ===============================================
-``$ACK,<seq>*HH``                                   a CMD/STP/PNG with this seq was accepted
-``$ODO,<t>,<x>,<y>,<theta>,<v>,<omega>*HH``         odometry: AGV clock t (s), pose in the odometry
-                                                    frame (m, m, rad), measured v (m/s), omega
-                                                    (rad/s); sent periodically (50 Hz reference)
-``$STA,<battery V>,<battery frac>,<faults>*HH``     status: battery voltage (V), charge in [0, 1],
-                                                    fault bit mask as 4 hex digits (``FAULT_BITS``)
-``$ERR,<code>,<text>*HH``                           the AGV rejected something (``ERR_CODES``)
-==================================================  ===============================================
+==========================================================  =======================================
+``$VER,<version>,<seq>,<t>,<firmware>*HHHH``                answer to HEL ``seq``: the AGV's
+                                                            protocol version and firmware name
+``$ACK,<seq>,<t>*HHHH``                                     host sentence ``seq`` accepted at AGV
+                                                            time t (s)
+``$ODO,<seq>,<t>,<x>,<y>,<theta>,<v>,<omega>*HHHH``         odometry number ``seq`` (the AGV's own
+                                                            16-bit counter): AGV time t (s), pose
+                                                            in the odometry frame (m, m, rad),
+                                                            measured v (m/s), omega (rad/s)
+``$STA,<t>,<battery V>,<battery frac>,<faults>*HHHH``       status at AGV time t: battery voltage
+                                                            (V) and charge in [0, 1] (both empty
+                                                            when not measured), fault bit mask as
+                                                            4 hex digits (``FAULT_BITS``)
+``$ERR,<code>,<text>*HHHH``                                 the AGV rejected something (``ERR_CODES``)
+==========================================================  =======================================
 
-``seq`` is a 16-bit counter (0..65535, wraps) chosen by the host.
+Handshake and versions: the first field of ``HEL`` and ``VER`` is the protocol
+version, and their layout and the framing stay the same in every version from
+2 on, so a mismatch is always reported with both numbers. The AGV answers every
+``HEL`` with ``VER``; on a matching version it starts a new session (setpoint at
+rest, the sequence check restarted at the HEL's ``seq``); on another version it
+adds ``$ERR,6`` and accepts no motion. The AGV sends ``$ODO`` / ``$STA`` only
+during a session. A v1 sentence (``*HH`` XOR checksum) is rejected as kind
+``version``, naming v1.
+
+Ordering (``drivers.agv_sequence``): each end rejects sentences whose sequence
+number repeats or goes back, and the host rejects AGV times that go backwards
+and ACKs of sentences it never sent; each rejection is counted by reason.
 
 Safety rules both ends follow:
 
-* The AGV stops (and raises fault ``watchdog``) when no valid CMD/STP/PNG
-  arrived for its watchdog period (0.5 s in the reference firmware); the next
-  valid CMD clears it. The host sends a heartbeat every ``heartbeat_s``.
+* The AGV stops (and raises fault ``watchdog``) when no valid HEL/CMD/STP/PNG
+  arrived for its watchdog period (0.5 s); the next valid CMD clears it. The
+  host sends a heartbeat every ``heartbeat_s``.
+* When the host declares the link lost (no valid sentence or no ACK for its
+  link timeout) it sends ``$STP``, stops re-asserting motion and waits for a
+  new command once the link is back.
 * A sentence that fails any check is discarded whole: it never changes a
   setpoint, never feeds the watchdog and never updates odometry. The reader
   resynchronises on the next ``$``.
@@ -54,6 +80,7 @@ single-sentence primitives.
 
 from __future__ import annotations
 
+import binascii
 import math
 import re
 from dataclasses import dataclass, field
@@ -62,7 +89,7 @@ from typing import ClassVar, Literal
 from drivers.errors import ProtocolError
 from drivers.types import PlanarMotion
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_SENTENCE_BYTES = 96
 SEQ_MODULO = 1 << 16
 
@@ -84,11 +111,29 @@ ERR_CODES: dict[int, str] = {
     3: "unknown_sentence",
     4: "bad_value",  # non-numeric / NaN / inf field
     5: "out_of_range",  # command beyond the AGV's limits (clamped)
+    6: "version_mismatch",  # HEL (or a v1 sentence) with another protocol version
+    7: "no_session",  # CMD/PNG before a handshake with a matching version
+    8: "bad_sequence",  # sequence number repeated or going back
 }
 
 ErrorKind = Literal[
-    "checksum", "truncated", "overlong", "non_ascii", "malformed", "bad_value", "unknown_sentence", "noise"
+    "checksum",
+    "truncated",
+    "overlong",
+    "non_ascii",
+    "malformed",
+    "bad_value",
+    "unknown_sentence",
+    "noise",
+    "version",
+    "no_session",
+    "seq_repeated",
+    "seq_out_of_order",
+    "ack_unsolicited",
+    "time_backwards",
 ]
+#: Every rejection reason, as counted in ``ProtocolStats.errors``: framing and values (the decoder),
+#: then session and ordering (the two ends' state machines).
 ERROR_KINDS: tuple[str, ...] = (
     "checksum",
     "truncated",
@@ -98,7 +143,29 @@ ERROR_KINDS: tuple[str, ...] = (
     "bad_value",
     "unknown_sentence",
     "noise",
+    "version",
+    "no_session",
+    "seq_repeated",
+    "seq_out_of_order",
+    "ack_unsolicited",
+    "time_backwards",
 )
+
+#: ``$ERR`` code the AGV replies with for each rejection reason.
+_ERR_CODE_OF_KIND: dict[str, int] = {
+    "checksum": 1,
+    "unknown_sentence": 3,
+    "bad_value": 4,
+    "version": 6,
+    "no_session": 7,
+    "seq_repeated": 8,
+    "seq_out_of_order": 8,
+}
+
+
+def err_code(kind: str) -> int:
+    """The ``$ERR`` code for a rejection reason (``bad_frame`` for the framing kinds without their own)."""
+    return _ERR_CODE_OF_KIND.get(kind, 2)
 
 
 class FrameError(ProtocolError):
@@ -111,7 +178,7 @@ class FrameError(ProtocolError):
 
     def __init__(self, kind: ErrorKind, message: str, raw: bytes | bytearray = b"") -> None:
         super().__init__(f"{kind}: {message}")
-        self.kind = kind
+        self.kind: ErrorKind = kind
         self.raw = bytes(raw[:MAX_SENTENCE_BYTES])
 
     def __eq__(self, other: object) -> bool:
@@ -121,12 +188,25 @@ class FrameError(ProtocolError):
         return hash((self.kind, str(self)))
 
 
+class ProtocolVersionError(ProtocolError):
+    """The peer speaks another protocol version (the message names both)."""
+
+
 # -- messages ------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
+class Hello:
+    """Host -> AGV: handshake; the host speaks protocol ``version``."""
+
+    version: int
+    seq: int
+    TYPE: ClassVar[str] = "HEL"
+
+
+@dataclass(frozen=True)
 class Command:
-    """Host -> AGV: drive at ``v`` m/s forward and ``omega`` rad/s yaw rate."""
+    """Host -> AGV: drive at ``v`` m/s forward and ``omega`` rad/s yaw rate (AGV body frame)."""
 
     seq: int
     v: float
@@ -157,25 +237,40 @@ class Ping(_SeqOnly):
 
 
 @dataclass(frozen=True)
-class Ack(_SeqOnly):
-    """AGV -> host: sentence ``seq`` accepted."""
+class Version:
+    """AGV -> host: answer to ``$HEL`` ``seq``: the AGV's protocol ``version`` and ``firmware`` name."""
 
+    version: int
+    seq: int
+    t: float
+    firmware: str
+    TYPE: ClassVar[str] = "VER"
+
+
+@dataclass(frozen=True)
+class Ack:
+    """AGV -> host: host sentence ``seq`` accepted at AGV time ``t`` (s)."""
+
+    seq: int
+    t: float
     TYPE: ClassVar[str] = "ACK"
 
 
 @dataclass(frozen=True)
 class Odometry(PlanarMotion):
-    """AGV -> host: AGV clock ``t`` (s), pose (m, m, rad) and measured twist (m/s, rad/s)."""
+    """AGV -> host: AGV clock ``t`` (s), pose (m, m, rad), measured twist (m/s, rad/s), number ``seq``."""
 
+    seq: int
     TYPE: ClassVar[str] = "ODO"
 
 
 @dataclass(frozen=True)
 class Status:
-    """AGV -> host: battery voltage (V), charge fraction [0, 1], fault bit mask."""
+    """AGV -> host: AGV time ``t`` (s), battery voltage (V) and charge [0, 1] (None: not measured), faults."""
 
-    battery_v: float
-    battery_frac: float
+    t: float
+    battery_v: float | None
+    battery_frac: float | None
     faults: int
     TYPE: ClassVar[str] = "STA"
 
@@ -193,9 +288,9 @@ class AgvError:
     TYPE: ClassVar[str] = "ERR"
 
 
-Message = Command | Stop | Ping | Ack | Odometry | Status | AgvError
-HOST_TO_AGV: tuple[type, ...] = (Command, Stop, Ping)
-AGV_TO_HOST: tuple[type, ...] = (Ack, Odometry, Status, AgvError)
+Message = Hello | Command | Stop | Ping | Version | Ack | Odometry | Status | AgvError
+HOST_TO_AGV: tuple[type, ...] = (Hello, Command, Stop, Ping)
+AGV_TO_HOST: tuple[type, ...] = (Version, Ack, Odometry, Status, AgvError)
 
 
 def fault_names(mask: int) -> tuple[str, ...]:
@@ -215,15 +310,27 @@ def fault_mask(*names: str) -> int:
     return mask
 
 
-# -- encoding ------------------------------------------------------------------------------------
+# -- checksums -----------------------------------------------------------------------------------
 
 
-def checksum(body: bytes) -> int:
-    """XOR of all bytes of ``body`` (the part between ``$`` and ``*``)."""
+def crc16(body: bytes) -> int:
+    """CRC-16/CCITT-FALSE of ``body`` (the part between ``$`` and ``*``).
+
+    ``binascii.crc_hqx`` is this CRC (polynomial 0x1021, MSB first) with the
+    initial value given, here 0xFFFF.
+    """
+    return binascii.crc_hqx(body, 0xFFFF)
+
+
+def xor_checksum(body: bytes) -> int:
+    """The protocol v1 checksum (XOR of the body bytes); only used to recognise a v1 peer."""
     c = 0
     for b in body:
         c ^= b
     return c
+
+
+# -- encoding ------------------------------------------------------------------------------------
 
 
 def _num(x: float, decimals: int) -> str:
@@ -233,23 +340,49 @@ def _num(x: float, decimals: int) -> str:
     return "0" + s[2:] if s.startswith("-") and float(s) == 0.0 else s  # no "-0.000"
 
 
-def _seq(seq: int) -> str:
-    if not 0 <= int(seq) < SEQ_MODULO:
-        raise ValueError(f"seq must be in 0..{SEQ_MODULO - 1}, got {seq}")
-    return str(int(seq))
+def _opt_num(x: float | None, decimals: int) -> str:
+    return "" if x is None else _num(x, decimals)
+
+
+def _time(t: float) -> str:
+    if not t >= 0.0:
+        raise ValueError(f"AGV time must be >= 0 s, got {t!r}")
+    return _num(t, 3)
+
+
+def _uint(value: int, name: str, limit: int = SEQ_MODULO) -> str:
+    if not 0 <= int(value) < limit:
+        raise ValueError(f"{name} must be in 0..{limit - 1}, got {value}")
+    return str(int(value))
 
 
 _TEXT_FORBIDDEN = re.compile(r"[^\x20-\x7e]|[$*,]")
 
 
+def _text(s: str, size: int) -> str:
+    return _TEXT_FORBIDDEN.sub("_", s)[:size]
+
+
 def _fields(msg: Message) -> list[str]:
+    if isinstance(msg, Hello):
+        return [_uint(msg.version, "version", 1000), _uint(msg.seq, "seq")]
     if isinstance(msg, Command):
-        return [_seq(msg.seq), _num(msg.v, 4), _num(msg.omega, 4)]
+        return [_uint(msg.seq, "seq"), _num(msg.v, 4), _num(msg.omega, 4)]
     if isinstance(msg, _SeqOnly):
-        return [_seq(msg.seq)]
+        return [_uint(msg.seq, "seq")]
+    if isinstance(msg, Version):
+        return [
+            _uint(msg.version, "version", 1000),
+            _uint(msg.seq, "seq"),
+            _time(msg.t),
+            _text(msg.firmware, 24),
+        ]
+    if isinstance(msg, Ack):
+        return [_uint(msg.seq, "seq"), _time(msg.t)]
     if isinstance(msg, Odometry):
         return [
-            _num(msg.t, 3),
+            _uint(msg.seq, "seq"),
+            _time(msg.t),
             _num(msg.x, 4),
             _num(msg.y, 4),
             _num(msg.theta, 5),
@@ -259,40 +392,45 @@ def _fields(msg: Message) -> list[str]:
     if isinstance(msg, Status):
         if not 0 <= msg.faults <= 0xFFFF:
             raise ValueError(f"fault mask must fit 16 bits, got {msg.faults:#x}")
-        return [_num(msg.battery_v, 2), _num(msg.battery_frac, 3), f"{msg.faults:04X}"]
+        return [_time(msg.t), _opt_num(msg.battery_v, 2), _opt_num(msg.battery_frac, 3), f"{msg.faults:04X}"]
     if isinstance(msg, AgvError):
-        return [str(int(msg.code)), _TEXT_FORBIDDEN.sub("_", msg.text)[:48]]
+        return [_uint(msg.code, "code", 1000), _text(msg.text, 48)]
     raise TypeError(f"not a protocol message: {msg!r}")
 
 
+def _wrap(body: bytes, crc: int) -> bytes:
+    return b"$" + body + b"*" + f"{crc:04X}".encode("ascii") + b"\r\n"
+
+
 def encode(msg: Message) -> bytes:
-    """One complete sentence ``$TYPE,...*HH\\r\\n`` as bytes.
+    """One complete sentence ``$TYPE,...*HHHH\\r\\n`` as bytes.
 
     Raises:
-        ValueError: a field is non-finite or out of range (nothing is produced).
+        ValueError: a field is non-finite or out of range, or the sentence would be
+            longer than ``MAX_SENTENCE_BYTES`` (nothing is produced).
     """
     body = ",".join([msg.TYPE, *_fields(msg)]).encode("ascii")
-    out = b"$" + body + b"*" + f"{checksum(body):02X}".encode("ascii") + b"\r\n"
+    out = _wrap(body, crc16(body))
     if len(out) > MAX_SENTENCE_BYTES:
         raise ValueError(f"sentence longer than {MAX_SENTENCE_BYTES} bytes: {out!r}")
     return out
 
 
 def frame(body: str | bytes, *, bad_checksum: bool = False) -> bytes:
-    """Wrap an arbitrary body as ``$body*HH\\r\\n`` (test/fault-injection helper).
+    """Wrap an arbitrary body as ``$body*HHHH\\r\\n`` (test/fault-injection helper).
 
-    With ``bad_checksum`` the checksum is deliberately wrong.
+    With ``bad_checksum`` the CRC is deliberately wrong.
     """
     b = body.encode("ascii", "replace") if isinstance(body, str) else bytes(body)
-    c = checksum(b) ^ (0x5A if bad_checksum else 0)
-    return b"$" + b + b"*" + f"{c:02X}".encode("ascii") + b"\r\n"
+    return _wrap(b, crc16(b) ^ (0x5A5A if bad_checksum else 0))
 
 
 # -- decoding ------------------------------------------------------------------------------------
 
 _DECIMAL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)")
 _UINT = re.compile(r"\d{1,5}")
-_HEX4 = re.compile(r"[0-9A-Fa-f]{1,4}")
+_HEX4 = re.compile(rb"[0-9A-F]{4}")
+_HEX2 = re.compile(rb"[0-9A-Fa-f]{2}")
 
 
 def _float(s: str, name: str, raw: bytes) -> float:
@@ -301,28 +439,78 @@ def _float(s: str, name: str, raw: bytes) -> float:
     return float(s)
 
 
-def _uint(s: str, name: str, raw: bytes, limit: int = SEQ_MODULO) -> int:
+def _opt_float(s: str, name: str, raw: bytes) -> float | None:
+    return None if s == "" else _float(s, name, raw)
+
+
+def _agv_time(s: str, raw: bytes) -> float:
+    t = _float(s, "t", raw)
+    if t < 0.0:
+        raise FrameError("bad_value", f"AGV time t={s!r} is negative", raw)
+    return t
+
+
+def _int(s: str, name: str, raw: bytes, limit: int = SEQ_MODULO) -> int:
     if not _UINT.fullmatch(s) or int(s) >= limit:
         raise FrameError("bad_value", f"field {name}={s!r} is not an integer in 0..{limit - 1}", raw)
     return int(s)
 
 
-_LAYOUT: dict[str, tuple[type, tuple[str, ...]]] = {
-    "CMD": (Command, ("seq", "v", "omega")),
-    "STP": (Stop, ("seq",)),
-    "PNG": (Ping, ("seq",)),
-    "ACK": (Ack, ("seq",)),
-    "ODO": (Odometry, ("t", "x", "y", "theta", "v", "omega")),
-    "STA": (Status, ("battery_v", "battery_frac", "faults")),
-    "ERR": (AgvError, ("code", "text")),
+def _fields_of(kind: str, values: list[str], raw: bytes) -> Message:
+    """Build the message of ``kind`` from its (already counted) field strings."""
+    if kind == "HEL":
+        return Hello(_int(values[0], "version", raw, 1000), _int(values[1], "seq", raw))
+    if kind == "CMD":
+        return Command(
+            _int(values[0], "seq", raw), _float(values[1], "v", raw), _float(values[2], "omega", raw)
+        )
+    if kind == "STP":
+        return Stop(_int(values[0], "seq", raw))
+    if kind == "PNG":
+        return Ping(_int(values[0], "seq", raw))
+    if kind == "VER":
+        version, seq = _int(values[0], "version", raw, 1000), _int(values[1], "seq", raw)
+        return Version(version, seq, _agv_time(values[2], raw), values[3])
+    if kind == "ACK":
+        return Ack(_int(values[0], "seq", raw), _agv_time(values[1], raw))
+    if kind == "ODO":
+        seq, t = _int(values[0], "seq", raw), _agv_time(values[1], raw)
+        x, y, th, v, w = (
+            _float(s, n, raw) for s, n in zip(values[2:], ("x", "y", "theta", "v", "omega"), strict=True)
+        )
+        return Odometry(t, x, y, th, v, w, seq)
+    if kind == "STA":
+        t = _agv_time(values[0], raw)
+        frac = _opt_float(values[2], "battery_frac", raw)
+        if frac is not None and not 0.0 <= frac <= 1.0:
+            raise FrameError("bad_value", f"battery_frac {frac} outside [0, 1]", raw)
+        if not _HEX4.fullmatch(values[3].encode("ascii")):
+            raise FrameError("bad_value", f"fault mask {values[3]!r} is not 4 upper-case hex digits", raw)
+        return Status(t, _opt_float(values[1], "battery_v", raw), frac, int(values[3], 16))
+    assert kind == "ERR", kind
+    return AgvError(_int(values[0], "code", raw, 1000), values[1])
+
+
+#: Sentence type -> number of fields.
+_FIELD_COUNT: dict[str, int] = {
+    "HEL": 2,
+    "CMD": 3,
+    "STP": 1,
+    "PNG": 1,
+    "VER": 4,
+    "ACK": 2,
+    "ODO": 7,
+    "STA": 4,
+    "ERR": 2,
 }
 
 
 def decode_sentence(line: bytes) -> Message:
-    """Decode one sentence (``$...*HH``, with or without the line terminator).
+    """Decode one sentence (``$...*HHHH``, with or without the line terminator).
 
     Raises:
-        FrameError: with ``kind`` naming the first check that failed.
+        FrameError: with ``kind`` naming the first check that failed (``version``
+            for a protocol v1 sentence with a valid XOR checksum).
     """
     raw = bytes(line)
     s = raw.rstrip(b"\r\n")
@@ -333,42 +521,40 @@ def decode_sentence(line: bytes) -> Message:
     if not s.startswith(b"$"):
         raise FrameError("malformed", "sentence does not start with '$'", raw)
     star = s.rfind(b"*")
-    if star < 0 or len(s) - star != 3:
-        raise FrameError("truncated", "missing '*HH' checksum", raw)
+    if star < 0:
+        raise FrameError("truncated", "missing '*HHHH' CRC", raw)
     body, hh = s[1:star], s[star + 1 :]
-    try:
-        expected = int(hh.decode("ascii"), 16)
-    except ValueError:
-        raise FrameError("malformed", f"checksum {hh!r} is not two hex digits", raw) from None
-    got = checksum(body)
+    if len(hh) == 2 and _HEX2.fullmatch(hh) and int(hh, 16) == xor_checksum(body):
+        raise FrameError(
+            "version",
+            f"protocol v1 sentence (XOR checksum *{hh.decode()}): the peer speaks v1, "
+            f"this end speaks v{PROTOCOL_VERSION}",
+            raw,
+        )
+    if len(hh) != 4:
+        raise FrameError("truncated", f"missing '*HHHH' CRC (got {len(hh)} characters after '*')", raw)
+    if not _HEX4.fullmatch(hh):
+        raise FrameError("malformed", f"CRC {hh!r} is not four upper-case hex digits", raw)
+    expected, got = int(hh, 16), crc16(body)
     if got != expected:
-        raise FrameError("checksum", f"checksum {expected:02X} != computed {got:02X}", raw)
+        raise FrameError("checksum", f"CRC {expected:04X} != computed {got:04X}", raw)
     parts = body.decode("ascii").split(",")
-    kind = parts[0]
-    if kind not in _LAYOUT:
+    kind, values = parts[0], parts[1:]
+    if kind not in _FIELD_COUNT:
         raise FrameError("unknown_sentence", f"unknown sentence type {kind!r}", raw)
-    cls, names = _LAYOUT[kind]
-    values = parts[1:]
-    if len(values) != len(names):
-        raise FrameError("malformed", f"{kind} needs {len(names)} fields, got {len(values)}", raw)
-    if cls is AgvError:
-        return AgvError(code=_uint(values[0], "code", raw, 1000), text=values[1])
-    if cls is Status:
-        if not _HEX4.fullmatch(values[2]):
-            raise FrameError("bad_value", f"fault mask {values[2]!r} is not hex", raw)
-        frac = _float(values[1], "battery_frac", raw)
-        if not 0.0 <= frac <= 1.0:
-            raise FrameError("bad_value", f"battery_frac {frac} outside [0, 1]", raw)
-        return Status(_float(values[0], "battery_v", raw), frac, int(values[2], 16))
-    kwargs: dict[str, float | int] = {}
-    for name, text in zip(names, values, strict=True):
-        kwargs[name] = _uint(text, name, raw) if name == "seq" else _float(text, name, raw)
-    return cls(**kwargs)
+    if len(values) != _FIELD_COUNT[kind]:
+        raise FrameError("malformed", f"{kind} needs {_FIELD_COUNT[kind]} fields, got {len(values)}", raw)
+    return _fields_of(kind, values, raw)
 
 
 @dataclass
 class ProtocolStats:
-    """Counters of a ``SentenceDecoder`` (mutable, owned by one reader)."""
+    """Counters of one end's receiver (mutable, owned by one reader).
+
+    ``valid`` counts the sentences accepted; ``errors`` counts every rejection
+    by reason (``ERROR_KINDS``): the decoder's, and those of the session and
+    ordering checks of the state machine that owns these stats (``reject``).
+    """
 
     valid: int = 0
     errors: dict[str, int] = field(default_factory=lambda: dict.fromkeys(ERROR_KINDS, 0))
@@ -385,6 +571,11 @@ class ProtocolStats:
     def record(self, err: FrameError) -> None:
         self.errors[err.kind] += 1
         self.last_error = str(err)
+
+    def reject(self, err: FrameError) -> None:
+        """A sentence the decoder accepted is rejected by a later check: count it there instead."""
+        self.valid -= 1
+        self.record(err)
 
 
 class SentenceDecoder:

@@ -19,11 +19,16 @@ Below ``battery_low_frac`` status reports ``battery_low``; at 0 ``battery_empty`
 and the AGV brakes to rest.
 
 Faults (``faults:``, ``drivers.faults.AGVFaultParams``): during link loss
-commands are not delivered (the AGV keeps the last delivered command, or
-brakes once ``watchdog_timeout`` has passed), ``odometry()`` returns the last
-odometry received before the loss (telemetry arrives every grid step while
-the link is up, so it is the state at the loss's start; stale ``t``), and ``status()`` reports
-``link_ok=False``, the age of the last message and the fault ``link_lost``.
+``stop()`` is not delivered and a motion ``command()`` raises
+``DeviceDisconnected`` (as on the serial link); the AGV keeps the last
+delivered command, or brakes once ``watchdog_timeout`` has passed.
+``odometry()`` returns the last odometry received before the loss (telemetry
+arrives every grid step while the link is up, so it is the state at the
+loss's start; stale ``t``), and ``status()`` reports ``link_ok=False``,
+``link_fault`` and fault ``link_lost``, and the age of the last message. When
+the link comes back, the stop the host kept sending during the loss arrives:
+the AGV brakes to rest (``stopped_by_link_loss``) and moves again only on a
+new motion command, like the serial AGV.
 """
 
 from __future__ import annotations
@@ -33,11 +38,12 @@ from dataclasses import dataclass
 
 from pydantic import Field, model_validator
 
-from drivers.agv import AGV
+from drivers.agv import AGV, AGVLinkStatus
 from drivers.device import BackendContext, BackendParams, FixedIdentity
+from drivers.errors import DeviceDisconnected
 from drivers.faults import AGVFaultInjector, AGVFaultParams
 from drivers.frame_clock import ClockParam, shared_clock
-from drivers.types import AGVOdometry, AGVStatus, PlanarMotion
+from drivers.types import AGVOdometry, PlanarMotion
 
 DEFAULT_SERIAL = "mock-agv-0"
 FIRMWARE = "mock-agv-1"
@@ -124,6 +130,12 @@ class MockAGV(FixedIdentity, AGV):
         self._target = (0.0, 0.0)
         self._last_cmd_t = 0.0
         self._last_rx: AGVOdometry = self._odom_of(self._s)
+        self._reset_link_state()
+
+    def _reset_link_state(self) -> None:
+        self._link_was_up = True
+        self._link_losses = 0
+        self._stopped_by_loss = False
 
     def _initial_state(self, t: float) -> _State:
         p = self._p
@@ -140,6 +152,7 @@ class MockAGV(FixedIdentity, AGV):
         self._target = (0.0, 0.0)
         self._last_cmd_t = now
         self._last_rx = self._odom_of(self._s)
+        self._reset_link_state()
 
     def _close(self) -> None:
         pass
@@ -158,8 +171,16 @@ class MockAGV(FixedIdentity, AGV):
         while self._t0 + (self._k + 1) * h <= now + _EPS:
             self._k += 1
             self._s = self._integrate(self._s, h, t=self._t0 + self._k * h)  # grid time: no round-off
-            if self.faults.link_up(self._s.t):  # telemetry received at every grid step
+            up = self.faults.link_up(self._s.t)
+            if up:  # telemetry received at every grid step
                 self._last_rx = self._odom_of(self._s)
+            if up != self._link_was_up:
+                self._link_was_up = up
+                if up:  # the host's re-sent stop arrives
+                    self._target = (0.0, 0.0)
+                else:
+                    self._link_losses += 1
+                    self._stopped_by_loss = True
         return now
 
     def _target_now(self, t: float) -> tuple[float, float]:
@@ -195,10 +216,16 @@ class MockAGV(FixedIdentity, AGV):
     def _command(self, v: float, omega: float) -> None:
         now = self._sync()
         delivered = self.faults.link_ok(now)
+        if not delivered and (v, omega) != (0.0, 0.0):
+            raise DeviceDisconnected(
+                f"mock AGV link lost: motion command v={v} m/s, omega={omega} rad/s refused"
+            )
         self.commands.append(AGVCommand(now, v, omega, delivered))
         if delivered:
             self._target = (v, omega)
             self._last_cmd_t = now
+            if (v, omega) != (0.0, 0.0):
+                self._stopped_by_loss = False
 
     def _odometry(self) -> AGVOdometry:
         now = self._sync()
@@ -209,7 +236,7 @@ class MockAGV(FixedIdentity, AGV):
             self._last_rx = self._odom_of(s)
         return self._last_rx
 
-    def _status(self) -> AGVStatus:
+    def _status(self) -> AGVLinkStatus:
         now = self._sync()
         p = self._p
         self._odometry()  # refreshes the last received telemetry when the link is up
@@ -222,12 +249,16 @@ class MockAGV(FixedIdentity, AGV):
             faults.append("battery_low")
         if not link:
             faults.append("link_lost")
-        return AGVStatus(
+        return AGVLinkStatus(
             battery_v=p.battery_v_empty + frac * (p.battery_v_full - p.battery_v_empty),
             battery_frac=frac,
             faults=tuple(faults),
             link_ok=link,
             last_rx_age=now - self._last_rx.t,
+            link_fault=None if link else "link_lost",
+            stopped_by_link_loss=self._stopped_by_loss,
+            link_losses=self._link_losses,
+            last_link_fault="link_lost" if self._link_losses else None,
         )
 
     # -- fault helpers -----------------------------------------------------------

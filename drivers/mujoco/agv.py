@@ -11,10 +11,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from drivers.agv import AGV
+from drivers.agv import AGV, AGVLinkStatus
 from drivers.device import BackendParams, FixedIdentity
 from drivers.mujoco.backend import SimWorldDevice
-from drivers.types import AGVOdometry, AGVStatus
+from drivers.types import AGVOdometry
 
 if TYPE_CHECKING:
     from drivers.mujoco.world import SimWorld
@@ -47,5 +47,5 @@ class MujocoAGV(SimWorldDevice, FixedIdentity, AGV):
         x, y, th, v, w = world.agv_odometry()
         return AGVOdometry(x=x, y=y, theta=th, v=v, omega=w, t=world.now())
 
-    def _status(self) -> AGVStatus:
-        return AGVStatus(battery_v=None, battery_frac=None, faults=(), link_ok=True, last_rx_age=0.0)
+    def _status(self) -> AGVLinkStatus:
+        return AGVLinkStatus(battery_v=None, battery_frac=None, faults=(), link_ok=True, last_rx_age=0.0)

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from drivers import registry
 from drivers.agv import AGV
 from drivers.device import BackendContext
-from drivers.errors import DeviceNotOpen
+from drivers.errors import DeviceDisconnected, DeviceNotOpen
 from drivers.mock.agv import MockAGV, MockAGVParams
 from drivers.mock.robot import MockRobot
 
@@ -137,9 +137,19 @@ def test_link_loss_from_params() -> None:
         assert o.t == pytest.approx(1.0 - 1e-3) and o.x < 0.2, "stale odometry from before the loss"
         assert not st.link_ok and "link_lost" in st.faults and st.last_rx_age == pytest.approx(0.501)
         assert a.commands[-1].delivered is False and a.commands[0].delivered is True
+        assert st.link_fault == "link_lost" and st.stopped_by_link_loss and st.link_losses == 1
+        with pytest.raises(DeviceDisconnected, match="link lost"):
+            a.command(0.1, 0.0)  # a motion command is refused while the link is down
+        assert len(a.commands) == 2, "a refused command is not sent"
+        assert a.odometry().v == pytest.approx(0.2), "the AGV keeps going while the stop cannot reach it"
         o = a.step(1.0)
-        assert a.status().link_ok and o.t == pytest.approx(2.5)
-        assert o.v == pytest.approx(0.2), "the lost stop command never arrived; still driving"
+        st = a.status()
+        assert st.link_ok and o.t == pytest.approx(2.5) and st.link_fault is None
+        assert o.v == 0.0, "the stop sent during the loss arrived when the link came back"
+        assert st.stopped_by_link_loss and (st.link_losses, st.last_link_fault) == (1, "link_lost")
+        assert a.step(1.0).v == 0.0, "motion does not resume by itself"
+        a.command(0.1, 0.0)
+        assert a.step(1.0).v == pytest.approx(0.1) and not a.status().stopped_by_link_loss
         assert [e.kind for e in a.faults.events] == ["link_lost", "link_restored"]
 
 
@@ -149,8 +159,11 @@ def test_runtime_link_loss_with_watchdog() -> None:
         a.step(1.0)
         a.lose_link()
         for _ in range(10):
-            a.command(0.2, 0.0)  # keep-alives lost
+            with pytest.raises(DeviceDisconnected):
+                a.command(0.2, 0.0)  # keep-alives refused
+            a.stop()  # accepted, not delivered
             a.step(0.1)
+        assert not a.commands[-1].delivered
         a.restore_link()
         assert a.odometry().v == 0.0, "watchdog braked the AGV"
         for _ in range(10):

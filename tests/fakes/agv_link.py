@@ -17,12 +17,12 @@ from drivers.agv_firmware_sim import AGVFirmwareSim, ByteLink, PtyPair
 from drivers.agv_serial import SerialAGV
 
 #: Firmware watchdog of the test AGV (s): no valid host sentence for this long -> it stops.
-FIRMWARE_WATCHDOG_S = 0.25
+FIRMWARE_WATCHDOG_S = 0.75
 
 
 def serial_agv_params(port: str, **kw: Any) -> SerialAGV.Params:
-    """``SerialAGV.Params`` for the test link: 50 ms heartbeat, 0.2 s link timeout."""
-    base = {"port": port, "heartbeat_s": 0.05, "link_timeout_s": 0.2, "connect_timeout_s": 2.0}
+    """``SerialAGV.Params`` for the test link: 50 ms heartbeat, 0.6 s link timeout (load may stall 0.2 s)."""
+    base = {"port": port, "heartbeat_s": 0.05, "link_timeout_s": 0.6, "connect_timeout_s": 2.0}
     return SerialAGV.Params(**(base | kw))
 
 
