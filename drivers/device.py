@@ -3,7 +3,7 @@
 Every backend class:
 
 * declares ``Params``, a pydantic model of its config keys (``extra="forbid"``,
-  SI units), validated before any device opens;
+  strict numbers and booleans, SI units), validated before any device opens;
 * is built with ``Backend(params, context)`` where ``context`` holds resources
   shared between backends of one run (e.g. the MuJoCo world);
 * imports its vendor library only inside ``open()`` (see ``drivers._lazy``),
@@ -17,7 +17,8 @@ import threading
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, GetCoreSchemaHandler
+from pydantic_core import CoreSchema
 
 from drivers.errors import DeviceNotOpen
 from drivers.types import DeviceInfo
@@ -26,10 +27,50 @@ T = TypeVar("T")
 _D = TypeVar("_D", bound="Device")
 
 
+#: Core-schema types whose validation :class:`BackendParams` makes strict.
+_STRICT_SCALARS = frozenset({"int", "float", "bool"})
+#: Core-schema keys that hold values or serialisers, not validation schemas.
+_NOT_SCHEMAS = frozenset({"default", "metadata", "serialization", "ref"})
+
+
+def _strict_scalars(schema: Any) -> Any:
+    """A copy of a pydantic core schema with every int, float and bool schema strict.
+
+    Containers keep their lax conversions (a YAML list fills a tuple, a string a
+    ``Path``); only the scalars inside them lose theirs. Strict follows pydantic:
+    an int is a valid float, nothing else converts.
+    """
+    if isinstance(schema, list):
+        return [_strict_scalars(item) for item in schema]
+    if not isinstance(schema, dict):
+        return schema
+    out = {k: (v if k in _NOT_SCHEMAS else _strict_scalars(v)) for k, v in schema.items()}
+    if out.get("type") in _STRICT_SCALARS:
+        out["strict"] = True
+    return out
+
+
 class BackendParams(BaseModel):
-    """Base for per-backend config models: unknown keys are errors."""
+    """Base for per-backend config models: unknown keys are errors, numbers and booleans are strict.
+
+    Strict like the stage parameters of the run configuration (``servo_app.params``):
+    YAML ``"30"`` is not an int, ``30.0`` is not an int, ``1`` or ``"yes"`` is not
+    a bool; an int is accepted where a float is expected. The error names the key
+    (``fps: Input should be a valid integer``). Containers still convert (a YAML
+    list is a valid tuple, a string a valid path), so the whole-model
+    ``strict=True`` of pydantic, which refuses those too, is not used; instead
+    every int/float/bool in the model's validation schema is made strict, nested
+    models, tuples and optional values included.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+
+    @classmethod
+    def __get_pydantic_core_schema__(
+        cls, source: type[BaseModel], handler: GetCoreSchemaHandler
+    ) -> CoreSchema:
+        schema: CoreSchema = _strict_scalars(handler(source))
+        return schema
 
 
 class BackendContext:

@@ -20,6 +20,11 @@ sample for ``command_timeout_s`` decelerates to zero, a jump is re-joined with
 ruckig, and ``stop()`` is a ruckig deceleration to rest followed by
 ``motion_finished``. Every sample on the wire therefore meets libfranka's
 necessary conditions (|dq|, |ddq|, |dddq| limits), whatever the caller does.
+The 1 kHz loop checks that once more on the exact values it hands to libfranka
+(``drivers.velocity_follower.WireCheck``, after every transformation, the zero
+substitution included): a sample over a limit puts the arm in the error state
+``wire_limit_violation`` and starts the jerk-limited stop. ``wire_stats()``
+reports the largest velocity / acceleration / jerk ratio of the last motion.
 
 Panda: why ``libfranka.Robot.control_joint_velocity(callback)`` and not
 ``panda_py.controllers.IntegratedVelocity``:
@@ -34,8 +39,8 @@ Panda: why ``libfranka.Robot.control_joint_velocity(callback)`` and not
   ``IntegratedVelocity`` keeps integrating the last velocity in C++ forever if
   Python stalls, so it cannot implement ``command_timeout_s``; the callback can.
 * The cost is that the callback runs Python once per millisecond; it does
-  ~20-30 us of work (measured here; no I/O, no locks held by the
-  caller). To keep the GIL from delaying it, opening the arm lowers
+  ~35-50 us of work (measured here, wire check included; no I/O, no locks
+  held by the caller). To keep the GIL from delaying it, opening the arm lowers
   ``sys.setswitchinterval`` to ``gil_switch_interval_s`` (default 0.2 ms;
   restored on close), and heavy perception belongs in another process. A
   missed cycle surfaces as ``communication_constraints_violation`` with advice.
@@ -49,7 +54,11 @@ moving) or ``RobotError`` with the libfranka error name (``error()``) and advice
 ``recover()`` runs automatic error recovery.
 
 Exact zeros are sent as ``ZERO_VELOCITY_EPS`` while a motion is active (franka_ros
-users report that holding an exact zero velocity triggered communication errors).
+users report that holding an exact zero velocity triggered communication errors);
+the final sample of a motion is exactly zero. The follower applies the
+substitution itself, decides tracking on the substituted values and plans its
+own steps with room for it, so the substitution cannot push a sample over a
+limit (see ``drivers.velocity_follower``).
 """
 
 from __future__ import annotations
@@ -68,7 +77,7 @@ from types import ModuleType
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from drivers._lazy import require
 from drivers.device import BackendContext, BackendParams
@@ -82,12 +91,16 @@ from drivers.errors import (
 )
 from drivers.robot import Robot
 from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, DeviceInfo, RobotLimits, RobotState
-from drivers.velocity_follower import StreamStats, VelocityFollower
+from drivers.velocity_follower import StreamStats, VelocityFollower, WireCheck, WireStats
 
 log = logging.getLogger(__name__)
 
+#: Sent instead of an exact zero joint velocity while a motion runs (rad/s).
 ZERO_VELOCITY_EPS = 1e-6
+#: libfranka's control cycle (s).
 CONTROL_PERIOD_S = 1e-3
+#: Error name of a sample that broke a limit on the wire (the backend's own last check).
+WIRE_LIMIT_VIOLATION = "wire_limit_violation"
 
 #: FR3 joint limits, "Limits for Franka Research 3" table of the FCI docs
 #: (frankarobotics.github.io/docs/robot_specifications.html). The nominal
@@ -210,10 +223,8 @@ def translate_franka_error(
 # -- parameters ----------------------------------------------------------------------------------
 
 
-class CollisionThresholds(BaseModel):
+class CollisionThresholds(BackendParams):
     """libfranka ``setCollisionBehavior``: contact (lower) and collision (upper) thresholds."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
     lower_torque_nm: tuple[float, float, float, float, float, float, float] = Field(
         description="joint torque contact thresholds J1..J7 (N m)"
@@ -240,7 +251,10 @@ class FrankaParams(BackendParams):
         "enforce", description="require a realtime kernel ('ignore' only for testing)"
     )
     safety_factor: float = Field(
-        1.0, gt=0, le=1, description="scales the velocity/acceleration/jerk limits enforced by the backend"
+        1.0,
+        ge=0.01,
+        le=1,
+        description="scales the velocity/acceleration/jerk limits enforced by the backend (0.01..1)",
     )
     command_timeout_s: float = Field(
         0.02, gt=0, le=1.0, description="no new command for this long (s) -> decelerate to zero"
@@ -275,8 +289,13 @@ class _FrankaArm(Robot):
         super().__init__(params, context)
         self._limits = self._base_limits().scaled(params.safety_factor)
         self._follower = VelocityFollower(
-            self._limits, CONTROL_PERIOD_S, params.command_timeout_s, params.max_queue_samples
+            self._limits,
+            CONTROL_PERIOD_S,
+            params.command_timeout_s,
+            params.max_queue_samples,
+            zero_substitute=ZERO_VELOCITY_EPS,
         )
+        self._wire = WireCheck(self._limits, CONTROL_PERIOD_S, joint_names=self._joint_names)
         self._lib: ModuleType | None = None
         self._robot: Any = None
         self._thread: threading.Thread | None = None
@@ -434,6 +453,14 @@ class _FrankaArm(Robot):
         """Counters of the command stream (tracked / held / dropped samples, resyncs, timeouts)."""
         return self._follower.stats()
 
+    def wire_stats(self) -> WireStats:
+        """The check of the exact values sent to libfranka in the current or last motion.
+
+        Largest velocity / acceleration / jerk ratio to the backend's limits (after
+        ``safety_factor``), the number of samples over a limit and the first of them.
+        """
+        return self._wire.stats()
+
     @property
     def motion_active(self) -> bool:
         """True while the 1 kHz motion loop runs."""
@@ -470,6 +497,7 @@ class _FrankaArm(Robot):
                 return
             self._join(self.params.stop_timeout_s)  # a finished thread may still be unwinding
             self._follower.reset()
+            self._wire.reset()
             self._motion_active = True
             self._thread = threading.Thread(
                 target=self._motion_main, name=f"{self.backend_name}-1kHz", daemon=True
@@ -514,23 +542,46 @@ class _FrankaArm(Robot):
         return cmd, finished
 
     def _on_cycle(self, q: Any, dq: Any, dt_s: float) -> tuple[list[float], bool]:
-        """One robot cycle: cache the measured state, return (command, motion_finished)."""
+        """One robot cycle: cache the measured state, return (command rad/s, motion_finished).
+
+        The command is the follower's output unchanged (zero substitution applied,
+        exact zeros once finished), checked by the wire check as it is returned.
+        """
+        cycles = round(dt_s / CONTROL_PERIOD_S)
         try:
             self._cached = (np.array(q, dtype=float), np.array(dq, dtype=float), time.monotonic())
-            out = self._follower.tick(round(dt_s / CONTROL_PERIOD_S))
-            finished = self._follower.finished
+            out = self._follower.tick(cycles)
         except Exception as exc:  # never let a bug throw into libfranka mid-motion
             self._enter_error(
                 RobotError(f"{self._model}: internal error in the control cycle: {exc!r}"), "internal"
             )
             self._follower.request_stop()
-            out, finished = self._follower.tick(1), self._follower.finished
+            out = self._follower.tick(1)
+        command = [float(v) for v in out]
+        problem = self._wire.send(command, cycles)
+        if problem is not None:
+            self._wire_violation(problem)
         with self._cycle_cond:
             self._cycle += 1
             self._cycle_cond.notify_all()
-        if finished:
-            return [0.0] * len(out), True
-        return [ZERO_VELOCITY_EPS if v == 0.0 else float(v) for v in out], False
+        return command, self._follower.finished
+
+    def _wire_violation(self, problem: str) -> None:
+        """A sample already handed to libfranka broke a limit: error state and jerk-limited stop.
+
+        The follower makes this impossible by construction; if it happens anyway,
+        libfranka's own checks (or ``limit_rate``) see the same sample, so the motion
+        is ended from here on rather than continued.
+        """
+        if self._error_name is None:
+            log.error("%s: command over a limit on the wire: %s", self._model, problem)
+        self._enter_error(
+            RobotError(
+                f"{self._model}: {WIRE_LIMIT_VIOLATION}: a command sent to the robot broke a limit "
+                f"({problem}); stopping; call recover()"
+            ),
+            WIRE_LIMIT_VIOLATION,
+        )
 
 
 @contextlib.contextmanager

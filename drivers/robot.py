@@ -7,6 +7,10 @@ Lifecycle (as ros2_control's hardware components)::
     deactivate()  jerk-limited stop to rest, then commands are refused again
     close()       deactivates first, then disconnects
 
+``deactivate()`` (and so ``close()``) stops the arm whether or not it is still
+active: a stop cut short by an exception leaves an inactive arm that may still
+move, and the next ``deactivate()`` or ``close()`` brings it to rest.
+
 Pre-flight checks and dry runs work on an open, inactive arm, so no code path
 of theirs can move it. The servo stack streams joint velocities at the control
 rate (1 kHz on a Panda) through ``command_velocity``; every sample has already
@@ -79,15 +83,21 @@ class Robot(Device):
         self._active = True
 
     def deactivate(self) -> None:
-        """Jerk-limited stop to rest, then refuse commands. Idempotent; a no-op when not open."""
-        if not (self.is_open and self._active):
+        """Jerk-limited stop to rest, then refuse commands. Idempotent; a no-op when not open.
+
+        The stop runs even when the arm is no longer active (``stop()`` of an arm at
+        rest does nothing), so an earlier stop cut short is finished here.
+        """
+        if not self.is_open:
             self._active = False
             return
+        was_active = self._active
         try:
             self.stop()
         finally:
             self._active = False
-            self._deactivate()
+            if was_active:
+                self._deactivate()
 
     def close(self) -> None:
         """Deactivate (stop), then release the device. Idempotent; never raises for the stop.

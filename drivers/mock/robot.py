@@ -23,9 +23,10 @@ An error state (from a check or ``faults``) stops the arm at once (``dq = 0``,
 a ``"reflex"`` history sample); every ``command_velocity`` raises
 ``RobotError`` until ``recover()``, after which the arm is at rest.
 
-``stop()`` decelerates to zero with a ruckig velocity-interface profile within
-``stop_scale`` x (acceleration, jerk) limits, one history sample (``"stop"``)
-per control period.
+``stop()`` (and so ``deactivate()`` / ``close()``) decelerates to zero with the
+jerk-limited stop every robot backend uses (``drivers.ruckig_velocity.Deceleration``)
+within ``stop_scale`` x (acceleration, jerk) limits, one history sample
+(``"stop"``) per control period, the last one exactly zero.
 """
 
 from __future__ import annotations
@@ -34,21 +35,23 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, model_validator
-from ruckig import OutputParameter, Result, Ruckig
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from drivers.device import BackendContext, BackendParams, FixedIdentity
 from drivers.errors import LimitViolation, RobotError
 from drivers.faults import RobotFaultInjector, RobotFaultParams
 from drivers.frame_clock import ClockParam, shared_clock
 from drivers.robot import Robot
-from drivers.ruckig_velocity import velocity_input
+from drivers.ruckig_velocity import Deceleration, VelocityStep
 from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, PANDA_Q_READY, RobotLimits, RobotState
 
 VELOCITY_DISCONTINUITY = "joint_motion_generator_velocity_discontinuity"
 ACCELERATION_DISCONTINUITY = "joint_motion_generator_acceleration_discontinuity"
 POSITION_LIMITS = "joint_position_limits_violation"
 VELOCITY_LIMIT = "joint_velocity_violation"
+
+#: Longest a stop may take (s); a ruckig stop within a Panda's limits ends well under 1 s.
+STOP_BOUND_S = 10.0
 
 DEFAULT_SERIAL = "mock-robot-0"
 FIRMWARE = "mock-arm-1"
@@ -58,8 +61,40 @@ def _floats(a: np.ndarray) -> tuple[float, ...]:
     return tuple(float(v) for v in a)
 
 
+#: The limits a mock arm may not exceed: the Panda's, per key (unit for messages).
+_PANDA_CAPS = {
+    "dq_max": (PANDA_LIMITS.dq_max, "rad/s"),
+    "ddq_max": (PANDA_LIMITS.ddq_max, "rad/s^2"),
+    "dddq_max": (PANDA_LIMITS.dddq_max, "rad/s^3"),
+}
+
+
+def check_within_panda(key: str, values: tuple[float, ...], joint_names: tuple[str, ...] | None) -> None:
+    """Refuse velocity / acceleration / jerk limits above the Panda's (``key``: ``dq_max``...).
+
+    A 7-joint arm is compared joint by joint (J1..J7); an arm with another
+    number of joints against the Panda's largest value of that limit.
+
+    Raises:
+        ValueError: one line naming the key, the entry, its value and the Panda's.
+    """
+    caps, unit = _PANDA_CAPS[key]
+    for i, value in enumerate(values):
+        cap = float(caps[i]) if len(values) == len(caps) else float(np.max(caps))
+        if value > cap:
+            joint = f" ({joint_names[i]})" if joint_names is not None and i < len(joint_names) else ""
+            raise ValueError(
+                f"{key}[{i}]{joint} = {value:g} {unit} is above the Panda's {cap:g} {unit}; "
+                "the mock arm may not be faster than a Panda"
+            )
+
+
 class MockRobotParams(BackendParams):
-    """Config keys of the ``mock`` robot (rad, rad/s, rad/s^2, rad/s^3, s); defaults = Panda."""
+    """Config keys of the ``mock`` robot (rad, rad/s, rad/s^2, rad/s^3, s); defaults = Panda.
+
+    Velocity, acceleration and jerk limits may be lower than the Panda's, never
+    higher (the servo stack scales its smoother to the robot's limits).
+    """
 
     joint_names: tuple[str, ...] = Field(PANDA_JOINT_NAMES, description="Joint names, base to flange.")
     q_min: tuple[float, ...] = Field(_floats(PANDA_LIMITS.q_min), description="Lower position limits (rad).")
@@ -75,7 +110,10 @@ class MockRobotParams(BackendParams):
         "raise", description="On an acceleration/jerk violation: error state + raise, or only record."
     )
     limit_tolerance: float = Field(
-        1e-6, ge=0.0, description="Relative slack on the acceleration/jerk checks (float round-off)."
+        1e-6,
+        ge=0.0,
+        le=1e-3,
+        description="Relative slack on the acceleration/jerk checks (float round-off; at most 1e-3).",
     )
     stop_scale: float = Field(
         0.9, gt=0.0, le=1.0, description="Fraction of the acceleration/jerk limits that stop() uses."
@@ -83,6 +121,13 @@ class MockRobotParams(BackendParams):
     clock: ClockParam = "sim"
     serial: str = Field(DEFAULT_SERIAL, description="Serial number reported by info().")
     faults: RobotFaultParams = Field(default_factory=RobotFaultParams, description="Fault injection.")
+
+    @field_validator("dq_max", "ddq_max", "dddq_max")
+    @classmethod
+    def _within_panda(cls, values: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
+        assert info.field_name is not None
+        check_within_panda(info.field_name, values, info.data.get("joint_names"))
+        return values
 
     @model_validator(mode="after")
     def _check(self) -> MockRobotParams:
@@ -333,22 +378,10 @@ class MockRobot(FixedIdentity, Robot):
         self._require_open()
         if self.error() is not None or not np.any(self._dq):
             return
-        p = self._p
-        n, lim = self.n_joints, self._limits
-        a_max, j_max = lim.ddq_max * p.stop_scale, lim.dddq_max * p.stop_scale
-        otg, out = Ruckig(n, self._dt), OutputParameter(n)
-        inp = velocity_input(lim.dq_max, a_max, j_max)  # target: rest
-        inp.current_position = self._q.tolist()
-        inp.current_velocity = self._dq.tolist()
-        inp.current_acceleration = np.clip(self._ddq, -a_max, a_max).tolist()
-        while True:
-            res = otg.update(inp, out)
-            if res not in (Result.Working, Result.Finished):
-                raise RobotError(f"mock robot: ruckig failed to plan the stop ({res})")
-            dq = np.asarray(out.new_velocity, dtype=np.float64)
-            if res == Result.Finished:
-                dq = np.zeros(n)
-            self._step(dq, "stop")
-            out.pass_to_input(inp)
-            if res == Result.Finished:
-                return
+        s, lim = self._p.stop_scale, self._limits
+        planner = VelocityStep(lim.dq_max, lim.ddq_max * s, lim.dddq_max * s, self._dt)
+        try:
+            for dq in Deceleration(planner, self._dq, self._ddq, max_duration_s=STOP_BOUND_S):
+                self._step(dq, "stop")
+        except RuntimeError as exc:  # ruckig could not plan, or the stop outlasted its bound
+            raise RobotError(f"mock robot: the stop failed: {exc}") from exc

@@ -17,7 +17,8 @@ class SimWorldDevice(Device):
     ``open()`` attaches to ``drivers.mujoco.world.shared_world(context)`` (the
     first backend to open builds it, the last one to close stops its threads),
     then calls :meth:`_on_attach`; if that raises, the world is detached again.
-    ``close()`` calls :meth:`_on_detach`, then detaches.
+    ``close()`` calls :meth:`_on_detach` (the device is still attached and may use
+    its world, e.g. to finish a stop), then detaches.
     """
 
     _world: SimWorld | None = None
@@ -46,9 +47,13 @@ class SimWorldDevice(Device):
         self._world = world
 
     def _close(self) -> None:
-        world, self._world = self._world, None
-        if world is not None:
-            self._on_detach(world)
+        world = self._world
+        if world is None:
+            return
+        try:
+            self._on_detach(world)  # still attached: the device may use its world until it returns
+        finally:
+            self._world = None
             world.detach(self)
 
     def _on_attach(self, world: SimWorld) -> None:

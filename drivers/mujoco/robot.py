@@ -19,24 +19,35 @@ sample is not executed, the arm stops where it is and enters the error state
   ``joint_motion_generator_acceleration_discontinuity`` (relative slack
   ``limit_tolerance``). ``discontinuity: off`` accepts any step.
 
-``stop()`` decelerates to rest with a ruckig velocity-interface profile
-within ``stop_scale`` x the acceleration/jerk limits. Ground truth (FK, true
-q) is on ``world.truth``, not here.
+``stop()`` -- and so ``deactivate()`` and ``close()`` -- decelerates the
+command to rest with the jerk-limited stop every robot backend uses
+(``drivers.ruckig_velocity.Deceleration``, within ``stop_scale`` x the
+acceleration/jerk limits), one sample per control period (lockstep: each
+sample steps the simulation; realtime: paced on the wall clock), then steps or
+waits until the simulated arm itself is at rest (|dq| < ``rest_velocity``),
+all within ``stop_timeout_s``. ``close()`` of an arm whose stop was cut short
+(an exception or Ctrl-C during ``deactivate()``) finishes it from the last
+sample sent before letting go of the world. Only an error state holds the arm
+at once (``SimWorld.arm_hold``), as a libfranka reflex does. Ground truth (FK,
+true q) is on ``world.truth``, not here.
 """
 
 from __future__ import annotations
 
+import logging
+import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, NoReturn
 
 import numpy as np
 from pydantic import Field
 
 from drivers.device import BackendContext, BackendParams, FixedIdentity
-from drivers.errors import LimitViolation, RobotError
+from drivers.errors import DriverError, LimitViolation, RobotError
 from drivers.mujoco.backend import SimWorldDevice
 from drivers.robot import Robot
+from drivers.ruckig_velocity import Deceleration, VelocityStep
 from drivers.types import PANDA_JOINT_NAMES, PANDA_LIMITS, RobotLimits, RobotState
 
 if TYPE_CHECKING:
@@ -46,16 +57,31 @@ POSITION_LIMITS = "joint_position_limits_violation"
 REFLEX = "joint_reflex"
 VELOCITY_DISCONTINUITY = "joint_motion_generator_velocity_discontinuity"
 ACCELERATION_DISCONTINUITY = "joint_motion_generator_acceleration_discontinuity"
+STOP_TIMEOUT = "stop_timeout"
+
+log = logging.getLogger(__name__)
 
 
 class MujocoRobotParams(BackendParams):
-    """Config keys of the ``mujoco`` robot (servo gains and q0 are in ``sim.arm``)."""
+    """Config keys of the ``mujoco`` robot (servo gains and q0 are in ``sim.arm``).
+
+    The simulated arm always has the Panda's limits (``PANDA_LIMITS``); there is
+    no key to raise them, and ``limit_tolerance`` is capped at 1e-3.
+    """
 
     discontinuity: Literal["raise", "off"] = Field(
         "raise", description="raise: refuse samples whose acceleration/jerk exceed the Panda's; off: accept"
     )
-    limit_tolerance: float = Field(1e-6, ge=0, description="relative slack on the acceleration/jerk checks")
+    limit_tolerance: float = Field(
+        1e-6, ge=0, le=1e-3, description="relative slack on the acceleration/jerk checks (at most 1e-3)"
+    )
     stop_scale: float = Field(0.9, gt=0, le=1, description="fraction of acc/jerk limits used by stop()")
+    stop_timeout_s: float = Field(
+        2.0, gt=0, le=30, description="stop() brings command and arm to rest within this (s) or errs"
+    )
+    rest_velocity: float = Field(
+        1e-3, gt=0, le=0.1, description="the simulated arm is at rest below this joint speed (rad/s)"
+    )
     reflex_threshold: float = Field(
         0.05, gt=0, description="stop with joint_reflex when |q_ref - q| exceeds this (rad)"
     )
@@ -94,6 +120,11 @@ class MujocoRobot(SimWorldDevice, FixedIdentity, Robot):
         self._prev2[:] = 0.0
 
     def _on_detach(self, world: SimWorld) -> None:
+        if self._error is None and self._commanding_motion():
+            try:  # a stop cut short before close(): finish it, jerk-limited, from the last sample sent
+                self._come_to_rest(world)
+            except DriverError as exc:
+                log.warning("MujocoRobot: stop before close failed: %s", exc)
         world.arm_hold()
 
     # -- state / errors ------------------------------------------------------------------
@@ -183,31 +214,79 @@ class MujocoRobot(SimWorldDevice, FixedIdentity, Robot):
         self._prev[:] = dq
 
     def stop(self) -> None:
-        """Decelerate to rest (jerk-limited ruckig profile); returns when the command is zero."""
+        """Decelerate to rest (jerk-limited); returns when the command is zero and the arm at rest.
+
+        No-op in an error state (the arm is already held). Raises ``RobotError``
+        (error state ``stop_timeout``, arm held) if the arm is not at rest within
+        ``stop_timeout_s``.
+        """
         self._require_open()
         if self._error is not None:
             return
-        from ruckig import OutputParameter, Result, Ruckig
+        self._come_to_rest(self._sim())
 
-        from drivers.ruckig_velocity import velocity_input
+    def _commanding_motion(self) -> bool:
+        """True unless the last two samples sent are exact zeros (the command is at rest)."""
+        return bool(np.any(self._prev) or np.any(self._prev2))
 
-        dt, lim, s = self.control_period, self.limits, self._p.stop_scale
-        otg, out = Ruckig(7, dt), OutputParameter(7)
-        inp = velocity_input(lim.dq_max, lim.ddq_max * s, lim.dddq_max * s)  # target: rest
-        world = self._sim()
-        inp.current_position = world.arm_reference().tolist()
-        inp.current_velocity = self._prev.tolist()
-        inp.current_acceleration = ((self._prev - self._prev2) / dt).tolist()
-        next_t = time.monotonic()
-        for _ in range(100000):
-            res = otg.update(inp, out)
-            self._send(np.asarray(out.new_velocity))
-            out.pass_to_input(inp)
-            if not world.lockstep:
-                next_t += dt
-                delay = next_t - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            if res != Result.Working:
-                break
-        self._send(np.zeros(7))
+    def _deceleration(self) -> Deceleration:
+        """The jerk-limited stop from the last two samples sent (``done`` already if they are at rest)."""
+        p, dt, lim = self._p, self.control_period, self.limits
+        planner = VelocityStep(lim.dq_max, lim.ddq_max * p.stop_scale, lim.dddq_max * p.stop_scale, dt)
+        acceleration = (self._prev - self._prev2) / dt
+        return Deceleration(planner, self._prev, acceleration, max_duration_s=p.stop_timeout_s)
+
+    def _come_to_rest(self, world: SimWorld) -> None:
+        """The stop: the command decelerates to zero, then the simulated arm settles, within the timeout.
+
+        Every control period of the stop is one sample sent (the deceleration, then
+        zeros while the arm settles): in lockstep each steps the simulation, in
+        realtime each is paced on the wall clock. At most ``stop_timeout_s /
+        control_period`` of them; past that the arm is held in the error state
+        ``stop_timeout``.
+        """
+        p, dt = self._p, self.control_period
+        budget = max(1, math.ceil(p.stop_timeout_s / dt))  # control periods
+        pace = _Pacer(dt, world.lockstep)
+        decel = self._deceleration()
+        used = 0
+        try:
+            for dq in decel:
+                self._send(dq)
+                pace.wait()
+                used += 1
+        except RuntimeError as exc:  # the deceleration outlasted the whole budget
+            self._stop_timeout(str(exc))
+        zero = np.zeros(7)
+        while used < budget:
+            settled = float(np.max(np.abs(world.arm_state()[1]))) < p.rest_velocity
+            if settled and not self._commanding_motion():
+                return
+            self._send(zero)  # the command at rest: the last two samples are exact zeros
+            pace.wait()
+            used += 1
+        self._stop_timeout(f"{float(np.max(np.abs(world.arm_state()[1]))):.2g} rad/s")
+
+    def _stop_timeout(self, detail: str) -> NoReturn:
+        """Hold the arm in the error state ``stop_timeout`` and raise ``RobotError``."""
+        self._set_error(STOP_TIMEOUT)
+        raise RobotError(
+            f"stop_timeout: the simulated arm is not at rest {self._p.stop_timeout_s} s after stop() "
+            f"({detail}); it is held; call recover()"
+        )
+
+
+class _Pacer:
+    """Waits out one control period ``dt`` (s) per call on the wall clock (realtime); no-op in lockstep."""
+
+    def __init__(self, dt: float, lockstep: bool) -> None:
+        self._dt, self._lockstep = dt, lockstep
+        self._next = time.monotonic()
+
+    def wait(self) -> None:
+        if self._lockstep:
+            return
+        self._next += self._dt
+        delay = self._next - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)

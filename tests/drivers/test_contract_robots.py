@@ -101,7 +101,9 @@ def test_active_robot_follows_a_smooth_stream_and_deactivate_stops_it(robot_rig,
     moved = robot.state().q - q0
     expected = AMP * N_RAMP * robot.control_period / 2  # integral of the ramp
     on = AMP > 0
-    assert np.all(moved[on] > 0.5 * expected[on]) and np.all(moved[on] < 1.5 * expected[on]), moved
+    # a wall-clock backend (franky-sim) keeps moving at the ramp's end speed while this thread is
+    # descheduled before it reads the state: the upper bound leaves room for that, not for a unit error
+    assert np.all(moved[on] > 0.5 * expected[on]) and np.all(moved[on] < 3.0 * expected[on]), moved
     assert np.all(np.abs(moved[~on]) < 0.25 * expected.max()), moved
     assert np.all(np.abs(robot.state().dq[on]) > 0.5 * AMP[on])  # still moving at the end of the ramp
     rig.halt_prep(robot)

@@ -81,6 +81,11 @@ def test_registry_and_params():
     scaled = _panda(safety_factor=0.5)
     assert np.allclose(scaled.limits.ddq_max, PANDA_LIMITS.ddq_max * 0.5)
     assert np.allclose(scaled.limits.q_max, PANDA_LIMITS.q_max)
+    _panda(safety_factor=0.01)  # the smallest factor still leaves the follower room for the zero substitute
+    with pytest.raises(pydantic.ValidationError, match="safety_factor"):
+        PandaRobot.Params(ip="x", safety_factor=0.005)
+    with pytest.raises(pydantic.ValidationError, match="command_timeout_s"):
+        PandaRobot.Params(ip="x", command_timeout_s="0.02")  # strict: no string for a number
 
 
 def test_command_stream_reaches_libfranka_unchanged(fake_libfranka, panda):
@@ -157,6 +162,106 @@ def test_stop_is_jerk_limited_and_ends_the_motion(fake_libfranka, panda):
     assert np.all(sent[-1] == 0.0)
     a = np.diff(sent, axis=0) / DT
     assert np.max(np.abs(a[400:]) / PANDA_LIMITS.ddq_max) > 0.5  # it actually used the acceleration budget
+
+
+def _wire_ratios(stream: np.ndarray, limits=PANDA_LIMITS) -> np.ndarray:
+    """Largest |velocity|, |acceleration|, |jerk| over ``limits`` of a stream received from rest."""
+    v = np.vstack([np.zeros(7), stream])
+    a = np.diff(v, axis=0) / DT
+    j = np.diff(np.vstack([np.zeros(7), a]), axis=0) / DT
+    return np.array(
+        [
+            np.max(np.abs(v) / limits.dq_max),
+            np.max(np.abs(a) / limits.ddq_max),
+            np.max(np.abs(j) / limits.dddq_max),
+        ]
+    )
+
+
+@pytest.mark.parametrize("lead_in", ["zeros", "ramp"])
+@pytest.mark.parametrize("safety_factor", [1.0, 0.5])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_resync_from_rest_at_full_jerk_through_libfranka(fake_libfranka, lead_in, safety_factor, sign):
+    """The follower at rest (exact zeros, sent as ZERO_VELOCITY_EPS), then a gap >= command_timeout_s,
+    then a step, re-joined by ruckig at full jerk. The substitution once added 1 rad/s^3 to that
+    restart (1.00027 x joint 2's limit) and libfranka aborted with
+    joint_motion_generator_acceleration_discontinuity. Now every sample libfranka receives is within
+    the limits. ``lead_in``: the motion starts with zeros (the servo loop's first samples), or with a
+    ramp that the timeout brakes to rest."""
+    fake = fake_libfranka
+    robot = _panda(safety_factor=safety_factor)
+    robot.open()
+    robot.activate()
+    try:
+        lead = np.zeros(10) if lead_in == "zeros" else _ramp(0.3 * safety_factor, 100)
+        for v in lead:
+            robot.command_velocity(np.full(7, sign * v))
+            fake.step()
+        fake.step(80)  # the caller is silent: hold, then the timeout (brakes to rest)
+        at_rest = len(fake.sent)
+        assert np.all(np.array(fake.sent[at_rest - 10 :]) == franka.ZERO_VELOCITY_EPS)
+        target = sign * 0.5 * robot.limits.dq_max
+        for _ in range(400):
+            robot.command_velocity(target)
+            fake.step()
+        assert fake.aborted is None and robot.error() is None and robot.motion_active
+        stats = robot.stream_stats()
+        assert stats.timeouts == 1 and stats.resyncs >= 1 and stats.mode == "track"
+        sent = np.array(fake.sent)
+        assert np.array_equal(sent[-1], target)  # back on the stream, forwarded unchanged
+        ratios = _wire_ratios(sent, robot.limits)
+        assert np.all(ratios <= 1.0), ratios  # strictly: no tolerance needed
+        assert ratios[2] > 0.99, "the restart did not use the jerk budget: the case is not exercised"
+        # the backend's own check saw exactly what libfranka received
+        wire = robot.wire_stats()
+        assert wire.violations == 0 and wire.samples == len(sent)
+        assert wire.max_jerk_ratio == pytest.approx(ratios[2], rel=1e-12)
+        assert fake.max_ratio["jerk"] == pytest.approx(ratios[2] * safety_factor, rel=1e-12)
+    finally:
+        fake.free_run()
+        robot.close()
+    assert fake.aborted is None and fake.finished_flags[-1] and np.all(fake.sent[-1] == 0.0)
+    _assert_within_limits(np.array(fake.sent), robot.limits)
+
+
+def test_a_sample_over_a_limit_on_the_wire_is_caught_and_stops_the_arm(fake_libfranka, monkeypatch):
+    """The wire check runs on the values handed to libfranka, after every transformation.
+
+    A fault downstream of the follower (injected: a 5 mrad/s offset on joint 1 from one cycle on)
+    gives 5000 rad/s^3: within the Panda's 7500 (libfranka would not stop), over the backend's
+    limit at safety_factor 0.5 (3750). The backend enters wire_limit_violation and brakes."""
+    fake = fake_libfranka
+    robot = _panda(safety_factor=0.5)
+    robot.open()
+    robot.activate()
+    for v in np.concatenate([_ramp(0.2, 50), np.full(20, 0.2)]):  # then steady: no acceleration
+        robot.command_velocity(np.full(7, v))
+        fake.step()
+    follower, real_tick = robot._follower, robot._follower.tick
+    offset = np.zeros(7)
+    offset[0] = 5e-3
+
+    def faulty_tick(n: int = 1) -> np.ndarray:
+        out = real_tick(n)
+        return out if follower.finished else out + offset
+
+    monkeypatch.setattr(follower, "tick", faulty_tick)
+    robot.command_velocity(np.full(7, 0.2))
+    fake.step()
+    assert robot.error() == franka.WIRE_LIMIT_VIOLATION
+    wire = robot.wire_stats()
+    assert wire.violations >= 1 and "panda_joint1 jerk" in (wire.first_violation or "")
+    with pytest.raises(RobotError, match=r"wire_limit_violation.*panda_joint1 jerk.*recover\(\)"):
+        robot.command_velocity(np.full(7, 0.2))
+    fake.free_run()
+    deadline = time.monotonic() + 2.0
+    while robot.motion_active and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert not robot.motion_active and fake.finished_flags[-1]
+    assert fake.aborted is None  # libfranka saw a jerk-limited stop (its limits are the Panda's)
+    robot.recover()
+    assert robot.error() is None
+    robot.close()
 
 
 def test_reflex_maps_to_robot_error_and_recover_clears_it(fake_libfranka, panda):

@@ -313,3 +313,60 @@ def test_wall_clock_stamps() -> None:
 def test_invalid_params(kw: dict, match: str) -> None:
     with pytest.raises(ValidationError, match=match):
         MockRobotParams(**kw)
+
+
+def test_close_finishes_a_stop_cut_short_by_an_interrupt(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C during deactivate() cuts the stop; close() still decelerates the arm to rest."""
+    r = robot()
+    r.open()
+    r.activate()
+    ramp(r, V, scale=0.5)
+    for _ in range(10):
+        r.command_velocity(V)
+    real_step, stops = r._step, [0]
+
+    def step(dq: np.ndarray, kind: str) -> None:
+        if kind == "stop":
+            stops[0] += 1
+            if stops[0] == 20:
+                raise KeyboardInterrupt
+        real_step(dq, kind)
+
+    monkeypatch.setattr(r, "_step", step)
+    with pytest.raises(KeyboardInterrupt):
+        r.deactivate()
+    assert not r.is_active and np.any(r.state().dq != 0), "the stop was not cut short"
+    r.close()
+    h = r.history()
+    stop = np.nonzero(h.kind == "stop")[0]
+    assert len(stop) > 30 and np.array_equal(h.dq[-1], np.zeros(7)) and h.kind[-1] == "stop"
+    first = stop[0]
+    assert np.all(np.abs(h.ddq[first - 1 :]) <= 0.9 * PANDA_LIMITS.ddq_max * (1 + 1e-9))
+    assert np.all(np.abs(h.dddq[first - 2 :]) <= 0.9 * PANDA_LIMITS.dddq_max * (1 + 1e-6))
+    assert r.violations == []
+
+
+@pytest.mark.parametrize(
+    ("key", "joint", "panda"), [("dq_max", 4, 2.61), ("ddq_max", 1, 7.5), ("dddq_max", 6, 1e4)]
+)
+def test_limits_above_the_pandas_are_refused_naming_the_key(key: str, joint: int, panda: float) -> None:
+    values = list(getattr(PANDA_LIMITS, key))
+    values[joint] = panda * 1.01
+    with pytest.raises(ValidationError) as info:
+        MockRobotParams(**{key: tuple(values)})
+    (err,) = info.value.errors()
+    assert err["loc"] == (key,)
+    assert f"{key}[{joint}] (panda_joint{joint + 1})" in err["msg"] and f"Panda's {panda:g}" in err["msg"]
+    assert "\n" not in err["msg"]
+    values[joint] = panda  # at the Panda's limit, and below it, is fine
+    assert getattr(MockRobotParams(**{key: tuple(values)}), key)[joint] == panda
+
+
+def test_limits_of_an_arm_with_other_joints_are_capped_by_the_pandas_largest() -> None:
+    two = {"joint_names": ("a", "b"), "q_min": (-1.0, -1.0), "q_max": (1.0, 1.0), "q0": (0.0, 0.0)}
+    ok = MockRobotParams(**two, dq_max=(2.61, 1.0), ddq_max=(20.0, 1.0), dddq_max=(1e4, 1.0))
+    assert ok.dq_max == (2.61, 1.0)
+    with pytest.raises(
+        ValidationError, match=r"dddq_max\[1\] \(b\) = 5e\+08 rad/s\^3 is above the Panda's 10000"
+    ):
+        MockRobotParams(**two, dq_max=(1.0, 1.0), ddq_max=(1.0, 1.0), dddq_max=(1.0, 5e8))

@@ -3,7 +3,9 @@
 libfranka 0.9 cannot run here, so ``drivers.franka.PandaRobot`` is tested against
 this stand-in. It mirrors the ``panda_py.libfranka`` API the backend uses and,
 like libfranka, aborts with the real error strings when a sample breaks the
-velocity / acceleration / jerk limits. It is clocked by the test (lockstep,
+velocity / acceleration / jerk limits (finite differences of the samples it
+receives, exactly as received). ``max_ratio`` keeps the largest ratio to the
+limits it saw, ``aborted`` the error name of an abort. It is clocked by the test (lockstep,
 ``step(n)``) or free-running (``free_run()``).
 
 The ``fake_libfranka`` fixture (``tests/drivers/conftest.py``) installs it in
@@ -41,6 +43,10 @@ class FakeLibfranka:
         self.lockstep = True
         self.sent: list[np.ndarray] = []
         self.finished_flags: list[bool] = []
+        #: Largest |value| / limit over every received sample: velocity, acceleration, jerk.
+        self.max_ratio = {"velocity": 0.0, "acceleration": 0.0, "jerk": 0.0}
+        #: libfranka error name of the abort of the last motion (None: it ran to its end).
+        self.aborted: str | None = None
         self.control_calls: list[tuple] = []
         self.collision_calls: list[tuple] = []
         self.recover_calls = 0
@@ -120,6 +126,7 @@ class FakeLibfranka:
             ):
                 assert isinstance(controller_mode, ControllerMode)
                 fake.control_calls.append((controller_mode, limit_rate, cutoff_frequency))
+                fake.aborted = None
                 fake.in_control.set()
                 try:
                     fake._control(callback, Duration, RobotState, JointVelocities)
@@ -153,13 +160,17 @@ class FakeLibfranka:
                 a = (v - v_prev) / CYCLE_S
                 j = (a - a_prev) / CYCLE_S
                 if self.reflex_at is not None and cycle == self.reflex_at[0]:
+                    self.aborted = "reflex"
                     raise RuntimeError(self.reflex_at[1])
-                for bad, name in (
-                    (np.abs(v) > L.dq_max * tol, "joint_motion_generator_velocity_limits_violation"),
-                    (np.abs(a) > L.ddq_max * tol, "joint_motion_generator_velocity_discontinuity"),
-                    (np.abs(j) > L.dddq_max * tol, "joint_motion_generator_acceleration_discontinuity"),
+                for key, value, limit, name in (
+                    ("velocity", v, L.dq_max, "joint_motion_generator_velocity_limits_violation"),
+                    ("acceleration", a, L.ddq_max, "joint_motion_generator_velocity_discontinuity"),
+                    ("jerk", j, L.dddq_max, "joint_motion_generator_acceleration_discontinuity"),
                 ):
-                    if np.any(bad):
+                    ratio = float(np.max(np.abs(value) / limit))
+                    self.max_ratio[key] = max(self.max_ratio[key], ratio)
+                    if ratio > tol:
+                        self.aborted = name
                         raise RuntimeError(
                             f'libfranka: Move command aborted: motion aborted by reflex! ["{name}"]'
                         )
@@ -169,6 +180,7 @@ class FakeLibfranka:
                 cycle += 1
                 if cmd.motion_finished:
                     if np.any(np.abs(v) > 1e-6):
+                        self.aborted = "finished_while_moving"
                         raise RuntimeError(
                             "libfranka: Motion finished commanded, but the robot is still moving!"
                         )
