@@ -170,6 +170,7 @@ class SimWorld:
         self.truth = Truth(self)
         self._streams: dict[str, CameraStream] = {}
         self._render: RenderThread | None = None
+        self._epoch = 0  # teleports so far (``set_arm_q``): frames rendered before one are dropped
         self._owners: set[int] = set()
         self._rt_thread: threading.Thread | None = None
         self._rt_stop = threading.Event()
@@ -418,7 +419,11 @@ class SimWorld:
             self._q_ref[:] = self.data.qpos[self.ids.arm_qpos]
 
     def set_arm_q(self, q: np.ndarray) -> None:
-        """Teleport the arm to ``q`` (rad) at rest (test helper; no physics in between)."""
+        """Teleport the arm to ``q`` (rad) at rest (set-up and tests; no physics in between).
+
+        Frames captured before the teleport, or still rendering, are discarded: the
+        next frame of every camera shows the arm where it now is.
+        """
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (7,):
             raise ValueError(f"q must have 7 entries, got {q.shape}")
@@ -430,6 +435,11 @@ class SimWorld:
             self._ddq_cmd[:] = 0.0
             self._apply_controls()
             self.mj.mj_forward(self.model, self.data)
+            self._kin_dirty = False
+            self._epoch += 1
+            for s in self._streams.values():
+                with s.cond:
+                    s.newest, s.fresh = None, False
 
     # -- AGV ---------------------------------------------------------------------------------
     def agv_command(self, v: float, omega: float) -> None:
@@ -584,14 +594,22 @@ class SimWorld:
             else:
                 self.mj.mj_copyData(s.snapshot, self.model, self.data)
                 s.busy = True
-                job = functools.partial(self._render_job, s=s, data=s.snapshot, index=index, t=t)
+                job = functools.partial(
+                    self._render_job, s=s, data=s.snapshot, index=index, t=t, epoch=self._epoch
+                )
                 self._renderer().submit(job)
 
     def _render_frame(self, s: CameraStream, data: Any, index: int, t: float) -> None:
         self._renderer().call(lambda r: self._render_job(r, s, data, index, t))
 
-    def _render_job(self, r: SceneRenderer, s: CameraStream, data: Any, index: int, t: float) -> None:
-        """On the GL thread: render, add noise, publish the frame to ``s``."""
+    def _render_job(
+        self, r: SceneRenderer, s: CameraStream, data: Any, index: int, t: float, epoch: int | None = None
+    ) -> None:
+        """On the GL thread: render, add noise, publish the frame to ``s``.
+
+        ``epoch``: the world's teleport count when the state was copied; a frame of an
+        older epoch is dropped (it shows the arm before a ``set_arm_q``).
+        """
         try:
             intr = s.intrinsics
             rgb, z = r.render(data, s.cam_id, intr.width, intr.height, rgb=True, depth=s.has_depth)
@@ -612,6 +630,9 @@ class SimWorld:
                 t_device=t,
             )
             with s.cond:
+                if epoch is not None and epoch != self._epoch:
+                    s.dropped += 1
+                    return
                 s.newest, s.fresh = frame, True
                 s.captured += 1
                 s.cond.notify_all()
