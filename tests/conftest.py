@@ -22,6 +22,10 @@ from typing import IO
 
 import pytest
 
+from servo_app.threads import pin_numeric_threads
+
+pin_numeric_threads()  # before any test module imports numpy: BLAS threads oversubscribe 2 cores
+
 WATCHDOG_S = float(os.environ.get("RGBD_TEST_WATCHDOG_S", "360"))
 HUNG_MARKER = Path(__file__).resolve().parent.parent / ".pytest-hung"
 _stream: IO[str] | None = None

@@ -55,6 +55,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from servo_app.threads import THREAD_VARS
+
 if TYPE_CHECKING:
     from servo_app.bench.random_scenes import RandomFrame
     from servo_app.perception.types import ObjectPose
@@ -65,8 +67,6 @@ SUCCESS_MM, SUCCESS_DEG = 2.0, 1.0
 WRONG_MM, WRONG_DEG = 10.0, 5.0
 DEFAULT_FRAMES = 500
 DEFAULT_ESTIMATORS = "rgbd,hsv,traditional"
-#: thread-pool variables set to 1 for the benchmark (read by the libraries when they load)
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 #: boolean frame conditions reported in ``by_condition``
 CONDITIONS = (
     "occluded",
