@@ -103,6 +103,14 @@ servo:
     limit_horizon_s: 0.2         # look-ahead for the joint margin (s)
     dls_damping: 0.1             # max damped-least-squares damping
     manipulability_threshold: 0.03 # damping starts below this manipulability
+    workspace:                   # Cartesian guard of the camera and the flange, base frame (m): MEASURE YOUR CELL
+      box:                       # the region over the table the camera may use
+        min: [0.0, -0.6, 0.0]    # lower corner x, y, z (m)
+        max: [0.85, 0.6, 1.0]    # upper corner x, y, z (m)
+      half_spaces: []            # walls, inside when n.p + d >= 0, e.g. [{name: wall, n: [-1, 0, 0], d: 0.8}] (x <= 0.8 m)
+      table_z_m: 0.0             # table top in the base frame (m): 0 with the Panda bolted to the table
+      min_camera_height_m: 0.15  # camera and flange stay this high above the table (m)
+      margin_m: 0.05             # slow down within this of a boundary (m)
   smoother:
     safety_factor: 0.3           # fraction of the Panda's joint vel/acc/jerk limits
     control_rate_hz: 1000.0      # libfranka's fixed 1 kHz (required for panda/fr3)
@@ -113,6 +121,8 @@ run:
   max_duration_s: 60.0           # stop after (s)
   log_dir: runs/lab              # relative to the working directory
   seed: 0                        # random seed
+  perception_restarts: 2         # restarts of a dead perception process before the run ends
+  camera_loss_grace_s: 2.0       # a camera failing for servo.safety.stale_frame_s + this ends the run (s)
   realtime_priority: 80          # SCHED_FIFO priority of the 1 kHz control thread (1..99, below libfranka's 99);
                                  # null = normal scheduling. Needs root, CAP_SYS_NICE or an rtprio limit
                                  # (/etc/security/limits.conf), else one warning and the run goes on without it

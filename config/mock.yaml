@@ -137,6 +137,16 @@ servo:
     limit_horizon_s: 0.1 # look-ahead: q + dq * horizon must stay inside the margin (s)
     dls_damping: 0.1     # max damped-least-squares damping mu: dq = J^T (J J^T + mu^2 I)^-1 v
     manipulability_threshold: 0.03   # damping starts below this sqrt(det J J^T) (Panda ready ~ 0.08)
+    workspace:           # Cartesian guard of the camera optical centre and the flange origin (base frame, m)
+      enabled: true      # false = no guard and no goal check
+      box:               # axis-aligned box they stay in (null = no box)
+        min: [-0.3, -0.7, 0.0]   # lower corner x, y, z (m)
+        max: [0.9, 0.7, 1.2]     # upper corner x, y, z (m)
+      half_spaces: []    # more planes, inside when n.p + d >= 0, e.g. [{name: wall, n: [0, -1, 0], d: 0.6}] (y <= 0.6 m)
+      table_z_m: 0.0     # height of the table top in the base frame (m)
+      min_camera_height_m: 0.15  # camera and flange stay this high above the table (m)
+      margin_m: 0.05     # within this of a boundary the speed towards it falls linearly to 0 (m)
+      reach_m: 0.855     # a desired flange position farther than this from the shoulder is out of reach (m)
   smoother:
     safety_factor: 0.5   # fraction (0, 1] of the Panda's joint vel/acc/jerk limits every command meets
     control_rate_hz: 1000.0   # command rate (Hz)
@@ -147,6 +157,8 @@ run:
   max_duration_s: 30.0   # stop the run after this time (s)
   log_dir: runs          # run logs (relative to the working directory)
   seed: 0                # random seed (noise, initial offsets)
+  perception_restarts: 2   # restarts of a dead perception process before the run ends
+  camera_loss_grace_s: 2.0 # a camera failing for servo.safety.stale_frame_s + this ends the run (s)
   # realtime clock only (ignored in lockstep):
   realtime_priority: null  # SCHED_FIFO priority of the 1 kHz control thread (1..99); null = normal scheduling
   control_spin_s: 0.00025  # busy-wait this long before each control deadline instead of sleeping (s)

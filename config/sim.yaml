@@ -23,6 +23,8 @@ robot:
     discontinuity: raise       # raise: refuse samples over the Panda acc/jerk limits (libfranka errors) | off
     limit_tolerance: 1.0e-6    # relative slack on those checks (unitless)
     stop_scale: 0.9            # fraction (0, 1] of the acc/jerk limits used by stop()
+    stop_timeout_s: 2.0        # stop() brings command and arm to rest within this (s)
+    rest_velocity: 1.0e-3      # the simulated arm is at rest below this joint speed (rad/s)
 
 agv:
   backend: mujoco              # drivers/mujoco/agv.py MujocoAGV (limits in sim.agv)
@@ -127,6 +129,17 @@ hand_eye:                      # the sim's ground truth (what calibration should
     - [0.0, 0.0, 1.0, 0.04]
     - [0.0, 0.0, 0.0, 1.0]
 
+servo:
+  mapping:
+    workspace:                 # Cartesian guard of the camera and the flange, base frame = world (m)
+      box: {min: [-0.3, -0.7, 0.0], max: [0.9, 0.7, 1.2]}   # stay in this box (lower, upper corner x, y, z)
+      half_spaces: []          # more planes, inside when n.p + d >= 0: [{name: wall, n: [0, -1, 0], d: 0.6}]
+      table_z_m: 0.0           # the sim's table top is z = 0
+      min_camera_height_m: 0.15  # camera and flange stay this high above the table (m)
+      margin_m: 0.05           # slow down within this of a boundary (m)
+
 run:
   clock: lockstep              # must match sim.clock
   seed: 0                      # random seed of the app (the sim has its own sim.seed)
+  perception_restarts: 2       # restarts of a dead perception process before the run ends
+  camera_loss_grace_s: 2.0     # a camera failing for servo.safety.stale_frame_s + this ends the run (s)

@@ -6,16 +6,24 @@ exposes ``register(subparsers)``, which adds its parser and sets
 its module. When the command line names a sub-command, only that module is
 imported (``rgbd-servo perceive --help`` does not pay for the servo loop's
 imports); ``rgbd-servo --help`` and a bad command name import them all.
+
+A bad option is one line on stderr, ``rgbd-servo run: error: argument
+--max-time: got '-1'; expected a number > 0 and <= 3600 (s)``, exit status 2
+(:class:`OneLineErrorParser`); :func:`number` builds the ``type=`` of a
+numeric option with its allowed range.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, NoReturn, TypeVar
 
 from servo_app import __version__
+from servo_app.threads import pin_numeric_threads
 
 #: Sub-command name -> module that registers it, in the order ``--help`` lists them.
 COMMANDS: dict[str, str] = {
@@ -28,6 +36,78 @@ COMMANDS: dict[str, str] = {
     "calibrate": "servo_app.commands.calibrate",
     "bench": "servo_app.commands.bench",
 }
+
+
+N = TypeVar("N", int, float)
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose usage errors are one line (no usage block), exit status 2.
+
+    Sub-command parsers inherit the class (``add_subparsers`` uses the parent's type).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def describe_range(
+    gt: float | None = None, ge: float | None = None, lt: float | None = None, le: float | None = None
+) -> str:
+    """``"> 0 and <= 3600"`` for the given bounds (``""`` without any)."""
+    parts = [f"{op} {v:g}" for op, v in ((">", gt), (">=", ge), ("<", lt), ("<=", le)) if v is not None]
+    return " and ".join(parts)
+
+
+def number(
+    kind: Callable[[str], N],
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    unit: str = "",
+) -> Callable[[str], N]:
+    """An argparse ``type=``: the text as ``kind`` (int or float), finite and within the bounds.
+
+    Anything else raises ``ArgumentTypeError`` naming the allowed range, e.g.
+    ``got '-1'; expected a number > 0 and <= 3600 (s)``.
+    """
+    what = "an integer" if kind is int else "a number"
+    bounds = describe_range(gt, ge, lt, le)
+    expected = f"{what}{' ' + bounds if bounds else ''}{f' ({unit})' if unit else ''}"
+
+    def parse(text: str) -> N:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"got {text!r}; expected {expected}") from None
+        ok = math.isfinite(value) and all(
+            bound is None or test(value, bound)
+            for bound, test in (
+                (gt, lambda v, b: v > b),
+                (ge, lambda v, b: v >= b),
+                (lt, lambda v, b: v < b),
+                (le, lambda v, b: v <= b),
+            )
+        )
+        if not ok:
+            raise argparse.ArgumentTypeError(f"got {text!r}; expected {expected}")
+        return value
+
+    parse.__name__ = what.split()[-1]  # argparse names the type in "invalid <name> value" messages
+    return parse
+
+
+def field_bounds(model: Any, name: str) -> dict[str, float]:
+    """``{"gt": 0, "le": 3600}``: the numeric bounds a pydantic model declares on field ``name``."""
+    out: dict[str, float] = {}
+    for meta in model.model_fields[name].metadata:
+        for key in ("gt", "ge", "lt", "le"):
+            value = getattr(meta, key, None)
+            if value is not None:
+                out[key] = float(value)
+    return out
 
 
 def selected_command(argv: Sequence[str] | None) -> str | None:
@@ -46,7 +126,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     Args:
         argv: the arguments to be parsed (without the program name); None registers every command.
     """
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="rgbd-servo",
         description="Position-based visual servoing with an RGB-D camera on a Franka Panda.",
     )
@@ -72,7 +152,17 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``) and run the sub-command; returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(argv)
+    pin_numeric_threads()  # before a sub-command imports numpy (``servo_app.threads``)
+    try:
+        parser = build_parser(argv)  # imports the sub-command and its libraries
+    except (KeyboardInterrupt, ImportError) as exc:
+        # Ctrl-C while a library imports (open3d's raises ImportError from the interrupt)
+        if not isinstance(exc, KeyboardInterrupt) and not isinstance(
+            exc.__cause__ or exc.__context__, KeyboardInterrupt
+        ):
+            raise
+        print("interrupted during start-up: nothing was moved", file=sys.stderr)
+        return 130
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -1,8 +1,9 @@
 """``rgbd-servo config``: validate and show run configurations.
 
 * ``rgbd-servo config check FILE [FILE ...]`` validates each file (no device is
-  opened) and prints ``OK: FILE`` with a one-line summary, or the error on
-  stderr; exit status 0 when all are valid, 2 otherwise.
+  opened) and that its ``run.log_dir`` can be written, and prints ``OK: FILE``
+  with a short summary, or the error on stderr; exit status 0 when all are
+  valid, 2 otherwise.
 * ``rgbd-servo config show FILE`` prints the fully resolved configuration
   (every default filled in) as YAML.
 
@@ -23,6 +24,7 @@ from servo_app.config import (
     AppConfig,
     ConfigError,
     apply_overrides,
+    check_log_dir,
     config_path_or_name,
     dump_config,
     load_config,
@@ -47,12 +49,28 @@ def summary(cfg: AppConfig) -> str:
         f"  perception: {cfg.perception.estimator}",
         f"  servo:      {law}, caps {cfg.servo.mapping.v_max:g} m/s / {cfg.servo.mapping.omega_max:g} rad/s, "
         f"safety factor {cfg.servo.smoother.safety_factor:g}",
+        f"  workspace:  {_workspace(cfg)}",
         f"  hand-eye:   {hand_eye}",
         f"  run:        {cfg.run.clock} clock, max {cfg.run.max_duration_s:g} s, logs in {cfg.run.log_dir}",
     ]
     if cfg.description:
         lines.insert(0, f"  {cfg.description}")
     return "\n".join(lines)
+
+
+def _workspace(cfg: AppConfig) -> str:
+    """``servo.mapping.workspace`` in one line (base frame, m)."""
+    ws = cfg.servo.mapping.workspace
+    if not ws.enabled:
+        return "no guard (servo.mapping.workspace.enabled: false)"
+    parts = []
+    if ws.box is not None:
+        parts.append(f"box {list(ws.box.min)}..{list(ws.box.max)} m")
+    if ws.half_spaces:
+        parts.append(f"{len(ws.half_spaces)} half-space(s) ({', '.join(h.name for h in ws.half_spaces)})")
+    parts.append(f"camera and flange >= {ws.min_camera_height_m:g} m above the table at z {ws.table_z_m:g} m")
+    parts.append(f"reach {ws.reach_m:g} m")
+    return ", ".join(parts)
 
 
 class _Dumper(yaml.SafeDumper):
@@ -91,6 +109,7 @@ def _check(args: argparse.Namespace) -> int:
         path = config_path_or_name(arg)
         try:
             cfg = _load(path, args)
+            check_log_dir(cfg)
         except ConfigError as exc:
             print(str(exc), file=sys.stderr)
             status = 2

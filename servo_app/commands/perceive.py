@@ -222,6 +222,11 @@ def load_run_config(config: str, overrides: dict[str, Any]) -> tuple[AppConfig, 
             raise InputError(f"--config {config}: {exc}") from exc
     try:
         cfg = load_config(path)
+        if "target.size_m" in overrides:  # --target describes the saved frames' block: the scene follows it
+            if cfg.sim is not None:
+                overrides = {"sim.target.size": overrides["target.size_m"], **overrides}
+            if "box_size" in cfg.camera.params:
+                overrides = {"camera.params.box_size": overrides["target.size_m"], **overrides}
         return apply_overrides(cfg, overrides), path
     except (ConfigError, OSError) as exc:
         raise InputError(_one_line(exc)) from exc

@@ -12,8 +12,11 @@ first; ``--dry-run`` then only computes and prints perception and commands;
 otherwise the operator must type ``yes`` (or pass ``--yes``) before any motion.
 
 Exit status: 0 converged (static target) / completed (moving target), 1 not
-converged or stopped by an error, 2 bad configuration or options, 3 pre-flight
-failed or motion not confirmed, 130 interrupted.
+converged or stopped by an error (also when the run record could not be written
+in full), 2 bad configuration or options, 3 pre-flight failed (including a
+``run.log_dir`` that cannot be written, checked before any device opens) or
+motion not confirmed, 130 interrupted (Ctrl-C / SIGTERM: during the run after a
+jerk-limited stop; during start-up one line, nothing moved).
 """
 
 from __future__ import annotations
@@ -25,23 +28,28 @@ import sys
 import time
 from typing import Any
 
+from pydantic import ValidationError
+
 from drivers.errors import DriverError
+from servo_app.cli import field_bounds, number
 from servo_app.config import (
     AppConfig,
     ConfigError,
+    RunConfig,
     apply_overrides,
+    check_log_dir,
     load_config,
     parse_override,
     resolve_config_arg,
 )
 from servo_app.devices import open_devices
 from servo_app.loop.lockstep import run_lockstep
-from servo_app.loop.preflight import confirm, dry_run, preflight
+from servo_app.loop.preflight import confirm, dry_run, log_dir_check, preflight
 from servo_app.loop.scene import SceneError
 from servo_app.loop.servo_update import ApproachCap
 from servo_app.loop.session import DEFAULT_OFFSET, TRUTH, RunOptions, ServoSession
-from servo_app.loop.signals import StopFlag, handle_signals
-from servo_app.loop.status import EndReason, VisionStatus
+from servo_app.loop.signals import StopFlag, handle_signals, startup_signals, was_interrupted
+from servo_app.loop.status import CheckLevel, EndReason, VisionStatus
 from servo_app.perception.registry import ESTIMATORS
 
 
@@ -58,6 +66,30 @@ def parse_offset(text: str) -> tuple[float, ...]:
     if len(vals) != 6 or not all(math.isfinite(v) for v in vals):
         raise argparse.ArgumentTypeError(f"--offset {text!r}: expected 6 finite numbers 'tx ty tz rx ry rz'")
     return vals
+
+
+#: ``RunOptions`` field -> the option that sets it (for messages).
+OPTION_FLAGS: dict[str, str] = {
+    "max_time_s": "--max-time",
+    "target_speed": "--speed",
+    "servo_every": "--servo-every",
+    "vision_latency_s": "--latency",
+    "approach": "--approach-accel",
+    "log_dir": "--log-dir",
+    "vision_mode": "--vision-mode",
+    "servo_update": "--servo-update",
+    "offset": "--offset",
+}
+
+
+def options_error(exc: ValidationError) -> ValueError:
+    """The first problem of an invalid ``RunOptions`` as one line naming its option."""
+    err = exc.errors(include_url=False)[0]
+    loc = [str(k) for k in err["loc"]]
+    flag = OPTION_FLAGS.get(loc[0], loc[0]) if loc else "options"
+    sub = f" ({'.'.join(loc[1:])})" if len(loc) > 1 else ""
+    expected = str(err["msg"]).removeprefix("Input should be ").removeprefix("Value error, ")
+    return ValueError(f"{flag}{sub}: got {err.get('input')!r}; expected {expected}")
 
 
 def config_overrides(cfg: AppConfig, args: argparse.Namespace) -> dict[str, Any]:
@@ -106,7 +138,8 @@ def options_from_args(cfg: AppConfig, args: argparse.Namespace) -> RunOptions:
         kw["max_time_s"] = args.max_time
     # law + mapping every ms in lockstep; every 4 ms in real time (the smoother still runs at 1 kHz):
     # same convergence in the sim, a quarter of the per-cycle Python work (see bench servo's jitter)
-    kw["servo_every"] = args.servo_every or (4 if cfg.run.clock == "realtime" else 1)
+    default_every = 4 if cfg.run.clock == "realtime" else 1
+    kw["servo_every"] = default_every if args.servo_every is None else args.servo_every
     if args.latency is not None:
         kw["vision_latency_s"] = args.latency
     if args.log_dir is not None:
@@ -116,14 +149,13 @@ def options_from_args(cfg: AppConfig, args: argparse.Namespace) -> RunOptions:
     if args.speed is not None:
         kw["target_speed"] = args.speed
     if args.approach_accel is not None:
-        from servo_app.loop.servo_update import ApproachCap
-
-        kw["approach"] = ApproachCap(
-            linear_accel=args.approach_accel[0], angular_accel=args.approach_accel[1]
-        )
+        kw["approach"] = {"linear_accel": args.approach_accel[0], "angular_accel": args.approach_accel[1]}
     if cfg.run.clock == "realtime":
         kw["vision_mode"] = args.vision_mode
-    return RunOptions(**kw)
+    try:
+        return RunOptions(**kw)
+    except ValidationError as exc:  # one line naming the option, never pydantic's text
+        raise options_error(exc) from None
 
 
 # -- progress ---------------------------------------------------------------------------------
@@ -177,76 +209,131 @@ def format_summary(s: dict[str, Any]) -> str:
         te = s["final_true_error"]
         lines.append(f"  true error:  {te['t_mm']:.3f} mm, {te['r_deg']:.3f} deg (simulator ground truth)")
     lines.append(f"  ended by:    {s['terminal']}")
+    if (s.get("latency") or {}).get("message"):
+        lines.append(f"  latency:     {s['latency']['message']}")
     for st in s["stops"]:
         if st["kind"] in ("stop", "resume", "robot_error"):
             lines.append(f"  {st['kind']:>6} at {st['t']:.3f} s: {st['reason']}")
     stream = s["stream"]
     n, bad = stream["samples"], stream["limit_violations"]
     lines.append(f"  command stream: {n} samples at 1 kHz, {bad} limit violations")
+    restarts = (s.get("perception_process") or {}).get("restarts", 0)
+    if restarts:
+        lines.append(f"  perception process restarted {restarts} time(s)")
     if s.get("log_dir"):
         lines.append(f"  log:         {s['log_dir']}")
+    for problem in (s.get("log") or {}).get("write_errors", []):
+        lines.append(f"  LOG INCOMPLETE: {problem}")
     return "\n".join(lines)
 
 
 # -- the command --------------------------------------------------------------------------------
+class _Phase:
+    """How far a run got, for the one-line interrupt message: ``start-up``, ``run`` or ``end``."""
+
+    def __init__(self) -> None:
+        self.stage = "start-up"
+        self.log_dir: str | None = None
+
+    def interrupted(self) -> str:
+        """The line printed when an interrupt ends the command."""
+        if self.stage == "start-up":
+            return "interrupted during start-up: nothing was moved"
+        record = f" (record: {self.log_dir})" if self.log_dir else ""
+        return f"interrupted {'after' if self.stage == 'end' else 'during'} the run{record}"
+
+
 def execute(args: argparse.Namespace, out=None, err=None, input_fn=input) -> int:
+    """``rgbd-servo run``; returns the exit status (module docstring).
+
+    An interrupt (Ctrl-C, SIGTERM) outside the run's own stop handling -- loading,
+    opening devices, importing perception libraries, the confirmation prompt, the
+    final print -- is one line on stderr and exit status 130, never a traceback.
+    """
     out = out or sys.stdout
     err = err or sys.stderr
+    phase = _Phase()
+    try:
+        with startup_signals():
+            return _execute(args, out, err, input_fn, phase)
+    except BaseException as exc:
+        if not was_interrupted(exc):
+            raise
+        print(phase.interrupted(), file=err)
+        return 130
+
+
+def check_run_record(cfg: AppConfig, options: RunOptions) -> None:
+    """Raise ``ConfigError`` naming ``run.log_dir`` / ``--log-dir`` when the record cannot be written."""
+    if options.write_log:
+        if options.log_dir is None:
+            check_log_dir(cfg)
+        else:
+            check_log_dir(cfg, options.log_dir, "--log-dir")
+
+
+def log_space_problem(cfg: AppConfig, options: RunOptions) -> str | None:
+    """One line when the record's directory lacks free space (before any device opens), else None."""
+    if not options.write_log:
+        return None
+    check = log_dir_check(cfg.run.log_dir if options.log_dir is None else options.log_dir)
+    return f"run record: {check.detail}" if check.level is CheckLevel.ERROR else None
+
+
+def exit_status(summary: dict[str, Any], target: str) -> int:
+    """0 done (static: converged; moving: ran its time), 130 signal, 1 otherwise or a record incomplete."""
+    if summary["end_reason"] is EndReason.SIGNAL:
+        return 130
+    if summary["log"]["write_errors"] or summary["stream"]["limit_violations"]:
+        return 1
+    ok = summary["converged"] if target == "static" else summary["end_reason"] is EndReason.MAX_TIME
+    return 0 if ok else 1
+
+
+def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int:
     try:
         cfg = load_config(resolve_config_arg(args.config))
         cfg = apply_overrides(cfg, config_overrides(cfg, args))
         options = options_from_args(cfg, args)
+        check_run_record(cfg, options)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=err)
         return 2
+    problem = log_space_problem(cfg, options)
+    if problem is not None:
+        print(f"error: {problem}", file=err)
+        return 3
     progress_out = err if args.json else out
     progress = None if args.quiet else Progress(progress_out)
-    flag = StopFlag()
     realtime = cfg.run.clock == "realtime"
     process_estimator = None
     try:
-        with open_devices(cfg) as devices, handle_signals(flag):
+        with open_devices(cfg) as devices:
             estimator = None
             if realtime and options.vision_mode == "process" and options.estimator != TRUTH:
                 from servo_app.loop.realtime import ProcessEstimator, estimator_factory
 
                 process_estimator = estimator = ProcessEstimator(estimator_factory(cfg))
-            session = ServoSession(cfg, devices, options, estimator=estimator, progress=progress)
+            session = ServoSession(
+                cfg, devices, options, estimator=estimator, progress=progress, warn=_warner(err)
+            )
             if cfg.real_robot or args.dry_run:
-                report = preflight(cfg, devices, session.estimator)
-                print(report.format(), file=progress_out)
-                if not report.ok:
+                code = _preflight_and_confirm(session, args, out, err, progress_out, input_fn)
+                if code is not None:
                     session.log.close()
-                    return 3
-                if args.dry_run:
-                    result = dry_run(session, args.dry_run_s, progress_out)
-                    session.log.close()
-                    print(json.dumps({"dry_run": result}) if args.json else f"dry run: {result}", file=out)
-                    return 0
-                if not args.yes and not confirm(
-                    f"About to servo {devices.robot.info().model} for up to {session.max_time:.0f} s.",
-                    input_fn=input_fn,
-                ):
-                    print(
-                        "motion not confirmed: nothing was moved (use --yes to skip the question)", file=err
-                    )
-                    session.log.close()
-                    return 3
-            if realtime:
-                from servo_app.loop.realtime import run_realtime
-
-                summary = run_realtime(session, stop_flag=flag)
-            else:
-                summary = run_lockstep(session, stop_flag=flag)
+                    return code
+            phase.stage, phase.log_dir = "run", None if session.log.dir is None else str(session.log.dir)
+            summary = _run(session, realtime)
+            phase.stage = "end"
     except SceneError as exc:
         print(f"error: {exc}", file=err)
         return 2
     except DriverError as exc:
         print(f"device error: {exc}", file=err)
         return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=err)
-        return 130
+    except OSError as exc:  # the run record cannot be created: nothing has moved
+        print(f"error: cannot create the run record: {exc}", file=err)
+        return 3
     finally:
         if process_estimator is not None:
             process_estimator.close()
@@ -254,10 +341,47 @@ def execute(args: argparse.Namespace, out=None, err=None, input_fn=input) -> int
         print(json.dumps(summary, indent=2), file=out)
     else:
         print(format_summary(summary), file=out)
-    if summary["end_reason"] is EndReason.SIGNAL:
-        return 130
-    ok = summary["converged"] if options.target == "static" else summary["end_reason"] is EndReason.MAX_TIME
-    return 0 if ok and summary["stream"]["limit_violations"] == 0 else 1
+    return exit_status(summary, options.target)
+
+
+def _warner(err):
+    """A session's ``warn``: one ``warning:`` line on ``err``."""
+
+    def warn(message: str) -> None:
+        print(f"warning: {message}", file=err, flush=True)
+
+    return warn
+
+
+def _preflight_and_confirm(session: ServoSession, args, out, err, progress_out, input_fn) -> int | None:
+    """Hardware pre-flight, dry run and confirmation; an exit status, or None to go on and move."""
+    cfg, devices = session.cfg, session.devices
+    report = preflight(cfg, devices, session.estimator, log_dir=session.log.dir)
+    print(report.format(), file=progress_out)
+    if not report.ok:
+        return 3
+    if args.dry_run:
+        result = dry_run(session, args.dry_run_s, progress_out)
+        print(json.dumps({"dry_run": result}) if args.json else f"dry run: {result}", file=out)
+        return 0
+    if not args.yes and not confirm(
+        f"About to servo {devices.robot.info().model} for up to {session.max_time:.0f} s.",
+        input_fn=input_fn,
+    ):
+        print("motion not confirmed: nothing was moved (use --yes to skip the question)", file=err)
+        return 3
+    return None
+
+
+def _run(session: ServoSession, realtime: bool) -> dict[str, Any]:
+    """The runner, with Ctrl-C / SIGTERM routed to a jerk-limited stop for its duration."""
+    flag = StopFlag()
+    with handle_signals(flag):
+        if realtime:
+            from servo_app.loop.realtime import run_realtime
+
+            return run_realtime(session, stop_flag=flag)
+        return run_lockstep(session, stop_flag=flag)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -268,11 +392,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--target", choices=("static", "moving"), default="static", help="static block or on the moving AGV"
     )
-    p.add_argument("--speed", type=float, default=None, help="moving target speed (m/s, default 0.05)")
     p.add_argument(
-        "--gain", type=float, default=None, help="constant PBVS gain λ (1/s) instead of the config's"
+        "--speed",
+        type=number(float, **field_bounds(RunOptions, "target_speed"), unit="m/s"),
+        default=None,
+        help="moving target speed (m/s, default 0.05)",
     )
-    p.add_argument("--seed", type=int, default=None, help="random seed (run and sim)")
+    p.add_argument(
+        "--gain",
+        type=number(float, gt=0, unit="1/s"),
+        default=None,
+        help="constant PBVS gain λ (1/s) instead of the config's",
+    )
+    p.add_argument("--seed", type=number(int, ge=0), default=None, help="random seed (run and sim)")
     p.add_argument(
         "--offset",
         type=parse_offset,
@@ -280,7 +412,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="initial camera offset from the desired pose 'tx ty tz rx ry rz' (m, deg); sim only",
     )
     p.add_argument("--no-offset", action="store_true", help="start where the arm is (no set-up)")
-    p.add_argument("--max-time", type=float, default=None, help="stop after this many seconds")
+    p.add_argument(
+        "--max-time",
+        type=number(float, **field_bounds(RunConfig, "max_duration_s"), unit="s"),
+        default=None,
+        help="stop after this many seconds (instead of run.max_duration_s)",
+    )
     p.add_argument(
         "--estimator",
         choices=(*ESTIMATORS.names(), TRUTH),
@@ -300,12 +437,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--servo-every",
-        type=int,
+        type=number(int, **field_bounds(RunOptions, "servo_every")),
         default=None,
         help="control ticks between servo-law updates (default 1 in lockstep, 4 in real time)",
     )
     p.add_argument(
-        "--latency", type=float, default=None, help="lockstep: simulated vision latency (s, default 0.03)"
+        "--latency",
+        type=number(float, **field_bounds(RunOptions, "vision_latency_s"), unit="s"),
+        default=None,
+        help="lockstep: simulated vision latency (s, default 0.03)",
     )
     p.add_argument(
         "--vision-mode",
@@ -323,7 +463,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="pre-flight, then compute and show perception and commands without moving",
     )
-    p.add_argument("--dry-run-s", type=float, default=3.0, help="dry-run duration (s)")
+    p.add_argument(
+        "--dry-run-s", type=number(float, gt=0, le=3600, unit="s"), default=3.0, help="dry-run duration (s)"
+    )
     p.add_argument(
         "--yes", action="store_true", help="do not ask for confirmation before moving a real robot"
     )

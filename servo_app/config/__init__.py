@@ -22,7 +22,8 @@ Modules: :mod:`.errors` (Problem, ConfigError), :mod:`.yaml_source` (YAML with
 line numbers), :mod:`.values` (pose and path values), :mod:`.problems` (pydantic
 errors as problems), :mod:`.sections` (devices, target, hand-eye, run),
 :mod:`.perception` and :mod:`.servo` (assembled from the registries),
-:mod:`.app` (AppConfig), :mod:`.loader` (parse, load, dump, overrides).
+:mod:`.app` (AppConfig), :mod:`.loader` (parse, load, dump, overrides), :mod:`.log_dir`
+(whether the run record can be written; ``config check`` and ``run``).
 """
 
 from servo_app.config.app import AppConfig
@@ -40,6 +41,7 @@ from servo_app.config.loader import (
     parse_override,
     resolve_config_arg,
 )
+from servo_app.config.log_dir import check_log_dir, writable_dir_problem
 from servo_app.config.perception import PerceptionConfig
 from servo_app.config.sections import (
     AGVSection,
@@ -70,6 +72,7 @@ __all__ = [
     "ServoConfig",
     "TargetConfig",
     "apply_overrides",
+    "check_log_dir",
     "config_dir",
     "config_path_or_name",
     "default_config_path",
@@ -80,4 +83,5 @@ __all__ = [
     "parse_override",
     "resolve_config_arg",
     "rigid_transform_problem",
+    "writable_dir_problem",
 ]

@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
@@ -250,6 +251,28 @@ def _cross_rules(
             f"got {name!r}, which needs depth, but camera backend {cfg.camera.backend!r} delivers colour "
             f"only with these params; expected one of: {', '.join(usable)}",
         )
+    for loc, size in _rendered_boxes(devices, sim):
+        if not np.allclose(size, cfg.target.size_m, rtol=0.0, atol=1e-9):
+            add(
+                loc,
+                f"got {show(list(size))} m, but target.size_m is {show(list(cfg.target.size_m))} m; expected "
+                "the rendered block to be the block perception looks for (the same size)",
+            )
+    return out
+
+
+def _rendered_boxes(devices: Mapping[str, BackendParams], sim: BaseModel | None) -> list[tuple[Loc, Any]]:
+    """(key, edge lengths in m) of every block a simulated scene renders as the target.
+
+    The mock camera's ``box_size`` and the MuJoCo world's ``sim.target.size``.
+    """
+    out: list[tuple[Loc, Any]] = []
+    box = getattr(devices.get("camera"), "box_size", None)
+    if box is not None:
+        out.append((("camera", "params", "box_size"), box))
+    size = getattr(getattr(sim, "target", None), "size", None)
+    if size is not None:
+        out.append((("sim", "target", "size"), size))
     return out
 
 

@@ -205,3 +205,16 @@ class RunConfig(StageParams):
         description="realtime clock: exclude the objects alive at the start from the garbage collector's "
         "scans during the run (gc.freeze; a full collection of a loaded session holds the GIL ~30 ms)",
     )
+    perception_restarts: Int = Field(
+        2,
+        ge=0,
+        le=100,
+        description="restarts of a dead perception process before the run ends (perception_failed)",
+    )
+    camera_loss_grace_s: Float = Field(
+        2.0,
+        ge=0,
+        le=60,
+        description="end the run (camera_lost) when the camera has failed or sent no frame for "
+        "servo.safety.stale_frame_s + this long, s",
+    )

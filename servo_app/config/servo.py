@@ -14,6 +14,7 @@ from pydantic import Field
 
 from servo_app.config.values import DEFAULT_T_CDES_OBJECT, DesiredPoseMatrix, registry_sections
 from servo_app.control.joint_mapping import JointMappingParams
+from servo_app.control.latency import LatencyParams
 from servo_app.control.law import LawParams, PoseServoLaw
 from servo_app.control.registry import LAWS
 from servo_app.control.smoother import SmootherParams
@@ -32,6 +33,7 @@ class ServoBase(StageParams):
     )
     convergence: ConvergenceParams = Field(default_factory=ConvergenceParams)
     safety: SafetyParams = Field(default_factory=SafetyParams)
+    latency: LatencyParams = Field(default_factory=LatencyParams)
     mapping: JointMappingParams = Field(default_factory=JointMappingParams)
     smoother: SmootherParams = Field(default_factory=SmootherParams)
     feed_forward: Bool = Field(True, description="add the estimated target velocity (moving target)")

@@ -7,7 +7,8 @@ parameter model (the config's ``servo.*`` sections are these models):
 * laws (:data:`LAWS`: :class:`PBVS`, :class:`PID`; ``Params`` each): pose measurement
   ``T_camera_object`` -> camera twist (:class:`TwistCommand`); the gain is a :class:`Gain`;
 * :class:`JointMapper` (:class:`JointMappingParams`): camera twist -> joint velocities
-  (:class:`JointCommand`), on :class:`PandaKinematics`;
+  (:class:`JointCommand`), on :class:`PandaKinematics`, with the Cartesian workspace guard
+  (:class:`WorkspaceGuard`, :class:`WorkspaceParams`);
 * :class:`JointSmoother` (:class:`SmootherParams`): joint-velocity target -> jerk-limited
   1 kHz stream (:func:`check_stream` verifies one);
 * :class:`~servo_app.control.target_filter.ConstantVelocityFilter`: the target's motion
@@ -35,6 +36,7 @@ from servo_app.control.smoother import (
 from servo_app.control.supervision import ConvergenceParams, SafetyParams
 from servo_app.control.symmetry import SymmetryChoice, box_symmetry_group, choose_desired
 from servo_app.control.time_optimal import TimeOptimal, time_optimal, time_optimal_duration
+from servo_app.control.workspace import UnreachableGoal, WorkspaceGuard, WorkspaceParams
 
 __all__ = [
     "LAWS",
@@ -61,7 +63,10 @@ __all__ = [
     "SymmetryChoice",
     "TimeOptimal",
     "TwistCommand",
+    "UnreachableGoal",
     "Violation",
+    "WorkspaceGuard",
+    "WorkspaceParams",
     "box_symmetry_group",
     "check_stream",
     "choose_desired",

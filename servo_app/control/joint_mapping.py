@@ -21,6 +21,13 @@ Pipeline of :meth:`JointMapper.map` for a camera twist ``V_c = [v; ω]`` (camera
    the twist exact); repeated until every joint is in bounds. A final clip
    guarantees the bounds.
 
+With ``workspace.enabled`` (:mod:`servo_app.control.workspace`) the Cartesian
+workspace guard acts twice, on ``T_base_flange = FK(q)``: after step 2 it limits
+the flange twist's speed towards every nearby boundary of the workspace (camera
+and flange origins), and after step 5 it scales ``dq`` down (a factor in
+[0, 1], which keeps every joint bound) if the twist the joints realise would
+still move towards a boundary faster than allowed.
+
 Integrating ``q += dq·dt`` with ``dt <= horizon`` therefore never leaves
 ``[q_lo, q_hi]`` once inside it.
 """
@@ -32,9 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import Field
 
-from drivers.transforms import adjoint, validate_T
+from drivers.transforms import adjoint, invert, validate_T
 from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS, RobotLimits
 from servo_app.control.kinematics import PandaKinematics, manipulability
+from servo_app.control.workspace import WorkspaceGuard, WorkspaceParams
 from servo_app.params import Float, StageParams
 
 
@@ -68,6 +76,10 @@ class JointMappingParams(StageParams):
     limit_horizon_s: Float = Field(
         0.1, gt=0.0, le=5.0, description="look-ahead: q + dq·horizon must stay inside the joint margin, s"
     )
+    workspace: WorkspaceParams = Field(
+        default_factory=WorkspaceParams,
+        description="Cartesian workspace of the camera and the flange (base frame, m)",
+    )
 
 
 @dataclass(frozen=True)
@@ -81,6 +93,8 @@ class MappingReport:
         velocity_scale: factor (<= 1) applied to dq for the joint velocity limits.
         clamped_joints: indices (0-based) of joints held at a position-limit bound.
         twist_residual: ``‖J dq - V_flange‖`` of the capped request (m/s, rad/s mixed).
+        workspace: the workspace boundaries that limited the twist (``"camera: <boundary>"``...).
+        workspace_scale: factor (<= 1) applied to dq so the realised twist respects the workspace guard.
     """
 
     cartesian_scale: float
@@ -89,6 +103,8 @@ class MappingReport:
     velocity_scale: float
     clamped_joints: tuple[int, ...]
     twist_residual: float
+    workspace: tuple[str, ...] = ()
+    workspace_scale: float = 1.0
 
     @property
     def limited(self) -> tuple[str, ...]:
@@ -101,6 +117,8 @@ class MappingReport:
         if self.velocity_scale < 1.0:
             out.append("joint_velocity")
         out += [f"joint_limit:{j + 1}" for j in self.clamped_joints]
+        if self.workspace or self.workspace_scale < 1.0:
+            out.append("workspace")
         return tuple(out)
 
 
@@ -161,6 +179,22 @@ class JointMapper:
         if np.any(self.q_lo >= self.q_hi):
             raise ValueError(f"joint_margin_rad {m} rad leaves no room between some joint limits")
         self.dq_max = np.asarray(limits.dq_max, dtype=float)
+        ws = self.params.workspace
+        self.workspace = WorkspaceGuard(ws, self.T_flange_camera, self.params.v_max) if ws.enabled else None
+
+    def check_goal(self, T_base_camera_goal: np.ndarray) -> None:
+        """Check a desired camera pose ``T_base_camera_goal`` (4x4, base frame, m) against the workspace.
+
+        Raises:
+            UnreachableGoal: its flange origin is out of the arm's reach, or the camera or the flange
+                would be outside the workspace there (never raised with the guard disabled).
+        """
+        if self.workspace is None:
+            return
+        T_goal = np.asarray(T_base_camera_goal, dtype=np.float64) @ invert(self.T_flange_camera)
+        problem = self.workspace.goal_problem(T_goal)
+        if problem is not None:
+            raise problem
 
     def damping_for(self, w: float) -> float:
         """Nakamura damping μ for manipulability ``w``."""
@@ -187,7 +221,15 @@ class JointMapper:
         p = self.params
         v_capped, k_cart = cap_twist(v_camera, p.v_max, p.omega_max)
         V = self.Ad_flange_camera @ v_capped
-        J = self.kin.jacobian(q, "local")  # validates q
+        guard = self.workspace
+        ws_limited: tuple[str, ...] = ()
+        if guard is None:
+            J = self.kin.jacobian(q, "local")  # validates q
+        else:
+            T_base_flange, J = self.kin.fk_and_jacobian(q, "local")  # validates q
+            G_ws, b_ws = guard.constraints(T_base_flange)
+            guarded = guard.project(G_ws, b_ws, V)
+            V, ws_limited = guarded.V, guarded.limited
 
         w = manipulability(J)
         mu = self.damping_for(w)
@@ -219,6 +261,9 @@ class JointMapper:
             dq = dq_fixed.copy()
             dq[free] = dls(Jf, V_rest, mu_f)
         dq = np.clip(dq, lower, upper)
+        k_ws = 1.0 if guard is None else guard.scale(G_ws, b_ws, J @ dq)
+        if k_ws < 1.0:
+            dq = dq * k_ws  # towards 0: stays within [lower, upper], which contains 0
         report = MappingReport(
             cartesian_scale=k_cart,
             manipulability=w,
@@ -226,5 +271,7 @@ class JointMapper:
             velocity_scale=k_vel,
             clamped_joints=tuple(sorted(clamped)),
             twist_residual=float(np.linalg.norm(J @ dq - V)),
+            workspace=ws_limited,
+            workspace_scale=k_ws,
         )
         return JointCommand(dq, report, V)

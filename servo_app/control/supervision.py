@@ -7,16 +7,21 @@ stages, so the run configuration can be assembled from them.
 * :class:`SafetyParams` (``servo.safety``): the recoverable holds -- a lost
   target, a stale measurement, a pose that jumped between frames;
 * :class:`ConvergenceParams` (``servo.convergence``): when a static target
-  counts as reached.
+  counts as reached -- and :func:`passed_model_check`, which poses may count
+  at all.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from pydantic import Field
 
 from servo_app.params import Float, Int, StageParams
+
+if TYPE_CHECKING:
+    from servo_app.perception.types import PoseQuality
 
 
 class SafetyParams(StageParams):
@@ -52,3 +57,22 @@ class ConvergenceParams(StageParams):
             f"{1e3 * self.translation_tol_m:.2f} mm / {math.degrees(self.rotation_tol_rad):.2f} deg "
             f"for {self.settle_frames} frames"
         )
+
+
+def passed_model_check(quality: PoseQuality | None) -> bool:
+    """Whether a measured pose may count towards convergence: the estimator's model check passed it.
+
+    An estimator reports ``found`` only once its model check accepted the fit
+    (for the block estimators: silhouette, fitness, RMSE, depth support and
+    size, ``servo_app/perception/model_check.py``). Its quality record must
+    also carry what that check measured: at least one supporting inlier, a
+    fitness in (0, 1], and size factors (``scale``, ``depth_scale``;
+    unitless) that are either unmeasured (NaN) or finite and positive. A pose
+    without a quality record (``None``), not found, or with any of these
+    missing never counts: "converged" is never declared on an unchecked pose.
+    """
+    if quality is None or not quality.found:
+        return False
+    if quality.inliers < 1 or not 0.0 < quality.fitness <= 1.0:
+        return False
+    return all(math.isnan(x) or (math.isfinite(x) and x > 0.0) for x in (quality.scale, quality.depth_scale))

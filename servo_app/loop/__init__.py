@@ -10,7 +10,9 @@
 * :mod:`~servo_app.loop.status` -- the vocabularies: vision status, holds, end reasons, events;
 * :mod:`~servo_app.loop.runlog` -- per-iteration CSV, events, summary JSON, plots;
 * :mod:`~servo_app.loop.preflight` -- hardware checks before any motion (the arm open, inactive);
-* :mod:`~servo_app.loop.signals` -- Ctrl-C / SIGTERM -> jerk-limited stop;
+* :mod:`~servo_app.loop.signals` -- Ctrl-C / SIGTERM -> jerk-limited stop (a second one waits);
+* :mod:`~servo_app.loop.agv_watch` -- the AGV's status during a run: link loss / faults -> holds;
+* :mod:`~servo_app.loop.recovery` -- restarts of a dead perception process, then the end of the run;
 * :mod:`~servo_app.loop.session` -- one run: options, wiring, summary;
 * :mod:`~servo_app.loop.scene` -- sim/mock ground truth, initial offset (IK), moving target;
 * :mod:`~servo_app.loop.truth_estimator` -- ground-truth and fault-scripted estimators (tests, benches).

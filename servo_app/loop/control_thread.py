@@ -14,13 +14,23 @@ stream stays within the limits on every sample); the core keeps the reasons:
   ``servo.safety``) -- ``LOST`` (``lost_frames`` consecutive frames without a
   pose), ``STALE`` (the newest fused measurement is older than
   ``stale_frame_s``), ``JUMP`` (a measurement jumped; until re-acquired),
-  ``CAMERA`` (a device error while reading frames). When every hold has cleared
-  the smoother resumes and the law restarts (smooth start, fresh symmetry choice);
+  ``CAMERA`` (a device error while reading frames, or a camera that has delivered
+  nothing for ``camera_loss_s``: the runners report that), ``AGV_LINK`` / ``AGV_FAULT``
+  (the AGV's status, read by :class:`~servo_app.loop.agv_watch.AgvWatch`). When
+  every hold has cleared the smoother resumes and the law restarts (smooth start,
+  fresh symmetry choice);
 * *terminal* stops (:class:`~servo_app.loop.status.EndReason`) -- ``CONVERGED``
   (static target: the measured error stayed within ``servo.convergence`` for
-  ``settle_frames`` frames), ``MAX_TIME``, ``SIGNAL`` (Ctrl-C / SIGTERM),
-  ``INTERNAL_ERROR``; the run ends once at rest. ``ROBOT_ERROR`` is terminal at
-  once (the arm refuses commands; its own reflex stops it).
+  ``settle_frames`` frames, on poses that passed the estimator's model check),
+  ``MAX_TIME``, ``SIGNAL`` (Ctrl-C / SIGTERM), ``INTERNAL_ERROR``, ``CAMERA_LOST``
+  (the ``CAMERA`` hold lasted ``camera_loss_s`` since the last frame),
+  ``PERCEPTION_FAILED``, ``LOG_WRITE_ERROR``; the run ends once at rest.
+  ``ROBOT_ERROR`` is terminal at once (the arm refuses commands; its own reflex
+  stops it).
+
+Other threads (vision, supervision) never call the core directly: they *post*
+requests (:meth:`ControlCore.post_stop`, ``post_hold``, ``post_clear``,
+``post_event``), which the core applies at its next tick, with that tick's time.
 """
 
 from __future__ import annotations
@@ -34,7 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servo_app.control import ConvergenceParams, JointSmoother, SafetyParams, SmootherMode
+from servo_app.control import ConvergenceParams, JointSmoother, SafetyParams, SmootherMode, UnreachableGoal
+from servo_app.control.latency import LatencyGovernor, LatencyParams
 from servo_app.control.target_filter import TargetEstimate
 from servo_app.loop.rt_tuning import LoopTuning, ThreadScheduling, configure_current_thread, wait_until
 from servo_app.loop.servo_update import ServoOutput, ServoUpdate
@@ -74,6 +85,10 @@ class ControlCore:
         convergence: ``servo.convergence``: tolerances (m, rad) on the error and ``settle_frames``.
         stop_on_converge: end the run when converged (static target).
         servo_every: ticks between predictive servo updates (1 = every tick).
+        camera_loss_s: end the run (``CAMERA_LOST``) when the camera hold has lasted this long
+            since the last frame (s); None = hold until the camera comes back.
+        latency: ``servo.latency``: the stale limit and the gain follow the measured vision
+            latency (``servo_app.control.latency``); None = the fixed ``stale_frame_s``.
     """
 
     def __init__(
@@ -85,12 +100,15 @@ class ControlCore:
         convergence: ConvergenceParams | None = None,
         stop_on_converge: bool = True,
         servo_every: int = 1,
+        camera_loss_s: float | None = None,
+        latency: LatencyParams | None = None,
     ) -> None:
         if servo_every < 1:
             raise ValueError(f"servo_every must be >= 1, got {servo_every}")
         self.smoother = smoother
         self.servo = servo
         self.safety = safety or SafetyParams()
+        self.latency = LatencyGovernor(latency or LatencyParams(adapt=False), self.safety.stale_frame_s)
         self.convergence = convergence or ConvergenceParams()
         self.stop_on_converge = stop_on_converge
         self.servo_every = int(servo_every)
@@ -106,6 +124,11 @@ class ControlCore:
         self.last_output: ServoOutput | None = None
         self.last_dq = np.zeros(smoother.n)
         self.last_v_c = np.zeros(6)
+        self.last_v_c_capped = np.zeros(6)
+        self.camera_loss_s = camera_loss_s
+        self.t_camera_ok: float | None = None
+        self._posted: collections.deque[Callable[[float], None]] = collections.deque()
+        self._unchecked_noted = False
         self._lost_streak = 0
         self._settle: list[float] = []
         self._restart = False
@@ -153,6 +176,12 @@ class ControlCore:
     def _clear(self, kind: Hold) -> None:
         self.holds.pop(kind, None)
 
+    def _release(self, kind: Hold, t: float) -> None:
+        """Clear one hold; resume if it was the last."""
+        if kind in self.holds:
+            self._clear(kind)
+            self._maybe_resume(t)
+
     def _maybe_resume(self, t: float) -> None:
         if self.holds or self.end is not None or self.smoother.mode is SmootherMode.TRACKING:
             return
@@ -183,9 +212,44 @@ class ControlCore:
         self._hold(Hold.CAMERA, message, t)
 
     def on_camera_ok(self, t: float) -> None:
-        if Hold.CAMERA in self.holds:
-            self._clear(Hold.CAMERA)
-            self._maybe_resume(t)
+        """A frame arrived at ``t`` (s): the camera works (clears the camera hold)."""
+        self.t_camera_ok = t
+        self._release(Hold.CAMERA, t)
+
+    def _check_camera_loss(self, t: float) -> None:
+        """End the run when the camera hold has lasted ``camera_loss_s`` since the last frame."""
+        if self.camera_loss_s is None or Hold.CAMERA not in self.holds or self.end is not None:
+            return
+        since = t if self.t_camera_ok is None else self.t_camera_ok
+        if t - since > self.camera_loss_s:
+            detail = f"no frame for {t - since:.2f} s ({self.holds[Hold.CAMERA]})"
+            self.request_stop(EndReason.CAMERA_LOST, t, detail)
+
+    # -- requests from other threads --------------------------------------------------------
+    def post_stop(self, reason: EndReason, detail: str = "") -> None:
+        """Thread-safe :meth:`request_stop`, applied at the next tick."""
+        self._posted.append(lambda t: self.request_stop(reason, t, detail))
+
+    def post_hold(self, kind: Hold, detail: str) -> None:
+        """Thread-safe hold (a recoverable jerk-limited stop), applied at the next tick."""
+        self._posted.append(lambda t: self._hold(kind, detail, t))
+
+    def post_clear(self, kind: Hold) -> None:
+        """Thread-safe release of a hold (resumes if it was the last), applied at the next tick."""
+        self._posted.append(lambda t: self._release(kind, t))
+
+    def post_event(self, kind: EventKind, detail: str) -> None:
+        """Thread-safe run-log event, stamped with the time of the next tick."""
+        self._posted.append(lambda t: self._event(t, kind, detail))
+
+    def apply_posted(self, t: float) -> None:
+        """Apply every posted request now (``tick`` does; runners call it once more at the end)."""
+        while True:
+            try:
+                request = self._posted.popleft()
+            except IndexError:
+                return
+            request(t)
 
     # -- vision results ---------------------------------------------------------------------
     def apply(self, r: VisionResult, t: float) -> None:
@@ -199,9 +263,11 @@ class ControlCore:
             assert r.estimate is not None
             self.estimate = r.estimate
             self.t_measurement = r.t_frame
+            if self.latency.observe(t, r.t_frame):
+                self._event(t, EventKind.NOTE, self.latency.report().describe())
             self._clear(Hold.LOST)
             self._clear(Hold.JUMP)
-            if t - r.t_frame <= self.safety.stale_frame_s:
+            if t - r.t_frame <= self.latency.stale_limit_s:
                 self._clear(Hold.STALE)
             if r.status is VisionStatus.REACQUIRED and self.smoother.mode is SmootherMode.TRACKING:
                 self._restart = True
@@ -209,6 +275,8 @@ class ControlCore:
                 self._per_frame_target = r.dq_target
                 if r.v_c is not None:
                     self.last_v_c = r.v_c
+                if r.v_c_capped is not None:
+                    self.last_v_c_capped = r.v_c_capped
             self._convergence(r)
             self._maybe_resume(t)
             return
@@ -225,6 +293,14 @@ class ControlCore:
 
     def _convergence(self, r: VisionResult) -> None:
         conv = self.convergence
+        if not r.pose_checked:  # a pose the estimator's model check did not pass never counts
+            self._settle.clear()
+            if not self._unchecked_noted:
+                self._unchecked_noted = True
+                self._event(
+                    r.t_frame, EventKind.NOTE, "convergence not counted: pose without a passed model check"
+                )
+            return
         if conv.met(r.translation_error, r.rotation_error):
             self._settle.append(r.t_frame)
         else:
@@ -245,10 +321,25 @@ class ControlCore:
         """The command sample (rad/s) for the period starting at ``t`` with the arm at ``q``."""
         c = self.counters
         c.ticks += 1
-        if self.t_measurement is not None and t - self.t_measurement > self.safety.stale_frame_s:
+        self.apply_posted(t)
+        if self.t_camera_ok is None:
+            self.t_camera_ok = t  # the camera-loss clock starts with the run
+        self._check_camera_loss(t)
+        if self.t_measurement is not None and t - self.t_measurement > self.latency.stale_limit_s:
             self._hold(Hold.STALE, f"newest pose is {1e3 * (t - self.t_measurement):.0f} ms old", t)
         if self.end is None and not self.holds and self.smoother.mode is SmootherMode.TRACKING:
             self._update_target(q, t)
+        dq = self.smoother.update(q)
+        self.last_dq = dq
+        return dq
+
+    def brake_tick(self, q: np.ndarray) -> np.ndarray:
+        """A tick of the smoother alone (rad/s): the runners' way to finish a stop after a failure.
+
+        Used when the core's own logic raised: the smoother, already stopping (call
+        :meth:`request_stop` first), keeps decelerating on its jerk-limited profile.
+        """
+        self.smoother.stop("internal error")
         dq = self.smoother.update(q)
         self.last_dq = dq
         return dq
@@ -268,6 +359,9 @@ class ControlCore:
             self._restart = False
         try:
             out = self.servo.update(q, t, self.estimate)
+        except UnreachableGoal as exc:  # the goal is out of reach or outside the workspace: say so, stop
+            self.request_stop(EndReason(exc.kind), t, str(exc))
+            return
         except Exception as exc:  # never let a numerical problem escape the 1 kHz loop
             self.counters.servo_errors += 1
             self.request_stop(EndReason.INTERNAL_ERROR, t, f"servo update raised {type(exc).__name__}: {exc}")
@@ -276,8 +370,10 @@ class ControlCore:
         if out.command.symmetry:
             self._event(t, EventKind.NOTE, out.command.symmetry)
         self.last_output = out
-        self.last_v_c = out.v_c
-        self.smoother.set_target(out.dq)
+        k = self.latency.gain_factor  # late information: act more slowly
+        self.last_v_c = out.v_c * k
+        self.last_v_c_capped = out.v_c_capped * k
+        self.smoother.set_target(out.dq * k)
 
 
 # =============================================================================================

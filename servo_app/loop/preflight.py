@@ -10,7 +10,13 @@
 * **limits** -- the arm's limits are within the Panda's documented ones, the
   servo's caps and safety factor are within them, the arm is inside its joint
   limits with the configured margin;
-* **target** -- perception finds the block in a frame (no motion without a target).
+* **workspace** -- the camera and the flange are inside ``servo.mapping.workspace``
+  now, and at the desired camera pose (from the block found in the first frame),
+  which must also be within the arm's reach;
+* **target** -- perception finds the block in a frame (no motion without a target);
+* **log dir** -- the run record can be written (:func:`log_dir_check`: a file can be
+  written there and enough space is free); ``rgbd-servo run`` runs this one before
+  any device opens, for every run that writes a record.
 
 :func:`dry_run` then computes perception, the servo law, the joint mapping and
 the smoother stream on live frames and prints them, without sending a single
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -31,8 +38,10 @@ from typing import TextIO
 import numpy as np
 
 from drivers.errors import DriverError
+from drivers.transforms import invert
 from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS, Intrinsics
-from servo_app.config import AppConfig
+from servo_app.config import AppConfig, writable_dir_problem
+from servo_app.control import PandaKinematics, UnreachableGoal, WorkspaceGuard, choose_desired
 from servo_app.devices import Devices
 from servo_app.loop.status import CheckLevel
 
@@ -71,6 +80,35 @@ class PreflightReport:
         return "\n".join(lines)
 
 
+#: Free space the run record needs at pre-flight (bytes); a 60 s run writes about 2 MB.
+MIN_LOG_FREE_BYTES = 50 * 2**20
+
+
+def log_dir_check(path: str | Path, min_free_bytes: int = MIN_LOG_FREE_BYTES) -> Check:
+    """Whether run records can be written under ``path`` (never creates it).
+
+    The directory, or the nearest existing ancestor it would be created in, must
+    accept a new file (``servo_app.config.writable_dir_problem``, the check of
+    ``config check``) and have ``min_free_bytes`` (bytes) free there: a full disk
+    still accepts an empty file. The detail is one line naming the directory.
+    """
+    path = Path(path)
+    why = writable_dir_problem(path)
+    if why is not None:
+        return Check("log dir", CheckLevel.ERROR, f"{path}: {why}")
+    where = path.expanduser().absolute()
+    while not where.exists():
+        where = where.parent
+    st = os.statvfs(where)
+    free = st.f_bavail * st.f_frsize
+    if free < min_free_bytes:
+        need = f"a run needs {min_free_bytes / 2**20:.0f} MiB"
+        return Check(
+            "log dir", CheckLevel.ERROR, f"{path}: only {free / 2**20:.1f} MiB free in {where}, {need}"
+        )
+    return Check("log dir", CheckLevel.OK, f"{path}: writable, {free / 2**30:.1f} GiB free")
+
+
 def _hand_eye_problems(path: Path, intrinsics: Intrinsics | None) -> tuple[list[str], list[str]]:
     """(errors, warnings) about a hand-eye file (the calibration's own checks)."""
     from calibration.storage import check_hand_eye_file
@@ -82,15 +120,72 @@ def _hand_eye_problems(path: Path, intrinsics: Intrinsics | None) -> tuple[list[
     return [], strict
 
 
+def _workspace_guard(cfg: AppConfig) -> tuple[PandaKinematics, WorkspaceGuard, np.ndarray] | None:
+    """(kinematics, guard, T_flange_camera) of the config's workspace; None when disabled or no hand-eye."""
+    m, X = cfg.servo.mapping, cfg.hand_eye_T()
+    if not m.workspace.enabled or X is None:
+        return None
+    return PandaKinematics(), WorkspaceGuard(m.workspace, X, m.v_max), X
+
+
+def _workspace_now(rep: PreflightReport, cfg: AppConfig, q: np.ndarray) -> None:
+    """The camera and the flange are inside the workspace at ``q`` (one line either way)."""
+    built = _workspace_guard(cfg)
+    if built is None:
+        rep.add("workspace", CheckLevel.WARNING, "servo.mapping.workspace is disabled: no Cartesian guard")
+        return
+    kin, guard, _ = built
+    T_base_flange = kin.fk(q)
+    why = guard.outside(T_base_flange)
+    if why is not None:
+        rep.add("workspace", CheckLevel.ERROR, f"{why}: move the arm into servo.mapping.workspace first")
+        return
+    gap, what = guard.clearance(T_base_flange)
+    rep.add(
+        "workspace",
+        CheckLevel.OK,
+        f"inside servo.mapping.workspace, nearest boundary {1e3 * gap:.0f} mm ({what})",
+    )
+
+
+def _workspace_goal(rep: PreflightReport, cfg: AppConfig, q: np.ndarray, T_camera_object: np.ndarray) -> None:
+    """The desired camera pose for the block seen at ``T_camera_object`` is reachable and inside."""
+    built = _workspace_guard(cfg)
+    if built is None:
+        return
+    kin, guard, X = built
+    from servo_app.loop.wiring import symmetry_group
+
+    choice = choose_desired(
+        cfg.servo.T_cdes_object,
+        T_camera_object,
+        symmetry_group(cfg),
+        cfg.servo.law_params().symmetry_rotation_weight,
+    )
+    T_base_cdes = kin.fk(q) @ X @ T_camera_object @ invert(choice.T_cdes_object)
+    problem = guard.goal_problem(T_base_cdes @ invert(X))
+    if problem is not None:
+        rep.add("desired pose", CheckLevel.ERROR, str(problem))
+    else:
+        xyz = np.round(T_base_cdes[:3, 3], 3).tolist()
+        rep.add("desired pose", CheckLevel.OK, f"camera goal at {xyz} m (base frame): reachable, inside")
+
+
 def preflight(
     cfg: AppConfig,
     devices: Devices,
     estimator=None,
     *,
     frame_timeout_s: float = 2.0,
+    log_dir: str | Path | None = None,
 ) -> PreflightReport:
-    """Run every check (see module docstring); never moves anything."""
+    """Run every check (see module docstring); never moves anything.
+
+    ``log_dir`` (the run record's directory, None = no record) is checked with :func:`log_dir_check`.
+    """
     rep = PreflightReport()
+    if log_dir is not None:
+        rep.checks.append(log_dir_check(log_dir))
     # -- devices ------------------------------------------------------------------------
     frame = None
     try:
@@ -183,12 +278,15 @@ def preflight(
             if bad
             else f"all joints at least {margin} rad inside their limits",
         )
+        _workspace_now(rep, cfg, q)
     # -- target -----------------------------------------------------------------------------
     if estimator is not None and frame is not None:
         pose = estimator.estimate(frame)
         if pose.found:
             t = pose.T_camera_object[:3, 3]
             rep.add("target", CheckLevel.OK, f"block found at {np.round(t, 3).tolist()} m (camera frame)")
+            if q is not None:
+                _workspace_goal(rep, cfg, q, pose.T_camera_object)
         else:
             rep.add("target", CheckLevel.ERROR, f"block not found in the first frame ({pose.quality.reason})")
         estimator.reset()
@@ -223,7 +321,11 @@ def dry_run(session, duration_s: float = 3.0, out: TextIO = sys.stdout) -> dict:
             f"{math.degrees(r.rotation_error):.2f} deg"
         )
         if s.servo is not None and r.estimate is not None:
-            out_ = s.servo.update(st.q, r.t_frame, r.estimate)
+            try:
+                out_ = s.servo.update(st.q, r.t_frame, r.estimate)
+            except UnreachableGoal as exc:
+                print(f"{line}  {exc.kind}: {exc}", file=out)
+                continue
             smoother.set_target(out_.dq)
             for _ in range(33):
                 stream.append(smoother.update(st.q))  # computed, never sent

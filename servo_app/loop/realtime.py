@@ -50,10 +50,11 @@ import contextlib
 import functools
 import multiprocessing as mp
 import os
+import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -69,6 +70,7 @@ from servo_app.loop.status import EndReason
 from servo_app.loop.wiring import build_estimator
 from servo_app.perception.registry import PoseEstimator
 from servo_app.perception.types import ObjectPose, PoseQuality
+from servo_app.threads import THREAD_VARS
 
 #: GIL switch interval while a real-time run is active (s).
 SWITCH_INTERVAL_S = 2e-4
@@ -116,10 +118,16 @@ def _recv_frame(conn: Any, meta: tuple) -> Frame:
 
 
 def _child_main(conn: Any, factory: Callable[[], PoseEstimator], nice: int, threads: int | None) -> None:
+    # Ctrl-C in the terminal reaches the whole process group: the parent turns it into a
+    # jerk-limited stop and then closes this process; here it must not kill perception
+    # mid-frame (or mid-import, with a traceback). SIGINT was blocked since the spawn
+    # (``_sigint_blocked``): ignore it, then let the (discarded) pending one through.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     # Lower priority and (optionally) single-threaded numerics, set before the perception
     # libraries are imported: the child must not starve the 1 kHz thread of the parent.
     if threads is not None:
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+        for var in THREAD_VARS:
             os.environ[var] = str(threads)
     if nice > 0:
         with contextlib.suppress(OSError):
@@ -155,6 +163,17 @@ def _child_main(conn: Any, factory: Callable[[], PoseEstimator], nice: int, thre
             conn.send(("pose", seq, (None, {"found": False, "reason": reason}, 0.0)))
 
 
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in the calling thread while a child is spawned: the child inherits the mask, so a
+    Ctrl-C while it imports (before it can ignore SIGINT) stays pending instead of killing it."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class ProcessEstimator:
     """A pose estimator running in a child process (spawned; its state lives there).
 
@@ -164,7 +183,11 @@ class ProcessEstimator:
     ``estimate(frame)`` sends the frame through a pipe (its arrays as raw bytes,
     see ``_send_frame``) and blocks (without the GIL) until the pose comes back,
     or ``timeout_s`` passes (then "not found"; the late answer is discarded when
-    it arrives). :meth:`set_cpus` pins the child's threads.
+    it arrives). :meth:`set_cpus` pins the child's threads. The child ignores
+    SIGINT (the parent owns the run's Ctrl-C). When the child dies, ``alive``
+    turns False and every estimate is "not found"; :meth:`restart` starts a
+    fresh child from the same factory
+    (:class:`~servo_app.loop.recovery.PerceptionRecovery` decides when).
     """
 
     def __init__(
@@ -176,22 +199,42 @@ class ProcessEstimator:
         nice: int = 10,
         threads: int | None = 1,
     ):
+        self._factory = factory
+        self._nice = nice
+        self._threads = threads
+        self.timeout_s = timeout_s
+        self.start_timeout_s = start_timeout_s
+        self._seq = 0
+        self._cpus: list[int] | None = None
+        self._start()
+
+    def _start(self) -> None:
+        """Spawn the child and wait for its "ready" (it built the estimator).
+
+        Raises:
+            RuntimeError: the child failed to start (it is gone again; nothing is left running).
+        """
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
-            target=_child_main, args=(child, factory, nice, threads), name="perception", daemon=True
+            target=_child_main,
+            args=(child, self._factory, self._nice, self._threads),
+            name="perception",
+            daemon=True,
         )
-        self._proc.start()
-        child.close()
-        self.timeout_s = timeout_s
-        self._seq = 0
         try:
-            if not self._conn.poll(start_timeout_s):
+            with _sigint_blocked():
+                self._proc.start()
+            child.close()
+            if not self._conn.poll(self.start_timeout_s):
                 raise RuntimeError("the perception process did not start in time")
             kind, _, detail = self._conn.recv()
         except (EOFError, OSError, RuntimeError) as exc:
             self.close()
             raise RuntimeError(f"the perception process failed to start: {exc!r}") from exc
+        except BaseException:  # interrupted while waiting: leave no child behind
+            self.close()
+            raise
         if kind != "ready":
             self.close()
             raise RuntimeError(f"the perception process failed to start: {detail}")
@@ -201,6 +244,27 @@ class ProcessEstimator:
         """Process id of the perception process."""
         return self._proc.pid
 
+    @property
+    def alive(self) -> bool:
+        """The perception process is running."""
+        return self._proc.is_alive()
+
+    @property
+    def exitcode(self) -> int | None:
+        """Exit code of the perception process (negative: killed by that signal), None while it runs."""
+        return self._proc.exitcode
+
+    def restart(self) -> None:
+        """Close the current child (dead or not) and start a fresh one (same factory, CPUs).
+
+        Raises:
+            RuntimeError: the new child failed to start.
+        """
+        self.close()
+        self._start()
+        if self._cpus is not None:
+            self.set_cpus(self._cpus)
+
     def set_cpus(self, cpus: Iterable[int]) -> list[int] | None:
         """Pin every thread of the perception process to ``cpus`` (Linux; best effort).
 
@@ -208,6 +272,7 @@ class ProcessEstimator:
         not be set (a warning is logged once).
         """
         cpus = sorted(set(cpus))
+        self._cpus = cpus
         pid = self._proc.pid
         if pid is None:
             return None
@@ -257,12 +322,14 @@ class ProcessEstimator:
         return ObjectPose(None if not q.found else T, q, t_frame or frame.t_host)
 
     def close(self) -> None:
-        with contextlib.suppress(OSError, BrokenPipeError):
+        """Ask the child to end, terminate it if it does not, close the pipe (idempotent)."""
+        with contextlib.suppress(OSError, BrokenPipeError, ValueError):
             self._conn.send(None)
-        self._proc.join(timeout=5.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout=2.0)
+        if self._proc.pid is not None:
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=2.0)
         self._conn.close()
 
 
@@ -327,6 +394,12 @@ def run_realtime(
 
     The capture time of a frame is the scene's when it knows it (the MuJoCo world),
     else ``Frame.t_host - capture_latency_s`` (the camera's transport delay).
+
+    Failures end in a jerk-limited stop before the arm is deactivated: an exception in
+    the control step's logic is an ``INTERNAL_ERROR`` stop finished on the smoother
+    alone; one in the vision thread or the supervision loop is posted to the core as the
+    same stop; a ``KeyboardInterrupt`` in the main thread is a stop request, and the
+    main thread keeps supervising until the control thread has brought the arm to rest.
     """
     s = session
     robot, camera, core, worker = s.devices.robot, s.devices.camera, s.core, s.worker
@@ -343,26 +416,44 @@ def run_realtime(
     sys.setswitchinterval(min(saved_switch, SWITCH_INTERVAL_S))
     motion_started = [s.options.target != "moving"]
 
-    def step() -> bool:
-        st = robot.state()
-        t = now()
+    def apply_mail(t: float, q: np.ndarray) -> None:
         for kind, payload in results.drain():
             if kind == "result":
                 core.apply(payload, t)
-                log_rows.append((payload, t, st.q))
+                log_rows.append((payload, t, q))
             elif kind == "camera_error":
                 core.on_camera_error(payload, t)
             elif kind == "camera_ok":
                 core.on_camera_ok(t)
-        if on_tick is not None:
-            on_tick(s, t - t0)
+
+    def stop_on_failure(where: str, exc: BaseException, t: float) -> None:
+        s.notes.append(f"{where} raised {type(exc).__name__}: {exc}")
+        core.request_stop(EndReason.INTERNAL_ERROR, t, f"{where} raised {type(exc).__name__}: {exc}")
+
+    def step() -> bool:
+        try:
+            st = robot.state()
+        except DriverError as exc:  # the arm is gone: its own reflex stops it
+            core.on_robot_error(f"reading the state failed: {type(exc).__name__}: {exc}", now())
+            return False
+        t = now()
+        try:
+            apply_mail(t, st.q)
+            if on_tick is not None:
+                on_tick(s, t - t0)
+        except Exception as exc:
+            stop_on_failure("the control step", exc, t)
         if flag.requested:
             core.request_stop(flag.reason, t, flag.detail)
         if t >= t_end:
             core.request_stop(EndReason.MAX_TIME, t)
         if core.done or t >= t_end + 5.0:
             return False
-        dq = core.tick(st.q, t)
+        try:
+            dq = core.tick(st.q, t)
+        except Exception as exc:
+            stop_on_failure("the control tick", exc, t)
+            dq = core.brake_tick(st.q)
         try:
             robot.command_velocity(dq)
         except (RobotError, DriverError) as exc:
@@ -373,34 +464,56 @@ def run_realtime(
         q_hist.add(t, st.q)
         return True
 
+    idle_since = [now()]  # when the vision thread last started waiting for a frame
+
+    def vision_step(camera_ok: bool) -> bool:
+        """Read the newest frame and process it; returns whether the camera is deemed working."""
+        try:
+            s.scene.sync(now())
+            frame = camera.latest()
+        except DriverError as exc:
+            if camera_ok:
+                results.put(("camera_error", f"{type(exc).__name__}: {exc}"))
+            vision_stop.wait(0.01)
+            return False
+        if frame is None:
+            silence = now() - idle_since[0]  # counted while waiting only: busy perception is not silence
+            if camera_ok and silence > s.camera_loss_s:
+                results.put(("camera_error", f"camera silent: no frame for {silence:.2f} s"))
+                return False
+            vision_stop.wait(0.002)
+            return camera_ok
+        results.put(("camera_ok", None))  # every frame: the core's camera-loss clock restarts
+        t_cap = s.scene.capture_time(frame)
+        t_frame = t_cap if t_cap is not None else frame.t_host - capture_latency_s
+        q = q_hist.at(t_frame)
+        if q is None:
+            q = robot.state().q
+        s.remember_truth(frame.index, frame)
+        w0 = time.perf_counter()
+        res = worker.process(frame, q, t_frame)
+        vision_times.append(time.perf_counter() - w0)
+        results.put(("result", res))
+        s.recovery.check()  # a dead perception process: restart it (the arm holds meanwhile) or end
+        idle_since[0] = now()
+        return True
+
     def vision_loop() -> None:
         camera_ok = True
-        while not vision_stop.is_set():
-            try:
-                s.scene.sync(now())
-                frame = camera.latest()
-            except DriverError as exc:
-                if camera_ok:
-                    results.put(("camera_error", f"{type(exc).__name__}: {exc}"))
-                camera_ok = False
-                vision_stop.wait(0.01)
-                continue
-            if frame is None:
-                vision_stop.wait(0.002)
-                continue
-            if not camera_ok:
-                results.put(("camera_ok", None))
-                camera_ok = True
-            t_cap = s.scene.capture_time(frame)
-            t_frame = t_cap if t_cap is not None else frame.t_host - capture_latency_s
-            q = q_hist.at(t_frame)
-            if q is None:
-                q = robot.state().q
-            s.remember_truth(frame.index, frame)
-            w0 = time.perf_counter()
-            res = worker.process(frame, q, t_frame)
-            vision_times.append(time.perf_counter() - w0)
-            results.put(("result", res))
+        try:
+            while not vision_stop.is_set():
+                camera_ok = vision_step(camera_ok)
+        except Exception as exc:  # no more poses: end the run with a stop, not an idle hold
+            s.notes.append(f"the vision thread raised {type(exc).__name__}: {exc}")
+            core.post_stop(EndReason.INTERNAL_ERROR, f"the vision thread raised {type(exc).__name__}: {exc}")
+
+    def supervise() -> None:
+        """One pass of the main thread: log rows, the AGV's status, the moving target's start."""
+        _drain_log(s, log_rows)
+        s.poll_agv(now())
+        if not motion_started[0] and now() - t0 >= s.options.target_start_s:
+            s.scene.start_target_motion(s.options.target_speed)
+            motion_started[0] = True
 
     period = s.cfg.servo.smoother.dt
     tuning = loop_tuning_from_config(s.cfg)
@@ -416,15 +529,14 @@ def run_realtime(
         vision.start()
         control.start()
         while control.is_alive():
-            control.join(0.02)
-            _drain_log(s, log_rows)
-            if not motion_started[0] and now() - t0 >= s.options.target_start_s:
-                s.scene.start_target_motion(s.options.target_speed)
-                motion_started[0] = True
-    except KeyboardInterrupt:
-        flag.request("KeyboardInterrupt")
-        control.join(5.0)
-        raise
+            try:
+                control.join(0.02)
+                supervise()
+            except KeyboardInterrupt:  # no handler installed: a stop request; keep supervising
+                flag.request("KeyboardInterrupt")
+            except Exception as exc:
+                s.notes.append(f"the supervision loop raised {type(exc).__name__}: {exc}")
+                core.post_stop(EndReason.INTERNAL_ERROR, f"the supervision loop raised {exc!r}")
     finally:
         vision_stop.set()
         vision.join(5.0)

@@ -14,6 +14,7 @@ servo update (each control tick, or every ``servo_every`` ticks)::
     v_c                = law(T_camera_object(t), t)                   PBVS / PID, unchanged
                          + feed-forward twist of the moving target    (tracking mode)
     v_c                <- approach cap (optional, see ApproachCap)
+    T_base_cdes        = T_base_camera(t) · T_cdes_c⁻¹                JointMapper.check_goal: reach, workspace
     dq_target          = JointMapper(v_c, q(t))                       -> smoother.set_target
 
 The PBVS error is then continuous in time (no 33 ms staircase, no latency in
@@ -95,6 +96,11 @@ class ServoOutput:
     joint: JointCommand
     T_camera_object: np.ndarray
 
+    @property
+    def v_c_capped(self) -> np.ndarray:
+        """``v_c`` after the caps ``servo.mapping.v_max``/``omega_max`` (camera frame, m/s, rad/s)."""
+        return self.v_c * self.joint.report.cartesian_scale
+
 
 class ServoUpdate:
     """Law + feed-forward + mapping on the FK-predicted pose (see module docstring).
@@ -141,6 +147,8 @@ class ServoUpdate:
         T_base_object = estimate.at(t)
         T_camera_object = invert(T_base_camera) @ T_base_object
         cmd = self.law.compute(T_camera_object, t)
+        # the desired camera pose c* in the base frame must be reachable and inside the workspace
+        self.mapper.check_goal(T_base_camera @ invert(cmd.features.T_cdes_c))
         ff = np.zeros(6)
         if self.feed_forward and (np.any(estimate.v) or np.any(estimate.omega)):
             ff = camera_twist_following(T_base_camera, T_base_object, estimate.v, estimate.omega)

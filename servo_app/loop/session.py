@@ -4,13 +4,20 @@
 (:mod:`servo_app.loop.lockstep` for the sim clock, :mod:`servo_app.loop.realtime`
 for hardware): kinematics, law, mapping, smoother, target filter, perception,
 the vision worker, the control core, the scene (truth / set-up in sim), the
-run log. Runners then call :meth:`ServoSession.record_result` for each
-applied vision result and :meth:`ServoSession.finish` at the end.
+run log, the AGV status watch and the perception recovery policy. Runners then
+call :meth:`ServoSession.record_result` for each applied vision result and
+:meth:`ServoSession.finish` at the end.
+
+The run log is best-effort (:mod:`servo_app.loop.runlog`): a write error
+becomes a ``log_error`` event, one warning line and a terminal
+``LOG_WRITE_ERROR`` stop (jerk-limited); the rows stay in memory for the summary.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -23,11 +30,13 @@ from servo_app.config import AppConfig
 from servo_app.control import PandaKinematics, check_stream
 from servo_app.control.target_filter import FilterParams
 from servo_app.devices import Devices
+from servo_app.loop.agv_watch import DEFAULT_PERIOD_S, AgvWatch
 from servo_app.loop.control_thread import ControlCore, Event
+from servo_app.loop.recovery import DEFAULT_MAX_RESTARTS, PerceptionRecovery
 from servo_app.loop.runlog import RunLog, make_run_dir
 from servo_app.loop.scene import Scene, make_scene, setup_offset, true_error
 from servo_app.loop.servo_update import ApproachCap, ServoUpdate
-from servo_app.loop.status import EventKind, VisionStatus
+from servo_app.loop.status import EndReason, EventKind, VisionStatus
 from servo_app.loop.truth_estimator import TruthEstimator
 from servo_app.loop.vision import VisionResult, VisionWorker
 from servo_app.loop.wiring import (
@@ -48,7 +57,23 @@ TRUTH = "truth"
 #: Default initial camera offset from the desired pose: tx ty tz (m), rx ry rz (deg).
 DEFAULT_OFFSET = (0.05, -0.04, -0.10, -7.0, 8.0, 20.0)
 
+#: Default extra time (s) after ``servo.safety.stale_frame_s`` a failing camera gets before the run ends.
+DEFAULT_CAMERA_LOSS_GRACE_S = 2.0
+
 Offset6 = tuple[float, float, float, float, float, float]
+
+
+def run_setting(cfg: AppConfig, option: Any, key: str, default: Any) -> Any:
+    """``option`` when given, else the config's ``run.<key>`` when its run section has that key, else
+    ``default`` (a run-section key may be added to the config tree without touching the runners)."""
+    if option is not None:
+        return option
+    return getattr(cfg.run, key, default)
+
+
+def warn_stderr(message: str) -> None:
+    """One warning line on stderr (the default ``warn`` of a session)."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
 
 
 class RunOptions(BaseModel):
@@ -100,6 +125,23 @@ class RunOptions(BaseModel):
         "process", description="realtime: perception in a thread of this process or in its own process"
     )
     record_samples: bool = Field(True, description="keep every command sample (for check_stream)")
+    perception_restarts: int | None = Field(
+        None,
+        ge=0,
+        le=100,
+        description="restarts of a dead perception process before the run ends "
+        f"(default run.perception_restarts, else {DEFAULT_MAX_RESTARTS})",
+    )
+    camera_loss_grace_s: float | None = Field(
+        None,
+        ge=0,
+        le=60,
+        description="end the run when the camera has failed for servo.safety.stale_frame_s + this long "
+        f"since its last frame, s (default run.camera_loss_grace_s, else {DEFAULT_CAMERA_LOSS_GRACE_S})",
+    )
+    agv_status_period_s: float = Field(
+        DEFAULT_PERIOD_S, gt=0, le=1.0, description="read the AGV's status() this often (run clock, s)"
+    )
 
 
 class ServoSession:
@@ -114,11 +156,13 @@ class ServoSession:
         estimator: PoseEstimator | None = None,
         scene: Scene | None = None,
         progress: Callable[[dict[str, Any]], None] | None = None,
+        warn: Callable[[str], None] = warn_stderr,
     ) -> None:
         self.cfg = cfg
         self.devices = devices
         self.options = o = options or RunOptions()
         self.progress = progress
+        self.warn = warn
         s = cfg.servo
         self.kin = PandaKinematics()
         self.X = hand_eye(cfg)
@@ -194,6 +238,8 @@ class ServoSession:
             **law_args,
         )
         stop_on_converge = o.stop_on_converge if o.stop_on_converge is not None else o.target == "static"
+        grace = run_setting(cfg, o.camera_loss_grace_s, "camera_loss_grace_s", DEFAULT_CAMERA_LOSS_GRACE_S)
+        self.camera_loss_s = s.safety.stale_frame_s + float(grace)
         self.core = ControlCore(
             self.smoother,
             servo,
@@ -201,12 +247,17 @@ class ServoSession:
             convergence=s.convergence,
             stop_on_converge=stop_on_converge,
             servo_every=o.servo_every,
+            camera_loss_s=self.camera_loss_s,
+            latency=s.latency,
         )
+        self.agv_watch = (
+            None if devices.agv is None else AgvWatch(devices.agv, self.core, o.agv_status_period_s)
+        )
+        restarts = run_setting(cfg, o.perception_restarts, "perception_restarts", DEFAULT_MAX_RESTARTS)
+        self.recovery = PerceptionRecovery(estimator, self.core, int(restarts))
         self.max_time = o.max_time_s if o.max_time_s is not None else cfg.run.max_duration_s
-        run_dir = None
-        if o.write_log:
-            run_dir = o.log_dir if o.log_dir is not None else make_run_dir(cfg.run.log_dir, o.name)
-        self.log = RunLog(run_dir)
+        self.log = self._open_log()
+        self._log_warned = False
         self.samples: list[np.ndarray] = []
         self.t0 = 0.0
         self.t_end = 0.0
@@ -214,6 +265,26 @@ class ServoSession:
         self.timing: dict[str, Any] = {}
         self.notes: list[str] = []
         self._truth_cache: dict[int, np.ndarray] = {}
+
+    def _open_log(self) -> RunLog:
+        """The run log (in memory only without ``write_log``).
+
+        Raises:
+            OSError: the run directory or its files cannot be created (an empty run directory
+                made here is removed again).
+        """
+        o = self.options
+        if not o.write_log:
+            return RunLog(None)
+        made = o.log_dir is None
+        run_dir = make_run_dir(self.cfg.run.log_dir, o.name) if o.log_dir is None else Path(o.log_dir)
+        try:
+            return RunLog(run_dir)
+        except OSError:
+            if made:
+                with contextlib.suppress(OSError):
+                    run_dir.rmdir()
+            raise
 
     # -- during the run ------------------------------------------------------------------
     def record_result(self, r: VisionResult, t_applied: float, q: np.ndarray) -> dict[str, Any]:
@@ -238,6 +309,7 @@ class ServoSession:
             reason=r.reason,
             true_error=true,
             raw_error=r.raw_errors,
+            v_c_capped=core.last_v_c_capped,
         )
         self.flush_events()
         if self.progress is not None:
@@ -257,10 +329,30 @@ class ServoSession:
         return self._truth_cache.get(r.index)
 
     def flush_events(self) -> None:
+        """Write the core's new events to the run log (then act on any write error)."""
         evs: list[Event] = self.core.events
-        for ev in evs[self._n_events :]:
+        n = len(evs)
+        for ev in evs[self._n_events : n]:
             self.log.event(ev.t - self.t0, ev.kind, ev.detail)
-        self._n_events = len(evs)
+        self._n_events = n
+        self.check_log()
+
+    def check_log(self) -> None:
+        """Turn new run-log write errors into events, one warning line and a jerk-limited stop."""
+        errors = self.log.new_errors()
+        if not errors:
+            return
+        for message in errors:
+            self.core.post_event(EventKind.LOG_ERROR, message)
+        self.core.post_stop(EndReason.LOG_WRITE_ERROR, errors[0])
+        if not self._log_warned:
+            self._log_warned = True
+            self.warn(f"run log: {errors[0]}; stopping the run (the record on disk is kept, whole rows only)")
+
+    def poll_agv(self, t: float) -> None:
+        """Read the AGV's status when it is due (``t`` on the run clock, s); outside the 1 kHz thread."""
+        if self.agv_watch is not None:
+            self.agv_watch.poll(t)
 
     def deactivate_robot(self) -> None:
         """Jerk-limited stop and no more commands (the runners call it once motion ends); never raises."""
@@ -274,8 +366,14 @@ class ServoSession:
         return np.array(self.samples) if self.samples else np.zeros((0, self.smoother.n))
 
     def finish(self, clock: str) -> dict[str, Any]:
-        """Write summary and plots, close the log; returns the summary."""
+        """Close the log, write the summary, then the plots; returns the summary.
+
+        The summary is written (atomically) before the plots are drawn and once more,
+        naming them, after: an interrupted or failed plot cannot lose the run record.
+        """
+        self.core.apply_posted(self.t_end)  # requests posted after the last tick
         self.flush_events()
+        self.log.close()
         core, cfg, o = self.core, self.cfg, self.options
         rows = self.log.rows
         stream = self.stream()
@@ -335,17 +433,59 @@ class ServoSession:
             "q_start": self.q_start.round(6).tolist(),
             "q_final": self.devices.robot.state().q.round(6).tolist(),
             "timing": self.timing,
+            "latency": self._latency_summary(),
             "notes": self.notes,
             "log_dir": None if self.log.dir is None else str(self.log.dir),
+            "agv_status": None if self.agv_watch is None else self.agv_watch.summary(),
+            "perception_process": self.recovery.summary(),
+            "plots": [],
         }
-        plots: list[Path] = []
-        if o.plots and self.log.dir is not None:
-            try:
-                plots = self.log.plot(f"{s.law} {o.servo_update} {self.devices.camera.backend_name}")
-            except Exception as exc:  # plots must never lose the run record
-                summary["notes"].append(f"plotting failed: {type(exc).__name__}: {exc}")
-        summary["plots"] = [str(p) for p in plots]
+        summary["log"] = self._log_record()
         self.log.write_summary(summary)
-        self.log.close()
         self.summary = summary
+        plots = self._plots(summary)
+        if plots:
+            summary["plots"] = [str(p) for p in plots]
+            self.log.write_summary(summary)
+        summary["log"] = self._log_record()
+        late = self.log.new_errors()  # closing the files or writing the summary failed
+        if late and not self._log_warned:
+            self._log_warned = True
+            self.warn(f"run log: {late[0]}; the record on disk is incomplete")
         return summary
+
+    def _latency_summary(self) -> dict[str, Any]:
+        """The measured vision latency and what it did to the stale limit and the gain (s)."""
+        gov = self.core.latency
+        r = gov.report()
+        return {
+            "adapt": gov.params.adapt,
+            "latency_p90_s": round(r.latency_s, 4),
+            "interval_p90_s": round(r.interval_s, 4),
+            "stale_limit_s": round(r.stale_limit_s, 4),
+            "gain_factor": round(r.gain_factor, 3),
+            "gain_reduced": gov.reduced_once,
+            "message": r.describe() if gov.reduced_once else "",
+        }
+
+    def _plots(self, summary: dict[str, Any]) -> list[Path]:
+        """Draw the plots (each written atomically); a failure is a note, never an exception."""
+        if not (self.options.plots and self.log.dir is not None):
+            return []
+        title = f"{self.cfg.servo.law} {self.options.servo_update} {self.devices.camera.backend_name}"
+        try:
+            return self.log.plot(title)
+        except Exception as exc:  # plots must never lose the run record
+            summary["notes"].append(f"plotting failed: {type(exc).__name__}: {exc}")
+            return []
+
+    def _log_record(self) -> dict[str, Any]:
+        """What the record on disk holds: rows in the CSV, write errors, whether it is complete."""
+        errors = list(self.log.write_errors)
+        return {
+            "dir": None if self.log.dir is None else str(self.log.dir),
+            "rows": len(self.log.rows),
+            "csv_rows": self.log.csv_rows if self.log.dir is not None else None,
+            "write_errors": errors,
+            "complete": not errors,
+        }

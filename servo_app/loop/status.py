@@ -50,7 +50,11 @@ class Hold(_Vocabulary):
     JUMP = "jump"
     """A pose jumped; until the target is re-acquired."""
     CAMERA = "camera"
-    """Reading frames failed (timeout, disconnect)."""
+    """Reading frames failed (timeout, disconnect), or no frame came for the camera-loss time."""
+    AGV_LINK = "agv_link"
+    """The AGV carrying the target is out of contact (``AGVStatus.link_ok`` false, or no status)."""
+    AGV_FAULT = "agv_fault"
+    """The AGV reports a fault that is not merely advisory (e-stop, motor, watchdog...)."""
 
 
 class EndReason(_Vocabulary):
@@ -59,8 +63,18 @@ class EndReason(_Vocabulary):
     CONVERGED = "converged"
     MAX_TIME = "max_time"
     SIGNAL = "signal"
+    OUT_OF_REACH = "out_of_reach"
+    """The desired flange position is farther from the shoulder than ``servo.mapping.workspace.reach_m``."""
+    OUTSIDE_WORKSPACE = "outside_workspace"
+    """At the desired pose the camera or the flange would be outside ``servo.mapping.workspace``."""
     INTERNAL_ERROR = "internal_error"
     ROBOT_ERROR = "robot_error"
+    CAMERA_LOST = "camera_lost"
+    """The camera failed for longer than ``stale_frame_s`` + the camera-loss grace."""
+    PERCEPTION_FAILED = "perception_failed"
+    """The perception process died more often than it may be restarted."""
+    LOG_WRITE_ERROR = "log_write_error"
+    """The run record could not be written (disk full, read-only, I/O error)."""
 
 
 class EventKind(_Vocabulary):
@@ -72,6 +86,8 @@ class EventKind(_Vocabulary):
     NOTE = "note"
     CONVERGED = "converged"
     ROBOT_ERROR = "robot_error"
+    LOG_ERROR = "log_error"
+    PERCEPTION_RESTART = "perception_restart"
 
 
 class CheckLevel(_Vocabulary):

@@ -40,12 +40,12 @@ import numpy as np
 from drivers.transforms import invert, pose_error, validate_T
 from drivers.types import Frame
 from servo_app.control import JointMapper, PandaKinematics, PoseServoLaw, pose_features
-from servo_app.control.supervision import SafetyParams
+from servo_app.control.supervision import SafetyParams, passed_model_check
 from servo_app.control.symmetry import align_to_reference, choose_desired
 from servo_app.control.target_filter import FilterOutcome, TargetEstimate, TargetFilter
 from servo_app.loop.status import VisionStatus
 from servo_app.perception.registry import PoseEstimator
-from servo_app.perception.types import ObjectPose
+from servo_app.perception.types import ObjectPose, PoseQuality
 
 
 class Acquisition(str, Enum):
@@ -71,11 +71,15 @@ class VisionResult:
             pose (what the servo drives to zero; convergence is judged on it), or None.
         e_raw: the same for this frame's raw measurement, or None.
         dq_target: per_frame mode only: joint-velocity target (rad/s) for this frame.
-        v_c: per_frame mode only: camera twist (camera frame) for this frame.
+        v_c: per_frame mode only: camera twist (camera frame, m/s and rad/s) for this frame, before
+            the mapping's caps.
         processing_s: wall time spent in :meth:`VisionWorker.process`.
         timings_ms: the estimator's own stage timings.
         symmetry_note: the per_frame law's symmetry message, if any (the estimator's own note
             is in its ``PoseQuality.symmetry``, not repeated here).
+        quality: the estimator's quality record of this frame's measurement (None when the
+            estimator gave none: raised or returned garbage).
+        v_c_capped: per_frame mode only: ``v_c`` after ``servo.mapping.v_max``/``omega_max``.
     """
 
     index: int
@@ -92,6 +96,8 @@ class VisionResult:
     processing_s: float = 0.0
     timings_ms: dict[str, float] = field(default_factory=dict)
     symmetry_note: str = ""
+    quality: PoseQuality | None = None
+    v_c_capped: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", VisionStatus(self.status))  # "ok" -> VisionStatus.OK
@@ -99,6 +105,11 @@ class VisionResult:
     @property
     def fused(self) -> bool:
         return self.status.fused
+
+    @property
+    def pose_checked(self) -> bool:
+        """The measurement passed the estimator's model check (only such poses count for convergence)."""
+        return passed_model_check(self.quality)
 
     @property
     def translation_error(self) -> float:
@@ -114,6 +125,17 @@ class VisionResult:
         if self.e_raw is None:
             return None
         return float(np.linalg.norm(self.e_raw[:3])), float(np.linalg.norm(self.e_raw[3:]))
+
+
+@dataclass(frozen=True)
+class _PerFrameLaw:
+    """The per_frame law's output for one frame: error (6, m/rad), dq (rad/s), twists (camera frame)."""
+
+    e: np.ndarray
+    dq: np.ndarray
+    v_c: np.ndarray
+    v_c_capped: np.ndarray
+    symmetry: str
 
 
 class VisionWorker:
@@ -201,7 +223,7 @@ class VisionWorker:
             T_b_c = self.kin.fk(q_frame) @ self.X
         except ValueError as exc:
             return self._lost(index, t_frame, f"error: {exc}", t0, VisionStatus.ERROR, timings)
-        return self._measured(index, t_frame, T_c_o, T_b_c, t0, timings)
+        return self._measured(index, t_frame, T_c_o, T_b_c, t0, timings, pose.quality)
 
     # -- helpers --------------------------------------------------------------------------
     def _lost(
@@ -231,6 +253,7 @@ class VisionWorker:
         T_b_c: np.ndarray,
         t0: float,
         timings: dict,
+        quality: PoseQuality,
     ) -> VisionResult:
         T_b_o = T_b_c @ T_c_o
         status, reason = VisionStatus.OK, ""
@@ -280,12 +303,25 @@ class VisionWorker:
         T_c_o = invert(T_b_c) @ T_b_o  # the symmetry-aligned measurement in the camera frame
         est = self.filter.predict(t)
         T_c_o_est = invert(T_b_c) @ est.T_base_object  # what the servo sees at the frame time
-        e_raw, e, dq, v_c, law_note = self._error_and_law(
-            T_c_o, T_c_o_est, t, status is VisionStatus.REACQUIRED
-        )
+        e_raw, e, law = self._error_and_law(T_c_o, T_c_o_est, t, status is VisionStatus.REACQUIRED)
         dt = time.perf_counter() - t0
         return VisionResult(
-            index, t, status, reason, T_c_o, T_b_o, est, e, e_raw, dq, v_c, dt, timings, law_note
+            index,
+            t,
+            status,
+            reason,
+            T_c_o,
+            T_b_o,
+            est,
+            e if law is None else law.e,
+            e_raw,
+            None if law is None else law.dq,
+            None if law is None else law.v_c,
+            dt,
+            timings,
+            "" if law is None else law.symmetry,
+            quality=quality,
+            v_c_capped=None if law is None else law.v_c_capped,
         )
 
     def _align(self, T: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -316,16 +352,18 @@ class VisionWorker:
 
     def _error_and_law(
         self, T_c_o: np.ndarray, T_c_o_est: np.ndarray, t: float, restart: bool
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, str]:
+    ) -> tuple[np.ndarray, np.ndarray, _PerFrameLaw | None]:
+        """(raw error, estimate error, per_frame law output or None); errors 6, m and rad."""
         if restart or self._T_cdes_chosen is None:
             # the equivalent desired pose the law will choose (it logs its own choice)
             self._T_cdes_chosen = choose_desired(self.T_cdes_object, T_c_o, self.group).T_cdes_object
         e_raw = pose_features(self._T_cdes_chosen, T_c_o).e
         e = pose_features(self._T_cdes_chosen, T_c_o_est).e
         if self.law is None or self.mapper is None:
-            return e_raw, e, None, None, ""
+            return e_raw, e, None
         if restart:
             self.law.reset()
         cmd = self.law.compute(T_c_o_est, t)
         joint = self.mapper.map(cmd.v_c, self._q_frame)
-        return e_raw, cmd.e, joint.dq, cmd.v_c, cmd.symmetry
+        law = _PerFrameLaw(cmd.e, joint.dq, cmd.v_c, cmd.v_c * joint.report.cartesian_scale, cmd.symmetry)
+        return e_raw, e, law

@@ -131,3 +131,103 @@ def test_planar_camera_override_on_mock(mock_cfg):
         run_cmd.config_overrides(load_config(run_cmd.resolve_config_arg("sim")), parse("--camera", "planar"))
         == sim
     )
+
+
+def _no_devices(cfg, *args, **kwargs):
+    raise AssertionError("a device was opened")
+
+
+def test_an_unwritable_log_dir_is_one_line_before_any_device_opens(mock_cfg, tmp_path, monkeypatch):
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("x")
+    monkeypatch.setattr(run_cmd, "open_devices", _no_devices)
+    code, out, err = execute("--config", str(mock_cfg), "--log-dir", str(not_a_dir / "run"))
+    assert code == 2 and len(err.splitlines()) == 1 and "--log-dir" in err and "not a directory" in err
+    assert out == ""
+
+
+def test_a_log_dir_without_free_space_is_one_line_before_any_device_opens(mock_cfg, tmp_path, monkeypatch):
+    from servo_app.loop import preflight
+
+    monkeypatch.setattr(run_cmd, "log_dir_check", lambda path: preflight.log_dir_check(path, 2**62))
+    monkeypatch.setattr(run_cmd, "open_devices", _no_devices)
+    code, _, err = execute("--config", str(mock_cfg), "--log-dir", str(tmp_path / "r"))
+    assert code == 3 and len(err.splitlines()) == 1 and "MiB free" in err and "a run needs" in err
+
+
+def test_ctrl_c_during_start_up_is_one_line_and_non_zero(mock_cfg, monkeypatch):
+    def interrupted_import(cfg, *args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:  # what a C extension does with an interrupt during its import
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(run_cmd, "open_devices", interrupted_import)
+    code, out, err = execute("--config", str(mock_cfg), "--no-log")
+    assert code == 130 and err == "interrupted during start-up: nothing was moved\n" and out == ""
+
+    def not_an_interrupt(cfg, *args, **kwargs):
+        raise ImportError("no module named open3d")
+
+    monkeypatch.setattr(run_cmd, "open_devices", not_an_interrupt)
+    with pytest.raises(ImportError, match="open3d"):  # a real error is not hidden
+        execute("--config", str(mock_cfg), "--no-log")
+
+
+def test_a_log_write_error_stops_the_run_with_one_warning_and_exit_1(mock_cfg, tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from servo_app.loop.runlog import LineFile
+
+    real_write = LineFile.write
+
+    def fills_up(self, line):
+        if self.path.name == "iterations.csv" and self.lines >= 6 and self.fh is not None:
+            self._fail(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+            return False
+        return real_write(self, line)
+
+    monkeypatch.setattr(LineFile, "write", fills_up)
+    run_dir = tmp_path / "r"
+    code, out, err = execute(
+        "--config", str(mock_cfg), "--estimator", "truth", "--log-dir", str(run_dir), "--quiet"
+    )
+    assert code == 1
+    warnings = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "No space left on device" in warnings[0]
+    assert "ended by:    log_write_error: iterations.csv" in out
+    assert "LOG INCOMPLETE: iterations.csv: [Errno 28] No space left on device" in out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["end_reason"] == "log_write_error" and summary["log"]["csv_rows"] == 5
+    assert summary["stream"]["limit_violations"] == 0 and not list(run_dir.glob("*.tmp"))
+    assert sorted(p.name for p in run_dir.iterdir()) == [
+        "error.png",
+        "events.jsonl",
+        "iterations.csv",
+        "summary.json",
+        "velocity.png",
+    ]
+
+
+@pytest.mark.parametrize(
+    "end, converged, errors, code",
+    [
+        ("converged", True, [], 0),
+        ("converged", True, ["summary.json: [Errno 28] No space left on device"], 1),
+        ("signal", False, [], 130),
+        ("camera_lost", False, [], 1),
+        ("perception_failed", False, [], 1),
+        ("log_write_error", False, ["iterations.csv: [Errno 5] Input/output error"], 1),
+    ],
+)
+def test_exit_status(end, converged, errors, code):
+    from servo_app.loop.status import EndReason
+
+    summary = {
+        "end_reason": EndReason(end),
+        "converged": converged,
+        "log": {"write_errors": errors},
+        "stream": {"limit_violations": 0},
+    }
+    assert run_cmd.exit_status(summary, "static") == code

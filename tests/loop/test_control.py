@@ -26,14 +26,18 @@ from servo_app.loop.control_thread import ControlCore, ControlThread, Mailbox, T
 from servo_app.loop.rt_tuning import GcWatch, LoopTuning, configure_current_thread, wait_until
 from servo_app.loop.status import EndReason, EventKind, Hold
 from servo_app.loop.vision import VisionResult
+from servo_app.perception.types import PoseQuality
 
 DT = 1e-3
 
 
-def result(t, status="ok", e=(0.01, 0, 0, 0, 0, 0), dq=None):
-    est = (
-        TargetEstimate(np.eye(4), np.zeros(3), np.zeros(3), t, t) if status in ("ok", "reacquired") else None
-    )
+#: The quality record of a pose that passed the estimator's model check.
+CHECKED = PoseQuality(found=True, inliers=500, fitness=0.95, rmse=0.001, scale=1.0)
+
+
+def result(t, status="ok", e=(0.01, 0, 0, 0, 0, 0), dq=None, quality=CHECKED):
+    fused = status in ("ok", "reacquired")
+    est = TargetEstimate(np.eye(4), np.zeros(3), np.zeros(3), t, t) if fused else None
     return VisionResult(
         0,
         t,
@@ -42,6 +46,7 @@ def result(t, status="ok", e=(0.01, 0, 0, 0, 0, 0), dq=None):
         e=None if est is None else np.asarray(e, float),
         estimate=est,
         dq_target=None if dq is None else np.asarray(dq, float),
+        quality=quality if fused else None,
     )
 
 
@@ -132,6 +137,90 @@ def test_camera_error_hold():
     assert Hold.CAMERA in c.holds and c.events[-1].kind is EventKind.STOP
     c.on_camera_ok(0.02)
     assert Hold.CAMERA not in c.holds
+
+
+def test_an_unchecked_pose_never_counts_towards_convergence():
+    conv = ConvergenceParams(settle_frames=3)
+    small = (1e-5, 0, 0, 0, 0, 1e-5)
+    unchecked = (
+        None,  # no quality record at all
+        PoseQuality(found=True),  # found, but nothing of the model check in it (fitness 0, no inliers)
+        PoseQuality(found=True, inliers=500, fitness=float("nan")),
+        PoseQuality(found=True, inliers=500, fitness=0.9, scale=-1.0),
+    )
+    for quality in unchecked:
+        c = core(conv)
+        for k in range(10):
+            c.apply(result(k * 0.033, e=small, dq=np.zeros(7), quality=quality), k * 0.033)
+        assert c.converged_at is None and c.end is None, quality
+        notes = [e.detail for e in c.events if e.kind is EventKind.NOTE]
+        assert notes == ["convergence not counted: pose without a passed model check"]  # said once
+    c = core(conv)  # an unchecked pose also breaks a streak of checked ones
+    for k, quality in enumerate((CHECKED, CHECKED, None, CHECKED, CHECKED)):
+        c.apply(result(k * 0.033, e=small, dq=np.zeros(7), quality=quality), k * 0.033)
+    assert c.converged_at is None
+    c.apply(result(0.2, e=small, dq=np.zeros(7)), 0.2)
+    assert c.converged_at == pytest.approx(0.099) and c.end is EndReason.CONVERGED
+
+
+def test_posted_requests_are_applied_at_the_next_tick_with_its_time():
+    c = core(stale_frame_s=5.0)
+    c.apply(result(0.0, dq=np.full(7, 0.2)), 0.0)
+    t = run(c, 0.0, 100, [])
+    poster = threading.Thread(target=lambda: c.post_hold(Hold.AGV_LINK, "AGV link lost"))
+    poster.start()
+    poster.join()
+    assert not c.holds  # not yet: only the control side changes the core
+    run(c, t, 1, [])
+    assert c.holds == {Hold.AGV_LINK: "AGV link lost"} and c.events[-1].t == pytest.approx(t)
+    samples: list = []
+    t = run(c, t + DT, 400, samples)
+    assert np.all(samples[-1] == 0.0)
+    c.post_clear(Hold.AGV_LINK)
+    c.post_event(EventKind.NOTE, "AGV link back")
+    run(c, t, 1, [])
+    assert not c.holds and c.smoother.mode is SmootherMode.TRACKING
+    assert [e.kind for e in c.events[-2:]] == [EventKind.RESUME, EventKind.NOTE]
+    c.post_stop(EndReason.LOG_WRITE_ERROR, "iterations.csv: disk full")
+    c.apply_posted(t + 0.01)  # what the runners do once more at the end
+    assert c.terminal == "log_write_error: iterations.csv: disk full"
+
+
+def test_a_camera_failing_longer_than_its_grace_ends_the_run():
+    sm = JointSmoother(PANDA_LIMITS, DT, 0.5, q0=PANDA_Q_READY)
+    c = ControlCore(sm, None, safety=SafetyParams(stale_frame_s=5.0), camera_loss_s=0.5)
+    c.apply(result(0.0, dq=np.full(7, 0.2)), 0.0)
+    c.on_camera_ok(0.0)
+    t = run(c, 0.0, 100, [])
+    c.on_camera_error("DeviceDisconnected: unplugged", t)
+    t = run(c, t, 300, [])
+    c.on_camera_ok(t)  # back within the grace: a hold, not the end
+    assert c.end is None and Hold.CAMERA not in c.holds
+    t_last = t
+    c.on_camera_error("DeviceDisconnected: unplugged", t)
+    t = run(c, t, 480, [])
+    assert c.end is None
+    run(c, t, 40, [])
+    assert c.end is EndReason.CAMERA_LOST and c.terminal.startswith("camera_lost: no frame for 0.50")
+    terminal = next(e for e in c.events if e.kind is EventKind.TERMINAL)
+    assert terminal.t - t_last == pytest.approx(0.5, abs=2 * DT)
+
+
+def test_the_capped_twist_of_a_per_frame_result_is_kept():
+    c = core()
+    r = VisionResult(
+        0,
+        0.0,
+        "ok",
+        e=np.zeros(6),
+        estimate=TargetEstimate(np.eye(4), np.zeros(3), np.zeros(3), 0.0, 0.0),
+        dq_target=np.zeros(7),
+        v_c=np.full(6, 2.0),
+        v_c_capped=np.full(6, 0.5),
+        quality=CHECKED,
+    )
+    c.apply(r, 0.0)
+    assert np.all(c.last_v_c == 2.0) and np.all(c.last_v_c_capped == 0.5)
 
 
 def test_control_thread_runs_at_its_period_and_mailbox_is_fifo():

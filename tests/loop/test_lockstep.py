@@ -207,3 +207,17 @@ def test_moving_target_tracking(feed_forward):
         assert err < 2e-3, err
     else:
         assert 0.01 < err < 0.03, err  # lag ≈ v/λ = 17 mm for a P law
+
+
+def test_the_log_has_the_capped_twist_beside_the_raw_one():
+    session, _ = run_mock(
+        max_time_s=0.5, updates={"servo.mapping.v_max": 0.02, "servo.mapping.omega_max": 0.05}
+    )
+    rows = [r for r in session.log.rows if r.get("v_cap_x") is not None and r["t"] > 0.2]
+    assert rows
+    raw = np.array([[r[k] for k in ("v_x", "v_y", "v_z")] for r in rows])
+    capped = np.array([[r[k] for k in ("v_cap_x", "v_cap_y", "v_cap_z")] for r in rows])
+    assert np.linalg.norm(capped, axis=1).max() <= 0.02 + 1e-9
+    assert np.linalg.norm(raw, axis=1).max() > 0.03  # the law asked for more: the cap acted
+    k = np.linalg.norm(capped, axis=1) / np.linalg.norm(raw, axis=1)
+    np.testing.assert_allclose(capped, raw * k[:, None], atol=1e-12)  # same direction, scaled

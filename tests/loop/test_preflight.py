@@ -96,3 +96,26 @@ def test_confirmation_requires_typing_yes():
         raise EOFError
 
     assert not confirm("go?", input_fn=eof, interactive=True)
+
+
+def test_log_dir_check_needs_a_writable_place_with_free_space(tmp_path):
+    from servo_app.loop.preflight import log_dir_check
+
+    ok = log_dir_check(tmp_path / "runs" / "new")  # created later, in a writable directory
+    assert ok.level == "ok" and "writable" in ok.detail and not (tmp_path / "runs").exists()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    bad = log_dir_check(blocker / "runs")
+    assert bad.level == "error" and "not a directory" in bad.detail
+    full = log_dir_check(tmp_path, min_free_bytes=2**62)
+    assert full.level == "error" and "MiB free" in full.detail and "\n" not in full.detail
+    assert list(tmp_path.iterdir()) == [blocker]  # the probe left nothing behind
+
+
+def test_preflight_reports_the_log_dir(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cfg = parse_config(mock_config_data(), "<t>")
+    with open_devices(cfg) as dev:
+        rep = preflight(cfg, dev, Found(), log_dir=blocker / "run")
+    assert not rep.ok and levels(rep)["log dir"] == "error"

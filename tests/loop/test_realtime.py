@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 import time
 
 import numpy as np
 import pytest
 
+from drivers.transforms import make_T
 from drivers.types import Frame, Intrinsics
 from servo_app.config import ConfigError, parse_config
 from servo_app.control import PandaKinematics, check_stream
@@ -200,3 +202,130 @@ def test_loop_tuning_from_config_and_validation():
         with pytest.raises(ConfigError, match=key.split(".")[1]):
             parse_config(with_updates(mock_config_data(), {key: bad}), "<t>")
     assert rt_tuning.LoopTuning().as_dict()["spin_s"] == type(cfg.run).model_fields["control_spin_s"].default
+
+
+def test_a_killed_perception_process_is_seen_dead_and_restarted():
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.3]
+    est = ProcessEstimator(functools.partial(FixedPoseEstimator, T))
+    frame = _frame(np.random.default_rng(6), 1)
+    try:
+        first = est.pid
+        assert est.alive and est.exitcode is None and est.estimate(frame).found
+        os.kill(first, signal.SIGKILL)
+        est._proc.join(30.0)
+        assert not est.alive and est.exitcode == -signal.SIGKILL
+        gone = est.estimate(frame)
+        assert not gone.found and "perception process is gone" in gone.quality.reason
+        est.restart()
+        assert est.alive and est.pid != first and est.estimate(frame).found
+    finally:
+        est.close()
+    assert not est.alive
+
+
+def test_the_perception_process_ignores_ctrl_c():
+    est = ProcessEstimator(DigestEstimator)
+    try:
+        os.kill(est.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole process group
+        assert est.estimate(_frame(np.random.default_rng(7), 2)).found and est.alive
+    finally:
+        est.close()
+
+
+def _wall_clock_config(**updates):
+    data = with_updates(
+        mock_config_data(),
+        {
+            "camera.params.clock": "wall",
+            "robot.params.clock": "wall",
+            "run.clock": "realtime",
+            "servo.pbvs.gain": 3.0,
+            **updates,
+        },
+    )
+    return parse_config(data, "<rt>")
+
+
+@pytest.mark.slow
+def test_realtime_run_restarts_a_killed_perception_process_and_servos_on():
+    cfg = _wall_clock_config()
+    T = cfg.servo.T_cdes_object @ make_T(np.eye(3), [0.005, 0.0, 0.0])  # a constant 5 mm error
+    est = ProcessEstimator(functools.partial(FixedPoseEstimator, T))
+    flag = StopFlag()
+    seen: dict = {}
+
+    def on_tick(session, t):  # the control thread: count, kill once, stop once poses are back
+        core = session.core
+        if "killed" not in seen and core.counters.fused >= 5:
+            seen["killed"] = core.counters.fused
+            os.kill(est.pid, signal.SIGKILL)
+        elif (
+            "killed" in seen and session.recovery.restarts == 1 and core.counters.fused >= seen["killed"] + 5
+        ):
+            flag.request("test: poses are back")
+
+    try:
+        with open_devices(cfg) as dev:
+            opts = RunOptions(write_log=False, offset=None, max_time_s=120.0, feed_forward=False)
+            session = ServoSession(cfg, dev, opts, estimator=est)
+            s = run_realtime(session, stop_flag=flag, on_tick=on_tick)
+    finally:
+        est.close()
+    assert s["terminal"] == "signal: test: poses are back", (s["terminal"], s["stops"])
+    assert s["perception_process"]["deaths"] == 1 and s["perception_process"]["restarts"] == 1
+    restart = [e for e in session.core.events if e.kind == "perception_restart"]
+    assert len(restart) == 1 and "exit code -9" in restart[0].detail
+    samples = session.stream()
+    assert check_stream(samples, session.smoother.limits, session.smoother.dt) == []
+    assert np.all(samples[-1] == 0.0)
+
+
+def test_realtime_run_holds_the_arm_while_the_agv_link_is_down():
+    cfg = _wall_clock_config(
+        agv={"backend": "mock", "params": {"clock": "wall", "faults": {"link_loss": [{"start": 0.0}]}}}
+    )
+    with open_devices(cfg) as dev:
+        scene = make_scene(dev, PandaKinematics(), hand_eye(cfg))
+        opts = RunOptions(
+            estimator="truth",
+            write_log=False,
+            offset=(0.02, 0.0, -0.02, 0.0, 0.0, 4.0),
+            max_time_s=1.0,
+            vision_mode="thread",
+        )
+        session = ServoSession(cfg, dev, opts, estimator=TruthEstimator(scene.truth), scene=scene)
+        s = run_realtime(session)
+    assert s["terminal"] == "max_time"
+    assert s["stops"][0]["kind"] == "stop" and s["stops"][0]["reason"].startswith("agv_link: AGV link lost")
+    assert s["agv_status"]["link_losses"] == 1 and not s["agv_status"]["last"]["link_ok"]
+    assert s["resumes"] == 0 and np.all(session.stream()[-1] == 0.0)
+
+
+def test_ctrl_c_while_the_perception_process_starts_does_not_kill_it():
+    import multiprocessing as mp
+    import threading
+
+    hit: list[int] = []
+    stop = threading.Event()
+
+    def interrupt_children():  # a terminal's Ctrl-C, while the child is still importing
+        while not stop.is_set():
+            for child in mp.active_children():
+                if child.name == "perception" and child.pid not in hit:
+                    os.kill(child.pid, signal.SIGINT)
+                    hit.append(child.pid)
+            time.sleep(0.001)
+
+    t = threading.Thread(target=interrupt_children, daemon=True)
+    t.start()
+    try:
+        est = ProcessEstimator(DigestEstimator)
+    finally:
+        stop.set()
+        t.join(5.0)
+    try:
+        assert hit == [est.pid] and est.alive
+        assert est.estimate(_frame(np.random.default_rng(8), 3)).found
+    finally:
+        est.close()

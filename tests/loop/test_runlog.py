@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import csv
+import errno
 import json
+import os
 
 import numpy as np
+import pytest
 
-from servo_app.loop.runlog import COLUMNS, RunLog, make_run_dir, plot_overlay
+from servo_app.loop.runlog import COLUMNS, VEL, VEL_CAPPED, LineFile, RunLog, make_run_dir, plot_overlay
 
 
 def add_rows(log: RunLog, n: int) -> None:
@@ -77,3 +80,112 @@ def test_memory_only_log_and_fresh_run_dirs(tmp_path):
     assert len(log.rows) == 3 and log.write_summary({}) is None and log.plot() == []
     a, b = make_run_dir(tmp_path, "x"), make_run_dir(tmp_path, "x")
     assert a != b and a.is_dir() and b.is_dir()
+
+
+class FailAfter:
+    """A record file's OS file that accepts ``n`` writes, then stores half of the next one and fails."""
+
+    def __init__(self, real, n: int, err: int = errno.ENOSPC) -> None:
+        self.real, self.n, self.err = real, n, err
+
+    def write(self, data):
+        if self.n <= 0:
+            self.real.write(bytes(data[: len(data) // 2]))
+            raise OSError(self.err, os.strerror(self.err))
+        self.n -= 1
+        return self.real.write(data)
+
+    def truncate(self, size):
+        return self.real.truncate(size)
+
+    def fileno(self):
+        return self.real.fileno()
+
+    def close(self):
+        self.real.close()
+
+
+def test_a_failed_write_leaves_whole_rows_and_is_reported_once(tmp_path):
+    log = RunLog(tmp_path / "run")
+    add_rows(log, 3)
+    log.csv_file.fh = FailAfter(log.csv_file.fh, 2)
+    add_rows(log, 6)  # rows 3, 4 written; row 5 fails half-way; 6.. are kept in memory only
+    assert len(log.rows) == 9 and log.csv_rows == 5
+    with open(tmp_path / "run" / "iterations.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3, 4]
+    assert all(None not in r.values() for r in rows)
+    assert (tmp_path / "run" / "iterations.csv").read_bytes().endswith(b"\r\n")
+    assert log.new_errors() == [f"iterations.csv: [Errno {errno.ENOSPC}] {os.strerror(errno.ENOSPC)}"]
+    assert log.new_errors() == []  # reported once
+    log.event(0.5, "stop", "still written: only the CSV failed")
+    log.close()
+    assert json.loads((tmp_path / "run" / "events.jsonl").read_text())["kind"] == "stop"
+    assert log.write_errors == [f"iterations.csv: [Errno {errno.ENOSPC}] {os.strerror(errno.ENOSPC)}"]
+
+
+def test_the_capped_twist_is_logged_beside_the_raw_one(tmp_path):
+    log = RunLog(tmp_path)
+    raw = np.array([0.4, 0.0, 0.3, 0.0, 0.0, 0.1])
+    log.iteration(
+        t=0.0,
+        frame=0,
+        status="ok",
+        state="tracking",
+        e=None,
+        v_c=raw,
+        v_c_capped=raw * 0.5,
+        q=np.zeros(7),
+        dq=np.zeros(7),
+        latency=0.0,
+        processing=0.0,
+    )
+    log.close()
+    with open(tmp_path / "iterations.csv", newline="") as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert [float(row[k]) for k in VEL] == raw.tolist()
+    assert [float(row[k]) for k in VEL_CAPPED] == (raw * 0.5).tolist()
+    assert VEL_CAPPED == ("v_cap_x", "v_cap_y", "v_cap_z", "w_cap_x", "w_cap_y", "w_cap_z")
+
+
+def test_summary_write_failure_leaves_no_temporary_file(tmp_path, monkeypatch):
+    log = RunLog(tmp_path)
+    assert log.write_summary({"a": 1}) == tmp_path / "summary.json"
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    assert log.write_summary({"a": 2}) is None
+    assert json.loads((tmp_path / "summary.json").read_text()) == {"a": 1}  # the old one, whole
+    assert not list(tmp_path.glob("*.tmp"))
+    assert log.new_errors() == [f"summary.json: [Errno {errno.ENOSPC}] {os.strerror(errno.ENOSPC)}"]
+    log.close()
+
+
+def test_an_interrupted_plot_leaves_neither_a_partial_png_nor_a_temporary_file(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    log = RunLog(tmp_path)
+    add_rows(log, 5)
+
+    def interrupted(self, fh, **kwargs):
+        fh.write(b"\x89PNG half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        log.plot()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["events.jsonl", "iterations.csv"]
+    log.close()
+
+
+def test_a_log_that_cannot_be_created_leaves_nothing_behind(tmp_path, monkeypatch):
+    def no_space(self, line):
+        self.error = "iterations.csv: [Errno 28] No space left on device"
+        return False
+
+    monkeypatch.setattr(LineFile, "write", no_space)
+    with pytest.raises(OSError, match="header"):
+        RunLog(tmp_path / "run")
+    assert list((tmp_path / "run").iterdir()) == []

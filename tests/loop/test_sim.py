@@ -64,3 +64,33 @@ def test_moving_target_feed_forward_in_the_sim():
     err = np.mean([r["true_e_t"] for r in rows])
     assert err < 5e-3, err
     assert s["terminal"] == "max_time"
+
+
+def test_a_log_write_error_in_the_sim_is_a_jerk_limited_stop_the_simulated_panda_accepts(tmp_path):
+    """The MuJoCo Panda checks every sample like libfranka: the stop after a full disk passes them."""
+    import csv
+    import errno
+
+    from servo_app.loop.runlog import COLUMNS
+
+    def fill_the_disk(session, t):
+        lf = session.log.csv_file
+        if t >= 0.3 and lf.fh is not None and lf.error is None:
+            lf._fail(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+
+    cfg = apply_overrides(sim_config(), FAST)
+    opts = RunOptions(estimator="truth", log_dir=tmp_path / "run", plots=False, max_time_s=3.0)
+    with open_devices(cfg) as dev:
+        session = ServoSession(cfg, dev, opts, warn=lambda m: None)
+        s = run_lockstep(session, hooks=[fill_the_disk])
+        robot_error = dev.robot.error()
+    samples = session.stream()
+    assert s["end_reason"] == "log_write_error" and robot_error is None
+    assert check_stream(samples, session.smoother.limits, session.smoother.dt, q0=session.q_start) == []
+    k = round(1000 * next(x["t"] for x in s["stops"] if x["kind"] == "terminal"))
+    assert np.abs(samples[k]).max() > 1e-3 and np.all(samples[-1] == 0.0)
+    with open(tmp_path / "run" / "iterations.csv", newline="") as fh:
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+    assert tuple(reader.fieldnames) == COLUMNS and len(rows) == s["log"]["csv_rows"] > 0
+    assert (tmp_path / "run" / "summary.json").is_file()

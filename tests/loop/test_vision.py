@@ -142,3 +142,20 @@ def test_filter_outlier_is_reported_and_not_fused():
     w = VisionWorker(ListEstimator([T] * 10 + [odd]), PandaKinematics(), X, f, T_CDES_O, GROUP)
     st = [w.process(Frame(i), PANDA_Q_READY, i / 30).status for i in range(11)]
     assert st[-1] == "outlier" and st[:10] == ["reacquired"] + ["ok"] * 9
+
+
+def test_the_estimators_quality_travels_with_the_result():
+    T_c_o = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.3])
+    checked = PoseQuality(found=True, inliers=400, fitness=0.93, rmse=0.001, scale=1.01)
+
+    class Checked(ListEstimator):
+        def estimate(self, frame):
+            return ObjectPose(self.poses[frame.index], checked, frame.t_host)
+
+    w = VisionWorker(Checked([T_c_o]), PandaKinematics(), X, ConstantVelocityFilter(), T_CDES_O, GROUP)
+    r = w.process(Frame(0), PANDA_Q_READY, 0.0)
+    assert r.quality is checked and r.pose_checked
+    r = worker([T_c_o]).process(Frame(0), PANDA_Q_READY, 0.0)  # found, but no model-check numbers
+    assert r.fused and not r.pose_checked
+    r = worker([None]).process(Frame(0), PANDA_Q_READY, 0.0)
+    assert r.quality is None and not r.pose_checked
