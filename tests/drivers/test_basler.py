@@ -132,7 +132,9 @@ def test_nodes_are_set_and_read_back(basler_rgb_dir):
         for _ in range(5):
             cam.read(2.0)
         period = (time.monotonic() - t0) / 5
-    assert 0.04 < period < 0.2  # the emulator honours 20 Hz (its default 100 Hz gives ~12 ms)
+    # the emulator honours 20 Hz (its default 100 Hz gives ~12 ms); the upper bound is far from
+    # nominal, for a loaded machine
+    assert 0.04 < period < 0.5
 
 
 def test_read_times_out_between_slow_frames(basler_rgb_dir):

@@ -393,18 +393,18 @@ def test_wall_clock_paces_frames() -> None:
     assert idx == sorted(set(idx)) and elapsed >= 0.02, "frames come at the real frame rate"
 
 
-def test_render_time_640x480() -> None:
-    """Full uncached render + frame pipeline; generous bound (shared CI machine)."""
-    with cam(table={}) as c:
-        c.read()
-        times = []
-        for _ in range(5):
-            c.set_box_pose(c.T_camera_box)  # invalidate the render cache
-            t0 = time.perf_counter()
-            c.read()
-            times.append(time.perf_counter() - t0)
-    print(f"mock camera 640x480 render+frame: median {1e3 * np.median(times):.1f} ms")
-    assert np.median(times) < 0.2
+def test_an_invalidated_render_cache_renders_the_same_image() -> None:
+    """The render cache only saves work: a full uncached 640x480 render gives the cached image.
+
+    (Its speed is measured by ``rgbd-servo bench``, not asserted here: the machine is shared.)
+    """
+    with cam(table={}) as c:  # noise-free by default
+        first = c.read()
+        c.set_box_pose(c.T_camera_box)  # invalidate the render cache
+        again = c.read()
+    assert first.color.shape == (480, 640, 3)
+    assert np.array_equal(first.color, again.color)
+    assert np.array_equal(np.nan_to_num(first.depth), np.nan_to_num(again.depth))
 
 
 # -- faults ---------------------------------------------------------------------------------

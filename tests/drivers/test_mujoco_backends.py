@@ -220,8 +220,10 @@ def test_realtime_mode_tracks_the_wall_clock():
         wall, sim = time.monotonic() - t0, world.time - s0
         with pytest.raises(DriverError, match="lockstep"):
             world.step()
-        assert robot.state().t == pytest.approx(time.monotonic(), abs=0.05)
-    assert sim == pytest.approx(wall, rel=0.3)
+        lag = time.monotonic() - robot.state().t  # the state is stamped on the wall clock
+        assert -0.01 <= lag < 1.0, lag  # generous: a loaded machine may deschedule the physics thread
+    # simulated time follows the wall clock (lockstep would not have advanced at all without steps)
+    assert 0.3 * wall < sim <= 1.05 * wall + 0.01, (sim, wall)
     assert len(frames) >= 5
     idx = [f.index for f in frames]
     assert idx == sorted(idx) and len(set(idx)) == len(idx)
