@@ -123,6 +123,7 @@ run:
   seed: 0                        # random seed
   perception_restarts: 2         # restarts of a dead perception process before the run ends
   camera_loss_grace_s: 2.0       # a camera failing for servo.safety.stale_frame_s + this ends the run (s)
+  max_lost_fraction: 0.2         # fail the run when the target was lost in more than this share of frames, or at the end
   realtime_priority: 80          # SCHED_FIFO priority of the 1 kHz control thread (1..99, below libfranka's 99);
                                  # null = normal scheduling. Needs root, CAP_SYS_NICE or an rtprio limit
                                  # (/etc/security/limits.conf), else one warning and the run goes on without it

@@ -108,11 +108,12 @@ servo:
       slope_0: 30.0      # lambda'0, slope of lambda(|e|_2) at |e| = 0
     smooth_start_s: 0.1  # start ramp time constant tau (s): twist * (1 - exp(-t / tau)); 0 = off
   pid:                   # used when law = pid; scalar or 6 values (x y z, theta-u x y z)
-    kp: 0.5              # proportional (1/s)
-    ki: 0.0              # integral (1/s^2)
-    kd: 0.0              # derivative (unitless)
+    kp: 3.0              # proportional (1/s)
+    ki: 1.5              # integral (1/s^2); damping kp / (2 sqrt(ki)) = 1.22 near the goal
+    kd: 0.0              # derivative (unitless); adds no damping on this integrator plant
     derivative_tau_s: 0.05    # derivative low-pass time constant (s)
-    integral_limit: 0.05 # anti-windup: max |ki * integral(e)| per component (m/s or rad/s)
+    integral_limit: [0.009, 0.009, 0.009, 0.03, 0.03, 0.03]  # anti-windup: max |ki * integral(e)| (m/s, rad/s)
+    integral_zone: [0.003, 0.003, 0.003, 0.01, 0.01, 0.01]   # integrate only while |e_i| below (m, rad); null = always
     smooth_start_s: 0.1  # start ramp (s)
   # Desired pose of the block in the desired camera frame c* (4x4, m): 0.3 m ahead on the
   # optical axis, block top face (+z) towards the camera: rotation Rx(pi).
@@ -159,6 +160,7 @@ run:
   seed: 0                # random seed (noise, initial offsets)
   perception_restarts: 2   # restarts of a dead perception process before the run ends
   camera_loss_grace_s: 2.0 # a camera failing for servo.safety.stale_frame_s + this ends the run (s)
+  max_lost_fraction: 0.2   # fail the run when the target was lost in more than this share of frames, or at the end
   # realtime clock only (ignored in lockstep):
   realtime_priority: null  # SCHED_FIFO priority of the 1 kHz control thread (1..99); null = normal scheduling
   control_spin_s: 0.00025  # busy-wait this long before each control deadline instead of sleeping (s)

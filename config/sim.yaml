@@ -109,6 +109,21 @@ sim:
     accel_max: 0.5             # linear acceleration limit (m/s^2)
     alpha_max: 2.0             # angular acceleration limit (rad/s^2)
     servo_bandwidth: 200.0     # wheel-speed servo bandwidth (1/s)
+    keepout_radius: 0.15       # no part of the chassis within this of the robot base (m); a path that
+                               # would enter it is refused here, and the AGV stops short if it would anyway
+    path:                      # what the AGV drives with --target moving (drivers/mujoco/agv_path.py),
+                               # given in the odometry frame: through the start, along the start heading
+      kind: line               # line: shuttle on a segment centred on the start | arc: shuttle on an arc
+                               # centred on the start | figure_eight: laps, crossing at the start
+      speed: 0.05              # cruise speed along the path (m/s); rgbd-servo run --speed overrides it
+      accel: 0.25              # peak acceleration of the raised-cosine ramps at the ends (m/s^2)
+      length: null             # line: segment length; figure_eight: tip to tip (m); null = 0.24 | 0.36
+      radius: 0.4              # arc: radius (m), > 0 curves left, < 0 right
+      sweep: 0.6               # arc: angle swept, centred on the start (rad)
+      k_along: 2.0             # tracking gain on the error along the heading (1/s)
+      k_lateral: 400.0         # tracking gain on the lateral error (1/m^2)
+      k_heading: 4.0           # tracking gain on the heading error (1/s)
+      period: 0.01             # controller period: each (v, omega) command is held this long (s)
   distractors:                 # static clutter (never collides)
     enabled: true              # place distractor objects
     similar_color: true        # pink/magenta objects: the low-contrast case
@@ -143,3 +158,4 @@ run:
   seed: 0                      # random seed of the app (the sim has its own sim.seed)
   perception_restarts: 2       # restarts of a dead perception process before the run ends
   camera_loss_grace_s: 2.0     # a camera failing for servo.safety.stale_frame_s + this ends the run (s)
+  max_lost_fraction: 0.2       # fail the run when the target was lost in more than this share of frames, or at the end

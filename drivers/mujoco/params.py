@@ -14,7 +14,7 @@ import math
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from drivers.device import BackendParams
 from drivers.mujoco.cameras import BaslerModel, SR300Model, StereoModel
@@ -104,8 +104,50 @@ class TargetParams(BackendParams):
         return v
 
 
+class AGVPathParams(BackendParams):
+    """``sim.agv.path``: what the AGV drives on a moving-target run (``drivers.mujoco.agv_path``).
+
+    The path is given in the AGV's odometry frame (its start pose ``sim.agv.start``):
+    it passes through the start along the start heading. Keys a kind does not use
+    are ignored.
+    """
+
+    kind: Literal["line", "arc", "figure_eight"] = Field(
+        "line",
+        description="line: shuttle on a segment centred on the start; arc: shuttle on a circular arc "
+        "centred on the start; figure_eight: laps of a figure-eight crossing at the start",
+    )
+    speed: float = Field(0.05, gt=0, description="cruise speed along the path (m/s); --speed overrides it")
+    accel: float = Field(
+        0.25, gt=0, description="peak acceleration of the raised-cosine speed ramps at the ends (m/s^2)"
+    )
+    length: float | None = Field(
+        None,
+        gt=0,
+        description="line: segment length; figure_eight: tip to tip (m); "
+        "null = 0.24 (line), 0.36 (figure_eight)",
+    )
+    radius: float = Field(0.40, description="arc: radius (m), > 0 curves left, < 0 right")
+    sweep: float = Field(
+        0.6, gt=0, lt=2 * math.pi, description="arc: angle swept, centred on the start (rad)"
+    )
+    k_along: float = Field(2.0, ge=0, description="tracking gain on the error along the heading (1/s)")
+    k_lateral: float = Field(400.0, ge=0, description="tracking gain on the lateral error (1/m^2)")
+    k_heading: float = Field(4.0, ge=0, description="tracking gain on the heading error (1/s)")
+    period: float = Field(
+        0.01, gt=0, le=0.1, description="controller period: each command is held this long (s)"
+    )
+
+    @field_validator("radius")
+    @classmethod
+    def _radius(cls, v: float) -> float:
+        if v == 0:
+            raise ValueError("expected a non-zero radius (m): > 0 curves left, < 0 right")
+        return v
+
+
 class AGVParams(BackendParams):
-    """Differential-drive platform on the table: geometry, start pose, limits."""
+    """Differential-drive platform on the table: geometry, start pose, limits, moving-target path."""
 
     start: tuple[float, float, float] = Field(
         (0.45, 0.05, 0.0), description="start pose x (m), y (m), heading theta (rad) in the base frame"
@@ -118,6 +160,39 @@ class AGVParams(BackendParams):
     accel_max: float = Field(0.5, gt=0, description="linear acceleration limit (m/s^2)")
     alpha_max: float = Field(2.0, gt=0, description="angular acceleration limit (rad/s^2)")
     servo_bandwidth: float = Field(200.0, gt=0, description="wheel-speed servo bandwidth kv/m (1/s)")
+    keepout_radius: float = Field(
+        0.15,
+        ge=0,
+        description="no part of the chassis may come closer than this to the robot base (m, table plane): "
+        "a path that would is refused, and the AGV stops if it would anyway",
+    )
+    path: AGVPathParams = Field(default_factory=AGVPathParams, description="moving-target path")
+
+    @field_validator("path")
+    @classmethod
+    def _path_fits(cls, path: AGVPathParams, info: ValidationInfo) -> AGVPathParams:
+        """The path against the limits and the keep-out (keys validated before ``path``)."""
+        from drivers.mujoco.agv_path import keepout_violation, yaw_rate_violation
+
+        d = info.data
+        if "v_max" in d and path.speed > d["v_max"]:
+            raise ValueError(
+                f"got path.speed {path.speed} m/s; expected at most sim.agv.v_max {d['v_max']} m/s"
+            )
+        if "accel_max" in d and path.accel > d["accel_max"]:
+            raise ValueError(
+                f"got path.accel {path.accel} m/s^2; "
+                f"expected at most sim.agv.accel_max {d['accel_max']} m/s^2"
+            )
+        if "omega_max" in d:
+            problem = yaw_rate_violation(path, path.speed, d["omega_max"])
+            if problem is not None:
+                raise ValueError(problem)
+        if all(k in d for k in ("start", "size", "keepout_radius")):
+            problem = keepout_violation(d["start"], d["size"], d["keepout_radius"], path)
+            if problem is not None:
+                raise ValueError(problem)
+        return path
 
 
 class DistractorParams(BackendParams):

@@ -12,10 +12,20 @@ Sections of the result:
 * ``reference`` -- the first offset again with (a) the classic scheme: PBVS on
   each frame's pose, held until the next frame, constant λ = 0.5 and the config's
   caps; (b) the config's own (adaptive) gain with the predictive update. For scale.
-* ``moving`` -- the AGV carries the block across at 5 cm/s; steady-state error
-  (simulator truth and servo estimate) with velocity feed-forward and feedback only.
-  Goal: <= 5 mm with feed-forward.
+* ``moving`` -- the AGV carries the block along ``sim.agv.path`` from
+  ``sim.agv.start`` (the default: shuttling on a 0.24 m line through the static
+  target's place) at 0.05, 0.10 and 0.20 m/s, the camera starting at the
+  default offset; steady-state error after ``--moving-settle`` s (simulator
+  truth, mean and max, mm and deg; and the servo estimate's), with velocity
+  feed-forward and feedback only. Goal: true error mean <= 1 mm with
+  feed-forward at 0.10 m/s.
 * ``smoother`` -- ``JointSmoother.update`` cost p50/p99 (goal p99 <= 200 us).
+* ``step`` -- step response (5 cm / 10 deg) of the PID vs constant-gain and the config's
+  PBVS, with and without a constant disturbance: rise time, overshoot, settling time,
+  steady-state error (:mod:`servo_app.bench.servo_step`).
+* ``joint_margins`` -- the closest approach to a joint limit over every run above, and
+  over random closed-loop drives from starts near the limits; goal: never inside
+  ``servo.mapping.joint_margin_rad`` (:mod:`servo_app.bench.servo_margins`).
 * ``jitter`` -- timing of a 1 kHz loop doing the real per-cycle work (servo
   update + smoother step) while the RGB-D pipeline runs at camera rate on
   rendered frames: perception none / in a thread / in a process, each with
@@ -60,8 +70,6 @@ FAST = {"servo.pbvs.gain": 20.0, "servo.mapping.v_max": 0.5, "servo.mapping.omeg
 FAST_APPROACH = (1.5, 3.0)
 #: Offset of the reference runs when the static section is skipped (m, deg).
 DEFAULT_REFERENCE_OFFSET = (0.05, -0.04, -0.10, -7.0, 8.0, 20.0)
-#: Moving target: the AGV starts 0.62 m ahead facing the robot and drives towards it (block yaw stays small).
-MOVING_AGV_START = [0.62, 0.0, math.pi]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,7 +89,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--latency", type=float, default=0.03, help="simulated vision latency (s)")
     p.add_argument("--max-time", type=float, default=6.0, help="per static run time limit (s)")
-    p.add_argument("--moving-time", type=float, default=6.0, help="moving-target run length (s)")
+    p.add_argument("--moving-time", type=float, default=25.0, help="moving-target run length (s)")
+    p.add_argument(
+        "--moving-settle", type=float, default=5.0, help="moving target: steady state from this time on (s)"
+    )
+    p.add_argument(
+        "--moving-speeds",
+        type=float,
+        nargs="+",
+        default=list(MOVING_SPEEDS),
+        help="moving target: AGV speeds along sim.agv.path (m/s)",
+    )
     p.add_argument("--jitter-s", type=float, default=4.0, help="seconds per jitter measurement")
     p.add_argument(
         "--jitter-variants",
@@ -101,7 +119,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="control ticks between servo updates in the jitter loop (default: 4 1)",
     )
     p.add_argument(
-        "--skip", action="append", default=[], choices=("static", "reference", "moving", "smoother", "jitter")
+        "--skip",
+        action="append",
+        default=[],
+        choices=("static", "reference", "moving", "smoother", "jitter", "step", "joint_margins"),
+    )
+    p.add_argument(
+        "--margin-drives", type=int, default=20, help="joint_margins: closed-loop drives near the limits"
     )
     p.add_argument("--out-dir", default="runs/bench-servo", help="run records and plots go here")
 
@@ -166,7 +190,12 @@ def _run(cfg: AppConfig, args: argparse.Namespace, name: str, out_dir: Path, **o
         session = ServoSession(cfg, dev, RunOptions(**options))
         summary = run_lockstep(session)
         summary["_rows"] = session.log.rows
+    _JOINT_LIMITS.append((name, summary["joint_limits"]))
     return summary
+
+
+#: ``(run name, summary["joint_limits"])`` of every run of this process, for the joint_margins section.
+_JOINT_LIMITS: list[tuple[str, dict]] = []
 
 
 # -- static: 8 offsets ---------------------------------------------------------------------------
@@ -267,38 +296,81 @@ def bench_reference(args: argparse.Namespace, offset: tuple[float, ...], out_dir
 
 
 # -- moving target ---------------------------------------------------------------------------------
+#: Speeds of the moving-target section (m/s).
+MOVING_SPEEDS = (0.05, 0.10, 0.20)
+#: Goal of the moving-target section: mean true error with feed-forward at 0.10 m/s (mm).
+MOVING_GOAL_MM = 1.0
+
+
+def _moving_stats(rows: list[dict[str, Any]], t_settle: float) -> dict[str, Any]:
+    """True (simulator) and estimated error of the frames after ``t_settle`` s: mean / max, mm and deg."""
+    late = [r for r in rows if r["t"] >= t_settle]
+    true = [r for r in late if r.get("true_e_t") is not None]
+    tt = np.array([r["true_e_t"] for r in true])
+    tr = np.array([r["true_e_r"] for r in true])
+    est = np.array([r["e_t"] for r in late if r.get("e_t") is not None])
+
+    def mm(a: np.ndarray, f: Any) -> float | None:
+        return None if not a.size else round(1e3 * float(f(a)), 3)
+
+    return {
+        "true_error_mm_mean": mm(tt, np.mean),
+        "true_error_mm_max": mm(tt, np.max),
+        "true_error_deg_mean": None if not tr.size else round(math.degrees(float(tr.mean())), 3),
+        "true_error_deg_max": None if not tr.size else round(math.degrees(float(tr.max())), 3),
+        "estimate_error_mm_mean": mm(est, np.mean),
+        "estimate_error_mm_max": mm(est, np.max),
+        "frames": len(late),
+        "frames_without_pose": len(late) - int(est.size),
+    }
+
+
 def bench_moving(cfg: AppConfig, args: argparse.Namespace, out_dir: Path) -> dict:
-    cfg = apply_overrides(cfg, {"sim.agv.start": MOVING_AGV_START})
-    out: dict[str, Any] = {"speed_m_s": 0.05, "goal_mm": 5.0, "window_s": None}
-    t_settle = 2.0
-    out["window_s"] = [t_settle, args.moving_time]
-    for name, ff in (("feed_forward", True), ("feedback_only", False)):
-        moving = {"target": "moving", "target_speed": 0.05, "target_start_s": 0.3}
-        s = _run(
-            cfg,
-            args,
-            f"moving-{name}",
-            out_dir,
-            offset=(0.0,) * 6,
-            feed_forward=ff,
-            max_time_s=args.moving_time,
-            **moving,
-        )
-        rows = [r for r in s["_rows"] if r["t"] >= t_settle and r.get("e_t") is not None]
-        true_t = np.array([r["true_e_t"] for r in rows if r.get("true_e_t") is not None])
-        est_t = np.array([r["e_t"] for r in rows])
-        out[name] = {
-            "true_error_mm_mean": None if not true_t.size else round(1e3 * float(true_t.mean()), 3),
-            "true_error_mm_max": None if not true_t.size else round(1e3 * float(true_t.max()), 3),
-            "estimate_error_mm_mean": None if not est_t.size else round(1e3 * float(est_t.mean()), 3),
-            "estimate_error_mm_max": None if not est_t.size else round(1e3 * float(est_t.max()), 3),
-            "frames": len(rows),
-            "stops": [st for st in s["stops"] if st["kind"] != "terminal"],
-            "limit_violations": s["stream"]["limit_violations"],
-            "log_dir": s["log_dir"],
-            "plots": s["plots"],
-        }
-        _say(f"moving {name}: mean true error {out[name]['true_error_mm_mean']} mm")
+    """The AGV drives ``sim.agv.path`` from ``sim.agv.start`` at each speed, the camera at the default offset.
+
+    Steady state = every frame after ``--moving-settle`` s; the true error is the simulator's
+    (``true_e_t``/``true_e_r`` of the run log), with and without velocity feed-forward.
+    """
+    path = cfg.sim_params.agv.path  # type: ignore[attr-defined]
+    t_settle = args.moving_settle
+    out: dict[str, Any] = {
+        "path": path.model_dump(mode="json"),
+        "start": list(cfg.sim_params.agv.start),  # type: ignore[attr-defined]
+        "duration_s": args.moving_time,
+        "window_s": [t_settle, args.moving_time],
+        "goal": f"true error mean <= {MOVING_GOAL_MM} mm with feed-forward at 0.10 m/s",
+        "speeds": {},
+    }
+    for speed in args.moving_speeds:
+        run_cfg = apply_overrides(cfg, {"sim.agv.path.speed": speed})
+        per: dict[str, Any] = {}
+        for name, ff in (("feed_forward", True), ("feedback_only", False)):
+            tag = f"moving-{speed:.2f}-{name}"
+            s = _run(
+                run_cfg,
+                args,
+                tag,
+                out_dir,
+                feed_forward=ff,
+                max_time_s=args.moving_time,
+                target="moving",
+                target_speed=speed,
+                target_start_s=0.3,
+            )
+            per[name] = {
+                **_moving_stats(s["_rows"], t_settle),
+                "end_reason": s["end_reason"],
+                "stops": [st for st in s["stops"] if st["kind"] != "terminal"],
+                "limit_violations": s["stream"]["limit_violations"],
+                "log_dir": s["log_dir"],
+            }
+            _say(
+                f"moving {speed:.2f} m/s {name}: true error mean {per[name]['true_error_mm_mean']} mm, "
+                f"max {per[name]['true_error_mm_max']} mm"
+            )
+        out["speeds"][f"{speed:.2f}"] = per
+    ff10 = out["speeds"].get("0.10", {}).get("feed_forward", {}).get("true_error_mm_mean")
+    out["goal_met"] = None if ff10 is None else bool(ff10 <= MOVING_GOAL_MM)
     return out
 
 
@@ -599,6 +671,14 @@ def run(args: argparse.Namespace) -> dict:
         from servo_app.bench.smoother_bench import bench_smoother
 
         result["smoother"] = bench_smoother()
+    if "step" not in args.skip:
+        from servo_app.bench.servo_step import bench_step
+
+        result["step"] = bench_step(load_config(resolve_config_arg(args.config)))  # the config's own gains
+    if "joint_margins" not in args.skip:
+        from servo_app.bench.servo_margins import bench_joint_margins
+
+        result["joint_margins"] = bench_joint_margins(cfg, list(_JOINT_LIMITS), args.margin_drives, args.seed)
     if "jitter" not in args.skip:
         result["jitter"] = bench_jitter(
             cfg,

@@ -114,11 +114,9 @@ def config_overrides(cfg: AppConfig, args: argparse.Namespace) -> dict[str, Any]
             )
         o.update({f"camera.params.{key}": value for key, value in planar.items()})
         o["perception.estimator"] = "planar"
-    if args.target == "moving" and cfg.sim is not None:
-        # start ahead of the arm facing it, drive towards it (reachable, block yaw stays small)
-        from servo_app.bench.servo import MOVING_AGV_START
-
-        o["sim.agv.start"] = MOVING_AGV_START
+    if args.speed is not None and cfg.sim is not None:
+        # the AGV keeps its configured start and path; --speed is the path's cruise speed
+        o["sim.agv.path.speed"] = args.speed
     if args.estimator not in (None, TRUTH):
         o["perception.estimator"] = args.estimator
     if args.no_feed_forward:
@@ -148,6 +146,8 @@ def options_from_args(cfg: AppConfig, args: argparse.Namespace) -> RunOptions:
         kw["write_log"] = False
     if args.speed is not None:
         kw["target_speed"] = args.speed
+    elif args.target == "moving" and cfg.sim_params is not None:
+        kw["target_speed"] = cfg.sim_params.agv.path.speed  # type: ignore[attr-defined]
     if args.approach_accel is not None:
         kw["approach"] = {"linear_accel": args.approach_accel[0], "angular_accel": args.approach_accel[1]}
     if cfg.run.clock == "realtime":
@@ -209,6 +209,15 @@ def format_summary(s: dict[str, Any]) -> str:
         te = s["final_true_error"]
         lines.append(f"  true error:  {te['t_mm']:.3f} mm, {te['r_deg']:.3f} deg (simulator ground truth)")
     lines.append(f"  ended by:    {s['terminal']}")
+    loss = s.get("target_loss")
+    if loss and loss["lost_frames"]:
+        lines.append(
+            f"  target lost: {loss['lost_frames']} of {loss['frames']} frames "
+            f"({100 * loss['lost_fraction']:.0f} %), longest gap {loss['longest_gap_s']:.3f} s "
+            f"({loss['longest_gap_frames']} frames)" + (", lost at the end" if loss["lost_at_end"] else "")
+        )
+    if s.get("failure"):
+        lines.append(f"  FAILED:      {s['failure']['reason']}: {s['failure']['detail']}")
     if (s.get("latency") or {}).get("message"):
         lines.append(f"  latency:     {s['latency']['message']}")
     for st in s["stops"]:
@@ -281,10 +290,11 @@ def log_space_problem(cfg: AppConfig, options: RunOptions) -> str | None:
 
 
 def exit_status(summary: dict[str, Any], target: str) -> int:
-    """0 done (static: converged; moving: ran its time), 130 signal, 1 otherwise or a record incomplete."""
+    """0 done (static: converged; moving: ran its time), 130 signal, 1 otherwise, a record incomplete
+    or a ``failure`` (the target lost in more than ``run.max_lost_fraction`` of the frames, or at the end)."""
     if summary["end_reason"] is EndReason.SIGNAL:
         return 130
-    if summary["log"]["write_errors"] or summary["stream"]["limit_violations"]:
+    if summary["log"]["write_errors"] or summary["stream"]["limit_violations"] or summary.get("failure"):
         return 1
     ok = summary["converged"] if target == "static" else summary["end_reason"] is EndReason.MAX_TIME
     return 0 if ok else 1
@@ -396,7 +406,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--speed",
         type=number(float, **field_bounds(RunOptions, "target_speed"), unit="m/s"),
         default=None,
-        help="moving target speed (m/s, default 0.05)",
+        help="moving target: the AGV's cruise speed along sim.agv.path (m/s, default sim.agv.path.speed)",
     )
     p.add_argument(
         "--gain",

@@ -218,3 +218,10 @@ class RunConfig(StageParams):
         description="end the run (camera_lost) when the camera has failed or sent no frame for "
         "servo.safety.stale_frame_s + this long, s",
     )
+    max_lost_fraction: Float = Field(
+        0.2,
+        ge=0,
+        le=1,
+        description="a run whose frames had no target for more than this share (0..1), or that ended "
+        "with the target lost, fails (target_lost, exit status 1)",
+    )

@@ -13,9 +13,14 @@ Pipeline of :meth:`JointMapper.map` for a camera twist ``V_c = [v; ω]`` (camera
 4. **Joint velocity limit**: if some ``|dq_j| > dq_max_j`` the whole ``dq`` is
    scaled (direction kept).
 5. **Joint position limits**: with ``q_lo = q_min + margin``, ``q_hi = q_max - margin``
-   each joint may move toward a limit at most ``(q_hi - q)/horizon`` (so
+   and ``d`` the distance (rad) to the bound a joint moves towards, it may move
+   toward it at most ``min((q_hi - q)/horizon, v_brake(d))`` (so
    ``q + dq·horizon`` stays inside: it slows down linearly on approach and never
-   commands past the margin; moving away is always allowed). A joint whose
+   commands past the margin; moving away is always allowed). ``v_brake(d)`` is the
+   speed from which a jerk-limited stop with :data:`BRAKING_SHARE` of the joint's
+   acceleration and jerk limits covers ``d`` (:func:`braking_speed`): the
+   smoother cannot stop instantly, and far from the margin the linear look-ahead
+   alone would allow speeds whose braking distance is longer than ``d``. A joint whose
    DLS velocity is out of bounds is clamped to its bound and removed, and the
    remaining joints re-solve the rest of the twist (the 7th DoF usually keeps
    the twist exact); repeated until every joint is in bounds. A final clip
@@ -30,6 +35,15 @@ still move towards a boundary faster than allowed.
 
 Integrating ``q += dq·dt`` with ``dt <= horizon`` therefore never leaves
 ``[q_lo, q_hi]`` once inside it.
+
+The margin in a run: the commands are velocity *targets*, which the 1 kHz
+jerk-limited smoother reaches only after a delay (longer still when it
+synchronises all joints to the one with the largest change). The smoother's
+position guard, given the same margin (``servo_app.loop.wiring.build_smoother``),
+brakes a joint along its time-optimal jerk-limited profile as soon as its stop
+point from the current velocity and acceleration would fall inside the margin;
+the braking-speed bound above keeps the targets such that this guard rarely has
+to act.
 """
 
 from __future__ import annotations
@@ -44,6 +58,26 @@ from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS, RobotLimits
 from servo_app.control.kinematics import PandaKinematics, manipulability
 from servo_app.control.workspace import WorkspaceGuard, WorkspaceParams
 from servo_app.params import Float, StageParams
+
+#: Share of the joint acceleration and jerk limits the braking-speed bound assumes (the rest
+#: is left for the smoother's delay in reaching a lower target).
+BRAKING_SHARE = 0.5
+
+
+def braking_speed(d: np.ndarray, a_max: np.ndarray, j_max: np.ndarray) -> np.ndarray:
+    """Largest speed (rad/s) from which a jerk-limited stop covers at most ``d`` (rad).
+
+    The stop starts at zero acceleration and uses deceleration up to ``a_max`` (rad/s²)
+    and jerk up to ``j_max`` (rad/s³), per joint; it travels ``v·sqrt(v/J)`` when
+    ``v <= A²/J`` (triangular deceleration) and ``v/2·(v/A + A/J)`` otherwise. ``d <= 0`` gives 0.
+    """
+    d = np.maximum(np.asarray(d, dtype=np.float64), 0.0)
+    A = np.asarray(a_max, dtype=np.float64)
+    J = np.asarray(j_max, dtype=np.float64)
+    short = d <= A**3 / J**2
+    v_short = np.cbrt(d * d * J)
+    v_long = np.sqrt(A**4 / (4 * J * J) + 2 * A * d) - A * A / (2 * J)
+    return np.where(short, v_short, v_long)
 
 
 class JointMappingParams(StageParams):
@@ -179,6 +213,8 @@ class JointMapper:
         if np.any(self.q_lo >= self.q_hi):
             raise ValueError(f"joint_margin_rad {m} rad leaves no room between some joint limits")
         self.dq_max = np.asarray(limits.dq_max, dtype=float)
+        self.brake_accel = BRAKING_SHARE * np.asarray(limits.ddq_max, dtype=float)
+        self.brake_jerk = BRAKING_SHARE * np.asarray(limits.dddq_max, dtype=float)
         ws = self.params.workspace
         self.workspace = WorkspaceGuard(ws, self.T_flange_camera, self.params.v_max) if ws.enabled else None
 
@@ -202,10 +238,20 @@ class JointMapper:
         return 0.0 if w >= w0 else self.params.dls_damping * (1.0 - w / w0)
 
     def bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-joint (lower, upper) velocity bounds (rad/s) at ``q`` from the position margin."""
+        """Per-joint (lower, upper) velocity bounds (rad/s) at ``q`` (rad) from the position margin.
+
+        Towards a bound at distance ``d``: ``min(dq_max, d/horizon, braking_speed(d))``;
+        0 once past it; away from it: ``dq_max``.
+        """
         h = self.params.limit_horizon_s
-        upper = np.minimum(self.dq_max, np.maximum(0.0, (self.q_hi - q) / h))
-        lower = np.maximum(-self.dq_max, np.minimum(0.0, (self.q_lo - q) / h))
+        d_hi = np.maximum(0.0, self.q_hi - q)
+        d_lo = np.maximum(0.0, q - self.q_lo)
+        upper = np.minimum(
+            self.dq_max, np.minimum(d_hi / h, braking_speed(d_hi, self.brake_accel, self.brake_jerk))
+        )
+        lower = -np.minimum(
+            self.dq_max, np.minimum(d_lo / h, braking_speed(d_lo, self.brake_accel, self.brake_jerk))
+        )
         return lower, upper
 
     def map(self, v_camera: np.ndarray, q: np.ndarray) -> JointCommand:

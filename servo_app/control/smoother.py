@@ -31,8 +31,15 @@ Why these hold by construction:
   ``reset(q)``): if braking from the candidate sample would stop beyond
   ``[q_min + position_margin, q_max - position_margin]`` (moving outward), that
   joint's target is set to 0 for this sample, i.e. it follows its time-optimal
-  braking profile. This is the last line of defence; the joint mapping keeps
-  commands inside a larger margin.
+  braking profile. A run gives it the joint mapping's margin
+  (``servo.mapping.joint_margin_rad``): the mapping's targets respect that
+  margin, but a target is reached only after a jerk-limited delay (longer with
+  ``synchronization="time"``, where a joint is slowed to finish with the one of
+  the largest change), so only this guard, which knows the current velocity and
+  acceleration, can keep every sample's braking stop outside it. Once a stop
+  point is inside the bounds it stays inside (each guarded sample is the first
+  sample of the braking profile from the previous state), so a joint that starts
+  outside the margin never enters it; one that starts inside may only move away.
 
 Stop/resume: :meth:`JointSmoother.stop` drives every joint to zero along the
 time-optimal jerk-limited profile, then holds (mode ``stopped``) until

@@ -8,7 +8,8 @@ A :class:`Scene` gives the runners three optional services:
   is moved there by inverse kinematics (teleport before the run); the mock
   scene instead moves the box so the camera sees it as from that pose;
 * ``start_target_motion(speed)`` -- the moving-target task (the MuJoCo AGV
-  drives the block; the mock box slides in a straight line).
+  drives the block along ``sim.agv.path`` from ``sim.agv.start``, stopping
+  short of the robot base; the mock box slides in a straight line).
 
 Frames: base = ``panda_link0``; object = block centre; camera = optical frame.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +26,9 @@ from drivers.transforms import T_from_xyz_rpy, invert
 from drivers.types import Frame, Intrinsics
 from servo_app.control import PandaKinematics, pose_features
 from servo_app.devices import Devices
+
+if TYPE_CHECKING:
+    from drivers.mujoco.agv import PathDrive
 
 
 class SceneError(RuntimeError):
@@ -118,6 +123,7 @@ class MujocoScene(Scene):
         self.devices = devices
         self.world = devices.robot.world  # type: ignore[attr-defined]
         self.camera_name = devices.camera.params.camera  # type: ignore[attr-defined]
+        self.drive: PathDrive | None = None  # the moving target's path controller, once started
 
     def truth(self, frame: Frame) -> np.ndarray | None:
         try:
@@ -144,12 +150,29 @@ class MujocoScene(Scene):
         self.world.set_arm_q(q)
         return q
 
+    def sync(self, t: float) -> None:
+        """Drive the AGV along its path (a no-op until ``start_target_motion``)."""
+        if self.drive is not None:
+            self.drive.update()
+
     def start_target_motion(self, speed: float) -> None:
+        """The AGV follows ``sim.agv.path`` at ``speed`` (m/s) from its configured start.
+
+        Each ``sync`` (every control period in lockstep, every vision poll in realtime) lets
+        :class:`drivers.mujoco.agv.PathDrive` send its ``(v, omega)`` once per ``path.period``.
+        """
+        from drivers.mujoco.agv import PathDrive
+
         if self.devices.agv is None:
             raise SceneError("a moving target needs the AGV (agv section of the config)")
-        self.devices.agv.command(speed, 0.0)
+        try:
+            self.drive = PathDrive(self.devices.agv, self.world.params.agv, speed)
+        except ValueError as exc:
+            raise SceneError(f"moving target: {exc}") from None
+        self.drive.update()
 
     def stop_target_motion(self) -> None:
+        self.drive = None
         if self.devices.agv is not None:
             self.devices.agv.stop()
 

@@ -36,7 +36,7 @@ from servo_app.loop.recovery import DEFAULT_MAX_RESTARTS, PerceptionRecovery
 from servo_app.loop.runlog import RunLog, make_run_dir
 from servo_app.loop.scene import Scene, make_scene, setup_offset, true_error
 from servo_app.loop.servo_update import ApproachCap, ServoUpdate
-from servo_app.loop.status import EndReason, EventKind, VisionStatus
+from servo_app.loop.status import EndReason, EventKind, RunFailure, VisionStatus
 from servo_app.loop.truth_estimator import TruthEstimator
 from servo_app.loop.vision import VisionResult, VisionWorker
 from servo_app.loop.wiring import (
@@ -60,6 +60,12 @@ DEFAULT_OFFSET = (0.05, -0.04, -0.10, -7.0, 8.0, 20.0)
 #: Default extra time (s) after ``servo.safety.stale_frame_s`` a failing camera gets before the run ends.
 DEFAULT_CAMERA_LOSS_GRACE_S = 2.0
 
+#: Default ``run.max_lost_fraction``: share of frames without the target above which a run fails.
+DEFAULT_MAX_LOST_FRACTION = 0.2
+
+#: Frame statuses that count as "target lost" (no pose of the target in that frame).
+LOST_STATUSES = (VisionStatus.LOST, VisionStatus.ERROR)
+
 Offset6 = tuple[float, float, float, float, float, float]
 
 
@@ -74,6 +80,87 @@ def run_setting(cfg: AppConfig, option: Any, key: str, default: Any) -> Any:
 def warn_stderr(message: str) -> None:
     """One warning line on stderr (the default ``warn`` of a session)."""
     print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def target_loss(
+    rows: list[dict[str, Any]], t_end: float, max_lost_fraction: float, lost_frames: int
+) -> dict[str, Any]:
+    """How long the target was lost over a run's frames, and whether that fails the run.
+
+    Args:
+        rows: the run log's rows, one per frame in order (``status``; ``t``, s from the run start).
+        t_end: end of the run, s from the run start (closes a gap still open at the end).
+        max_lost_fraction: ``run.max_lost_fraction``, share of frames (0..1).
+        lost_frames: ``servo.safety.lost_frames``: a trailing gap this long is "lost at the end".
+
+    Returns:
+        ``frames``, ``lost_frames`` (status lost or error), ``lost_fraction``, the longest gap of
+        consecutive lost frames (``longest_gap_frames``; ``longest_gap_s`` from its first lost frame to
+        the next frame with the target, or to ``t_end``), ``lost_at_end``, ``max_lost_fraction`` and
+        ``failed`` (a one-line reason, or None).
+    """
+    n_lost = longest = run = 0
+    longest_s = 0.0
+    t_gap = 0.0
+    for r in rows:
+        if VisionStatus(r["status"]) in LOST_STATUSES:
+            if run == 0:
+                t_gap = float(r["t"])
+            run += 1
+            n_lost += 1
+            continue
+        if run:
+            longest, longest_s = max(longest, run), max(longest_s, float(r["t"]) - t_gap)
+        run = 0
+    if run:
+        longest, longest_s = max(longest, run), max(longest_s, t_end - t_gap)
+    n = len(rows)
+    fraction = n_lost / n if n else 0.0
+    at_end = run >= max(1, lost_frames)
+    reasons = []
+    if fraction > max_lost_fraction:
+        reasons.append(
+            f"target lost in {n_lost} of {n} frames ({100 * fraction:.0f} %, more than "
+            f"run.max_lost_fraction {100 * max_lost_fraction:.0f} %)"
+        )
+    if at_end:
+        reasons.append(f"target lost at the end (the last {run} frames, {t_end - t_gap:.2f} s)")
+    return {
+        "frames": n,
+        "lost_frames": n_lost,
+        "lost_fraction": round(fraction, 4),
+        "longest_gap_frames": longest,
+        "longest_gap_s": round(longest_s, 4),
+        "lost_at_end": at_end,
+        "max_lost_fraction": max_lost_fraction,
+        "failed": "; ".join(reasons) or None,
+    }
+
+
+def joint_limit_distance(
+    stream: np.ndarray, q0: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dt: float, margin: float
+) -> dict[str, Any]:
+    """Closest approach of the commanded joint positions to their limits (rad).
+
+    The positions are ``q0 + dt·cumsum(stream)`` (the 1 kHz command samples, rad/s, integrated as
+    :func:`~servo_app.control.check_stream` does) and ``q0`` itself. Returns ``min_rad`` (over
+    joints and samples), ``joint`` (1-based) where it occurred, ``per_joint_rad``, ``margin_rad``
+    (``servo.mapping.joint_margin_rad``) and ``margin_held`` (no sample inside the margin that
+    was not already inside it at the start).
+    """
+    q0 = np.asarray(q0, dtype=np.float64)
+    q = q0[None] if not len(stream) else np.vstack([q0, q0 + dt * np.cumsum(stream, axis=0)])
+    d = np.minimum(q - np.asarray(q_min), np.asarray(q_max) - q).min(axis=0)
+    d0 = np.minimum(q0 - np.asarray(q_min), np.asarray(q_max) - q0)
+    held = bool(np.all((d >= margin - 1e-9) | (d >= d0 - 1e-9)))
+    j = int(np.argmin(d))
+    return {
+        "min_rad": round(float(d[j]), 5),
+        "joint": j + 1,
+        "per_joint_rad": d.round(5).tolist(),
+        "margin_rad": margin,
+        "margin_held": held,
+    }
 
 
 class RunOptions(BaseModel):
@@ -399,6 +486,13 @@ class ServoSession:
             if e.kind in (EventKind.STOP, EventKind.TERMINAL, EventKind.ROBOT_ERROR, EventKind.RESUME)
         ]
         s = cfg.servo
+        loss = target_loss(
+            rows,
+            self.t_end - self.t0,
+            float(run_setting(cfg, None, "max_lost_fraction", DEFAULT_MAX_LOST_FRACTION)),
+            s.safety.lost_frames,
+        )
+        limits = self.devices.robot.limits
         summary: dict[str, Any] = {
             "config": cfg.source,
             "clock": clock,
@@ -422,6 +516,10 @@ class ServoSession:
             "final_true_error": final_true,
             "terminal": core.terminal,
             "end_reason": core.end,
+            "failure": None
+            if loss["failed"] is None
+            else {"reason": RunFailure.TARGET_LOST, "detail": loss["failed"]},
+            "target_loss": loss,
             "stops": stops,
             "resumes": core.counters.resumes,
             "stream": {
@@ -430,6 +528,9 @@ class ServoSession:
                 "first_violation": None if not violations else violations[0].__dict__,
                 "max_abs_dq": None if not len(stream) else np.abs(stream).max(axis=0).round(4).tolist(),
             },
+            "joint_limits": joint_limit_distance(
+                stream, self.q_start, limits.q_min, limits.q_max, self.smoother.dt, s.mapping.joint_margin_rad
+            ),
             "q_start": self.q_start.round(6).tolist(),
             "q_final": self.devices.robot.state().q.round(6).tolist(),
             "timing": self.timing,

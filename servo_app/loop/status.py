@@ -77,6 +77,14 @@ class EndReason(_Vocabulary):
     """The run record could not be written (disk full, read-only, I/O error)."""
 
 
+class RunFailure(_Vocabulary):
+    """Why a run that reached its end still failed (the summary's ``failure``; exit status 1)."""
+
+    TARGET_LOST = "target_lost"
+    """Frames without the target exceeded ``run.max_lost_fraction``, or the target was lost at the end
+    (the last ``servo.safety.lost_frames`` frames had no pose: the arm was holding for it)."""
+
+
 class EventKind(_Vocabulary):
     """Kinds of run-log events."""
 

@@ -76,14 +76,14 @@ def build_smoother(
 ) -> JointSmoother:
     """The 1 kHz smoother of ``servo.smoother`` for an arm with (unscaled) ``limits``.
 
-    Its position guard keeps 1 cm-rad inside the limits, or ``servo.mapping.joint_margin_rad``
-    if that is smaller (the mapping keeps commands inside the larger margin).
+    Its position guard keeps ``servo.mapping.joint_margin_rad`` inside the limits, the margin
+    the mapping's targets respect: the targets alone cannot hold it, because the smoother
+    reaches a lower target only after a jerk-limited (and joint-synchronised) delay.
     """
-    margin = cfg.servo.mapping.joint_margin_rad
     return JointSmoother.from_params(
         limits,
         cfg.servo.smoother,
-        position_margin=min(0.01, margin) if margin > 0 else 0.0,
+        position_margin=cfg.servo.mapping.joint_margin_rad,
         q0=q0,
         stopped_value=stopped_value,
         synchronization=synchronization,

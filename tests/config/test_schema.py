@@ -247,7 +247,7 @@ def test_defaults_and_typed_values() -> None:
     assert cfg.target.box() == DEFAULT_TARGET
     assert cfg.servo.convergence.translation_tol_m == 0.0005
     assert cfg.servo.convergence.rotation_tol_rad == pytest.approx(math.radians(0.5))
-    assert cfg.servo.pid.kp == (0.5,) * 6
+    assert cfg.servo.pid.kp == (3.0,) * 6
     # params are the backend's validated parameters with defaults filled in
     assert cfg.camera.params == {
         "serial": None,

@@ -17,7 +17,7 @@ DT = 1 / 30
 
 
 def test_p_only_equals_pbvs_constant_gain():
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.9, smooth_start_s=0.0))
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.9, ki=0.0, smooth_start_s=0.0))
     pbvs = PBVS(T_CDES_OBJECT, PBVSParams(gain=0.9, smooth_start_s=0.0))
     for (_, a), (_, b) in zip(run_law(pid, T0, 1.0, DT), run_law(pbvs, T0, 1.0, DT), strict=True):
         np.testing.assert_allclose(a.v_c, b.v_c, atol=1e-12)
@@ -25,7 +25,7 @@ def test_p_only_equals_pbvs_constant_gain():
 
 
 def test_step_response_converges_with_bounded_overshoot():
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=2.0, ki=0.8, kd=0.05, integral_limit=1.0))
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=2.0, ki=0.8, kd=0.05, integral_limit=1.0, integral_zone=None))
     e0 = None
     hist = []
     for _, cmd in run_law(pid, T0, 20.0, DT):
@@ -45,7 +45,7 @@ def _drifting_object(v):
 @pytest.mark.parametrize("ki", [0.0, 0.5])
 def test_integral_removes_steady_state_error_of_a_moving_target(ki):
     kp, speed = 1.0, 0.02  # object drifts 2 cm/s along world x
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=kp, ki=ki, integral_limit=1.0))
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=kp, ki=ki, integral_limit=1.0, integral_zone=None))
     T_start = offset_pose(np.zeros(3), np.zeros(3))
     cmds = list(run_law(pid, T_start, 30.0, DT, _drifting_object([speed, 0, 0])))
     final = cmds[-1][1].translation_error
@@ -57,7 +57,7 @@ def test_integral_removes_steady_state_error_of_a_moving_target(ki):
 
 def test_integral_term_is_clamped():
     lim = 0.01
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.0, ki=2.0, integral_limit=lim))
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.0, ki=2.0, integral_limit=lim, integral_zone=None))
     T_c_o = invert(T0)
     for k in range(100):  # a constant error, the camera does not move
         cmd = pid.compute(T_c_o, k * DT)
@@ -68,7 +68,10 @@ def test_integral_term_is_clamped():
 
 def test_conditional_integration_while_output_saturated():
     u_lim = np.array([0.05, 0.05, 0.05, 0.5, 0.5, 0.5])
-    pid = PID(T_CDES_OBJECT, PIDParams(kp=1.0, ki=1.0, integral_limit=10.0, output_limit=tuple(u_lim)))
+    pid = PID(
+        T_CDES_OBJECT,
+        PIDParams(kp=1.0, ki=1.0, integral_limit=10.0, output_limit=tuple(u_lim), integral_zone=None),
+    )
     T = offset_pose(np.array([0.3, 0.0, 0.0]), np.zeros(3))
     ex, integral_of_e, windup = [], 0.0, []
     for _, cmd in run_law(pid, T, 15.0, DT):
@@ -109,3 +112,35 @@ def test_pid_rejects_negative_gains_and_vector_gains_work():
     cmd = pid.compute(invert(T0), 0.0)
     assert np.allclose(cmd.v_c[3:], 0.0) and np.linalg.norm(cmd.v_c[:3]) > 0
     assert math.isfinite(cmd.gain)
+
+
+def test_integral_runs_only_inside_the_zone():
+    """Outside ``integral_zone`` a component's integral is held; inside, it integrates the error."""
+    zone = (0.01, 0.01, 0.01, 1.0, 1.0, 1.0)
+    pid = PID(T_CDES_OBJECT, PIDParams(kp=0.0, ki=1.0, integral_limit=1.0, integral_zone=zone))
+    T_c_o = invert(offset_pose(np.array([0.05, 0.004, 0.0]), np.zeros(3)))  # camera does not move
+    for k in range(31):
+        cmd = pid.compute(T_c_o, k * DT)
+    e = cmd.e
+    assert abs(e[0]) > 0.01 and pid.integral[0] == 0.0  # x outside the zone: not integrated
+    assert abs(e[1]) < 0.01
+    np.testing.assert_allclose(pid.integral[1], 30 * DT * e[1], rtol=1e-9)  # y inside: ∫e dt
+
+
+def test_default_gains_are_a_law_of_their_own():
+    """The defaults are no constant-gain PBVS: a 5 cm / 10 deg step settles in under 2 s (PBVS with
+    λ = 0.5 needs ~8 s), overshoots by less than 1 % of the step and 0.5 mm / 0.5 deg, and a constant
+    2 mm/s, 0.5 deg/s bias leaves no steady-state error (PBVS with λ = 0.5: bias/λ)."""
+    from servo_app.bench.servo_step import step_response
+
+    bias = np.array([0.002, -0.002, 0.0, 0.0, 0.0, math.radians(0.5)])
+    for b in (None, bias):
+        r = step_response(PID(T_CDES_OBJECT, PIDParams()), T_CDES_OBJECT, bias=b, duration_s=6.0)
+        for name, step, tol in (("translation", 0.05, 0.0005), ("rotation", math.radians(10.0), 0.00873)):
+            m = r[name]  # tol: the convergence tolerance, m / rad
+            assert m["settling_time_s"] is not None and m["settling_time_s"] < 2.0, (name, m)
+            assert m["overshoot_pct"] < 1.0 and m["overshoot_pct"] / 100 * step < tol, (name, m)
+            assert m["steady_state_error"] < 0.2 * tol, (name, m)
+        ref = step_response(PBVS(T_CDES_OBJECT, PBVSParams(gain=0.5)), T_CDES_OBJECT, bias=b, duration_s=6.0)
+        assert ref["translation"]["settling_time_s"] is None  # not within 2 % after 6 s
+    assert ref["translation"]["steady_state_error"] > 0.9 * np.linalg.norm(bias[:3]) / 0.5  # still >= bias/λ
