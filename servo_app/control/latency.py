@@ -39,7 +39,7 @@ class LatencyParams(StageParams):
         0.1, gt=0, le=2, description="latencies (pose age at arrival) up to this run at full gain, s"
     )
     max_stale_s: Float = Field(
-        0.5, gt=0, le=5, description="a pose older than this always holds the arm, whatever the latency, s"
+        1.0, gt=0, le=5, description="a pose older than this always holds the arm, whatever the latency, s"
     )
     stale_margin: Float = Field(
         1.5, ge=1, le=10, description="stale limit = this x (latency + frame interval), 90th percentiles"
