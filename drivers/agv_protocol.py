@@ -84,7 +84,7 @@ import binascii
 import math
 import re
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import ClassVar, Literal, get_args
 
 from drivers.errors import ProtocolError
 from drivers.types import PlanarMotion
@@ -134,22 +134,7 @@ ErrorKind = Literal[
 ]
 #: Every rejection reason, as counted in ``ProtocolStats.errors``: framing and values (the decoder),
 #: then session and ordering (the two ends' state machines).
-ERROR_KINDS: tuple[str, ...] = (
-    "checksum",
-    "truncated",
-    "overlong",
-    "non_ascii",
-    "malformed",
-    "bad_value",
-    "unknown_sentence",
-    "noise",
-    "version",
-    "no_session",
-    "seq_repeated",
-    "seq_out_of_order",
-    "ack_unsolicited",
-    "time_backwards",
-)
+ERROR_KINDS: tuple[str, ...] = get_args(ErrorKind)
 
 #: ``$ERR`` code the AGV replies with for each rejection reason.
 _ERR_CODE_OF_KIND: dict[str, int] = {

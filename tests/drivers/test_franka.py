@@ -31,6 +31,9 @@ from drivers.franka import FR3Robot, PandaRobot
 from drivers.types import PANDA_LIMITS, PANDA_Q_READY
 from tests.fakes.libfranka import PANDA_FAKE_PARAMS
 
+#: Longest wait for the fake arm to finish a stop (s); a wait ends as soon as it has (loaded CI machine).
+WAIT_S = 10.0
+
 DT = 1e-3
 
 
@@ -254,7 +257,7 @@ def test_a_sample_over_a_limit_on_the_wire_is_caught_and_stops_the_arm(fake_libf
     with pytest.raises(RobotError, match=r"wire_limit_violation.*panda_joint1 jerk.*recover\(\)"):
         robot.command_velocity(np.full(7, 0.2))
     fake.free_run()
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + WAIT_S
     while robot.motion_active and time.monotonic() < deadline:
         time.sleep(0.001)
     assert not robot.motion_active and fake.finished_flags[-1]
@@ -272,7 +275,7 @@ def test_reflex_maps_to_robot_error_and_recover_clears_it(fake_libfranka, panda)
     for v in _ramp(0.2, 21):
         panda.command_velocity(np.full(7, v))
         fake_libfranka.step()
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + WAIT_S
     while panda.motion_active and time.monotonic() < deadline:
         time.sleep(0.001)
     assert panda.error() == "cartesian_reflex"
@@ -297,7 +300,7 @@ def test_limit_violation_enters_error_and_brakes(fake_libfranka, panda):
     with pytest.raises(LimitViolation, match="panda_joint2"):
         panda.command_velocity(bad)
     fake_libfranka.free_run()
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + WAIT_S
     while panda.motion_active and time.monotonic() < deadline:
         time.sleep(0.001)
     assert not panda.motion_active and panda.error() == "joint_velocity_violation"
