@@ -49,7 +49,8 @@ TYPED      := drivers servo_app/control servo_app/params.py servo_app/threads.py
               servo_app/perception/colour_model.py servo_app/perception/support_plane.py \
               servo_app/perception/target_cue.py servo_app/perception/cold_regions.py \
               servo_app/perception/mask_edges.py servo_app/perception/depth_scale.py \
-              servo_app/perception/model_check.py servo_app/perception/track_mask.py servo_app/perception/symmetry_choice.py
+              servo_app/perception/model_check.py servo_app/perception/track_mask.py servo_app/perception/symmetry_choice.py \
+              servo_app/perception/footprint_split.py servo_app/perception/border_check.py
 lint: venv
 	$(VENV)/bin/ruff check $(LINT_DIRS)
 	$(VENV)/bin/ruff format --check $(LINT_DIRS)

@@ -27,6 +27,7 @@ plane, the block's size and shape, and the model fit before it reports a pose.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -36,6 +37,22 @@ from servo_app.params import Float, Int, StageParams
 
 #: Smallest chromaticity std the learned model may reach (sensor noise on a face, rg units).
 MIN_SPREAD = 0.008
+#: The chromaticity of white (and of grey): a washed-out colour moves towards it.
+WHITE = np.array([1.0 / 3.0, 1.0 / 3.0])
+
+
+@dataclass(frozen=True)
+class ColourOffset:
+    """A region's median chromaticity relative to the target's (rg units).
+
+    ``along``: towards white (> 0: paler, as light, exposure and glare make a
+    surface look; < 0: more saturated); ``across``: perpendicular to that line, a
+    change of hue, which brightness and exposure do not cause.
+    """
+
+    distance: float
+    along: float
+    across: float
 
 
 class ColourParams(StageParams):
@@ -166,18 +183,29 @@ class TargetColour:
         self.n_learned += 1
 
     def region_distance(self, rgb_pixels: np.ndarray) -> float:
-        """rg distance of the median chromaticity of ``rgb_pixels`` (N, 3) to the model's mean (inf: none).
+        """rg distance of the median chromaticity of ``rgb_pixels`` (N, 3) to the model's mean (inf: none)."""
+        return self.region_offset(rgb_pixels).distance
+
+    def region_offset(self, rgb_pixels: np.ndarray) -> ColourOffset:
+        """Where the median chromaticity of ``rgb_pixels`` (N, 3) lies from the model's mean (rg units).
 
         A region-level test: the median of hundreds of pixels is far steadier than
         any one of them, so it can be held much closer to the target than the
-        per-pixel gate. Pixels darker than ``min_level`` are ignored.
+        per-pixel gate. Pixels darker than ``min_level`` are ignored; with fewer
+        than 10 left every component is inf.
         """
         r, g, s = chromaticity(np.asarray(rgb_pixels, dtype=np.float32).reshape(-1, 1, 3))
         ok = (s >= 3.0 * self.params.min_level).ravel()
         if int(ok.sum()) < 10:
-            return math.inf
-        c = np.array([np.median(r.ravel()[ok]), np.median(g.ravel()[ok])])
-        return float(np.linalg.norm(c - self.mean))
+            return ColourOffset(math.inf, math.inf, math.inf)
+        o = np.array([np.median(r.ravel()[ok]), np.median(g.ravel()[ok])]) - self.mean
+        u = WHITE - self.mean
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        return ColourOffset(
+            distance=float(np.linalg.norm(o)),
+            along=float(o @ u),
+            across=float(abs(o[0] * u[1] - o[1] * u[0])),
+        )
 
     def for_scene(self, cell_rgb: np.ndarray, support: np.ndarray | None = None) -> SceneColour:
         """The test for one frame from its cell-mean colours (gh, gw, 3) and its support-plane cells.

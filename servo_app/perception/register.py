@@ -368,6 +368,10 @@ def resolve_symmetry(
 
 # ---------------------------------------------------------------------------
 # joint depth + silhouette refinement
+#: A support plane ``n . p + d = 0`` in the camera frame: (unit normal towards the camera, d in m).
+Support = tuple[np.ndarray, float]
+
+
 @dataclass(frozen=True)
 class RefineParams:
     """Gauss-Newton refinement on depth (box distance, Huber) and silhouette (eqs. 10-11 style) residuals."""
@@ -379,6 +383,9 @@ class RefineParams:
     huber_px: float = 2.0  # px, silhouette Huber threshold
     max_boundary: int = 240  # silhouette points used (subsampled)
     max_points: int = 600  # depth points used (subsampled)
+    resting_sigma: float = 0.0  # m, bottom-corner heights above the support plane (0 = no prior)
+    resting_max_tilt_deg: float = 10.0  # prior only if a block axis is this close to the plane normal
+    resting_max_gap: float = 0.004  # m, ... and the bottom face this close to the plane
 
 
 def box_sdf(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -483,6 +490,7 @@ def refine_pose(
     K: Intrinsics,
     contour_px: np.ndarray,
     params: RefineParams = RefineParams(),
+    support: Support | None = None,
 ) -> np.ndarray:
     """``T_camera_object`` minimising depth-to-box and contour-to-silhouette residuals (Gauss-Newton).
 
@@ -497,7 +505,7 @@ def refine_pose(
     The pose is updated on the right, ``T <- T [R(w), v]`` with delta = (v, w) in the
     object frame (a first-order retraction of SE(3), exact enough for these small steps).
     """
-    return _gauss_newton(points, model, T_init, K, contour_px, params, with_scale=False)[0]
+    return _gauss_newton(points, model, T_init, K, contour_px, params, False, support)[0]
 
 
 def refine_pose_and_scale(
@@ -507,6 +515,7 @@ def refine_pose_and_scale(
     K: Intrinsics,
     contour_px: np.ndarray,
     params: RefineParams = RefineParams(),
+    support: Support | None = None,
 ) -> tuple[np.ndarray, float, float]:
     """``refine_pose`` with one more unknown: the block's size factor ``s`` (model edges ``s`` x nominal).
 
@@ -520,7 +529,7 @@ def refine_pose_and_scale(
     Gauss-Newton normal equations (residuals at their ``sigma_depth``/``sigma_px``
     scales): about 0.002 for a block 150 px long, 0.02 at 15 px.
     """
-    T, s, H = _gauss_newton(points, model, T_init, K, contour_px, params, with_scale=True)
+    T, s, H = _gauss_newton(points, model, T_init, K, contour_px, params, True, support)
     try:
         var = float(np.linalg.inv(H)[6, 6]) * s * s
     except np.linalg.LinAlgError:
@@ -536,8 +545,14 @@ def _gauss_newton(
     contour_px: np.ndarray,
     params: RefineParams,
     with_scale: bool,
+    support: Support | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """The iterations of ``refine_pose`` (6 unknowns) or ``refine_pose_and_scale`` (7: + log s).
+
+    With ``support`` and ``params.resting_sigma`` > 0, a resting prior joins the
+    residuals from the first iteration whose pose rests on the plane
+    (``resting_face``): the heights of the four bottom corners above it, at scale
+    ``resting_sigma``.
 
     Returns (T, s, H): H is the last normal matrix (unknowns: v, w and log s).
     """
@@ -556,7 +571,13 @@ def _gauss_newton(
     n = 7 if with_scale else 6
     ridge = 1e-6 / n * np.eye(n)
     H = np.eye(n)
+    resting = False
     for _ in range(params.iterations):
+        if not resting and support is not None and params.resting_sigma > 0:  # on once it holds
+            resting = (
+                resting_face(T, scale * half, support, params.resting_max_tilt_deg, params.resting_max_gap)
+                is not None
+            )
         R, t = T[:3, :3], T[:3, 3]
         p = (pts - t) @ R  # object frame
         sd, g = box_sdf(p, scale * half)
@@ -582,6 +603,10 @@ def _gauss_newton(
             JsW = Js * ws[:, None]
             H += JsW.T @ Js
             grad += JsW.T @ rs
+        if resting and support is not None:
+            Jc, rc = _resting_residuals(T, scale * half, support, params.resting_sigma, with_scale)
+            H += Jc.T @ Jc
+            grad += Jc.T @ rc
         H += np.trace(H) * ridge
         try:
             delta = -np.linalg.solve(H, grad)
@@ -595,6 +620,53 @@ def _gauss_newton(
         if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:]) < 1e-5:
             break
     return T, scale, H
+
+
+def resting_face(
+    T_camera_object: np.ndarray,
+    half: np.ndarray,
+    support: Support,
+    max_tilt_deg: float,
+    max_gap: float,
+) -> int | None:
+    """The object axis normal to ``support`` if the box rests on it, else None.
+
+    Resting: an axis within ``max_tilt_deg`` of the plane's normal, and the face on
+    the far side from the camera within ``max_gap`` (m) of the plane (its centre's
+    height above it is ``half[axis]``).
+    """
+    n, d = support
+    m = T_camera_object[:3, :3].T @ n  # plane normal in the object frame
+    axis = int(np.argmax(np.abs(m)))
+    if abs(m[axis]) < math.cos(math.radians(max_tilt_deg)):
+        return None
+    height = float(n @ T_camera_object[:3, 3] + d)
+    return axis if abs(height - half[axis]) <= max_gap else None
+
+
+def _resting_residuals(
+    T: np.ndarray, half: np.ndarray, support: Support, sigma: float, with_scale: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobian (4, 6 or 7) and residuals (4,) of the bottom corners' heights above ``support``, / sigma.
+
+    The bottom face is the one whose outward normal points away from the plane's
+    normal. A corner ``c`` (object frame) is at height ``n . (R c + t) + d``; under the
+    right update ``T [R(w), v]`` its derivative is ``m . v + (c x m) . w`` with
+    ``m = R^T n``, and ``m . c`` in log s.
+    """
+    n, d = support
+    m = T[:3, :3].T @ n
+    axis = int(np.argmax(np.abs(m)))
+    others = [a for a in range(3) if a != axis]
+    c = np.zeros((4, 3))
+    c[:, axis] = -np.sign(m[axis]) * half[axis]
+    c[:, others[0]] = half[others[0]] * np.array([1.0, 1.0, -1.0, -1.0])
+    c[:, others[1]] = half[others[1]] * np.array([1.0, -1.0, 1.0, -1.0])
+    r = (c @ T[:3, :3].T + T[:3, 3]) @ n + d
+    cols = [np.tile(m, (4, 1)), _cross_rows(c, np.tile(m, (4, 1)))]
+    if with_scale:
+        cols.append((c @ m)[:, None])
+    return np.concatenate(cols, axis=1) / sigma, r / sigma
 
 
 def surface_fit(points: np.ndarray, model: BlockModel, T_camera_object: np.ndarray, max_dist: float) -> Fit:

@@ -41,6 +41,13 @@ class SegmentationParams(StageParams):
     border_px: Int = Field(
         2, ge=0, le=100, description="a mask this close to the border is leaving the view, px"
     )
+    border_gap_px: Int = Field(
+        12,
+        ge=0,
+        le=200,
+        description="a mask this close to the border is leaving the view too when the target's colour "
+        "fills the gap, px (0 = off)",
+    )
     edge_band_px: Int = Field(
         1,
         ge=0,
@@ -87,6 +94,22 @@ class RegistrationParams(StageParams):
     )
     sigma_px: Float = Field(0.75, gt=0, le=100, description="silhouette residual scale of the refinement, px")
     sigma_depth_m: Float = Field(0.001, gt=0, le=1, description="depth residual scale of the refinement, m")
+    resting_sigma_m: Float = Field(
+        0.0001,
+        ge=0,
+        le=0.05,
+        description="resting prior: the block lies on its support plane, bottom-corner heights at this "
+        "scale in the refinement, m (0 = off)",
+    )
+    resting_max_tilt_deg: Float = Field(
+        10.0,
+        gt=0,
+        le=45,
+        description="resting prior only when a block axis is this close to the plane normal, deg",
+    )
+    resting_max_gap_m: Float = Field(
+        0.004, gt=0, le=0.05, description="... and the block's bottom face this close to the plane, m"
+    )
     min_points: Int = Field(30, ge=4, description="fewer cloud points: 'too_few_points'")
     ransac_fallback: Bool = Field(
         False, description="FPFH + RANSAC when every model-aware start fails (slow; rescued no tuning frame)"
@@ -149,10 +172,24 @@ class ValidationParams(StageParams):
         le=1,
         description="the mask's median rg-chromaticity at most this far from the (learned) target colour",
     )
+    max_hue_shift: Float = Field(
+        0.032,
+        gt=0,
+        le=1,
+        description="... and at most this far across the line from the target colour to white (a change "
+        "of hue: light and exposure make the block paler, not another hue), rg units",
+    )
+    max_saturation_gain: Float = Field(
+        0.06,
+        gt=0,
+        le=1,
+        description="... and at most this far from the target colour away from white (more saturated), "
+        "rg units",
+    )
     duplicate_m: Float = Field(0.015, gt=0, le=1, description="two fits closer than this are one block, m")
     max_candidates: Int = Field(3, ge=1, le=64, description="candidates evaluated per region")
     max_fits: Int = Field(
-        4,
+        6,
         ge=1,
         le=100,
         description="registrations per frame, over all regions, pieces and the RANSAC fallback",

@@ -64,6 +64,7 @@ from drivers.types import DEFAULT_TARGET, BoxTarget, Frame, Intrinsics
 from servo_app.params import expect
 from servo_app.perception import enhance
 from servo_app.perception.block_model import BlockModel
+from servo_app.perception.border_check import runs_off_image
 from servo_app.perception.cloud import backproject, to_o3d, voxel_down
 from servo_app.perception.cold_regions import (
     BlockAreas,
@@ -75,6 +76,7 @@ from servo_app.perception.cold_regions import (
 )
 from servo_app.perception.colour_model import TargetColour
 from servo_app.perception.depth_scale import depth_scale_from_height
+from servo_app.perception.footprint_split import footprint_pieces
 from servo_app.perception.mask_edges import settle_boundary
 from servo_app.perception.model_check import RANK_FIT, check_block, fit_acceptable
 from servo_app.perception.ncut import NcutParams
@@ -225,6 +227,9 @@ class RGBDPipeline:
             huber_k=p.registration.huber_k_m,
             sigma_depth=p.registration.sigma_depth_m,
             sigma_px=p.registration.sigma_px,
+            resting_sigma=p.registration.resting_sigma_m,
+            resting_max_tilt_deg=p.registration.resting_max_tilt_deg,
+            resting_max_gap=p.registration.resting_max_gap_m,
         )
         self.refine_params_tracking = replace(
             self.refine_params,
@@ -614,6 +619,13 @@ class RGBDPipeline:
                 frame, piece, origin, wcolor, wdepth, T_track, timings, plane, split=False
             )
 
+        def split_retry(whole: np.ndarray, failed: _Result) -> _Result:
+            footprints = []
+            if plane is not None:
+                local = self._local_support(plane, whole, wdepth, K, origin)
+                footprints = footprint_pieces(whole, wdepth, K, origin, local, self.target.size)
+            return self._split_and_retry(whole, wdepth, timings, failed, piece_pose, footprints)
+
         res.retry = lambda: self._pose_from_mask(  # the global fallback, if every candidate fails
             frame, mask, origin, wcolor, wdepth, T_track, timings, plane, allow_global=True
         )
@@ -627,10 +639,24 @@ class RGBDPipeline:
         bx0, by0, bw, bh = cv2.boundingRect(mask.view(np.uint8))
         bx1, by1 = bx0 + bw, by0 + bh
         b = p.segmentation.border_px
-        if bx0 + ox <= b or by0 + oy <= b or bx1 + ox >= K.width - b or by1 + oy >= K.height - b:
+        touches = bx0 + ox <= b or by0 + oy <= b or bx1 + ox >= K.width - b or by1 + oy >= K.height - b
+        if touches or runs_off_image(
+            mask,
+            origin,
+            frame.color,
+            frame.depth,  # type: ignore[arg-type]
+            K,
+            plane,
+            self.colour.mean,
+            p.segmentation.border_gap_px,
+            p.validation.max_colour_distance,
+            p.regions.plane_tol_m,
+        ):
             res.reason, res.rank = "target_leaving_image: mask touches the image border", 2
+            if not touches:
+                res.reason = "target_leaving_image: the target's colour runs on to the image border"
             if split:  # a same-coloured object at the border, touching the block in the image
-                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
+                return split_retry(mask, res)
             return res
         zs = wdepth[mask]
         zs = zs[np.isfinite(zs)]
@@ -651,7 +677,7 @@ class RGBDPipeline:
                 3,
             )
             if split:  # the block and a same-coloured object touching it in the image
-                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
+                return split_retry(mask, res)
             return res
         # gray restoration + equalisation + boundary (eqs. 6-8)
         if self.keep_debug:  # their outputs are for debug images, not used by the registration
@@ -671,7 +697,7 @@ class RGBDPipeline:
         if ext > self.seg_params.extent_factor * float(np.linalg.norm(self.target.size)):
             res.reason, res.rank = f"size_mismatch: segment spans {1000 * ext:.0f} mm", 4
             if split:  # e.g. a similar-coloured object in front of the block: split at depth steps
-                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
+                return split_retry(mask, res)
             return res
         if self._fits_left <= 0:  # the frame's work budget: this candidate is not registered
             res.reason, res.rank = f"poor_fit: not registered ({p.validation.max_fits} fits per frame)", 4
@@ -750,14 +776,22 @@ class RGBDPipeline:
         if not verdict.ok:
             res.reason, res.rank = verdict.reason, verdict.rank
             if verdict.fit_failed and split:  # the mask may hold a similar-coloured neighbour too
-                return self._split_and_retry(mask, wdepth, timings, res, piece_pose)
+                return split_retry(mask, res)
             return res
-        res.colour_distance = self.colour.region_distance(wcolor[mask])
-        if res.colour_distance > p.validation.max_colour_distance:
-            res.reason = (
-                f"colour_mismatch: a block-shaped object {res.colour_distance:.3f} rg from the target colour"
-            )
-            res.rank = RANK_FIT + 1
+        off = self.colour.region_offset(wcolor[mask])
+        res.colour_distance = off.distance
+        v = p.validation
+        why = (
+            f"{off.distance:.3f} rg from the target colour"
+            if off.distance > v.max_colour_distance
+            else f"of another hue ({off.across:.3f} rg across the target colour's line to white)"
+            if off.across > v.max_hue_shift
+            else f"more saturated than the target ({-off.along:.3f} rg)"
+            if -off.along > v.max_saturation_gain
+            else ""
+        )
+        if why:
+            res.reason, res.rank = f"colour_mismatch: a block-shaped object {why}", RANK_FIT + 1
             return res
         ref, ref_name = symmetry_reference(self.symmetry, T_track, self.T_cdes_object)
         T, sym = resolve_symmetry(fit.T_camera_object, self.model, ref, ref_name)
@@ -797,13 +831,16 @@ class RGBDPipeline:
         p = self.params
         rp = self.refine_params if T_track is None else self.refine_params_tracking
         sizes = _Sizes()
+        support = None if plane is None else (plane.n, plane.d)
         if p.registration.estimate_scale and self._image_length(fit.T_camera_object, K) >= (
             p.registration.scale_min_px
         ):
-            T_r, s_fit, s_sigma = refine_pose_and_scale(pts, self.model, fit.T_camera_object, K, contour, rp)
+            T_r, s_fit, s_sigma = refine_pose_and_scale(
+                pts, self.model, fit.T_camera_object, K, contour, rp, support
+            )
         else:
             T_r, s_fit, s_sigma = (
-                refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp),
+                refine_pose(pts, self.model, fit.T_camera_object, K, contour, rp, support),
                 math.nan,
                 math.nan,
             )
@@ -840,13 +877,17 @@ class RGBDPipeline:
         timings: dict[str, float],
         failed: _Result,
         pose_of: Callable[[np.ndarray], _Result],
+        footprints: list[np.ndarray],
     ) -> _Result:
-        """Pose from the depth-continuous pieces of a mask that covers more than one object.
+        """Pose from the pieces of a mask that covers more than one object.
 
-        ``pose_of(piece)`` runs the registration on one piece of ``mask`` (same window).
+        The pieces: ``footprints`` (the mask above one block face's footprint on the
+        support plane, ``footprint_pieces``), then the depth-continuous pieces; the
+        first three are registered. ``pose_of(piece)`` runs the registration on one
+        piece of ``mask`` (same window).
         """
         t0 = time.perf_counter()
-        pieces = depth_components(
+        pieces = footprints[:2] + depth_components(
             mask, wdepth, self.params.segmentation.depth_step_m, self.params.segmentation.min_mask_area_px
         )
         _add(timings, "split", t0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -112,3 +114,19 @@ def test_learning_is_off_at_rate_zero_and_ignores_too_few_or_dark_pixels() -> No
     colour.learn(np.full((400, 3), 5, np.uint8))  # black
     assert colour.n_learned == 0
     np.testing.assert_allclose(colour.mean, colour.nominal)
+
+
+def test_region_offset_splits_paler_from_another_hue() -> None:
+    """Towards white is 'along' (> 0 paler); a purple of the same distance is 'across' (another hue)."""
+    model = TargetColour((235, 110, 170))
+    pink = np.array([235.0, 110.0, 170.0])
+    pale = 0.6 * pink + 0.4 * 200.0  # washed out towards grey
+    off = model.region_offset(np.tile(pale, (50, 1)))
+    assert off.along > 0.03 and off.across < 0.005
+    assert off.distance == pytest.approx(np.hypot(off.along, off.across), abs=1e-9)
+    purple = np.array([150.0, 90.0, 200.0])
+    off = model.region_offset(np.tile(purple, (50, 1)))
+    assert off.across > 0.04
+    deep = np.array([250.0, 60.0, 160.0])  # more saturated than the target
+    assert model.region_offset(np.tile(deep, (50, 1))).along < -0.03
+    assert model.region_offset(np.zeros((50, 3))).distance == math.inf  # too dark to judge

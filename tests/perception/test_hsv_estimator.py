@@ -80,7 +80,8 @@ def test_hsv_rejects_a_larger_object_of_the_block_colour_and_takes_the_block():
     frame, _ = render_frame(T, distractors=(big,), seed=14)
     one = build_estimator(cfg_with(**{"perception.estimator": "hsv", "perception.hsv.candidates": 1}))
     pose = one.estimate(frame)  # paper 2's largest blob only: the big box, rejected -- never reported
-    assert not pose.found and pose.quality.reason.split(":")[0] in ("size_mismatch", "inconsistent_scale")
+    rejected_as = ("size_mismatch", "inconsistent_scale", "poor_fit")
+    assert not pose.found and pose.quality.reason.split(":")[0] in rejected_as
     est = build_estimator(cfg_with(**{"perception.estimator": "hsv"}))
     assert est.candidates == 3
     _assert_close(est.estimate(frame), T, 2.0, 1.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -135,3 +137,48 @@ def test_depth_support_rejects_a_block_fitted_to_a_smaller_object() -> None:
     frame_c, _ = render_frame(T_cube, target=cube, seed=7)
     s_cube, _ = register.depth_support(MODEL, T_cube, frame_c.intrinsics, frame_c.depth)
     assert s_cube < 0.85
+
+
+def _table_support(T: np.ndarray) -> register.Support:
+    """The table under the block of ``T`` (``box_pose``) as a support plane (n towards the camera, d)."""
+    n = T[:3, 2] if T[2, 2] < 0 else -T[:3, 2]  # object +z is the table normal; the camera is at the origin
+    bottom = T[:3, 3] - T[:3, 2] * DEFAULT_TARGET.size[2] / 2
+    return n, float(-n @ bottom)
+
+
+def test_resting_prior_holds_the_block_flat_on_its_support_plane() -> None:
+    """A depth ramp across the block (a tilted artefact) tilts the fit; the resting prior resists it."""
+    T = box_pose(0.45, (0.02, -0.01), 0.5, (0.25, 0.1))
+    frame, mask = render_frame(T, seed=8, depth_noise=False)
+    u = np.arange(frame.depth.shape[1], dtype=np.float32)
+    ramp = (u - u.mean()) * np.float32(2e-5)  # 2 mm over 100 px: about 1.5 deg across the block
+    pts = _cloud(dataclasses.replace(frame, depth=frame.depth + ramp[None, :]), mask)
+    contour = register.outer_contour(mask)
+    support = _table_support(T)
+    plain = register.refine_pose(pts, MODEL, T, frame.intrinsics, contour)
+    prior = register.RefineParams(resting_sigma=0.0001)
+    held = register.refine_pose(pts, MODEL, T, frame.intrinsics, contour, prior, support)
+    n = support[0]
+    tilt_plain = np.degrees(np.arccos(np.max(np.abs(plain[:3, :3].T @ n))))
+    tilt_held = np.degrees(np.arccos(np.max(np.abs(held[:3, :3].T @ n))))
+    assert tilt_plain > 0.8  # the artefact really tilts the unconstrained fit
+    assert tilt_held < tilt_plain / 3  # 4 corner residuals against hundreds of biased depth points
+
+
+def test_resting_prior_is_off_when_the_block_is_not_on_the_plane() -> None:
+    """Lifted 2 cm above the plane, or tilted 20 deg to it, the block is not resting: no prior, same fit."""
+    T = box_pose(0.45, (0.0, 0.0), 0.3, (0.0, 0.0))
+    n, d = _table_support(T)
+    half = MODEL.half
+    assert register.resting_face(T, half, (n, d), 10.0, 0.004) == 2
+    assert register.resting_face(T, half, (n, d - 0.02), 10.0, 0.004) is None  # plane 2 cm lower
+    tilted = compose(T, make_T(R_from_thetau([np.radians(20.0), 0.0, 0.0]), np.zeros(3)))
+    assert register.resting_face(tilted, half, (n, d), 10.0, 0.004) is None
+    frame, mask = render_frame(T, seed=9)
+    pts, contour = _cloud(frame, mask), register.outer_contour(mask)
+    prior = register.RefineParams(resting_sigma=0.0001)
+    away = (n, d - 0.02)
+    np.testing.assert_allclose(
+        register.refine_pose(pts, MODEL, T, frame.intrinsics, contour, prior, away),
+        register.refine_pose(pts, MODEL, T, frame.intrinsics, contour),
+    )

@@ -331,3 +331,38 @@ def test_the_registration_budget_bounds_the_work_and_never_hides_a_second_block(
     pose = RGBDPipeline(DEFAULT_TARGET).estimate(frame)
     assert len(calls) == 2
     assert pose.quality.reason.startswith("ambiguous_target: 2 blocks")
+
+
+def test_a_block_sized_box_of_another_hue_is_not_the_block(pipe: RGBDPipeline) -> None:
+    """Purple, 0.05-0.07 rg from the pink (inside the distance gate): another hue, not a paler block."""
+    T = box_pose(0.42, (0.0, 0.0), 0.4, (0.1, 0.05))
+    purple = dataclasses.replace(DEFAULT_TARGET, color_rgb=(190, 100, 205))
+    frame, _ = render_frame(T, target=purple, seed=21)
+    pipe.reset()
+    pose = _bad(pipe, frame, "colour_mismatch")
+    assert "hue" in pose.quality.reason
+    washed = dataclasses.replace(DEFAULT_TARGET, color_rgb=(238, 150, 192))  # the pink, paler
+    frame, _ = render_frame(T, target=washed, seed=21)
+    pipe.reset()
+    et, er = _err(pipe.estimate(frame), T)
+    assert et < 2.0 and er < 1.0
+
+
+def test_a_mask_that_holds_a_touching_box_of_the_block_colour_is_split_and_the_block_found() -> None:
+    """The block and a taller box touching it, in one mask that no depth step splits.
+
+    ``depth_step_m`` is set so large that the depth split cannot separate them (as
+    with two objects on a table, touching at nearly the same height); the footprint
+    split's own cases are in ``test_footprint_split``.
+    """
+    params = RGBDParams.model_validate({"segmentation": {"depth_step_m": 0.5}})
+    pipe = RGBDPipeline(DEFAULT_TARGET, params)
+    T = box_pose(0.45, (0.0, 0.0), 0.2, (0.15, 0.05))
+    tall = distractor_beside(T, (0.05, 0.05, 0.052), DEFAULT_TARGET.color_rgb, (0.0755, 0.0))
+    frame, block = render_frame(T, distractors=(tall,), seed=6)
+    rg = frame.color[..., :2] / np.maximum(frame.color.astype(np.float32).sum(axis=2, keepdims=True), 1.0)
+    pink = np.asarray(DEFAULT_TARGET.color_rgb, np.float32)
+    union = np.linalg.norm(rg - pink[:2] / pink.sum(), axis=2) < 0.04  # both objects, not the table
+    assert np.count_nonzero(union & ~block) > 0.3 * np.count_nonzero(block)
+    et, er = _err(pipe.estimate_with_mask(frame, union), T)
+    assert et < 2.0 and er < 1.0
