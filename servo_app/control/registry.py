@@ -15,5 +15,6 @@ LAWS: Registry[type[PoseServoLaw]] = Registry(
     {
         "pbvs": "servo_app.control.pbvs:PBVS",
         "pid": "servo_app.control.pid:PID",
+        "fuzzy": "servo_app.control.fuzzy:Fuzzy",
     },
 )

@@ -144,7 +144,9 @@ def test_cli_check_by_name_and_set(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["config", "check", "mock", "--set", "servo.law=pid"]) == 0
     out = capsys.readouterr().out
     assert f"OK: {REPO / 'config' / 'mock.yaml'}" in out and "servo:      pid" in out
-    assert cli.main(["config", "check", "mock", "--set", "servo.law=fuzzy"]) == 2
-    assert "servo.law: got 'fuzzy'" in capsys.readouterr().err
+    assert cli.main(["config", "check", "mock", "--set", "servo.law=fuzzy"]) == 0
+    assert "servo:      fuzzy" in capsys.readouterr().out
+    assert cli.main(["config", "check", "mock", "--set", "servo.law=fuzy"]) == 2
+    assert "servo.law: got 'fuzy'" in capsys.readouterr().err
     assert cli.main(["config", "check", "mock", "--set", "servo.v_max=0.1"]) == 2
     assert "servo.v_max: renamed: use servo.mapping.v_max" in capsys.readouterr().err
