@@ -58,12 +58,22 @@ from calibration.handeye_inputs import (
     HandEyeError,
     HandEyeInputError,
     HandEyeSample,
+    NoiseModel,
     Thresholds,
     pose_labels,
     rms,
     stack_poses,
 )
+from calibration.handeye_joint import JointEstimate, JointProblem, fit_joint, jackknife_joint, loo_poses
 from calibration.handeye_reprojection import Refinement, refine_reprojection, reprojection_per_pose
+from calibration.handeye_screen import Dropped, gross_outliers, merge_duplicates
+from calibration.handeye_uncertainty import (
+    consistency_limits,
+    jackknife,
+    linear_loo,
+    prediction_error,
+    tangent,
+)
 from drivers.transforms import invert, make_T, orthonormalize, pose_error
 from drivers.types import Intrinsics
 
@@ -78,6 +88,7 @@ __all__ = [
     "HandEyeSample",
     "MethodResult",
     "MotionStats",
+    "NoiseModel",
     "PoseResidual",
     "Refinement",
     "Thresholds",
@@ -97,6 +108,8 @@ METHODS: dict[str, int] = {
     "DANIILIDIS": cv2.CALIB_HAND_EYE_DANIILIDIS,
 }
 DEFAULT_METHODS: tuple[str, ...] = tuple(METHODS)
+#: Half the spread (mm) a corrected input mistake must reach for :func:`diagnose` to suggest it.
+DIAGNOSE_CONSISTENCY_MM = 5.0
 
 
 # =============================================================================
@@ -122,7 +135,8 @@ class PoseResidual:
 
     ``translation_mm``/``rotation_deg``: deviation of ``G_i X C_i`` from the
     final ``T_base_target``; ``reprojection_rms_px``: NaN without image points.
-    ``excluded``: left out of the final solve as an outlier.
+    ``excluded``: left out of the final solve (an outlier, or a repeat of another pose);
+    ``note``: why.
     """
 
     index: int
@@ -132,6 +146,7 @@ class PoseResidual:
     rotation_deg: float
     outlier: bool
     excluded: bool
+    note: str = ""
 
 
 @dataclass(frozen=True)
@@ -141,7 +156,12 @@ class HandEyeResult:
     ``T_flange_camera``: camera optical frame in the flange frame; ``T_base_target``:
     the fixed board in the robot base frame (both 4x4, m).
     ``problems`` lists quality thresholds the result misses (empty = good);
-    ``warnings`` are notes that do not fail it.
+    ``warnings`` are notes that do not fail it. ``std_*``: 1 sigma of X, the larger of the
+    leave-one-out jackknife and the noise model's covariance. ``noise``: the robot noise
+    the joint estimate ended with (estimated from the data), ``noise_configured``: the one
+    it started from. ``loo_error_mm`` / ``loo_linear_mm``: leave-one-out prediction score of
+    the returned solution and of the best linear method (mm). ``dropped``: why each
+    left-out pose was left out.
     """
 
     T_flange_camera: np.ndarray
@@ -160,6 +180,13 @@ class HandEyeResult:
     warnings: tuple[str, ...] = ()
     problems: tuple[str, ...] = ()
     thresholds: Thresholds = field(default_factory=Thresholds)
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    noise_configured: NoiseModel = field(default_factory=NoiseModel)
+    consistency_limit_mm: float = float("inf")
+    consistency_limit_deg: float = float("inf")
+    loo_error_mm: float = float("nan")
+    loo_linear_mm: float = float("nan")
+    dropped: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -186,6 +213,12 @@ class HandEyeResult:
             "reprojection_max_px": round(self.reprojection_max_px, 4),
             "std_translation_mm": round(self.std_translation_mm, 4),
             "std_rotation_deg": round(self.std_rotation_deg, 5),
+            "consistency_limit_mm": round(self.consistency_limit_mm, 4),
+            "consistency_limit_deg": round(self.consistency_limit_deg, 5),
+            "robot_sigma_mm": round(self.noise.robot_translation_m * 1e3, 4),
+            "robot_sigma_deg": round(math.degrees(self.noise.robot_rotation_rad), 5),
+            "loo_error_mm": round(self.loo_error_mm, 4),
+            "loo_linear_mm": round(self.loo_linear_mm, 4),
             "axis_spread_deg": round(self.motion.axis_spread_deg, 2),
             "max_rotation_deg": round(self.motion.max_rotation_deg, 2),
         }
@@ -203,14 +236,19 @@ class HandEyeResult:
             + ")",
             f"consistency (spread of T_base_target): RMS {c.rms_mm:.3f} mm / {c.rms_deg:.4f} deg, "
             f"max {c.max_mm:.3f} mm / {c.max_deg:.4f} deg "
-            f"(limit {th.max_consistency_mm:g} mm / {th.max_consistency_deg:g} deg)",
+            f"(limit {self.consistency_limit_mm:.2f} mm / {self.consistency_limit_deg:.3f} deg "
+            f"from the noise model and {self.n_poses} poses)",
+            f"1-sigma of X (leave-one-out jackknife): {self.std_translation_mm:.3f} mm / "
+            f"{self.std_rotation_deg:.4f} deg; leave-one-out prediction {self.loo_error_mm:.2f} mm "
+            f"({self.linear_method} alone {self.loo_linear_mm:.2f} mm)",
         ]
         if self.refined:
+            nz = self.noise
             lines.append(
                 f"reprojection: RMS {self.reprojection_rms_px:.3f} px, "
                 f"worst pose {self.reprojection_max_px:.3f} px "
-                f"(limit {self.thresholds.max_reprojection_px:g} px); 1-sigma of X: "
-                f"{self.std_translation_mm:.3f} mm / {self.std_rotation_deg:.4f} deg"
+                f"(limit {th.max_reprojection_px:g} px); robot pose noise from the data: "
+                f"{nz.robot_translation_m * 1e3:.2f} mm / {math.degrees(nz.robot_rotation_rad):.3f} deg"
             )
         m = self.motion
         lines.append(
@@ -218,7 +256,8 @@ class HandEyeResult:
             f"largest rotation {m.max_rotation_deg:.1f} deg"
         )
         lines.append("methods: " + ", ".join(_method_line(r) for r in self.methods))
-        lines += [f"warning: {w}" for w in self.warnings]
+        lines += [f"warning: {w}" for w in self.warnings if w not in self.dropped]
+        lines += [f"dropped: {d}" for d in self.dropped]
         lines += [f"PROBLEM: {p}" for p in self.problems]
         lines.append("verdict: OK" if self.ok else "verdict: NOT OK")
         return "\n".join(lines)
@@ -318,7 +357,7 @@ def diagnose(G: np.ndarray, C: np.ndarray, thresholds: Thresholds | None = None)
         if best is None or best.T_flange_camera is None:
             continue
         plausible = float(np.linalg.norm(best.T_flange_camera[:3, 3])) <= th.max_hand_eye_translation_m
-        if plausible and best.consistency.rms_mm <= 2 * th.max_consistency_mm:  # type: ignore[union-attr]
+        if plausible and best.consistency.rms_mm <= 2 * DIAGNOSE_CONSISTENCY_MM:  # type: ignore[union-attr]
             hints.append(
                 f"the data become consistent ({best.consistency.rms_mm:.2f} mm) if {text}"  # type: ignore[union-attr]
             )
@@ -336,32 +375,89 @@ def solve_hand_eye(
     thresholds: Thresholds | None = None,
     refine: bool = True,
     drop_outliers: bool = True,
+    noise: NoiseModel | None = None,
+    adapt_noise: bool = True,
 ) -> HandEyeResult:
-    """Check, solve (several methods), pick by consistency, refine, judge (see module doc).
+    """Screen, check, solve (OpenCV methods, then the joint estimate), choose, judge (see module doc).
 
-    The refinement runs when ``refine`` is true, ``intrinsics`` are given and
-    every sample has image points. Outlier poses (residual above
-    ``outlier_factor`` x median and the floor) are reported; with
-    ``drop_outliers`` up to ``max_outlier_fraction`` of them are left out and
-    the solve is repeated once.
+    ``noise``: the robot pose noise (default: the Panda's, :class:`NoiseModel`);
+    ``adapt_noise``: re-estimate its sigma from the data (variance components). The joint
+    estimate runs when ``refine`` is true, ``intrinsics`` are given and every sample has
+    image points. Repeated poses count once; poses whose AX = XB invariants or robot
+    corrections stand out are dropped and named (``drop_outliers``; at most
+    ``max_outlier_fraction`` of them), otherwise reported.
 
     Raises:
-        HandEyeInputError: a pre-solve check failed (too few poses, not metres,
+        HandEyeInputError: a pre-solve check failed (too few distinct poses, not metres,
             degenerate rotations, inverted inputs).
         HandEyeConsistencyError: no method gives a consistent target pose
             (``problems`` holds a diagnosis when one is found).
         HandEyeError: every method failed.
     """
     th = thresholds or Thresholds()
+    nm = noise or NoiseModel()
     samples = list(samples)
     labels = pose_labels(samples)
     samples = [replace(s, label=lab) for s, lab in zip(samples, labels, strict=True)]
-    problems, motion = check_inputs(samples, th, intrinsics)
+    distinct, repeats = merge_duplicates(samples, th) if len(samples) > 1 else (list(range(len(samples))), [])
+    work = [samples[k] for k in distinct]
+    problems, motion = check_inputs(work, replace(th, min_poses=0), intrinsics)
     if problems:
         raise HandEyeInputError("hand-eye inputs rejected before solving:", problems)
-    assert motion is not None
-    G = stack_poses([s.T_base_flange for s in samples])
-    C = stack_poses([s.T_camera_target for s in samples])
+    dropped: list[Dropped] = []
+    warnings: list[str] = [str(r) for r in repeats]
+    if motion is not None and len(work) > 2:
+        gross = gross_outliers(work, motion, th, nm)
+        gross = [replace(d, index=distinct[d.index]) for d in gross]
+        if gross and drop_outliers and len(gross) <= math.floor(th.max_outlier_fraction * len(work)):
+            dropped += [replace(d, reason=d.reason + ", dropped") for d in gross]
+        elif gross:
+            why = "more than allowed to drop" if drop_outliers else "dropping disabled"
+            warnings += [f"{d} (kept: {why})" for d in gross]
+    gone = {d.index for d in dropped}
+    use = [k for k in distinct if k not in gone]
+    _require_poses(len(use), th, repeats, dropped)
+    args = (intrinsics, methods, th, nm, refine, drop_outliers, adapt_noise)
+    return _solve(samples, use, repeats, dropped, warnings, *args)
+
+
+def _require_poses(n: int, th: Thresholds, repeats: Sequence[Dropped], dropped: Sequence[Dropped]) -> None:
+    if n >= th.min_poses:
+        return
+    notes = [str(d) for d in dropped]
+    if repeats:
+        notes.append(f"{len(repeats)} repeated pose(s) counted once: " + ", ".join(d.label for d in repeats))
+    extra = " distinct" if repeats else ""
+    raise HandEyeInputError(
+        "hand-eye inputs rejected before solving:",
+        [f"only {n}{extra} poses; need at least {th.min_poses} (15 or more is better)", *notes],
+    )
+
+
+def _solve(
+    samples: list[HandEyeSample],
+    use: list[int],
+    repeats: list[Dropped],
+    dropped: list[Dropped],
+    warnings: list[str],
+    intrinsics: Intrinsics | None,
+    methods: Sequence[str],
+    th: Thresholds,
+    nm: NoiseModel,
+    refine: bool,
+    drop_outliers: bool,
+    adapt_noise: bool,
+) -> HandEyeResult:
+    """The solve on ``samples[use]`` (the others are ``dropped`` or repeats); residuals of all."""
+    work = [samples[k] for k in use]
+    G = stack_poses([s.T_base_flange for s in work])
+    C = stack_poses([s.T_camera_target for s in work])
+    motion = motion_stats(G, C)
+    problems, _ = check_inputs(work, replace(th, min_poses=0), intrinsics)
+    if problems:
+        raise HandEyeInputError(
+            "hand-eye inputs rejected before solving:", [*problems, *(str(d) for d in dropped)]
+        )
     linear = solve_linear(G, C, methods)
     best = _best(linear)
     if best is None:
@@ -374,7 +470,7 @@ def solve_hand_eye(
             f"inconsistent inputs: the best method ({best.name}) leaves T_base_target spread by "
             f"{bc.rms_mm:.1f} mm / {bc.rms_deg:.2f} deg RMS across poses (a right calibration gives ~1 mm); "
             "the result would be wrong",
-            hints,
+            [*hints, *(str(d) for d in dropped)],
         )
     reach = float(np.linalg.norm(best.T_flange_camera[:3, 3]))
     if reach > th.max_hand_eye_translation_m:
@@ -387,16 +483,24 @@ def solve_hand_eye(
                 "and target2cam (solvePnP)"
             ],
         )
-
-    warnings: list[str] = []
-    X, T_bt = best.T_flange_camera, bc.T_base_target
-    do_refine = refine and intrinsics is not None and all(s.has_points for s in samples)
-    if refine and not do_refine:
-        warnings.append("not refined on reprojection error (no intrinsics or no image points)")
-    ref: Refinement | None = None
-    if do_refine:
+    warnings = list(warnings)
+    X_lin, B_lin = best.T_flange_camera, bc.T_base_target
+    # Leave-one-out of the best linear method: its prediction error and its jackknife covariance.
+    Xs_lin, Bs_lin = linear_loo(G, C, lambda g, c: _calibrate(g, c, best.name))
+    loo_lin = prediction_error(G, C, Xs_lin, Bs_lin)
+    _, std_t, std_r = jackknife(np.array([tangent(X_lin, Xk) for Xk in Xs_lin]))
+    X, T_bt, method, loo = X_lin, B_lin, best.name, loo_lin
+    do_joint = refine and intrinsics is not None and all(s.has_points for s in work)
+    if refine and not do_joint:
+        warnings.append(
+            "not refined by the joint estimate (no intrinsics or no image points): "
+            "the linear solution is used"
+        )
+    est: JointEstimate | None = None
+    flagged: set[int] = set()
+    if do_joint:
         assert intrinsics is not None
-        start = rms(reprojection_per_pose(samples, X, T_bt, intrinsics))
+        start = rms(reprojection_per_pose(work, X_lin, B_lin, intrinsics))
         if not start <= th.gross_reprojection_px:
             raise HandEyeConsistencyError(
                 f"the {best.name} solution does not reproject the detected points (RMS {start:.3g} px "
@@ -404,85 +508,84 @@ def solve_hand_eye(
                 [
                     "T_base_flange and T_camera_target may both be inverted (the solver then returns "
                     "T_base_target): pass gripper2base (FK) and target2cam (solvePnP)",
-                    "or the intrinsics are not the ones the points were detected with",
+                    *(str(d) for d in dropped),
                 ],
             )
-        ref = refine_reprojection(samples, X, T_bt, intrinsics)
-        moved_m, moved_rad = pose_error(X, ref.T_flange_camera)
-        if not ref.success:
-            warnings.append(f"refinement did not converge ({ref.message}); kept its last iterate")
+        est = fit_joint(JointProblem(work, intrinsics), X_lin, B_lin, nm, adapt=adapt_noise)
+        if not est.success:
+            warnings.append(f"joint estimate did not converge ({est.message}); kept its last iterate")
+        # Outliers among the poses: a robot correction of many sigma, or images that do not fit.
+        chi, px = est.robot_chi, est.per_pose_rms_px
+        bad = (chi > max(th.outlier_chi, th.outlier_factor * float(np.median(chi)))) | (
+            px > max(th.outlier_factor * float(np.median(px)), th.outlier_floor_px)
+        )
+        n_bad = int(np.count_nonzero(bad))
+        max_drop = math.floor(th.max_outlier_fraction * (len(use) + len(dropped))) - len(dropped)
+        if n_bad and drop_outliers and n_bad <= max_drop and len(use) - n_bad >= th.min_poses:
+            more = [
+                Dropped(
+                    use[k],
+                    work[k].label,
+                    f"robot pose off by {est.correction_mm[k]:.1f} mm / {est.correction_deg[k]:.2f} deg "
+                    f"({chi[k]:.1f} sigma), images {px[k]:.2f} px, dropped",
+                )
+                for k in np.flatnonzero(bad)
+            ]
+            keep = [u for u, b in zip(use, bad, strict=True) if not b]
+            return _solve(
+                samples,
+                keep,
+                repeats,
+                [*dropped, *more],
+                warnings,
+                intrinsics,
+                methods,
+                th,
+                nm,
+                refine,
+                False,
+                adapt_noise,
+            )
+        if n_bad:
+            flagged = {use[k] for k in np.flatnonzero(bad)}
+            why = "more than allowed to drop" if drop_outliers else "dropping disabled"
+            warnings.append(
+                f"{n_bad} outlier pose(s) kept ({why}): "
+                + ", ".join(work[k].label for k in np.flatnonzero(bad))
+            )
+        offsets, cov_model = jackknife_joint(est)
+        Xs_j, Bs_j = loo_poses(est, offsets)
+        loo_joint = prediction_error(G, C, Xs_j, Bs_j)
+        if loo_joint <= loo_lin:
+            X, T_bt, loo = est.T_flange_camera, est.T_base_target, loo_joint
+            method = f"{best.name} + joint estimate"
+            _, jk_t, jk_r = jackknife(offsets[:, :6])
+            # Honest 1 sigma: the larger of the jackknife and the noise model's.
+            std_t = max(jk_t, _trace_std(cov_model[3:, 3:]) * 1e3)
+            std_r = max(jk_r, math.degrees(_trace_std(cov_model[:3, :3])))
+        else:
+            warnings.append(
+                f"the joint estimate predicts left-out poses worse ({loo_joint:.2f} mm) than {best.name} "
+                f"({loo_lin:.2f} mm): {best.name} is used"
+            )
+        moved_m, moved_rad = pose_error(X_lin, est.T_flange_camera)
         if moved_m > 0.02 or moved_rad > math.radians(2.0):
             warnings.append(
-                f"refinement moved X by {moved_m * 1e3:.1f} mm / {math.degrees(moved_rad):.2f} deg "
-                f"from {best.name}: check the intrinsics"
+                f"the joint estimate moved X by {moved_m * 1e3:.1f} mm / {math.degrees(moved_rad):.2f} deg "
+                f"from {best.name}"
             )
-        X, T_bt = ref.T_flange_camera, ref.T_base_target
 
-    # Per-pose residuals under the current solution, and outliers.
-    dev_t, dev_r = deviation(G, C, X, T_bt)
-    reproj = ref.per_pose_rms_px if ref is not None else np.full(len(samples), np.nan)
-    if ref is not None:
-        thr = max(th.outlier_factor * float(np.median(reproj)), th.outlier_floor_px)
-        outlier = reproj > thr
-    else:
-        thr = max(th.outlier_factor * float(np.median(dev_t)), th.outlier_floor_mm)
-        outlier = dev_t > thr
-    n_out = int(np.count_nonzero(outlier))
-    max_drop = math.floor(th.max_outlier_fraction * len(samples))
-    if drop_outliers and 0 < n_out <= max_drop and len(samples) - n_out >= th.min_poses:
-        inliers = [s for s, o in zip(samples, outlier, strict=True) if not o]
-        sub = solve_hand_eye(
-            inliers, intrinsics=intrinsics, methods=methods, thresholds=th, refine=refine, drop_outliers=False
-        )
-        return _with_all_poses(sub, samples, outlier, intrinsics, G, C)
-    if n_out:
-        why = "more than allowed to drop" if drop_outliers else "dropping disabled"
-        warnings.append(
-            f"{n_out} outlier pose(s) kept ({why}): " + ", ".join(labels[k] for k in np.flatnonzero(outlier))
-        )
-
-    per_pose = tuple(
-        PoseResidual(
-            k, labels[k], float(reproj[k]), float(dev_t[k]), float(dev_r[k]), bool(outlier[k]), False
-        )
-        for k in range(len(samples))
-    )
-    final_c = consistency(G, C, X)
-    result = HandEyeResult(
-        T_flange_camera=X,
-        T_base_target=T_bt,
-        method=f"{best.name} + reprojection refinement" if ref is not None else best.name,
-        linear_method=best.name,
-        methods=tuple(linear),
-        consistency=final_c,
-        motion=motion,
-        per_pose=per_pose,
-        n_poses=len(samples),
-        reprojection_rms_px=ref.rms_px if ref is not None else float("nan"),
-        refined=ref is not None,
-        std_translation_mm=ref.std_translation_mm if ref is not None else float("nan"),
-        std_rotation_deg=ref.std_rotation_deg if ref is not None else float("nan"),
-        warnings=tuple(warnings),
-        thresholds=th,
-    )
-    return replace(result, problems=tuple(_quality_problems(result)))
-
-
-def _with_all_poses(
-    sub: HandEyeResult,
-    samples: Sequence[HandEyeSample],
-    outlier: np.ndarray,
-    intrinsics: Intrinsics | None,
-    G: np.ndarray,
-    C: np.ndarray,
-) -> HandEyeResult:
-    """``sub`` (solved on the inliers) with residuals of every pose, the outliers marked excluded."""
-    X, T_bt = sub.T_flange_camera, sub.T_base_target
-    dev_t, dev_r = deviation(G, C, X, T_bt)
-    if sub.refined and intrinsics is not None:
+    # Per-pose residuals of every sample under the final solution.
+    G_all = stack_poses([s.T_base_flange for s in samples])
+    C_all = stack_poses([s.T_camera_target for s in samples])
+    dev_t, dev_r = deviation(G_all, C_all, X, T_bt)
+    if est is not None and intrinsics is not None:
         reproj = reprojection_per_pose(samples, X, T_bt, intrinsics)
     else:
         reproj = np.full(len(samples), np.nan)
+    notes = {d.index: d.reason for d in dropped}
+    repeat_notes = {d.index: d.reason for d in repeats}
+    used = set(use)
     per_pose = tuple(
         PoseResidual(
             k,
@@ -490,35 +593,86 @@ def _with_all_poses(
             float(reproj[k]),
             float(dev_t[k]),
             float(dev_r[k]),
-            bool(outlier[k]),
-            bool(outlier[k]),
+            k in notes or k in flagged,
+            k not in used,
+            notes.get(k, repeat_notes.get(k, "")),
         )
         for k in range(len(samples))
     )
-    dropped = [samples[k].label for k in np.flatnonzero(outlier)]
-    warnings = (*sub.warnings, f"excluded {len(dropped)} outlier pose(s): {', '.join(dropped)}")
-    return replace(sub, per_pose=per_pose, warnings=warnings)
+    warnings += [str(d) for d in dropped]
+    final_c = consistency(G, C, X)
+    noise_used = est.noise if est is not None else nm
+    # The spread limit never falls below the configured noise model's (estimates can be tiny).
+    noise_lim = NoiseModel(
+        max(noise_used.robot_translation_m, nm.robot_translation_m),
+        max(noise_used.robot_rotation_rad, nm.robot_rotation_rad),
+        noise_used.pixel_sigma,
+    )
+    lim_mm, lim_deg = consistency_limits(work, X, noise_lim, th, intrinsics)
+    result = HandEyeResult(
+        T_flange_camera=X,
+        T_base_target=T_bt,
+        method=method,
+        linear_method=best.name,
+        methods=tuple(linear),
+        consistency=final_c,
+        motion=motion,
+        per_pose=per_pose,
+        n_poses=len(work),
+        reprojection_rms_px=est.rms_px if est is not None else float("nan"),
+        refined=est is not None,
+        std_translation_mm=std_t,
+        std_rotation_deg=std_r,
+        warnings=tuple(warnings),
+        thresholds=th,
+        noise=noise_used,
+        noise_configured=nm,
+        consistency_limit_mm=lim_mm,
+        consistency_limit_deg=lim_deg,
+        loo_error_mm=loo,
+        loo_linear_mm=loo_lin,
+        dropped=tuple(str(d) for d in dropped),
+    )
+    return replace(result, problems=tuple(_quality_problems(result)))
+
+
+def _trace_std(cov: np.ndarray) -> float:
+    return math.sqrt(max(float(np.trace(cov)), 0.0))
 
 
 def _quality_problems(r: HandEyeResult) -> list[str]:
     th, c = r.thresholds, r.consistency
     out = []
-    if c.rms_mm > th.max_consistency_mm:
+    if c.rms_mm > r.consistency_limit_mm:
         out.append(
-            f"T_base_target spreads by {c.rms_mm:.2f} mm RMS across poses (> {th.max_consistency_mm:g} mm)"
+            f"T_base_target spreads by {c.rms_mm:.2f} mm RMS across poses "
+            f"(> {r.consistency_limit_mm:.2f} mm, the noise model's bound for these poses)"
         )
-    if c.rms_deg > th.max_consistency_deg:
+    if c.rms_deg > r.consistency_limit_deg:
         out.append(
             f"T_base_target rotation spreads by {c.rms_deg:.3f} deg RMS across poses "
-            f"(> {th.max_consistency_deg:g} deg)"
+            f"(> {r.consistency_limit_deg:.3f} deg, the noise model's bound for these poses)"
         )
     if r.refined and not r.reprojection_rms_px <= th.max_reprojection_px:
         out.append(f"reprojection RMS {r.reprojection_rms_px:.2f} px (> {th.max_reprojection_px:g} px)")
-    if r.refined and not r.std_translation_mm <= th.max_std_mm:
+    f = th.max_robot_sigma_factor
+    nz, cfg = r.noise, r.noise_configured
+    if r.refined and (
+        r.noise.robot_translation_m > f * r.noise_configured.robot_translation_m * 1.0001
+        or r.noise.robot_rotation_rad > f * r.noise_configured.robot_rotation_rad * 1.0001
+    ):
+        out.append(
+            f"the robot poses disagree with the images by {nz.robot_translation_m * 1e3:.2f} mm / "
+            f"{math.degrees(nz.robot_rotation_rad):.3f} deg per pose (1 sigma), more than {f:g}x the "
+            f"noise model's {cfg.robot_translation_m * 1e3:.2f} mm / "
+            f"{math.degrees(cfg.robot_rotation_rad):.3f} deg: check the robot's kinematics and that it "
+            "stood still, or set --robot-sigma-mm/--robot-sigma-deg"
+        )
+    if not r.std_translation_mm <= th.max_std_mm:
         out.append(
             f"X is uncertain by {r.std_translation_mm:.2f} mm (1 sigma, > {th.max_std_mm:g} mm): add poses"
         )
-    if r.refined and not r.std_rotation_deg <= th.max_std_deg:
+    if not r.std_rotation_deg <= th.max_std_deg:
         out.append(
             f"X is uncertain by {r.std_rotation_deg:.3f} deg (1 sigma, > {th.max_std_deg:g} deg): add poses"
         )

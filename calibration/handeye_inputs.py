@@ -22,6 +22,7 @@ __all__ = [
     "HandEyeError",
     "HandEyeInputError",
     "HandEyeSample",
+    "NoiseModel",
     "Thresholds",
     "pose_labels",
     "rms",
@@ -56,6 +57,41 @@ class HandEyeSample:
         )
 
 
+#: Default robot pose noise of a Franka Panda (per axis, 1 sigma): the error of its forward
+#: kinematics as a flange pose, about 0.5 mm and 0.1 deg (absolute accuracy, not repeatability).
+PANDA_ROBOT_SIGMA_MM = 0.5
+PANDA_ROBOT_SIGMA_DEG = 0.1
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Measurement noise the joint estimate weights its residuals by (1 sigma, per axis).
+
+    ``robot_translation_m`` / ``robot_rotation_rad``: error of each FK flange pose
+    ``T_base_flange`` (m, rad; default: the Panda's, :data:`PANDA_ROBOT_SIGMA_MM` /
+    :data:`PANDA_ROBOT_SIGMA_DEG`); ``pixel_sigma``: detected image points (px; None = from
+    each image's own PnP fit).
+    """
+
+    robot_translation_m: float = PANDA_ROBOT_SIGMA_MM * 1e-3
+    robot_rotation_rad: float = PANDA_ROBOT_SIGMA_DEG * 3.141592653589793 / 180.0
+    pixel_sigma: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.robot_translation_m > 0 and self.robot_rotation_rad > 0):
+            raise ValueError(
+                "the robot pose noise must be > 0 (use a small value, e.g. 0.01 mm / 0.002 deg, "
+                "for an arm whose FK is nearly exact)"
+            )
+        if self.pixel_sigma is not None and not self.pixel_sigma > 0:
+            raise ValueError(f"pixel_sigma must be > 0 px, got {self.pixel_sigma}")
+
+    @classmethod
+    def from_mm_deg(cls, mm: float, deg: float, pixel_sigma: float | None = None) -> NoiseModel:
+        """The model from a robot sigma in mm and deg."""
+        return cls(mm * 1e-3, deg * 3.141592653589793 / 180.0, pixel_sigma)
+
+
 @dataclass(frozen=True)
 class Thresholds:
     """Limits of the pre-solve checks and of the quality verdict (SI plus mm/deg/px for residuals)."""
@@ -68,8 +104,12 @@ class Thresholds:
     max_angle_mismatch_deg: float = 2.0  # median |angle(A) - angle(B)| over pose pairs
     max_pitch_mismatch_mm: float = 20.0  # median |pitch(A) - pitch(B)| over pose pairs
     max_self_reprojection_px: float = 20.0  # a T_camera_target must reproject its own image points
-    max_consistency_mm: float = 5.0  # RMS spread of G_i X C_i (translation) for a good result
-    max_consistency_deg: float = 1.0  # ... and its rotation spread (planar PnP rotation noise dominates)
+    #: RMS spread of G_i X C_i for a good result (mm, deg); None = from the noise model and the
+    #: number of poses (:func:`calibration.handeye_uncertainty.consistency_limits`)
+    max_consistency_mm: float | None = None
+    max_consistency_deg: float | None = None
+    consistency_slack: float = 2.0  # the noise-model limit is this times its 99.9 % chi-square bound
+    max_robot_sigma_factor: float = 3.0  # robot sigma estimated from the data / configured: more is a problem
     gross_consistency_mm: float = 50.0  # beyond: the inputs are wrong, not noisy (raise)
     gross_consistency_deg: float = 5.0
     max_hand_eye_translation_m: float = 0.5  # a camera further from the flange is implausible (raise)
@@ -81,6 +121,11 @@ class Thresholds:
     outlier_floor_px: float = 1.0  # ... and > this (px)
     outlier_floor_mm: float = 2.0  # (consistency-based outliers when there are no image points)
     max_outlier_fraction: float = 0.2  # drop at most this fraction of the poses
+    outlier_chi: float = 6.0  # ... a pose whose robot correction is > this many sigma (6-D norm) too
+    outlier_floor_deg: float = 1.0  # pre-solve: a pose's median AX = XB rotation mismatch above this ...
+    outlier_floor_mm_screen: float = 5.0  # ... or its screw-pitch mismatch above this (and the factor^2)
+    duplicate_mm: float = 1.0  # flange poses closer than this and ...
+    duplicate_deg: float = 0.5  # ... this are the same pose (counted once)
 
 
 class HandEyeError(ValueError):

@@ -12,6 +12,7 @@ guess), and orders them to keep the travel between poses short.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +86,17 @@ def _board_visible(
     )
 
 
+def _near(T: np.ndarray, others: Sequence[np.ndarray], mm: float, deg: float) -> bool:
+    """Whether ``T`` is within ``mm`` and ``deg`` of one of ``others`` (all 4x4, m)."""
+    for other in others:
+        P = np.asarray(other, dtype=np.float64)
+        dt = float(np.linalg.norm(P[:3, 3] - T[:3, 3])) * 1e3
+        ang = float(np.degrees(np.linalg.norm(Rotation.from_matrix(P[:3, :3].T @ T[:3, :3]).as_rotvec())))
+        if dt < mm and ang < deg:
+            return True
+    return False
+
+
 def describe_move(T_camera0_camera: np.ndarray) -> str:
     """Operator hint for a camera pose relative to the start pose (camera axes: x right, y down, z ahead)."""
     t = T_camera0_camera[:3, 3] * 100.0
@@ -116,8 +128,16 @@ def plan_poses(
     max_joint_travel_rad: float = 1.5,
     image_margin: float = 0.03,
     max_candidates_factor: int = 6,
+    avoid: Sequence[np.ndarray] = (),
+    avoid_mm: float = 10.0,
+    avoid_deg: float = 3.0,
 ) -> list[PlannedPose]:
-    """Up to ``n`` reachable poses that keep the board in view (see module doc), short-travel order."""
+    """Up to ``n`` reachable poses that keep the board in view (see module doc), short-travel order.
+
+    ``avoid``: flange poses ``T_base_flange`` already recorded (4x4, m, e.g. of a resumed
+    session); a candidate within ``avoid_mm`` and ``avoid_deg`` of one of them, or of an
+    already chosen pose, is skipped, so a resumed session adds new poses.
+    """
     q0 = np.asarray(q0, dtype=np.float64)
     X = np.asarray(T_flange_camera_guess, dtype=np.float64)
     lo, hi = np.asarray(q_min) + joint_margin_rad, np.asarray(q_max) - joint_margin_rad
@@ -150,6 +170,8 @@ def plan_poses(
         if dt > 1e-3 or dr > np.radians(0.5) or np.max(np.abs(q - q0)) > max_joint_travel_rad:
             continue
         T_bf = kinematics.fk(q)
+        if _near(T_bf, [*avoid, *(p.T_base_flange for p in found)], avoid_mm, avoid_deg):
+            continue
         T_bc = compose(T_bf, X)
         if not _board_visible(compose(invert(T_bc), T_base_target), target, intrinsics, image_margin):
             continue

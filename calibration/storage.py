@@ -96,6 +96,8 @@ REQUIRED_RESIDUALS: dict[str, str] = {
     "consistency_rms_deg": "max_consistency_deg",
     "reprojection_rms_px": "max_reprojection_px",
 }
+#: Limits of a file that records none (older files): the spread a Panda's FK error allows.
+FALLBACK_LIMITS: dict[str, float] = {"max_consistency_mm": 5.0, "max_consistency_deg": 1.0}
 OPTIONAL_RESIDUALS: dict[str, str] = {
     "std_translation_mm": "max_std_mm",
     "std_rotation_deg": "max_std_deg",
@@ -270,8 +272,8 @@ def hand_eye_document(
         "n_excluded": len(result.excluded),
         "residuals": _plain(result.residuals()),
         "thresholds": {
-            "max_consistency_mm": th.max_consistency_mm,
-            "max_consistency_deg": th.max_consistency_deg,
+            "max_consistency_mm": round(result.consistency_limit_mm, 4),
+            "max_consistency_deg": round(result.consistency_limit_deg, 5),
             "max_reprojection_px": th.max_reprojection_px,
             "max_std_mm": th.max_std_mm,
             "max_std_deg": th.max_std_deg,
@@ -429,6 +431,11 @@ def _document_problems(
     for key, limit_name in (*REQUIRED_RESIDUALS.items(), *OPTIONAL_RESIDUALS.items()):
         value = res.get(key)
         limit = getattr(th, limit_name)
+        if limit is None:  # the noise-model limit the solve recorded, else the fallback
+            recorded = doc.get("thresholds")
+            rec = recorded.get(limit_name) if isinstance(recorded, Mapping) else None
+            ok_rec = isinstance(rec, (int, float)) and not isinstance(rec, bool) and math.isfinite(rec)
+            limit = float(rec) if ok_rec else FALLBACK_LIMITS[limit_name]
         if value is None:
             if key in REQUIRED_RESIDUALS:
                 problems.append(f"residuals.{key}: missing")

@@ -31,7 +31,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from calibration.handeye import DEFAULT_METHODS, HandEyeResult, solve_hand_eye
-from calibration.handeye_inputs import HandEyeError, HandEyeSample, Thresholds
+from calibration.handeye_inputs import HandEyeError, HandEyeSample, NoiseModel, Thresholds
 from calibration.motion import move_to
 from calibration.poses import PlannedPose, plan_poses
 from calibration.storage import CalibrationSession, SessionSample, hand_eye_document, save_hand_eye
@@ -120,6 +120,7 @@ class WizardOptions:
     return_to_start: bool = True
     methods: tuple[str, ...] = DEFAULT_METHODS
     thresholds: Thresholds = field(default_factory=Thresholds)
+    noise: NoiseModel = field(default_factory=NoiseModel)  # robot pose noise of the joint estimate
     force: bool = False  # write the output file even when the result misses a quality threshold
     extra: dict[str, Any] = field(default_factory=dict)  # recorded in session.yaml
 
@@ -209,6 +210,7 @@ def solve_session(
     drop_outliers: bool = True,
     fk: Callable[[np.ndarray], np.ndarray] | None = None,
     write: bool = True,
+    noise: NoiseModel | None = None,
 ) -> SessionSolve:
     """Detect the board in every saved image of a session and solve the hand-eye calibration.
 
@@ -250,6 +252,7 @@ def solve_session(
             thresholds=thresholds,
             refine=refine,
             drop_outliers=drop_outliers,
+            noise=noise,
         )
     except HandEyeError as exc:
         if write:
@@ -448,8 +451,19 @@ def run_wizard(
         extra={"mode": "manual" if opt.manual else "auto", "T_flange_camera_guess": X_guess, **opt.extra},
         resume=opt.resume,
     )
-    before = len(session.samples())
+    earlier = session.samples()
+    before = len(earlier)
     con.say(f"session {session.path} ({before} earlier samples)" if before else f"session {session.path}")
+    result = WizardResult(session.path, 0)
+    need = opt.thresholds.min_poses
+    if opt.n_poses + 1 + before < need:  # + the start pose
+        result.error = (
+            f"{opt.n_poses} poses (+ the start pose{f' + {before} earlier samples' if before else ''}) "
+            f"cannot reach the {need} the solve needs: ask for {need - 1 - before} or more (15 is better); "
+            "nothing moved"
+        )
+        con.say(result.error)
+        return result
     con.say(f"target: {spec.describe()}; camera {camera.info().model} ({camera.info().serial})")
     intr = camera.intrinsics
     if intr.model == "inverse_brown_conrady" and any(intr.coeffs):
@@ -459,7 +473,6 @@ def run_wizard(
         )
     fk = kinematics.fk
     wiz = _Wizard(camera, robot, fk, kinematics, tgt, session, opt, con)
-    result = WizardResult(session.path, 0)
 
     det0 = wiz.start_pose()
     if det0 is None or det0.T_camera_target is None:
@@ -469,7 +482,8 @@ def run_wizard(
         return result
     q0 = robot.state().q.copy()
     lim = robot.limits
-    rng = np.random.default_rng(opt.seed)
+    # A resumed session gets new poses: another random stream, and none near a recorded pose.
+    rng = np.random.default_rng([opt.seed, before]) if before else np.random.default_rng(opt.seed)
     plan = plan_poses(
         kinematics,
         q0,
@@ -484,8 +498,19 @@ def run_wizard(
         min_tilt_deg=opt.min_tilt_deg,
         max_tilt_deg=opt.max_tilt_deg,
         max_roll_deg=opt.max_roll_deg,
+        avoid=[smp.T_base_flange for smp in earlier],
     )
     con.say(f"planned {len(plan)} poses (asked for {opt.n_poses})")
+    if len(plan) + wiz.n_captured + before < need:
+        result.error = (
+            f"only {len(plan)} reachable poses with the board in view "
+            f"(+ {wiz.n_captured + before} captured): "
+            f"fewer than the {need} the solve needs; move the start pose to the middle of the workspace "
+            "and the board about 0.4 m away. Nothing moved"
+        )
+        con.say(result.error)
+        result.n_captured = wiz.n_captured
+        return result
     if (
         not opt.manual
         and confirm_motion is not None
@@ -521,7 +546,7 @@ def run_wizard(
         f"{counts['rejected']} rejected, {counts['skipped']} skipped); solving..."
     )
     try:
-        solved = solve_session(session.path, thresholds=opt.thresholds, methods=opt.methods)
+        solved = solve_session(session.path, thresholds=opt.thresholds, methods=opt.methods, noise=opt.noise)
     except HandEyeError as exc:
         result.error = str(exc)
         con.say(f"calibration FAILED: {exc}")

@@ -19,6 +19,7 @@ BENCHMARKS: dict[str, str] = {
     "sim": "MuJoCo world: render ms per frame, physics steps/s, real-time factor",
     "perception": "pose accuracy and latency of the perception pipelines on rendered frames",
     "servo": "servo convergence, time-optimal ratio, smoother cost and 1 kHz jitter",
+    "calibration": "hand-eye accuracy vs OpenCV's five methods on noisy synthetic data, 1-sigma coverage",
 }
 
 

@@ -35,7 +35,7 @@ import numpy as np
 from pydantic import ValidationError
 
 if TYPE_CHECKING:
-    from calibration.handeye_inputs import Thresholds
+    from calibration.handeye_inputs import NoiseModel, Thresholds
     from calibration.target import TargetSpec
 
 #: Error of the initial hand-eye guess in synthetic mode (m, rad): the wizard must not need the truth.
@@ -87,6 +87,15 @@ def _thresholds(args: argparse.Namespace) -> Thresholds:
     )
 
 
+def _noise(args: argparse.Namespace) -> NoiseModel:
+    from calibration.handeye_inputs import NoiseModel
+
+    try:
+        return NoiseModel.from_mm_deg(args.robot_sigma_mm, args.robot_sigma_deg)
+    except ValueError as exc:
+        raise SystemExit(f"rgbd-servo calibrate: {exc}") from None
+
+
 def _add_output_args(p: argparse.ArgumentParser) -> None:
     """``--output``/``--force`` of the commands that write a hand-eye file (the wizard and ``solve``)."""
     p.add_argument("--output", type=Path, help="hand-eye file to write when the result is good")
@@ -96,16 +105,29 @@ def _add_output_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_quality_args(p: argparse.ArgumentParser) -> None:
-    from calibration.handeye_inputs import Thresholds
+    from calibration.handeye_inputs import PANDA_ROBOT_SIGMA_DEG, PANDA_ROBOT_SIGMA_MM, Thresholds
 
     d = Thresholds()
+    n = p.add_argument_group("noise model (weights of the joint estimate; the data refine it)")
+    n.add_argument(
+        "--robot-sigma-mm",
+        type=float,
+        default=PANDA_ROBOT_SIGMA_MM,
+        help=f"FK flange pose error per axis, 1 sigma, mm (default {PANDA_ROBOT_SIGMA_MM:g}: a Panda)",
+    )
+    n.add_argument(
+        "--robot-sigma-deg",
+        type=float,
+        default=PANDA_ROBOT_SIGMA_DEG,
+        help=f"FK flange rotation error per axis, 1 sigma, deg (default {PANDA_ROBOT_SIGMA_DEG:g}: a Panda)",
+    )
     g = p.add_argument_group("quality thresholds")
     g.add_argument("--min-poses", type=int, default=d.min_poses, help=f"fewest poses (default {d.min_poses})")
     g.add_argument(
         "--max-consistency-mm",
         type=float,
         default=d.max_consistency_mm,
-        help=f"largest RMS spread of T_base_target, mm (default {d.max_consistency_mm:g})",
+        help="largest RMS spread of T_base_target, mm (default: from the noise model and the poses)",
     )
     g.add_argument(
         "--max-reprojection-px",
@@ -155,6 +177,16 @@ def _run_wizard(args: argparse.Namespace) -> int:
     if args.resume and not (session_dir / CalibrationSession.META).exists():
         print(f"rgbd-servo calibrate: --resume: {session_dir} holds no session", file=sys.stderr)
         return 2
+    earlier = len(CalibrationSession.open(session_dir).samples()) if args.resume else 0
+    if args.poses + 1 + earlier < args.min_poses:  # the start pose is captured too
+        print(
+            f"rgbd-servo calibrate: --poses {args.poses} gives at most {args.poses + 1 + earlier} poses "
+            f"(start pose{f', {earlier} earlier samples' if earlier else ''}); the solve needs "
+            f"{args.min_poses}: use --poses {args.min_poses - 1 - earlier} or more (15 is better). "
+            "Nothing moved",
+            file=sys.stderr,
+        )
+        return 2
     console = StdConsole()
     options = WizardOptions(
         n_poses=args.poses,
@@ -165,6 +197,7 @@ def _run_wizard(args: argparse.Namespace) -> int:
         seed=args.seed,
         resume=args.resume,
         thresholds=_thresholds(args),
+        noise=_noise(args),
         force=args.force,
         extra={"config": cfg.source, "synthetic": synthetic},
     )
@@ -243,6 +276,7 @@ def _run_solve(args: argparse.Namespace) -> int:
         solved = solve_session(
             args.dir,
             thresholds=_thresholds(args),
+            noise=_noise(args),
             refine=not args.no_refine,
             drop_outliers=not args.keep_outliers,
         )

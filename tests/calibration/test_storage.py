@@ -55,7 +55,7 @@ def test_round_trip_is_exact_and_readable_by_the_config(tmp_path: Path, document
     assert cal.calibrated and cal.camera_serial == CAM.serial
     assert cal.intrinsics == INTR
     assert cal.residuals == document["residuals"]
-    assert cal.metadata["n_poses"] == 15 and cal.metadata["method"].endswith("reprojection refinement")
+    assert cal.metadata["n_poses"] == 15 and cal.metadata["method"].endswith("joint estimate")
     assert len(cal.metadata["per_pose"]) == 15 and cal.metadata["target"] == TargetSpec().model_dump()
     assert check_hand_eye_file(path) == []
     assert check_hand_eye_file(path, intrinsics=INTR, camera_serial=CAM.serial) == []
@@ -104,7 +104,7 @@ def _rot(deg: float) -> list[list[float]]:
         ({"T_flange_camera": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]}, "last row"),
         ({"calibrated": False}, "nominal value"),
         ({"residuals": None}, "residuals: missing"),
-        ({"residuals": {"consistency_rms_mm": 12.0}}, "consistency_rms_mm: 12 exceeds 5"),
+        ({"residuals": {"consistency_rms_mm": 12.0}}, "consistency_rms_mm: 12 exceeds"),
         (
             {"residuals": {"consistency_rms_mm": 0.5, "consistency_rms_deg": 0.1}},
             "reprojection_rms_px: missing",

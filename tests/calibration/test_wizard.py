@@ -233,32 +233,81 @@ def test_wizard_without_the_board_in_view(tmp_path: Path, kin: PandaKinematics) 
     assert len(CalibrationSession.open(tmp_path / "s").samples()) == 1  # the failed capture is still kept
 
 
-def test_wizard_reports_a_failed_solve(tmp_path: Path, kin: PandaKinematics) -> None:
+def test_too_few_poses_are_refused_before_anything_moves(tmp_path: Path, kin: PandaKinematics) -> None:
     robot = _open_mock_robot()
-    options = WizardOptions(n_poses=4, **FAST)
-    res, con = _run_wizard(robot, tmp_path / "s", kin, options=options, output=tmp_path / "he.yaml")
-    assert res.solve is None and "only 5 poses" in res.error
+    options = WizardOptions(n_poses=5, **FAST)
+    res, _ = _run_wizard(robot, tmp_path / "s", kin, options=options, output=tmp_path / "he.yaml")
+    assert res.solve is None and "cannot reach the 8" in res.error and "nothing moved" in res.error
+    assert robot.commands_executed == 0 and res.n_captured == 0
+    assert not (tmp_path / "he.yaml").exists()
+
+
+def test_cli_refuses_too_few_poses_before_anything_moves(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["calibrate", "--config", "mock", "--session", str(tmp_path / "s"), "--poses", "5"]
+    assert _cli(argv) == 2
+    err = capsys.readouterr().err
+    assert "--poses 5" in err and "Nothing moved" in err and "Traceback" not in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_wizard_reports_a_failed_solve(tmp_path: Path, kin: PandaKinematics) -> None:
+    """Enough poses planned, but one skipped by the operator: the solve refuses 7, --resume is advised."""
+    robot = _open_mock_robot()
+    op = Operator(robot, skip=3)
+    options = WizardOptions(n_poses=7, manual=True, seed=1)
+    res, _ = _run_wizard(robot, tmp_path / "s", kin, op, options=options, output=tmp_path / "he.yaml")
+    assert res.solve is None and "only 7 poses; need at least 8" in res.error, op.text
     assert not (tmp_path / "he.yaml").exists()
     assert "FAILED" in (tmp_path / "s" / "report.txt").read_text()
-    assert "--resume" in con.text
+    assert "--resume" in op.text
 
 
-def test_wizard_on_the_mujoco_arm(
+def test_wizard_on_the_mujoco_arm_with_fk_errors(
     tmp_path: Path, kin: PandaKinematics, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Same, with the simulated Panda's servos (lag, settling) moving the camera."""
+    """The simulated Panda's servos (lag, settling) move the camera; the board is rendered from an arm
+    whose kinematic parameters differ from the nominal model the solver gets (joint offsets 0.1 deg,
+    link placements 0.5 mm / 0.05 deg), as on real hardware. The result must still be close and no
+    worse than the best OpenCV method on the same data."""
     pytest.importorskip("mujoco")
     monkeypatch.setenv("MUJOCO_GL", "egl")
+    from calibration.handeye import solve_linear
+    from calibration.kinematic_error import perturbed_kinematics
     from drivers.device import BackendContext
     from drivers.mujoco.robot import MujocoRobot
 
+    real = perturbed_kinematics(kin, np.random.default_rng(5))
     with MujocoRobot(None, BackendContext()) as robot:
-        res, con = _run_wizard(robot, tmp_path / "s", kin, options=WizardOptions(n_poses=10, seed=2, **FAST))
+        target = CalibrationTarget()
+        rig = SyntheticRig.facing_board(X_TRUE, robot.state().q, real.fk, target)  # rendered by the real arm
+        camera = rig.camera(robot, target=target)
+        camera.open()
+        console = ScriptedConsole()
+        res = run_wizard(
+            camera,
+            robot,
+            tmp_path / "s",
+            kinematics=kin,  # the solver's nominal FK
+            T_flange_camera_guess=X_GUESS,
+            console=console,
+            options=WizardOptions(n_poses=14, seed=2, **FAST),
+        )
         assert robot.error() is None
-    assert res.ok, con.text
-    et, er = _err(X_TRUE, res.solve.result.T_flange_camera)
-    print(f"wizard (auto, MuJoCo arm): error {et:.3f} mm / {er:.4f} deg")
-    assert et < 0.5 and er < 0.05
+    assert res.solve is not None, console.text
+    r = res.solve.result
+    et, er = _err(X_TRUE, r.T_flange_camera)
+    samples_G = [s.T_base_flange for s in res.solve.session.samples()]
+    dets = [m for m in (s.meta["detection"] for s in res.solve.session.samples())]
+    C = [np.array(d["T_camera_target"]) for d in dets]
+    cv = [_err(X_TRUE, m.T_flange_camera) for m in solve_linear(samples_G, C) if m.ok]
+    best_t, best_r = min(e[0] for e in cv), min(e[1] for e in cv)
+    print(
+        f"wizard (MuJoCo arm, FK errors): {et:.3f} mm / {er:.4f} deg; best OpenCV {best_t:.3f} / {best_r:.4f}"
+    )
+    assert et < 5.0 and er < 0.5, r.summary()  # the FK errors move the best X by a few mm
+    assert et <= 1.1 * best_t + 0.1 and er <= 1.1 * best_r + 0.01, r.summary()
 
 
 # -- CLI ------------------------------------------------------------------------------------------
@@ -317,6 +366,11 @@ def test_cli_wizard_on_the_mock_config(tmp_path: Path, capsys: pytest.CaptureFix
     assert check_hand_eye_file(out) == []
     # --resume adds poses to the same session; the board options must match the recorded target.
     assert _cli([*argv, "--resume", "--poses", "2", "--seed", "1"]) == 0
-    assert len(CalibrationSession.open(tmp_path / "s").samples()) == 9 + 3
+    samples = CalibrationSession.open(tmp_path / "s").samples()
+    assert len(samples) == 9 + 3
+    # --resume proposes new poses: none of the two new planned poses repeats an earlier one.
+    first = np.array([s.T_base_flange[:3, 3] for s in samples[:9]])
+    for s in samples[10:]:
+        assert np.min(np.linalg.norm(first - s.T_base_flange[:3, 3], axis=1)) > 0.005
     with pytest.raises(SystemExit):
         _cli(["calibrate", "--squares", "7by5"])
