@@ -18,6 +18,7 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from drivers.device import BackendParams
 from drivers.mujoco.cameras import BaslerModel, SR300Model, StereoModel
+from drivers.mujoco.stereo_task import StereoTaskParams
 from drivers.transforms import T_from_xyz_rpy, validate_T
 from drivers.types import DEFAULT_TARGET, PANDA_LIMITS, PANDA_Q_READY
 
@@ -240,6 +241,9 @@ class WorldParams(BackendParams):
     agv: AGVParams = Field(default_factory=AGVParams, description="the AGV carrying the block")
     distractors: DistractorParams = Field(default_factory=DistractorParams, description="clutter")
     lighting: LightingParams = Field(default_factory=LightingParams, description="lights")
+    stereo_task: StereoTaskParams = Field(
+        default_factory=StereoTaskParams, description="paper 2's coloured cylinders and gripper marker"
+    )
 
     @field_validator("T_flange_camera", mode="before")
     @classmethod

@@ -32,6 +32,7 @@ import numpy as np
 from drivers.mujoco.cameras import CAMERA_NAMES, apply_intrinsics, mujoco_cam_pose, quat_wxyz_from_R
 from drivers.mujoco.panda_mjcf import COLLIDE_ARM, COLLIDE_SCENE, add_arm_actuators, panda_spec
 from drivers.mujoco.params import WorldParams
+from drivers.mujoco.stereo_task import add_stereo_task
 from drivers.panda_model import FLANGE_LINK
 from drivers.types import Intrinsics
 
@@ -326,6 +327,7 @@ def build_spec(p: WorldParams, rng: np.random.Generator) -> mujoco.MjSpec:
     _add_distractors(spec, p)
     _add_lights(spec, p, rng)
     _add_cameras(spec, p)
+    add_stereo_task(spec, p.stereo_task, _rgba)
     matte = spec.add_material()
     matte.name = "matte"
     matte.specular = 0.15

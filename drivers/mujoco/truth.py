@@ -91,6 +91,16 @@ class Truth:
         """Pose of the block (centre, edge axes) in the base frame."""
         return self._T_base_body(self._w.ids.target_body)
 
+    def p_base_stereo_object(self, name: str) -> np.ndarray:
+        """Centre (m, base frame) of the cylinder ``name`` of ``sim.stereo_task`` (static)."""
+        return self._w.params.stereo_task.object(name).centre()
+
+    def p_base_marker(self) -> np.ndarray:
+        """Centre (m, base frame) of the gripper marker of ``sim.stereo_task``: FK and its offset."""
+        offset = np.asarray(self._w.params.stereo_task.marker.offset, dtype=np.float64)
+        T = self.T_base_flange()
+        return T[:3, :3] @ offset + T[:3, 3]
+
     def T_camera_object(self, camera: str = "sr300") -> np.ndarray:
         """Pose of the block in the optical frame of ``camera``."""
         with self._w.lock:
