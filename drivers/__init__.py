@@ -2,7 +2,7 @@
 
 Public API::
 
-    from drivers import Camera, Robot, AGV, Frame, Intrinsics, RobotLimits, PANDA_LIMITS
+    from drivers import Camera, Robot, PositionRobot, AGV, Frame, Intrinsics, RobotLimits, PANDA_LIMITS
     from drivers import registry        # registry.resolve("camera", "sr300")
     from drivers.errors import DeviceNotFound, FrameTimeout, DeviceDisconnected
 
@@ -24,7 +24,7 @@ from drivers.errors import (
     ProtocolError,
     RobotError,
 )
-from drivers.robot import Robot
+from drivers.robot import PositionRobot, Robot
 from drivers.types import (
     DEFAULT_TARGET,
     PANDA_CARTESIAN_LIMITS,
@@ -67,6 +67,7 @@ __all__ = [
     "Intrinsics",
     "LimitViolation",
     "NotActive",
+    "PositionRobot",
     "ProtocolError",
     "Robot",
     "RobotError",

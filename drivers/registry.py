@@ -120,6 +120,7 @@ ROBOTS: Registry[type[Device]] = Registry(
         "mujoco": "drivers.mujoco.robot:MujocoRobot",
         "panda": "drivers.franka:PandaRobot",
         "fr3": "drivers.franka:FR3Robot",
+        "ssc32": "drivers.ssc32:SSC32Robot",
     },
 )
 #: Target-carrier backends (``agv.backend``).

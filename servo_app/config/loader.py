@@ -226,10 +226,22 @@ def _cross_rules(
                 f"got {cfg.run.clock!r}; expected 'realtime' with the real robot backend {rb!r}",
             )
         rate = cfg.servo.smoother.control_rate_hz
-        if rate != 1000.0:
+        robot_cls = cfg.robot.backend_class()
+        period = (
+            robot_cls.control_period_of(devices.get("robot"))
+            if hasattr(robot_cls, "control_period_of")
+            else 1e-3
+        )
+        expected = 1.0 / period
+        if abs(rate - expected) > 1e-6 * expected:
+            why = (
+                "libfranka's fixed rate"
+                if abs(expected - 1000.0) < 1e-6
+                else f"1 / the {rb!r} arm's control period"
+            )
             add(
                 ("servo", "smoother", "control_rate_hz"),
-                f"got {rate}; expected 1000 Hz (libfranka's fixed rate) with backend {rb!r}",
+                f"got {rate}; expected {expected:g} Hz ({why}) with backend {rb!r}",
             )
         if cfg.hand_eye is None:
             add(

@@ -4,7 +4,8 @@
 * ``franky_sim``: franky-sim, a MuJoCo FR3 speaking the libfranka protocol (module scope);
 * ``sr300_scene``: a ``.bag`` recorded through a librealsense ``software_device`` (module scope);
 * ``basler_rgb_dir``: PNGs for pylon's camera emulator to serve (module scope);
-* ``agv_firmware``: the reference AGV firmware on a real pseudo-terminal.
+* ``agv_firmware``: the reference AGV firmware on a real pseudo-terminal;
+* ``ssc32_board``: the SSC-32 emulator on a real pseudo-terminal.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from tests.fakes.agv_link import FIRMWARE_WATCHDOG_S, FirmwareOnPty, RecordingLi
 from tests.fakes.basler_images import rgb_images, write_rgb_pngs
 from tests.fakes.libfranka import FakeLibfranka
 from tests.fakes.realsense_scene import FPS, INTR, sr300_scene_frames
+from tests.fakes.ssc32_link import EmulatorOnPty, start_emulator
 
 
 @pytest.fixture
@@ -99,3 +101,11 @@ def agv_firmware() -> Iterator[FirmwareOnPty]:
     yield FirmwareOnPty(sim, pty, link)
     sim.close()
     pty.close_slave()
+
+
+@pytest.fixture
+def ssc32_board() -> Iterator[EmulatorOnPty]:
+    """The SSC-32 emulator running on a pty master (a board just powered up: no pulses)."""
+    board = start_emulator()
+    yield board
+    board.close()

@@ -25,6 +25,7 @@ _REQUIRED = {
     ("robot", "panda"): {"ip": "x"},
     ("robot", "fr3"): {"ip": "x"},
     ("agv", "agv-serial"): {"port": "x"},
+    ("robot", "ssc32"): {"port": "x"},
 }
 
 #: Values of the wrong type a lax model would convert, per scalar type.

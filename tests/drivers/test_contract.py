@@ -29,11 +29,13 @@ from drivers.mujoco.camera import MujocoCamera
 from drivers.mujoco.robot import MujocoRobot
 from drivers.realsense import SR300Camera
 from drivers.robot import Robot
+from drivers.ssc32 import SSC32Robot
 from drivers.types import DeviceInfo
 from tests.fakes.agv_link import serial_agv_params
 from tests.fakes.contract_rigs import CASES, HARDWARE, KIND_BASE, Rig, params_of, rig_fixture
 from tests.fakes.libfranka import PANDA_FAKE_PARAMS
 from tests.fakes.mujoco_context import mujoco_context
+from tests.fakes.ssc32_link import ssc32_params
 
 vendor = pytest.mark.vendor
 
@@ -146,6 +148,12 @@ FAILED_OPENS: list[Any] = [
         lambda r: FR3Robot(FR3Robot.Params(ip="127.0.213.7", realtime_config="ignore")),
         DeviceNotFound,
         id="robot-fr3",
+        marks=vendor,
+    ),
+    pytest.param(
+        lambda r: SSC32Robot(ssc32_params("/dev/ttyDOES_NOT_EXIST")),
+        DeviceNotFound,
+        id="robot-ssc32",
         marks=vendor,
     ),
     pytest.param(

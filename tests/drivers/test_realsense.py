@@ -117,7 +117,9 @@ def test_repeat_playback_keeps_indices_monotonic(sr300_scene):
         frames = [cam.read(timeout=2.0) for _ in range(2 * N + 2)]
     idx = [f.index for f in frames]
     assert all(a < b for a, b in itertools.pairwise(idx))
-    assert np.array_equal(frames[N].color, color[0])  # second pass starts over
+    # which recorded frame each read shows (a loaded machine may skip one: read() keeps the newest)
+    shown = [next(k for k, c in enumerate(color) if np.array_equal(f.color, c)) for f in frames]
+    assert any(b < a for a, b in itertools.pairwise(shown)), f"no second pass in {shown}"
 
 
 def test_distortion_and_depth_intrinsics_round_trip(tmp_path):

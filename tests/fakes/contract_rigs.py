@@ -20,6 +20,8 @@ robot      panda         ``PandaRobot`` over the fake ``panda_py`` (``fake_libfr
                          libfranka 0.9 cannot run here), stepped in lockstep
 robot      fr3           ``FR3Robot`` (pylibfranka) against franky-sim (``franky_sim``),
                          paced by the robot's own 1 kHz cycle                  [vendor, slow]
+robot      ssc32         ``SSC32Robot`` (position set-points) over a real pty to
+                         ``drivers.ssc32_emulator`` (``ssc32_board``)                 [vendor]
 agv        mock          unicycle mock AGV (mock clock)
 agv        mujoco        simulated AGV of a lockstep ``SimWorld``
 agv        agv-serial    ``SerialAGV`` over a real pty to ``drivers.agv_firmware_sim``
@@ -63,14 +65,22 @@ from drivers.mujoco.robot import MujocoRobot
 from drivers.mujoco.world import shared_world
 from drivers.realsense import SR300Camera
 from drivers.robot import Robot
+from drivers.ssc32 import SSC32Robot
 from drivers.types import AGVOdometry, Frame, RobotState
 from tests.fakes.agv_link import serial_agv_params
 from tests.fakes.libfranka import PANDA_FAKE_PARAMS
 from tests.fakes.mujoco_context import mujoco_context
 from tests.fakes.realsense_scene import INVALID_PX as SR300_INVALID_PX
+from tests.fakes.ssc32_link import ssc32_params
 
 KIND_BASE = {"camera": Camera, "robot": Robot, "agv": AGV}
-HARDWARE = {("camera", "sr300"), ("camera", "basler"), ("robot", "panda"), ("robot", "fr3")}
+HARDWARE = {
+    ("camera", "sr300"),
+    ("camera", "basler"),
+    ("robot", "panda"),
+    ("robot", "fr3"),
+    ("robot", "ssc32"),
+}
 
 vendor = pytest.mark.vendor
 
@@ -86,6 +96,7 @@ CASES: list[tuple[str, str, str, tuple[pytest.MarkDecorator, ...]]] = [
     ("robot", "mujoco", "mujoco", ()),
     ("robot", "panda", "panda", ()),
     ("robot", "fr3", "fr3", (vendor, pytest.mark.slow)),
+    ("robot", "ssc32", "ssc32", (vendor,)),
     ("agv", "mock", "mock", ()),
     ("agv", "mujoco", "mujoco", ()),
     ("agv", "agv-serial", "agv-serial", (vendor,)),
@@ -331,6 +342,12 @@ def _robot_rig(case: str, request: pytest.FixtureRequest) -> RobotRig:
             stream=_fr3_stream,
             idle=_sleep,
             reached=lambda r: r.stream_stats().pushed + int(r.motion_active),
+        )
+    if case == "ssc32":
+        board = request.getfixturevalue("ssc32_board")
+        # the robot writes group moves only: the board's count of them is what reached the arm
+        return RobotRig(
+            case, ssc32_params(board.path), SSC32Robot, idle=_sleep, reached=lambda r: board.emu.moves
         )
     raise AssertionError(case)
 
