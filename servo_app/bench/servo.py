@@ -19,6 +19,10 @@ Sections of the result:
   truth, mean and max, mm and deg; and the servo estimate's), with velocity
   feed-forward and feedback only. Goal: true error mean <= 1 mm with
   feed-forward at 0.10 m/s.
+* ``acquisition`` -- 20 seeded random starts up to 25 cm / 45 deg where only part of the
+  block may be in view, per camera (rgbd, planar), with the config's own gains: converged
+  count, hand-overs from the image phase, and the true error at declared convergence
+  (median, p95, max) (:mod:`servo_app.bench.servo_acquisition`).
 * ``smoother`` -- ``JointSmoother.update`` cost p50/p99 (goal p99 <= 200 us).
 * ``step`` -- step response (5 cm / 10 deg) of the PID vs constant-gain and the config's
   PBVS, with and without a constant disturbance: rise time, overshoot, settling time,
@@ -122,8 +126,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--skip",
         action="append",
         default=[],
-        choices=("static", "reference", "moving", "smoother", "jitter", "step", "joint_margins"),
+        choices=(
+            "static",
+            "reference",
+            "moving",
+            "acquisition",
+            "smoother",
+            "jitter",
+            "step",
+            "joint_margins",
+        ),
     )
+    from servo_app.bench.servo_acquisition import add_arguments as add_acquisition_arguments
+
+    add_acquisition_arguments(p)
     p.add_argument(
         "--margin-drives", type=int, default=20, help="joint_margins: closed-loop drives near the limits"
     )
@@ -667,6 +683,12 @@ def run(args: argparse.Namespace) -> dict:
         result["reference"] = bench_reference(args, tuple(first[0]["offset"]), out_dir)
     if "moving" not in args.skip:
         result["moving"] = bench_moving(cfg, args, out_dir)
+    if "acquisition" not in args.skip:
+        from servo_app.bench.servo_acquisition import bench_acquisition
+
+        result["acquisition"] = bench_acquisition(
+            load_config(resolve_config_arg(args.config)), args, out_dir, _run
+        )
     if "smoother" not in args.skip:
         from servo_app.bench.smoother_bench import bench_smoother
 

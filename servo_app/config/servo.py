@@ -5,7 +5,8 @@
 kept). The other sections are the stages' models: ``mapping``
 (:class:`~servo_app.control.joint_mapping.JointMappingParams`), ``smoother``
 (:class:`~servo_app.control.smoother.SmootherParams`), ``safety`` and
-``convergence`` (:mod:`servo_app.control.supervision`).
+``convergence`` (:mod:`servo_app.control.supervision`), ``acquisition``
+(:class:`~servo_app.control.acquisition.AcquisitionParams`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 from pydantic import Field
 
 from servo_app.config.values import DEFAULT_T_CDES_OBJECT, DesiredPoseMatrix, registry_sections
+from servo_app.control.acquisition import AcquisitionParams
 from servo_app.control.joint_mapping import JointMappingParams
 from servo_app.control.latency import LatencyParams
 from servo_app.control.law import LawParams, PoseServoLaw
@@ -32,6 +34,7 @@ class ServoBase(StageParams):
         "ahead, top face towards the camera)",
     )
     convergence: ConvergenceParams = Field(default_factory=ConvergenceParams)
+    acquisition: AcquisitionParams = Field(default_factory=AcquisitionParams)
     safety: SafetyParams = Field(default_factory=SafetyParams)
     latency: LatencyParams = Field(default_factory=LatencyParams)
     mapping: JointMappingParams = Field(default_factory=JointMappingParams)

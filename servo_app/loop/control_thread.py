@@ -20,13 +20,25 @@ stream stays within the limits on every sample); the core keeps the reasons:
   every hold has cleared the smoother resumes and the law restarts (smooth start,
   fresh symmetry choice);
 * *terminal* stops (:class:`~servo_app.loop.status.EndReason`) -- ``CONVERGED``
-  (static target: the measured error stayed within ``servo.convergence`` for
-  ``settle_frames`` frames, on poses that passed the estimator's model check),
+  (static target: the estimate's error, averaged over ``window_frames`` frames,
+  stayed within ``enter_fraction`` of ``servo.convergence``'s tolerances for
+  ``settle_frames`` frames, on poses that passed the estimator's model check and
+  while the pose law alone drives the camera; :class:`~servo_app.control.supervision.ConvergenceMonitor`),
   ``MAX_TIME``, ``SIGNAL`` (Ctrl-C / SIGTERM), ``INTERNAL_ERROR``, ``CAMERA_LOST``
   (the ``CAMERA`` hold lasted ``camera_loss_s`` since the last frame),
   ``PERCEPTION_FAILED``, ``LOG_WRITE_ERROR``; the run ends once at rest.
   ``ROBOT_ERROR`` is terminal at once (the arm refuses commands; its own reflex
   stops it).
+
+Acquisition. With an image-based acquisition stage
+(:mod:`servo_app.control.acquisition`, owned by the servo update) every result's
+colour blob is handed to it; a ``PARTIAL`` result (a blob, no pose) in its image
+phase is a measurement like a fused one for the holds (no ``LOST``, the stale clock
+restarts), and each change of phase is an event (``acquiring``, ``handover``,
+``acquired``). After the hand-over a ``PARTIAL`` result counts as lost unless its blob
+confirms the target estimate (:meth:`~servo_app.control.acquisition.ImageAcquisition.confirms`:
+centroid near the estimate's projection, for at most ``confirm_frames`` frames): the
+law then goes on with the estimate; convergence always needs checked poses.
 
 Other threads (vision, supervision) never call the core directly: they *post*
 requests (:meth:`ControlCore.post_stop`, ``post_hold``, ``post_clear``,
@@ -36,6 +48,7 @@ requests (:meth:`ControlCore.post_stop`, ``post_hold``, ``post_clear``,
 from __future__ import annotations
 
 import collections
+import math
 import threading
 import time
 from array import array
@@ -45,7 +58,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from servo_app.control import ConvergenceParams, JointSmoother, SafetyParams, SmootherMode, UnreachableGoal
+from servo_app.control.acquisition import AcquisitionPhase, ImageAcquisition
 from servo_app.control.latency import LatencyGovernor, LatencyParams
+from servo_app.control.supervision import ConvergenceMonitor
 from servo_app.control.target_filter import TargetEstimate
 from servo_app.loop.rt_tuning import LoopTuning, ThreadScheduling, configure_current_thread, wait_until
 from servo_app.loop.servo_update import ServoOutput, ServoUpdate
@@ -69,6 +84,7 @@ class CoreCounters:
     results: int = 0
     fused: int = 0
     lost: int = 0
+    partial: int = 0
     jumps: int = 0
     stops: int = 0
     resumes: int = 0
@@ -130,7 +146,9 @@ class ControlCore:
         self._posted: collections.deque[Callable[[float], None]] = collections.deque()
         self._unchecked_noted = False
         self._lost_streak = 0
-        self._settle: list[float] = []
+        self.monitor = ConvergenceMonitor(self.convergence)
+        self.converged_frame: int | None = None  # index of the frame that declared convergence
+        self.partial_used = False  # the last result was a colour blob the acquisition acted on
         self._restart = False
         self._per_frame_target: np.ndarray | None = None
 
@@ -162,6 +180,21 @@ class ControlCore:
 
     def _event(self, t: float, kind: EventKind, detail: str) -> None:
         self.events.append(Event(float(t), kind, detail))
+
+    @property
+    def acquisition(self) -> ImageAcquisition | None:
+        """The servo update's image-based acquisition stage, if any."""
+        return None if self.servo is None else self.servo.acquisition
+
+    @property
+    def phase(self) -> str:
+        """Acquisition phase (``waiting``, ``image``, ``handover``, ``law``); ``law`` without the stage."""
+        acq = self.acquisition
+        return "law" if acq is None else str(acq.phase)
+
+    def _acquisition_events(self, notes: list[tuple[str, str]], t: float) -> None:
+        for kind, detail in notes:
+            self._event(t, EventKind(kind), detail)
 
     # -- stops ----------------------------------------------------------------------------
     def _hold(self, kind: Hold, detail: str, t: float) -> None:
@@ -257,6 +290,30 @@ class ControlCore:
         self.counters.results += 1
         if r.symmetry_note:
             self._event(t, EventKind.NOTE, r.symmetry_note)
+        acq = self.acquisition
+        if acq is not None:
+            pose_ok = r.fused and r.pose_checked
+            self._acquisition_events(acq.observe(r.t_frame, r.blob, r.camera, r.T_base_camera, pose_ok), t)
+        image = acq is not None and acq.phase is AcquisitionPhase.IMAGE
+        confirmed = (
+            acq is not None
+            and not image
+            and self.estimate is not None
+            and acq.confirms(r.blob, r.camera, r.T_base_camera, self.estimate.at(r.t_frame))
+        )
+        self.partial_used = r.status is VisionStatus.PARTIAL and (image or confirmed)
+        if self.partial_used:
+            # a partial observation the image phase acts on, or that confirms the estimate the law
+            # follows after the hand-over: the target is not lost (convergence still needs a pose)
+            self.counters.partial += 1
+            self._lost_streak = 0
+            self.monitor.reset()
+            self.t_measurement = r.t_frame
+            self._clear(Hold.LOST)
+            if t - r.t_frame <= self.latency.stale_limit_s:
+                self._clear(Hold.STALE)
+            self._maybe_resume(t)
+            return
         if r.fused:
             self.counters.fused += 1
             self._lost_streak = 0
@@ -280,8 +337,8 @@ class ControlCore:
             self._convergence(r)
             self._maybe_resume(t)
             return
-        self._settle.clear()
-        if r.status in (VisionStatus.LOST, VisionStatus.ERROR):
+        self.monitor.reset()
+        if r.status in (VisionStatus.LOST, VisionStatus.ERROR, VisionStatus.PARTIAL):
             self.counters.lost += 1
             self._lost_streak += 1
             if self._lost_streak >= self.safety.lost_frames:
@@ -294,27 +351,39 @@ class ControlCore:
     def _convergence(self, r: VisionResult) -> None:
         conv = self.convergence
         if not r.pose_checked:  # a pose the estimator's model check did not pass never counts
-            self._settle.clear()
+            self.monitor.reset()
             if not self._unchecked_noted:
                 self._unchecked_noted = True
                 self._event(
                     r.t_frame, EventKind.NOTE, "convergence not counted: pose without a passed model check"
                 )
             return
-        if conv.met(r.translation_error, r.rotation_error):
-            self._settle.append(r.t_frame)
-        else:
-            self._settle.clear()
-        if len(self._settle) >= conv.settle_frames:
-            if self.converged_at is None:
-                self.converged_at = self._settle[0]
-                self._event(
-                    r.t_frame,
-                    EventKind.CONVERGED,
-                    f"error within {conv.describe()} since t={self._settle[0]:.3f} s",
-                )
-            if self.stop_on_converge:
-                self.request_stop(EndReason.CONVERGED, r.t_frame)
+        if self.phase != "law" or r.e is None:  # the image phase (or the hand-over) still drives
+            self.monitor.reset()
+            return
+        change = self.monitor.update(r.e, r.t_frame)
+        if change == "left":
+            t_mm, r_rad = self.monitor.filtered
+            self._event(
+                r.t_frame,
+                EventKind.UNCONVERGED,
+                f"filtered error {1e3 * t_mm:.2f} mm / {math.degrees(r_rad):.2f} deg beyond "
+                f"{conv.exit_fraction:g}x the tolerance",
+            )
+        if not self.monitor.converged:
+            return
+        if self.converged_at is None:
+            self.converged_at = self.monitor.since
+            self.converged_frame = r.index
+            t_mm, r_rad = self.monitor.filtered
+            self._event(
+                r.t_frame,
+                EventKind.CONVERGED,
+                f"filtered error {1e3 * t_mm:.3f} mm / {math.degrees(r_rad):.3f} deg within "
+                f"{conv.describe()} since t={self.monitor.since:.3f} s (frame {r.index})",
+            )
+        if self.stop_on_converge:
+            self.request_stop(EndReason.CONVERGED, r.t_frame)
 
     # -- 1 kHz ---------------------------------------------------------------------------------
     def tick(self, q: np.ndarray, t: float) -> np.ndarray:
@@ -350,7 +419,10 @@ class ControlCore:
                 self.smoother.set_target(self._per_frame_target)
                 self._per_frame_target = None
             return
-        if self.estimate is None:
+        acq = self.acquisition
+        if acq is not None:
+            self._acquisition_events(acq.advance(t), t)
+        if not self.servo.ready(self.estimate):
             return
         if not (self._restart or self.last_output is None or self.counters.ticks % self.servo_every == 0):
             return
@@ -367,7 +439,7 @@ class ControlCore:
             self.request_stop(EndReason.INTERNAL_ERROR, t, f"servo update raised {type(exc).__name__}: {exc}")
             return
         self.counters.servo_updates += 1
-        if out.command.symmetry:
+        if out.command is not None and out.command.symmetry:
             self._event(t, EventKind.NOTE, out.command.symmetry)
         self.last_output = out
         k = self.latency.gain_factor  # late information: act more slowly

@@ -9,7 +9,9 @@ Layout of a run directory (``run.log_dir/<timestamp>-<name>/``)::
     velocity.png     camera linear / angular velocity vs iteration (paper Figs. 12, 13)
 
 Columns of ``iterations.csv`` (SI units: m, rad, s, m/s, rad/s):
-``iteration, t, frame, status, state, e_tx, e_ty, e_tz, e_rx, e_ry, e_rz`` (PBVS
+``iteration, t, frame, status, state, phase`` (the acquisition phase: ``waiting``,
+``image`` -- the colour blob drives the camera --, ``handover``, ``law``; empty
+without an acquisition stage), ``e_tx, e_ty, e_tz, e_rx, e_ry, e_rz`` (PBVS
 error -- translation and θu -- of the target estimate at the frame time, which the
 servo drives to zero), ``e_t, e_r`` (their norms), ``raw_e_t, raw_e_r`` (the norms
 for the frame's raw measurement), ``true_e_t, true_e_r``
@@ -64,6 +66,7 @@ COLUMNS: tuple[str, ...] = (
     "frame",
     "status",
     "state",
+    "phase",
     *ERR,
     "e_t",
     "e_r",
@@ -271,6 +274,7 @@ class RunLog:
         true_error: tuple[float, float] | None = None,
         raw_error: tuple[float, float] | None = None,
         v_c_capped: Vector | None = None,
+        phase: str | None = None,
     ) -> dict[str, Any]:
         """Record one vision iteration; returns the row (kept in memory even when the disk fails)."""
         row: dict[str, Any] = {
@@ -279,6 +283,7 @@ class RunLog:
             "frame": frame,
             "status": status,
             "state": state,
+            "phase": phase,
             "latency": latency,
             "processing": processing,
             "reason": reason,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -67,6 +68,92 @@ def visible(
         and np.all(uv[:, 1] >= margin_px)
         and np.all(uv[:, 1] <= intr.height - 1 - margin_px)
     )
+
+
+@dataclass(frozen=True)
+class BlockView:
+    """How much of the block a camera would see (occlusion by the block itself ignored).
+
+    Attributes:
+        corners_inside: block corners in front of the camera that project inside the image (0..8).
+        surface_fraction: share of points sampled on the block's faces that are in front of the
+            camera and project inside the image (0..1).
+        z_min_m / z_max_m: nearest / farthest corner along the optical axis (m; negative = behind).
+    """
+
+    corners_inside: int
+    surface_fraction: float
+    z_min_m: float
+    z_max_m: float
+
+    @property
+    def behind(self) -> bool:
+        """The whole block is behind the camera (or in its plane)."""
+        return self.z_max_m <= 0.0
+
+    @property
+    def refusal(self) -> str:
+        """Why a start with this view cannot be servoed from (empty when some part is in view)."""
+        if self.behind:
+            return f"the block would be behind the camera (farthest corner at z = {self.z_max_m:.3f} m)"
+        if self.surface_fraction <= 0.0:
+            return "no part of the block would be in the image"
+        return ""
+
+    def as_dict(self) -> dict:
+        return {
+            "corners_inside": self.corners_inside,
+            "surface_fraction": round(self.surface_fraction, 3),
+            "z_min_m": round(self.z_min_m, 4),
+            "z_max_m": round(self.z_max_m, 4),
+        }
+
+
+def _box_surface_points(size: Sequence[float], n: int = 7) -> np.ndarray:
+    """``6 n²`` points on a grid over the faces of a box of edge lengths ``size`` (object frame, m)."""
+    h = np.asarray(size, dtype=float) / 2
+    g = np.linspace(-1.0, 1.0, n)
+    a, b = (x.ravel() for x in np.meshgrid(g, g))
+    pts = []
+    for axis in range(3):
+        i, j = [k for k in range(3) if k != axis]
+        for sign in (-1.0, 1.0):
+            p = np.zeros((a.size, 3))
+            p[:, axis] = sign
+            p[:, i], p[:, j] = a, b
+            pts.append(p * h)
+    return np.vstack(pts)
+
+
+def block_view(
+    intr: Intrinsics, T_camera_object: np.ndarray, size: Sequence[float], z_front: float = 0.01
+) -> BlockView:
+    """What of a block of edge lengths ``size`` (m) at ``T_camera_object`` (4x4, m) is in the image.
+
+    A point counts when it is at least ``z_front`` (m) in front of the camera and projects inside
+    the image; the camera's range limits are ignored (a block too close is still "in view").
+    """
+    T = np.asarray(T_camera_object, dtype=float)
+    h = np.asarray(size, dtype=float) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+
+    def inside(p_obj: np.ndarray) -> np.ndarray:
+        p = p_obj @ T[:3, :3].T + T[:3, 3]
+        front = p[:, 2] >= z_front
+        ok = np.zeros(len(p), dtype=bool)
+        if np.any(front):
+            uv = intr.project(p[front])
+            ok[front] = (
+                (uv[:, 0] >= 0)
+                & (uv[:, 0] <= intr.width - 1)
+                & (uv[:, 1] >= 0)
+                & (uv[:, 1] <= intr.height - 1)
+            )
+        return ok
+
+    z = corners @ T[:3, :3][2] + T[2, 3]
+    surface = inside(_box_surface_points(size))
+    return BlockView(int(inside(corners).sum()), float(surface.mean()), float(z.min()), float(z.max()))
 
 
 def true_error(
@@ -246,20 +333,34 @@ def setup_offset(
     offset: Sequence[float],
     intrinsics: Intrinsics | None = None,
     box_size: Sequence[float] | None = None,
+    *,
+    require_full_view: bool = True,
 ) -> dict:
     """Put the camera at ``offset`` (tx ty tz m, rx ry rz deg) from the desired pose; returns a record.
 
+    With ``require_full_view`` (no image-based acquisition phase) the whole block must be in the
+    image at a safe range; without it, any visible part of the block will do (the acquisition
+    phase brings it into view). The record holds the offset, the start joints and, when the
+    intrinsics are known, the start ``view`` (:meth:`BlockView.as_dict`).
+
     Raises:
-        SceneError: no truth in this scene, unreachable, or the block would not be fully in view.
+        SceneError: no truth in this scene, unreachable, or the block would not be (fully) in view;
+            the message says which (behind the camera, outside the image, partly outside).
     """
     T_base_object = scene.T_base_object()
     if T_base_object is None:
         raise SceneError("the initial offset can only be set up in simulation")
     T_off = offset_transform(offset)
     T_base_camera = T_base_object @ invert(T_cdes_object) @ T_off
+    record: dict = {"offset": [float(v) for v in offset]}
     if intrinsics is not None and box_size is not None:
         T_c_o = invert(T_base_camera) @ T_base_object
-        if not visible(intrinsics, T_c_o, box_size):
+        view = block_view(intrinsics, T_c_o, box_size)
+        record["view"] = view.as_dict()
+        if require_full_view and not visible(intrinsics, T_c_o, box_size):
             raise SceneError(f"with offset {list(offset)} the block would not be fully in the image")
+        if view.refusal:
+            raise SceneError(f"with offset {list(offset)} {view.refusal}")
     q = scene.place_camera(T_base_camera, kin, T_flange_camera)
-    return {"offset": [float(v) for v in offset], "q_start": [float(v) for v in q]}
+    record["q_start"] = [float(v) for v in q]
+    return record

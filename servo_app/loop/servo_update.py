@@ -15,7 +15,14 @@ servo update (each control tick, or every ``servo_every`` ticks)::
                          + feed-forward twist of the moving target    (tracking mode)
     v_c                <- approach cap (optional, see ApproachCap)
     T_base_cdes        = T_base_camera(t) · T_cdes_c⁻¹                JointMapper.check_goal: reach, workspace
+    v_c                <- (1 − s)·v_image + s·v_c                     acquisition (optional, see below)
     dq_target          = JointMapper(v_c, q(t))                       -> smoother.set_target
+
+With an image-based acquisition stage (:mod:`servo_app.control.acquisition`) the twist
+comes from it until the full pose is there: ``v_image`` drives the block's centre (from
+its colour blob, base frame) into the desired view, the law's share ``s`` rises from 0
+to 1 over the hand-over, and the goal check starts with the law. Both twists go through
+the same mapping, workspace guard, joint margins and smoother.
 
 The PBVS error is then continuous in time (no 33 ms staircase, no latency in
 the loop), which is what allows a high gain without the overshoot a delayed,
@@ -33,6 +40,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.transforms import invert
 from servo_app.control import JointCommand, JointMapper, PandaKinematics, PoseServoLaw, TwistCommand
+from servo_app.control.acquisition import AcquisitionPhase, ImageAcquisition
+from servo_app.control.symmetry import choose_desired
 from servo_app.control.target_filter import TargetEstimate, camera_twist_following
 
 
@@ -84,17 +93,22 @@ class ServoOutput:
         dq: joint-velocity target (rad/s) for the smoother.
         v_c: camera twist sent to the mapping (camera frame, m/s and rad/s), after feed-forward and caps.
         feed_forward: the feed-forward part of ``v_c`` (camera frame).
-        command: the law's output (features, gain, converged flag...).
+        command: the law's output (features, gain, converged flag...); None while the image-based
+            acquisition phase alone drives the camera.
         joint: the mapping's output (dq and what was limited).
-        T_camera_object: the virtual measurement the law saw (4x4, m).
+        T_camera_object: the virtual measurement the law saw (4x4, m); None without a pose estimate.
+        phase: the acquisition phase of this update (``"law"`` without an acquisition stage).
+        law_weight: the law's share of ``v_c`` (0 image phase .. 1 law).
     """
 
     dq: np.ndarray
     v_c: np.ndarray
     feed_forward: np.ndarray
-    command: TwistCommand
+    command: TwistCommand | None
     joint: JointCommand
-    T_camera_object: np.ndarray
+    T_camera_object: np.ndarray | None
+    phase: str = "law"
+    law_weight: float = 1.0
 
     @property
     def v_c_capped(self) -> np.ndarray:
@@ -112,6 +126,7 @@ class ServoUpdate:
         T_flange_camera: hand-eye transform (4x4, m).
         feed_forward: add the target's estimated twist.
         approach: optional braking-distance cap.
+        acquisition: the image-based acquisition stage (None = the law from the first pose on).
     """
 
     def __init__(
@@ -123,8 +138,10 @@ class ServoUpdate:
         *,
         feed_forward: bool = True,
         approach: ApproachCap | None = None,
+        acquisition: ImageAcquisition | None = None,
     ) -> None:
         self.law = law
+        self.acquisition = acquisition
         self.mapper = mapper
         self.kin = kin
         self.X = np.asarray(T_flange_camera, dtype=np.float64).copy()
@@ -133,17 +150,75 @@ class ServoUpdate:
         self.last: ServoOutput | None = None
 
     def reset(self) -> None:
-        """Restart the law (smooth start, symmetry choice, integrators)."""
+        """Restart the law (smooth start, symmetry choice, integrators) and the image phase's start ramp."""
         self.law.reset()
+        if self.acquisition is not None:
+            self.acquisition.restart()
         self.last = None
+
+    def ready(self, estimate: TargetEstimate | None) -> bool:
+        """Whether an update can be computed now: a target estimate, or the image phase's blob point."""
+        acq = self.acquisition
+        if acq is None or acq.phase is AcquisitionPhase.LAW:
+            return estimate is not None
+        if acq.phase is AcquisitionPhase.HANDOVER:
+            return estimate is not None
+        return acq.phase is AcquisitionPhase.IMAGE and acq.p_base is not None
 
     def camera_pose(self, q: np.ndarray) -> np.ndarray:
         """``T_base_camera`` at joint positions ``q``."""
         return self.kin.fk(q) @ self.X
 
-    def update(self, q: np.ndarray, t: float, estimate: TargetEstimate) -> ServoOutput:
-        """Joint-velocity target at time ``t`` (s) for joint positions ``q`` (rad)."""
+    def update(self, q: np.ndarray, t: float, estimate: TargetEstimate | None) -> ServoOutput:
+        """Joint-velocity target at time ``t`` (s) for joint positions ``q`` (rad).
+
+        ``estimate`` may be None only in the image phase of the acquisition stage (:meth:`ready`).
+        """
+        acq = self.acquisition
+        if acq is not None:
+            acq.advance(t)
         T_base_camera = self.camera_pose(q)
+        if acq is None or acq.phase is AcquisitionPhase.LAW:
+            if estimate is None:
+                raise ValueError("the pose law needs a target estimate")
+            v_c, ff, cmd, T_camera_object = self._law_twist(T_base_camera, t, estimate)
+            phase, s = "law", 1.0
+        else:
+            v_image = acq.twist(T_base_camera, t)
+            s = acq.law_weight(t) if estimate is not None else 0.0
+            phase = str(acq.phase)
+            if s > 0.0:
+                assert estimate is not None
+                v_law, ff_law, cmd, T_camera_object = self._law_twist(T_base_camera, t, estimate)
+                v_c, ff = (1.0 - s) * v_image + s * v_law, s * ff_law
+            else:
+                v_c, ff, cmd, T_camera_object = v_image, np.zeros(6), None, None
+                if estimate is not None and acq.in_view:
+                    # a pose of the whole block already: the goal must be reachable from the start
+                    # (a pose fitted to a block cut by the border may be wrong: it ends nothing)
+                    self._check_goal_of(T_base_camera, estimate.at(t))
+        joint = self.mapper.map(v_c, q)
+        out = ServoOutput(joint.dq, v_c, ff, cmd, joint, T_camera_object, phase, s)
+        self.last = out
+        return out
+
+    def _check_goal_of(self, T_base_camera: np.ndarray, T_base_object: np.ndarray) -> None:
+        """Reach and workspace of the desired camera pose for the object at ``T_base_object`` (4x4, m):
+        the equivalent desired pose the law would choose from the camera at ``T_base_camera``."""
+        law = self.law
+        choice = choose_desired(
+            law.T_cdes_object_nominal,
+            invert(T_base_camera) @ T_base_object,
+            law.symmetry_group,
+            law.params.symmetry_rotation_weight,
+        )
+        self.mapper.check_goal(T_base_object @ invert(choice.T_cdes_object))
+
+    def _law_twist(
+        self, T_base_camera: np.ndarray, t: float, estimate: TargetEstimate
+    ) -> tuple[np.ndarray, np.ndarray, TwistCommand, np.ndarray]:
+        """The law's camera twist with feed-forward and approach cap: (v_c, feed-forward, command,
+        T_camera_object); checks the goal (reach, workspace) first."""
         T_base_object = estimate.at(t)
         T_camera_object = invert(T_base_camera) @ T_base_object
         cmd = self.law.compute(T_camera_object, t)
@@ -154,8 +229,4 @@ class ServoUpdate:
             ff = camera_twist_following(T_base_camera, T_base_object, estimate.v, estimate.omega)
         v_c = cmd.v_c
         k = self.approach.factor(v_c, cmd.translation_error, cmd.rotation_error)
-        v_c = v_c * k + ff
-        joint = self.mapper.map(v_c, q)
-        out = ServoOutput(joint.dq, v_c, ff, cmd, joint, T_camera_object)
-        self.last = out
-        return out
+        return v_c * k + ff, ff, cmd, T_camera_object

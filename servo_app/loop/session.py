@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from drivers.errors import DriverError
 from servo_app.config import AppConfig
 from servo_app.control import PandaKinematics, check_stream
+from servo_app.control.acquisition import ImageAcquisition
 from servo_app.control.target_filter import FilterParams
 from servo_app.devices import Devices
 from servo_app.loop.agv_watch import DEFAULT_PERIOD_S, AgvWatch
@@ -49,6 +50,7 @@ from servo_app.loop.wiring import (
     hand_eye,
     symmetry_group,
 )
+from servo_app.perception.colour_blob import BlobSettings, ColourBlobFinder
 from servo_app.perception.registry import ESTIMATORS, PoseEstimator
 
 #: ``RunOptions.estimator`` value for the simulator's ground truth instead of an estimator.
@@ -65,6 +67,16 @@ DEFAULT_MAX_LOST_FRACTION = 0.2
 
 #: Frame statuses that count as "target lost" (no pose of the target in that frame).
 LOST_STATUSES = (VisionStatus.LOST, VisionStatus.ERROR)
+
+
+def row_lost(row: dict[str, Any]) -> bool:
+    """A logged frame without the target: no pose, except a colour blob the acquisition acted on
+    (image phase, or a blob confirming the estimate: the arm did not hold for it)."""
+    status = VisionStatus(row["status"])
+    if status is VisionStatus.PARTIAL:
+        return not row.get("partial_used", False)
+    return status in LOST_STATUSES
+
 
 Offset6 = tuple[float, float, float, float, float, float]
 
@@ -88,7 +100,8 @@ def target_loss(
     """How long the target was lost over a run's frames, and whether that fails the run.
 
     Args:
-        rows: the run log's rows, one per frame in order (``status``; ``t``, s from the run start).
+        rows: the run log's rows, one per frame in order (``status``, ``phase``; ``t``, s from the run
+            start); a frame is lost as :func:`row_lost` says.
         t_end: end of the run, s from the run start (closes a gap still open at the end).
         max_lost_fraction: ``run.max_lost_fraction``, share of frames (0..1).
         lost_frames: ``servo.safety.lost_frames``: a trailing gap this long is "lost at the end".
@@ -103,7 +116,7 @@ def target_loss(
     longest_s = 0.0
     t_gap = 0.0
     for r in rows:
-        if VisionStatus(r["status"]) in LOST_STATUSES:
+        if row_lost(r):
             if run == 0:
                 t_gap = float(r["t"])
             run += 1
@@ -256,6 +269,8 @@ class ServoSession:
         self.group = symmetry_group(cfg)
         self.scene = scene if scene is not None else make_scene(devices, self.kin, self.X)
         self.setup: dict[str, Any] = {}
+        # the image-based acquisition runs on the predictive update only (per_frame is the classic loop)
+        acquire = s.acquisition.enabled and o.servo_update == "predictive"
         if o.offset is not None and self.scene.has_truth:
             self.setup = setup_offset(
                 self.scene,
@@ -265,6 +280,7 @@ class ServoSession:
                 o.offset,
                 devices.camera.intrinsics,
                 cfg.target.size_m,
+                require_full_view=not acquire,
             )
             self.scene.sync(devices.robot.state().t)
         self.q_start = devices.robot.state().q.copy()
@@ -305,6 +321,11 @@ class ServoSession:
                 "mapper": build_mapper(cfg, self.kin.clone(), limits, self.X),
             }
         else:
+            acquisition = None
+            if acquire:
+                acquisition = ImageAcquisition(
+                    s.acquisition, tuple(cfg.target.size_m), float(np.asarray(s.T_cdes_object)[2, 3])
+                )
             servo = ServoUpdate(
                 build_law(cfg),
                 build_mapper(cfg, self.kin, limits, self.X),
@@ -312,8 +333,20 @@ class ServoSession:
                 self.X,
                 feed_forward=ff,
                 approach=o.approach,
+                acquisition=acquisition,
             )
         self.servo = servo
+        blob_finder = None
+        if servo is not None and servo.acquisition is not None:
+            a = s.acquisition
+            blob_finder = ColourBlobFinder(
+                tuple(cfg.target.color_rgb),
+                BlobSettings(
+                    max_chroma_distance=a.max_chroma_distance,
+                    min_area_px=a.min_area_px,
+                    border_px=a.border_px,
+                ),
+            )
         self.worker = VisionWorker(
             estimator,
             self.kin.clone(),
@@ -322,6 +355,7 @@ class ServoSession:
             s.T_cdes_object,
             self.group,
             safety=s.safety,
+            blob_finder=blob_finder,
             **law_args,
         )
         stop_on_converge = o.stop_on_converge if o.stop_on_converge is not None else o.target == "static"
@@ -397,7 +431,9 @@ class ServoSession:
             true_error=true,
             raw_error=r.raw_errors,
             v_c_capped=core.last_v_c_capped,
+            phase=None if core.acquisition is None else core.phase,
         )
+        row["partial_used"] = core.partial_used  # in memory only: the blob stood in for the pose
         self.flush_events()
         if self.progress is not None:
             self.progress(row)
@@ -514,6 +550,8 @@ class ServoSession:
             "iterations_to_converge": conv_it,
             "final_error": final,
             "final_true_error": final_true,
+            "true_error_at_convergence": self._true_error_at_convergence(rows),
+            "acquisition": self._acquisition_summary(),
             "terminal": core.terminal,
             "end_reason": core.end,
             "failure": None
@@ -554,6 +592,45 @@ class ServoSession:
             self._log_warned = True
             self.warn(f"run log: {late[0]}; the record on disk is incomplete")
         return summary
+
+    def _true_error_at_convergence(self, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+        """Simulator truth of the frame that declared convergence (mm, deg), or None (not converged,
+        or no truth)."""
+        index = self.core.converged_frame
+        if index is None:
+            return None
+        row = next((r for r in rows if r["frame"] == index), None)
+        if row is None or row.get("true_e_t") is None:
+            return None
+        tol = self.cfg.servo.convergence
+        return {
+            "frame": index,
+            "t_mm": round(1e3 * row["true_e_t"], 4),
+            "r_deg": round(math.degrees(row["true_e_r"]), 4),
+            "estimate_t_mm": None if row.get("e_t") is None else round(1e3 * row["e_t"], 4),
+            "within_tolerance": bool(tol.met(row["true_e_t"], row["true_e_r"])),
+        }
+
+    def _acquisition_summary(self) -> dict[str, Any] | None:
+        """The acquisition phases of the run: events (t from the run start, s) and whether it handed over."""
+        acq = self.core.acquisition
+        if acq is None:
+            return None
+        kinds = (EventKind.ACQUIRING, EventKind.HANDOVER, EventKind.ACQUIRED)
+        events = [
+            {"t": round(e.t - self.t0, 4), "kind": str(e.kind), "detail": e.detail}
+            for e in self.core.events
+            if e.kind in kinds
+        ]
+        t_handover = next((e["t"] for e in events if e["kind"] == EventKind.HANDOVER), None)
+        return {
+            "image_phase": any(e["kind"] == EventKind.ACQUIRING for e in events),
+            "handed_over": acq.handed_over,
+            "t_handover_s": t_handover,
+            "phase_at_end": str(acq.phase),
+            "partial_frames": self.core.counters.partial,
+            "events": events,
+        }
 
     def _latency_summary(self) -> dict[str, Any]:
         """The measured vision latency and what it did to the stale limit and the gain (s)."""

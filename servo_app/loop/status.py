@@ -34,6 +34,10 @@ class VisionStatus(_Vocabulary):
     """Inside the jump limits but outside the target filter's gate: not fused, no stop."""
     ERROR = "error"
     """The estimator raised or returned garbage; treated like LOST."""
+    PARTIAL = "partial"
+    """No full pose, but the block's colour blob (a partial observation): the image-based
+    acquisition phase acts on it; otherwise (after the hand-over, or without acquisition)
+    treated like LOST."""
 
     @property
     def fused(self) -> bool:
@@ -96,6 +100,14 @@ class EventKind(_Vocabulary):
     ROBOT_ERROR = "robot_error"
     LOG_ERROR = "log_error"
     PERCEPTION_RESTART = "perception_restart"
+    ACQUIRING = "acquiring"
+    """The image-based acquisition phase started: the colour blob drives the camera."""
+    HANDOVER = "handover"
+    """The block is in view with a checked pose: the twist blends from the image phase to the law."""
+    ACQUIRED = "acquired"
+    """The pose law alone drives the camera (hand-over complete, or the whole block seen at once)."""
+    UNCONVERGED = "unconverged"
+    """The filtered error left the convergence tolerance again (moving target)."""
 
 
 class CheckLevel(_Vocabulary):

@@ -32,7 +32,7 @@ members document what each means).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -40,12 +40,14 @@ import numpy as np
 from drivers.transforms import invert, pose_error, validate_T
 from drivers.types import Frame
 from servo_app.control import JointMapper, PandaKinematics, PoseServoLaw, pose_features
+from servo_app.control.acquisition import CameraModel
 from servo_app.control.supervision import SafetyParams, passed_model_check
 from servo_app.control.symmetry import align_to_reference, choose_desired
 from servo_app.control.target_filter import FilterOutcome, TargetEstimate, TargetFilter
 from servo_app.loop.status import VisionStatus
+from servo_app.perception.colour_blob import ColourBlobFinder
 from servo_app.perception.registry import PoseEstimator
-from servo_app.perception.types import ObjectPose, PoseQuality
+from servo_app.perception.types import BlobObservation, ObjectPose, PoseQuality
 
 
 class Acquisition(str, Enum):
@@ -80,6 +82,10 @@ class VisionResult:
         quality: the estimator's quality record of this frame's measurement (None when the
             estimator gave none: raised or returned garbage).
         v_c_capped: per_frame mode only: ``v_c`` after ``servo.mapping.v_max``/``omega_max``.
+        blob: the block's colour blob in this frame (a partial observation), when the worker has a
+            blob finder (image-based acquisition) and found one; else None.
+        T_base_camera: camera pose at the frame (4x4, m), when the worker has a blob finder.
+        camera: the frame's pinhole intrinsics (px), when the worker has a blob finder.
     """
 
     index: int
@@ -98,6 +104,9 @@ class VisionResult:
     symmetry_note: str = ""
     quality: PoseQuality | None = None
     v_c_capped: np.ndarray | None = None
+    blob: BlobObservation | None = None
+    T_base_camera: np.ndarray | None = None
+    camera: CameraModel | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", VisionStatus(self.status))  # "ok" -> VisionStatus.OK
@@ -150,6 +159,9 @@ class VisionWorker:
         symmetry_group: proper rotations of the block.
         safety: ``servo.safety`` (the jump rejection thresholds ``pose_jump_m``, ``pose_jump_rad``).
         law, mapper: given -> per_frame mode (the classic loop): the law runs here on each frame.
+        blob_finder: given -> every result carries the frame's colour blob (a partial observation
+            for the image-based acquisition), and a frame without a pose but with a blob is
+            ``PARTIAL`` instead of ``LOST``.
     """
 
     def __init__(
@@ -164,8 +176,10 @@ class VisionWorker:
         safety: SafetyParams | None = None,
         law: PoseServoLaw | None = None,
         mapper: JointMapper | None = None,
+        blob_finder: ColourBlobFinder | None = None,
     ) -> None:
         self.estimator = estimator
+        self.blob_finder = blob_finder
         self.kin = kin
         self.X = validate_T(T_flange_camera, "T_flange_camera").copy()
         self.filter = target_filter
@@ -189,6 +203,8 @@ class VisionWorker:
     def reset(self) -> None:
         """Forget the target (next frame is a cold start)."""
         self.estimator.reset()
+        if self.blob_finder is not None:
+            self.blob_finder.reset()
         self.filter.reset()
         if self.law is not None:
             self.law.reset()
@@ -199,6 +215,31 @@ class VisionWorker:
     # -- main entry -----------------------------------------------------------------------
     def process(self, frame: Frame, q_frame: np.ndarray, t_frame: float) -> VisionResult:
         """Process one frame captured at ``t_frame`` (s) with the arm at ``q_frame`` (rad). Never raises."""
+        r = self._process(frame, q_frame, t_frame)
+        if self.blob_finder is None:
+            return r
+        t0 = time.perf_counter()
+        try:
+            blob = self.blob_finder.find(frame)
+            T_b_c = self.kin.fk(np.asarray(q_frame, dtype=np.float64)) @ self.X
+            i = frame.intrinsics
+            cam = CameraModel(float(i.fx), float(i.fy), float(i.cx), float(i.cy))
+        except Exception:  # a partial observation is optional: never let it take the loop down
+            return r
+        status, reason = r.status, r.reason
+        if blob is not None and status is VisionStatus.LOST:
+            status, reason = VisionStatus.PARTIAL, f"partial: colour blob only ({reason})"
+        return replace(
+            r,
+            status=status,
+            reason=reason,
+            blob=blob,
+            T_base_camera=T_b_c,
+            camera=cam,
+            processing_s=r.processing_s + time.perf_counter() - t0,
+        )
+
+    def _process(self, frame: Frame, q_frame: np.ndarray, t_frame: float) -> VisionResult:
         t0 = time.perf_counter()
         self.n_frames += 1
         self._q_frame = np.asarray(q_frame, dtype=np.float64)

@@ -102,3 +102,29 @@ def guarded(what: str, step: Callable[[dict[str, float]], ObjectPose]) -> tuple[
     except Exception as exc:
         log.exception("%s failed", what)
         return ObjectPose.not_found(f"internal_error: {type(exc).__name__}: {exc}"), timings
+
+
+@dataclass(frozen=True)
+class BlobObservation:
+    """A partial observation of the target: its colour blob in the image, when no full pose is needed
+    or none could be found (image coordinates in px, OpenCV convention; depth in m).
+
+    Attributes:
+        u, v: centroid of the blob's pixels (px).
+        area_px: pixels in the blob (at full resolution).
+        bbox: ``(u_min, v_min, u_max, v_max)`` of the blob (px, inclusive).
+        touches_border: the blob comes within the finder's border margin of the image edge (the
+            block is probably cut by the image border).
+        depth_m: median valid depth of the blob's pixels (m), NaN without depth (colour-only
+            camera, or the block nearer than the camera's minimum range).
+        width, height: image size (px).
+    """
+
+    u: float
+    v: float
+    area_px: int
+    bbox: tuple[int, int, int, int]
+    touches_border: bool
+    depth_m: float = float("nan")
+    width: int = 0
+    height: int = 0

@@ -117,7 +117,7 @@ def test_unreachable_or_invisible_offset_is_exit_2(mock_cfg):
     code, _, err = execute(
         "--config", str(mock_cfg), "--estimator", "truth", "--no-log", "--offset", "0.3 0 0 0 0 0"
     )
-    assert code == 2 and "not be fully in the image" in err
+    assert code == 2 and "no part of the block would be in the image" in err
 
 
 def test_planar_camera_override_on_mock(mock_cfg):

@@ -105,7 +105,17 @@ def test_jump_holds_until_reacquired():
 
 
 def test_convergence_needs_settle_frames_and_ends_the_run():
-    c = core(ConvergenceParams(settle_frames=3, translation_tol_m=5e-4, rotation_tol_rad=math.radians(0.5)))
+    # window_frames=1, enter_fraction=1: each frame's own error against the tolerance (the filter and
+    # the hysteresis are tested with ConvergenceMonitor in tests/control/test_acquisition.py)
+    c = core(
+        ConvergenceParams(
+            settle_frames=3,
+            translation_tol_m=5e-4,
+            rotation_tol_rad=math.radians(0.5),
+            window_frames=1,
+            enter_fraction=1.0,
+        )
+    )
     small = (1e-4, 0, 0, 0, 0, 1e-3)
     c.apply(result(0.0, e=small, dq=np.zeros(7)), 0.0)
     c.apply(result(0.033, e=(0.01, 0, 0, 0, 0, 0), dq=np.zeros(7)), 0.033)  # breaks the streak
@@ -140,7 +150,7 @@ def test_camera_error_hold():
 
 
 def test_an_unchecked_pose_never_counts_towards_convergence():
-    conv = ConvergenceParams(settle_frames=3)
+    conv = ConvergenceParams(settle_frames=3, window_frames=1)
     small = (1e-5, 0, 0, 0, 0, 1e-5)
     unchecked = (
         None,  # no quality record at all

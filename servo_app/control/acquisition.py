@@ -1,0 +1,364 @@
+"""Image-based acquisition: bring the block fully into view at a safe range, then hand over to the law.
+
+A start where the block is cut by the image border, nearer than the depth camera's
+range, or seen only by its colour gives no full pose, so PBVS cannot act. This stage
+acts on a *partial* observation instead -- the block's colour blob
+(:class:`~servo_app.perception.types.BlobObservation`: centroid, area, border contact,
+median depth) -- and hands over to the pose law once the full pose is there.
+
+**The image-phase law.** Each observation gives the block centre as a point in the base
+frame: the blob centroid ``(u, v)`` back-projected at the range ``Z``,
+``p_base = T_base_camera(q_frame) · Z·K⁻¹[u, v, 1]``, where ``Z`` is the blob's median
+depth plus half the block's smallest edge, or, without depth, the range at which the
+block's largest face would cover the blob's area, ``Z = sqrt(fx·fy·S / area)``. At each
+servo update the point is expressed in the camera frame *now* (``p = T_base_camera(q)⁻¹
+p_base``: no staircase, no latency) and driven to ``p* = (0, 0, Z*)``, the block centre
+of the desired view::
+
+    v = λ · (p − p*)               translation: centre the block and set its range
+    ω = λ_ω · (e_z × p / ‖p‖)       rotation: turn the optical axis towards the block
+
+each multiplied by the smooth start factor ``1 − exp(−t/τ)`` and capped at ``v_max`` /
+``omega_max`` (direction kept). The twist goes through the same joint mapping, workspace
+guard, joint margins and jerk-limited smoother as the pose law's.
+
+The hand-over waits until the image phase has done its job: a checked full pose on
+``handover_frames`` consecutive frames with the blob clear of the border, its centroid
+within ``centre_fraction`` of the image centre and the range within ``range_tol_m`` of
+``Z*`` (never nearer than ``min_range_m``) -- the view the pose estimator is best at, so
+a wrong fit from an oblique, close view is not handed to the law.
+
+**Phases** (:class:`AcquisitionPhase`)::
+
+    WAITING --blob--> IMAGE --checked pose, in view, safe range for handover_frames--> HANDOVER
+       |                ^                                                                   |
+       |                +-- blob but no pose for reacquire_frames (0 = never) --+           | blend_s
+       +--whole block in view at a safe range on the first frame----------> LAW <-----------+
+
+During ``HANDOVER`` the commanded twist is ``(1 − s)·v_image + s·v_law`` with
+``s = smoothstep((t − t_h)/blend_s)``: both twists are continuous, so is the blend, and
+there is no velocity step. Every change of phase is returned by :meth:`observe` as one
+line for the run log ("acquiring", "acquired", "handover", "law").
+
+Frames: ``T_a_b`` is the pose of frame b in frame a (4x4, m); camera = optical frame
+(x right, y down, z forward); twists ``[v (m/s); ω (rad/s)]`` in the current camera frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from pydantic import Field
+
+from drivers.transforms import invert
+from servo_app.params import Bool, Float, Int, StageParams
+from servo_app.perception.types import BlobObservation
+
+
+class AcquisitionParams(StageParams):
+    """``servo.acquisition``: the image-based phase before the pose law (SI units, px)."""
+
+    enabled: Bool = Field(
+        True,
+        description="acquire from a partial view (colour blob) before the pose law; false = a start "
+        "must show the whole block",
+    )
+    gain: Float = Field(1.5, gt=0, le=20, description="λ of the translation towards the desired view, 1/s")
+    rotation_gain: Float = Field(
+        1.0, ge=0, le=20, description="λ_ω turning the optical axis towards the block, 1/s (0 = none)"
+    )
+    v_max: Float = Field(0.15, gt=0, le=1.0, description="cap of the image phase's linear speed, m/s")
+    omega_max: Float = Field(0.5, gt=0, le=2.0, description="cap of the image phase's angular speed, rad/s")
+    smooth_start_s: Float = Field(
+        0.1, ge=0, le=10, description="start ramp τ of the image phase: twist × (1 − exp(−t/τ)), s"
+    )
+    min_range_m: Float = Field(
+        0.22, gt=0, le=2, description="never hand over with the block centre nearer than this, m"
+    )
+    range_tol_m: Float = Field(
+        0.06,
+        gt=0,
+        le=1,
+        description="hand over only with the block's range within this of the desired one, m",
+    )
+    centre_fraction: Float = Field(
+        0.4,
+        gt=0,
+        le=1,
+        description="hand over only with the blob centroid within this share of the image half-size of "
+        "the principal point",
+    )
+    handover_frames: Int = Field(
+        2,
+        ge=1,
+        le=100,
+        description="consecutive frames with a checked full pose, the blob clear of the border and the "
+        "range safe before the hand-over",
+    )
+    blend_s: Float = Field(
+        0.4,
+        ge=0,
+        le=5,
+        description="hand-over: the twist blends from the image phase to the law over this, s",
+    )
+    reacquire_frames: Int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="after the hand-over, this many consecutive frames with a blob but no pose go back "
+        "to the image phase (after the lost-target hold); 0 = never: a lost pose holds as without "
+        "acquisition",
+    )
+    confirm_px: Float = Field(
+        0.0,
+        ge=0,
+        le=500,
+        description="after the hand-over, a frame with a blob but no pose still confirms the target "
+        "estimate when the blob centroid is within this of the estimate's projected centre, px (the law "
+        "goes on instead of holding); 0 = never (default: a lost pose holds, as without acquisition)",
+    )
+    confirm_frames: Int = Field(
+        90, ge=1, le=100000, description="at most this many consecutive confirming frames without a pose"
+    )
+    max_chroma_distance: Float = Field(
+        0.04, gt=0, le=0.3, description="colour blob: rg-chromaticity distance from the target colour"
+    )
+    min_area_px: Int = Field(40, ge=1, le=100000, description="colour blob: smallest blob, px")
+    border_px: Int = Field(
+        6, ge=0, le=100, description="a blob within this of the image edge is cut by the border, px"
+    )
+
+
+class AcquisitionPhase(str, Enum):
+    """Which twist drives the camera (see module docstring)."""
+
+    WAITING = "waiting"
+    IMAGE = "image"
+    HANDOVER = "handover"
+    LAW = "law"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole intrinsics of the observing camera (px)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def smoothstep(x: float) -> float:
+    """``3x² − 2x³`` on [0, 1] (0 below, 1 above): C¹, zero slope at both ends."""
+    x = min(1.0, max(0.0, x))
+    return x * x * (3.0 - 2.0 * x)
+
+
+class ImageAcquisition:
+    """The acquisition stage with explicit state (see module docstring).
+
+    Args:
+        params: ``servo.acquisition``.
+        box_size: the block's edge lengths (m).
+        target_depth_m: ``Z*``, the range of the block centre in the desired view (m; the z of
+            ``T_cdes_object``).
+    """
+
+    def __init__(self, params: AcquisitionParams, box_size: tuple[float, ...], target_depth_m: float) -> None:
+        if target_depth_m <= 0:
+            raise ValueError(
+                f"the desired view must have the block in front of the camera, got {target_depth_m}"
+            )
+        self.params = params
+        size = np.sort(np.asarray(box_size, dtype=np.float64))
+        self.half_depth_m = 0.5 * float(size[0])  # centre behind the seen face (the thinnest half-edge)
+        self.face_area_m2 = float(size[2] * size[1])  # the largest face
+        self.target_depth_m = float(target_depth_m)
+        self.reset()
+
+    # -- state --------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to ``WAITING``: no point, no phase history."""
+        self.phase = AcquisitionPhase.WAITING
+        self.p_base: np.ndarray | None = None  # block centre from the newest blob, base frame (m)
+        self.t_point: float | None = None  # capture time of that blob (s)
+        self.t_phase = 0.0  # start of the current phase (s)
+        self.t_image0: float | None = None  # start of the image law (smooth start), s
+        self.handed_over = False
+        self.in_view = False  # the newest blob was clear of the image border
+        self._ready = 0
+        self._blob_only = 0
+        self._last_image_twist = np.zeros(6)
+
+    @property
+    def law_weight_active(self) -> bool:
+        """The pose law contributes to the twist (``HANDOVER`` or ``LAW``)."""
+        return self.phase in (AcquisitionPhase.HANDOVER, AcquisitionPhase.LAW)
+
+    def restart(self) -> None:
+        """After a stop: the image law starts again with its smooth start (the point is kept)."""
+        self.t_image0 = None
+
+    # -- observations -------------------------------------------------------------------------
+    def point_from_blob(
+        self, blob: BlobObservation, camera: CameraModel, T_base_camera: np.ndarray
+    ) -> tuple[np.ndarray, float]:
+        """The block centre (base frame, m) and its range ``Z`` (m) from a blob seen at ``T_base_camera``."""
+        if math.isfinite(blob.depth_m) and blob.depth_m > 0:
+            z = blob.depth_m + self.half_depth_m
+        else:
+            z = math.sqrt(camera.fx * camera.fy * self.face_area_m2 / max(1.0, float(blob.area_px)))
+        ray = np.array([(blob.u - camera.cx) / camera.fx, (blob.v - camera.cy) / camera.fy, 1.0])
+        p_cam = z * ray
+        T = np.asarray(T_base_camera, dtype=np.float64)
+        return T[:3, :3] @ p_cam + T[:3, 3], z
+
+    def observe(
+        self,
+        t: float,
+        blob: BlobObservation | None,
+        camera: CameraModel | None,
+        T_base_camera: np.ndarray | None,
+        pose_ok: bool,
+    ) -> list[tuple[str, str]]:
+        """Take one frame captured at ``t`` (s) into account; returns the phase changes as
+        ``(kind, detail)``: kind ``"acquiring"`` (image phase), ``"handover"`` or ``"acquired"`` (law).
+
+        Args:
+            blob: the frame's colour blob, or None.
+            camera: the frame's intrinsics (needed with a blob).
+            T_base_camera: camera pose at the frame (4x4, m; needed with a blob).
+            pose_ok: the frame gave a full pose that passed the estimator's model check and was fused.
+        """
+        p = self.params
+        notes: list[tuple[str, str]] = []
+        z = math.nan
+        if blob is not None and camera is not None and T_base_camera is not None:
+            self.p_base, z = self.point_from_blob(blob, camera, T_base_camera)
+            self.t_point = t
+        in_view = blob is not None and not blob.touches_border
+        self.in_view = in_view
+        safe = math.isfinite(z) and z >= p.min_range_m and abs(z - self.target_depth_m) <= p.range_tol_m
+        centred = blob is not None and camera is not None and self._centred(blob, camera)
+        ready = pose_ok and in_view and safe and centred
+        self._ready = self._ready + 1 if ready else 0
+        self._blob_only = self._blob_only + 1 if (blob is not None and not pose_ok) else 0
+        if self.phase is AcquisitionPhase.WAITING:
+            if ready:
+                self._enter(AcquisitionPhase.LAW, t)
+                notes.append(
+                    ("acquired", "the whole block in view at a safe range on the first frame: pose law")
+                )
+            elif blob is not None:
+                self._enter(AcquisitionPhase.IMAGE, t)
+                notes.append(("acquiring", f"image phase: {self._describe(blob, z, pose_ok)}"))
+            elif pose_ok:  # a pose without a blob (a mono camera): nothing else to act on
+                self._enter(AcquisitionPhase.LAW, t)
+                notes.append(("acquired", "full pose without a colour blob: pose law"))
+        elif self.phase is AcquisitionPhase.IMAGE:
+            if self._ready >= p.handover_frames:
+                self._enter(AcquisitionPhase.HANDOVER, t)
+                self.handed_over = True
+                notes.append(
+                    (
+                        "handover",
+                        f"block in view at {z:.3f} m with a checked pose for {self._ready} frames: "
+                        f"blending to the pose law over {p.blend_s:g} s",
+                    )
+                )
+        elif p.reacquire_frames and self._blob_only >= p.reacquire_frames:  # HANDOVER or LAW
+            self._enter(AcquisitionPhase.IMAGE, t)
+            self.t_image0 = None
+            notes.append(
+                ("acquiring", f"pose lost, back to the image phase: {self._describe(blob, z, pose_ok)}")
+            )
+        return notes
+
+    def confirms(
+        self,
+        blob: BlobObservation | None,
+        camera: CameraModel | None,
+        T_base_camera: np.ndarray | None,
+        T_base_object: np.ndarray,
+    ) -> bool:
+        """Whether a frame's blob confirms the target estimate ``T_base_object`` (4x4, m): its centroid
+        within ``confirm_px`` of the estimate's projected centre, and its range (with depth) within
+        ``range_tol_m``; counted, at most ``confirm_frames`` in a row (reset by :meth:`observe` with a
+        pose). Only after the hand-over (``HANDOVER`` or ``LAW``)."""
+        p = self.params
+        if not self.law_weight_active or p.confirm_px <= 0 or blob is None or camera is None:
+            return False
+        if T_base_camera is None or self._blob_only > p.confirm_frames:
+            return False
+        pc = invert(np.asarray(T_base_camera, dtype=np.float64)) @ np.asarray(T_base_object, dtype=np.float64)
+        x, y, z = pc[:3, 3]
+        if z <= 0:
+            return False
+        u, v = camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy
+        if math.hypot(u - blob.u, v - blob.v) > p.confirm_px:
+            return False
+        return not (math.isfinite(blob.depth_m) and abs(blob.depth_m + self.half_depth_m - z) > p.range_tol_m)
+
+    def _centred(self, blob: BlobObservation, camera: CameraModel) -> bool:
+        """The blob centroid is within ``centre_fraction`` of the image half-size of the principal point."""
+        f = self.params.centre_fraction
+        half_w, half_h = 0.5 * max(1, blob.width), 0.5 * max(1, blob.height)
+        return abs(blob.u - camera.cx) <= f * half_w and abs(blob.v - camera.cy) <= f * half_h
+
+    def _enter(self, phase: AcquisitionPhase, t: float) -> None:
+        self.phase = phase
+        self.t_phase = float(t)
+        self._ready = 0 if phase is AcquisitionPhase.IMAGE else self._ready
+
+    @staticmethod
+    def _describe(blob: BlobObservation | None, z: float, pose_ok: bool) -> str:
+        if blob is None:
+            return "no blob"
+        where = "cut by the image border" if blob.touches_border else "inside the image"
+        rng = f"{z:.3f} m" if math.isfinite(z) else "range unknown"
+        pose = "checked pose" if pose_ok else "no full pose"
+        return f"blob of {blob.area_px} px at ({blob.u:.0f}, {blob.v:.0f}) {where}, {rng}, {pose}"
+
+    # -- the twist ----------------------------------------------------------------------------
+    def law_weight(self, t: float) -> float:
+        """Share ``s`` of the pose law in the commanded twist at ``t`` (s): 0 image, 1 law."""
+        if self.phase is AcquisitionPhase.LAW:
+            return 1.0
+        if self.phase is AcquisitionPhase.HANDOVER:
+            if self.params.blend_s <= 0:
+                return 1.0
+            return smoothstep((t - self.t_phase) / self.params.blend_s)
+        return 0.0
+
+    def advance(self, t: float) -> list[tuple[str, str]]:
+        """End the hand-over once its blend is complete; returns the phase change ``(kind, detail)``."""
+        if self.phase is AcquisitionPhase.HANDOVER and self.law_weight(t) >= 1.0:
+            self._enter(AcquisitionPhase.LAW, t)
+            return [("acquired", "hand-over complete: the pose law alone drives the camera")]
+        return []
+
+    def twist(self, T_base_camera: np.ndarray, t: float) -> np.ndarray:
+        """The image phase's camera twist (6: m/s, rad/s, camera frame) at ``t`` (s); 0 without a point."""
+        p = self.params
+        if self.p_base is None:
+            return np.zeros(6)
+        if self.t_image0 is None:
+            self.t_image0 = float(t)
+        T_c_b = invert(np.asarray(T_base_camera, dtype=np.float64))
+        pc = T_c_b[:3, :3] @ self.p_base + T_c_b[:3, 3]
+        v = p.gain * (pc - np.array([0.0, 0.0, self.target_depth_m]))
+        n = float(np.linalg.norm(pc))
+        w = np.zeros(3) if n < 1e-9 else p.rotation_gain * np.cross([0.0, 0.0, 1.0], pc / n)
+        tau = p.smooth_start_s
+        k = 1.0 if tau == 0 else 1.0 - math.exp(-max(0.0, t - self.t_image0) / tau)
+        nv, nw = float(np.linalg.norm(v)), float(np.linalg.norm(w))
+        cap = min(1.0, p.v_max / nv if nv > 0 else 1.0, p.omega_max / nw if nw > 0 else 1.0)
+        out = np.concatenate([v, w]) * (k * cap)
+        self._last_image_twist = out
+        return out
