@@ -156,18 +156,27 @@ def frame_cue(
     params: RegionParams,
     depth_range: tuple[float, float],
     window: tuple[int, int, int, int] | None = None,
+    prior: Plane | None = None,
 ) -> tuple[TargetCue, np.ndarray, np.ndarray]:
     """The frame's target cue and its coarse grid: (cue, cell rgb (gh, gw, 3), cell depth (gh, gw) m).
 
     ``depth``: metres (0 or NaN invalid); pixels outside ``depth_range`` count as invalid.
     ``window`` (x0, y0, x1, y1): only that part of the frame (tracking: around the
     previous pose) gives the grid, the support plane and the background colours.
+    ``prior``: the previous frame's support plane (camera frame), reused by a
+    least-squares refit while it still fits (``support_cells``).
     """
     c = params.cell_px
     x0, y0, x1, y1 = window if window is not None else (0, 0, depth.shape[1], depth.shape[0])
     rgb, z = coarse_grid(color[y0:y1, x0:x1], depth[y0:y1, x0:x1], c, depth_range)
     support, plane = support_cells(
-        z, c, K, params.support_min_faces * block.max_face, tol=params.plane_tol_m, origin=(x0, y0)
+        z,
+        c,
+        K,
+        params.support_min_faces * block.max_face,
+        tol=params.plane_tol_m,
+        origin=(x0, y0),
+        prior=prior,
     )
     cue = TargetCue(
         colour.for_scene(rgb, support if plane is not None else None), plane, params.plane_tol_m, K

@@ -37,6 +37,8 @@ from servo_app.params import Float, Int, StageParams
 
 #: Smallest chromaticity std the learned model may reach (sensor noise on a face, rg units).
 MIN_SPREAD = 0.008
+#: ``TargetColour.learn`` uses about this many pixels of a detection (every n-th).
+LEARN_PIXELS = 2000
 #: The chromaticity of white (and of grey): a washed-out colour moves towards it.
 WHITE = np.array([1.0 / 3.0, 1.0 / 3.0])
 
@@ -85,8 +87,8 @@ class ColourParams(StageParams):
 
 def chromaticity(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(r, g, S) per pixel of ``rgb[..., 3]``: chromaticity (float32) and S = R + G + B (black: 1/3, 1/3)."""
-    if rgb.ndim == 3 and rgb.dtype == np.uint8 and rgb.flags.c_contiguous:
-        R, G, B = (p.astype(np.float32) for p in cv2.split(rgb))
+    if rgb.ndim == 3 and rgb.dtype == np.uint8:
+        R, G, B = (p.astype(np.float32) for p in cv2.split(np.ascontiguousarray(rgb)))
     else:
         f = np.asarray(rgb, dtype=np.float32)
         R, G, B = (np.array(f[..., i]) for i in range(3))
@@ -96,6 +98,14 @@ def chromaticity(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if black.any():
         R[black], G[black] = 1.0, 1.0
     return R * inv, G * inv, s
+
+
+def _pixel_column(rgb_pixels: np.ndarray) -> np.ndarray:
+    """Pixels (N, 3) as an (N, 1, 3) image for :func:`chromaticity` (uint8 kept: its fast path)."""
+    a = np.asarray(rgb_pixels)
+    if a.dtype != np.uint8:
+        a = a.astype(np.float32)
+    return np.ascontiguousarray(a.reshape(-1, 1, 3))
 
 
 class SceneColour:
@@ -109,6 +119,7 @@ class SceneColour:
         self._log_ratio = log_ratio  # (bins, bins): log p(target) - log p(background) per bin
         self.params = params
         self._log_tau = float(np.log(params.likelihood_ratio))
+        self._distinct_bins = (log_ratio >= self._log_tau).ravel()  # the ratio test per bin
 
     def _scores(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(squared Mahalanobis distance to the target, log likelihood ratio, S) per pixel, float32."""
@@ -129,10 +140,21 @@ class SceneColour:
         bright; ``distinct``: ``gate`` and ``p(c | target) / p(c | background) >=
         likelihood_ratio`` -- the colour alone tells the pixel from this scene's background.
         """
-        m2, lr, s = self._scores(rgb)
+        r, g, s = chromaticity(rgb)
+        f32 = np.float32
+        dr, dg = r - f32(self.mean[0]), g - f32(self.mean[1])
+        a, b, c = (f32(v) for v in (self.inv_cov[0, 0], 2 * self.inv_cov[0, 1], self.inv_cov[1, 1]))
+        m2 = (a * dr + b * dg) * dr + c * (dg * dg)
         p = self.params
         gate = (m2 <= p.max_distance**2) & (s >= 3.0 * p.min_level)
-        return gate, gate & (lr >= self._log_tau)
+        # the likelihood ratio only where the gate passes (the bins of ``_scores``)
+        idx = np.flatnonzero(gate)
+        n = self._log_ratio.shape[0]
+        ir = np.minimum(r.ravel()[idx] * f32(n), f32(n - 1)).astype(np.int32)
+        ig = np.minimum(g.ravel()[idx] * f32(n), f32(n - 1)).astype(np.int32)
+        distinct = np.zeros(gate.shape, dtype=bool)
+        distinct.ravel()[idx] = self._distinct_bins[ir * n + ig]
+        return gate, distinct
 
     def gate(self, rgb: np.ndarray) -> np.ndarray:
         """Bool over ``rgb[..., 3]``: could be the target by colour (see :meth:`tests`)."""
@@ -163,8 +185,8 @@ class TargetColour:
         p = self.params
         if p.learn_rate <= 0 or len(rgb_pixels) < 20:
             return
-        step = max(1, len(rgb_pixels) // 2000)  # a couple of thousand pixels say as much as all
-        r, g, s = chromaticity(np.asarray(rgb_pixels[::step], dtype=np.float32).reshape(-1, 1, 3))
+        step = max(1, len(rgb_pixels) // LEARN_PIXELS)  # a couple of thousand pixels say as much as all
+        r, g, s = chromaticity(_pixel_column(rgb_pixels[::step]))
         ok = (s >= 3.0 * p.min_level).ravel()
         if ok.sum() < 20:
             return
@@ -182,6 +204,16 @@ class TargetColour:
         self.mean, self.cov = mean, (v * w) @ v.T
         self.n_learned += 1
 
+    def learn_mask(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+        """``learn`` from the pixels of ``rgb`` (h, w, 3) under the bool ``mask`` (h, w).
+
+        Only the pixels ``learn`` would use are gathered: every ``step``-th in row-major
+        order, as ``learn(rgb[mask])`` takes them.
+        """
+        ys, xs = np.nonzero(mask)
+        step = max(1, len(ys) // LEARN_PIXELS)
+        self.learn(rgb[ys[::step], xs[::step]])
+
     def region_distance(self, rgb_pixels: np.ndarray) -> float:
         """rg distance of the median chromaticity of ``rgb_pixels`` (N, 3) to the model's mean (inf: none)."""
         return self.region_offset(rgb_pixels).distance
@@ -194,7 +226,7 @@ class TargetColour:
         per-pixel gate. Pixels darker than ``min_level`` are ignored; with fewer
         than 10 left every component is inf.
         """
-        r, g, s = chromaticity(np.asarray(rgb_pixels, dtype=np.float32).reshape(-1, 1, 3))
+        r, g, s = chromaticity(_pixel_column(rgb_pixels))
         ok = (s >= 3.0 * self.params.min_level).ravel()
         if int(ok.sum()) < 10:
             return ColourOffset(math.inf, math.inf, math.inf)

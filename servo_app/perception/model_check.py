@@ -75,10 +75,16 @@ def check_block(
     scale_sigma: float = 0.0,
     depth_scale: float = math.nan,
     depth_scale_sigma: float = 0.0,
+    depth_unit: float = 1.0,
 ) -> Verdict:
-    """The checks of the module docstring on one fit; ``occluded``: fraction of the mask outline hidden."""
+    """The checks of the module docstring on one fit; ``occluded``: fraction of the mask outline hidden.
+
+    ``depth_unit``: ``depth`` reads this times the true depth (e.g. the measured depth
+    scale ``k`` when the fit is in true units); it is divided where it is read, not
+    over the whole frame.
+    """
     T = fit.T_camera_object
-    iou, visible = silhouette_scores(model, T, K, mask, origin, depth)
+    iou, visible = silhouette_scores(model, T, K, mask, origin, depth, depth_unit=depth_unit)
     if not fit_acceptable(fit, iou, params):
         kind = "partial_mask" if iou < params.min_iou and fit.fitness >= params.min_fitness else "poor_fit"
         return Verdict(
@@ -96,7 +102,9 @@ def check_block(
             RANK_FIT,
             iou,
         )
-    support, n_checked = depth_support(model, T, K, depth, params.support_tol_m, mask=mask, offset=origin)
+    support, n_checked = depth_support(
+        model, T, K, depth, params.support_tol_m, mask=mask, offset=origin, depth_unit=depth_unit
+    )
     if support < params.min_support:
         return Verdict(
             False,

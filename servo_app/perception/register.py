@@ -289,6 +289,7 @@ def silhouette_scores(
     offset=(0, 0),
     depth: np.ndarray | None = None,
     step: float = 0.01,
+    depth_unit: float = 1.0,
 ) -> tuple[float, float]:
     """IoU of the block's silhouette at ``T_camera_object`` with ``mask`` (a window at ``offset``).
 
@@ -296,7 +297,8 @@ def silhouette_scores(
     mask window, so parts outside the window count against the fit. With the
     full-frame ``depth`` (m), silhouette pixels outside the mask whose measured
     depth is nearer than the block's nearest corner by ``step`` are occluded by
-    something in front: they count neither for nor against.
+    something in front: they count neither for nor against. ``depth`` reads
+    ``depth_unit`` times the true depth (the depth scale): it is divided where it is read.
 
     Returns (IoU, visible fraction = |silhouette & mask| / |silhouette|).
     """
@@ -319,9 +321,10 @@ def silhouette_scores(
         x1, y1 = min(hi[0], W), min(hi[1], H)
         if x1 > x0 and y1 > y0:
             zc = np.full(canvas.shape, np.inf, dtype=np.float32)
-            zc[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = np.nan_to_num(
-                depth[y0:y1, x0:x1], nan=np.inf
-            )
+            crop = depth[y0:y1, x0:x1]
+            if depth_unit != 1.0:
+                crop = crop / np.float32(depth_unit)
+            zc[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = np.nan_to_num(crop, nan=np.inf)
             occluded = canvas & ~m & (zc < c[:, 2].min() - step)
             visible = np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1)
             return mask_iou(canvas & ~occluded, m), float(visible)
@@ -393,15 +396,13 @@ def box_sdf(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = np.abs(p) - half
     qp = np.maximum(q, 0.0)
     out = np.sqrt(np.einsum("ij,ij->i", qp, qp))
-    k = np.argmax(q, axis=1)
-    rows = np.arange(len(p))
-    qk = q[rows, k]
-    sd = out + np.minimum(qk, 0.0)
+    sd = out + np.minimum(q.max(axis=1), 0.0)
     o = out > 1e-12
     g = qp / np.where(o, out, 1.0)[:, None]
-    g[rows[~o], k[~o]] = 1.0
-    g[p < 0] *= -1.0
-    return sd, g
+    if not o.all():  # inside (or on) the box: the gradient of the nearest face, one-hot
+        ins = ~o
+        g[ins] = np.argmax(q[ins], axis=1)[:, None] == np.arange(3)
+    return sd, np.where(p < 0, -g, g)
 
 
 def _hull_order(uv: np.ndarray) -> np.ndarray:
@@ -453,22 +454,58 @@ def _delta_matrix(delta: np.ndarray) -> np.ndarray:
     return D
 
 
-#: Step of the finite-difference silhouette Jacobian (m and rad).
-_FD_EPS = 1e-5
-#: The pose itself and its six finite-difference neighbours: T @ _FD_STEPS[k].
-_FD_STEPS = np.stack([np.eye(4)] + [_delta_matrix(_FD_EPS * e) for e in np.eye(6)])
+def silhouette_residuals(
+    T: np.ndarray, corners: np.ndarray, K: Intrinsics, contour_px: np.ndarray, with_scale: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance (px, < 0 inside) of contour pixels to the projected box outline, and its Jacobian.
 
-
-def _project_corners(T: np.ndarray, corners: np.ndarray, K: Intrinsics) -> np.ndarray:
-    c = corners @ T[:3, :3].T + T[:3, 3]
-    return K.project(c)
-
-
-def _project_corner_stack(Ts: np.ndarray, corners: np.ndarray, K: Intrinsics) -> np.ndarray:
-    """(P, 8, 2) pixels of the object-frame ``corners`` (8, 3) under each of the poses ``Ts`` (P, 4, 4)."""
-    c = np.einsum("pij,nj->pni", Ts[:, :3, :3], corners) + Ts[:, None, :3, 3]
-    z = c[..., 2]
-    return np.stack([K.fx * c[..., 0] / z + K.cx, K.fy * c[..., 1] / z + K.cy], axis=-1)
+    ``corners`` (8, 3): the box corners in the object frame (m, at the current size);
+    ``T``: ``T_camera_object``; ``contour_px`` (M, 2): image pixels (u, v). The
+    outline is the convex hull of the projected corners and the distance the max
+    over its edge lines (``polygon_signed_distance``). The Jacobian (M, 6 or 7) is
+    analytic, for the right update ``T [R(w), v]`` with delta = (v, w) in the object
+    frame (m, rad) and, with ``with_scale``, log s of the corners scaled about the
+    object origin: each residual follows its active (maximising) edge, whose two
+    hull vertices move with their corners' projections.
+    """
+    R, t = T[:3, :3], T[:3, 3]
+    X = corners @ R.T + t  # (8, 3) camera frame
+    iz = 1.0 / X[:, 2]
+    x, y = X[:, 0] * iz, X[:, 1] * iz
+    uv = np.empty((len(X), 2))
+    uv[:, 0] = K.fx * x + K.cx
+    uv[:, 1] = K.fy * y + K.cy
+    order = _hull_order(uv)
+    poly = uv[order]
+    nxt = np.append(order[1:], order[0])
+    e = uv[nxt] - poly  # edge i: hull vertex i -> i + 1
+    length = np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-12)
+    nrm = e[:, ::-1] / length[:, None]
+    nrm[:, 1] *= -1.0  # outward normal (e_v, -e_u) / |e| of the CCW hull
+    dist = contour_px @ nrm.T - (nrm * poly).sum(axis=1)  # (M, H)
+    k = np.argmax(dist, axis=1)
+    f = dist.max(axis=1)
+    # d f / d (vertex k), d f / d (vertex k + 1) of f = cross(e, b - P_k) / |e|
+    d = contour_px - poly[k]
+    lk = length[k][:, None]
+    de = d[:, ::-1].copy()
+    de[:, 0] *= -1.0  # d cross(e, d) / d e = (-d_v, d_u)
+    dfde = (de - f[:, None] * e[k] / lk) / lk
+    df0 = -dfde - nrm[k]
+    # d (u, v) / d delta of every corner: (8, 2, 6 or 7)
+    Jc = np.empty((len(X), 2, 7 if with_scale else 6))
+    A = Jc[:, :, :3]  # d (u, v) / d X_camera, times R (the v columns)
+    np.multiply((K.fx * iz)[:, None], R[0] - x[:, None] * R[2], out=A[:, 0])
+    np.multiply((K.fy * iz)[:, None], R[1] - y[:, None] * R[2], out=A[:, 1])
+    c = corners[:, None, :]  # w columns: d (a . (w x c)) / d w = c x a
+    Jc[:, :, 3] = c[..., 1] * A[..., 2] - c[..., 2] * A[..., 1]
+    Jc[:, :, 4] = c[..., 2] * A[..., 0] - c[..., 0] * A[..., 2]
+    Jc[:, :, 5] = c[..., 0] * A[..., 1] - c[..., 1] * A[..., 0]
+    if with_scale:  # log s: the corners scale about the object origin
+        Jc[:, :, 6] = (A * c).sum(axis=2)
+    J0, J1 = Jc[order[k]], Jc[nxt[k]]
+    J = df0[:, :1] * J0[:, 0] + df0[:, 1:] * J0[:, 1] + dfde[:, :1] * J1[:, 0] + dfde[:, 1:] * J1[:, 1]
+    return f, J
 
 
 def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -591,14 +628,9 @@ def _gauss_newton(
         H = JdW.T @ Jd
         grad = JdW.T @ rd
         if len(b) >= 6:
-            c = scale * corners
-            uv = _project_corner_stack(T @ _FD_STEPS, c, K)  # (7, 8, 2)
-            if with_scale:
-                uv = np.concatenate([uv, _project_corner_stack(T[None], c * (1 + _FD_EPS), K)])
-            order = _hull_order(uv[0])
-            sd_all = (polygon_signed_distance(uv[:, order], b) + 0.5) / params.sigma_px  # (M, 7 or 8)
-            rs = sd_all[:, 0]
-            Js = (sd_all[:, 1:] - rs[:, None]) / _FD_EPS
+            rs, Js = silhouette_residuals(T, scale * corners, K, b, with_scale)
+            rs = (rs + 0.5) / params.sigma_px
+            Js /= params.sigma_px
             ws = np.minimum(1.0, k_s / np.maximum(np.abs(rs), 1e-12))
             JsW = Js * ws[:, None]
             H += JsW.T @ Js
@@ -703,6 +735,7 @@ def depth_support(
     inset: float = 0.003,
     mask: np.ndarray | None = None,
     offset: tuple[int, int] = (0, 0),
+    depth_unit: float = 1.0,
 ) -> tuple[float, int]:
     """Fraction of the block's visible surface that the measured depth confirms, and how many were checked.
 
@@ -717,6 +750,8 @@ def depth_support(
     object (a cube, a plate) leaves part of its faces over the table behind or
     behind the object's own surface: those are refuted. Samples closer than
     ``inset`` (m) to a face edge are skipped (they project onto mixed pixels).
+    ``depth`` reads ``depth_unit`` times the true depth (the depth scale): it is
+    divided where it is read.
     """
     keep = model.visible_mask(T_camera_object, cos_min=0.05) & model.interior(inset)
     p = model.points[keep] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
@@ -731,7 +766,10 @@ def depth_support(
     # projects within a pixel of the silhouette edge
     uu = np.clip(uv[:, None, 0] + _NB_DU[None, :], 0, w - 1)
     vv = np.clip(uv[:, None, 1] + _NB_DV[None, :], 0, h - 1)
-    znb = depth[vv, uu] - p[:, 2:3]  # (N, 9) measured minus model depth
+    zm = depth[vv, uu]
+    if depth_unit != 1.0:
+        zm = zm / np.float32(depth_unit)
+    znb = zm - p[:, 2:3]  # (N, 9) measured minus model depth
     valid = ~np.isnan(znb)
     ok = valid.any(axis=1)
     znb, valid = znb[ok], valid[ok]

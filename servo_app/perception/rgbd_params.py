@@ -130,6 +130,11 @@ class TrackingParams(StageParams):
     depth_margin_m: Float = Field(
         0.02, gt=0, le=1, description="predicted mask: allowed depth change since the previous frame, m"
     )
+    reuse_plane: Bool = Field(
+        True,
+        description="the support plane of the tracking window: the previous frame's, refit by least squares "
+        "while most of the window's depth cells lie on it (RANSAC otherwise)",
+    )
     focus_nodes: Bool = Field(True, description="graph nodes only around the previous silhouette")
     focus_margin: Float = Field(
         0.15, ge=0, le=5, description="growth of the focus, fraction of the projected block"

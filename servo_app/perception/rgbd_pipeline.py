@@ -243,6 +243,8 @@ class RGBDPipeline:
         symmetry_reference(symmetry, None, None)  # a bad mode fails here, not on the first frame
         self.debug = Debug()
         self._prev: np.ndarray | None = None
+        self._prev_plane: Plane | None = None  # the support plane of the last frame with a detection
+        self._frame_plane: Plane | None = None  # the support plane of this frame's last cue
         self._scaled_models: dict[float, BlockModel] = {}
         self._fits_left = self.params.validation.max_fits  # registrations left in this frame
 
@@ -250,6 +252,7 @@ class RGBDPipeline:
     def reset(self) -> None:
         """Forget the previous pose and the learned colour: the next frame is a cold start."""
         self._prev = None
+        self._prev_plane = None
         self.colour.reset()
 
     @property
@@ -337,6 +340,8 @@ class RGBDPipeline:
     ) -> ObjectPose:
         timings["total"] = (time.perf_counter() - t_start) * 1e3
         self._prev = pose.T_camera_object.copy() if pose.found else None
+        self._prev_plane = self._frame_plane if pose.found else None
+        self._frame_plane = None
         return pose.with_timings(timings, getattr(frame, "t_host", 0.0))
 
     def _estimate(self, frame: Frame, timings: dict[str, float]) -> ObjectPose:
@@ -757,20 +762,20 @@ class RGBDPipeline:
             res.reason, res.rank = "poor_fit: non-finite pose", 5
             return res
         k = sizes.depth_scale
-        depth = frame.depth if math.isnan(k) else frame.depth / np.float32(k)
         verdict = check_block(
             self._model_of_size(sizes.scale),
             fit,
             K,
             mask,
             (ox, oy),
-            depth,
+            frame.depth,  # type: ignore[arg-type]
             p.validation,
             res.occluded,
             sizes.scale,
             sizes.scale_sigma,
             k,
             sizes.depth_scale_sigma,
+            depth_unit=1.0 if math.isnan(k) else k,
         )
         res.fit, res.iou = fit, verdict.iou
         if not verdict.ok:
@@ -898,9 +903,14 @@ class RGBDPipeline:
         return max([failed, *results], key=lambda r: r.rank)
 
     def _cue(self, frame: Frame, window: Roi | None) -> tuple[TargetCue, np.ndarray, np.ndarray]:
-        """The target cue of ``frame`` (or of ``window`` of it) and the coarse grid (``frame_cue``)."""
+        """The target cue of ``frame`` (or of ``window`` of it) and the coarse grid (``frame_cue``).
+
+        In a tracking window the previous frame's support plane is reused while it
+        fits (``tracking.reuse_plane``); the whole frame's is always found afresh.
+        """
         p = self.params
-        return frame_cue(
+        prior = self._prev_plane if window is not None and p.tracking.reuse_plane else None
+        out = frame_cue(
             frame.color,
             frame.depth,  # type: ignore[arg-type]
             frame.intrinsics,
@@ -909,7 +919,10 @@ class RGBDPipeline:
             p.regions,
             (p.depth_min_m, p.depth_max_m),
             window,
+            prior,
         )
+        self._frame_plane = out[0].plane
+        return out
 
     def _local_support(
         self, plane: Plane, mask: np.ndarray, wdepth: np.ndarray, K: Intrinsics, origin: tuple[int, int]
@@ -950,7 +963,7 @@ class RGBDPipeline:
             return
         x0, y0, _, _ = r.roi
         h, w = r.mask.shape
-        self.colour.learn(frame.color[y0 : y0 + h, x0 : x0 + w][r.mask])
+        self.colour.learn_mask(frame.color[y0 : y0 + h, x0 : x0 + w], r.mask)
 
     def _store_debug(self, r: _Result | None, rois: list[Roi], mode: str, shape: tuple[int, int]) -> None:
         if not self.keep_debug:

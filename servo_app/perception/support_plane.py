@@ -54,15 +54,57 @@ def refit_plane(points: np.ndarray, plane: Plane, tol: float = 0.006, min_points
     refit on the surface right around the object, it is exact there. Returns ``plane``
     itself when fewer than ``min_points`` points are near it.
     """
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    p = p[np.isfinite(p).all(axis=1)]
+    p = _finite_rows(np.asarray(points, dtype=np.float64).reshape(-1, 3))
     q = p[np.abs(plane.height(p)) < tol] if len(p) else p
     if len(q) < min_points:
         return plane
-    centre = q.mean(axis=0)
-    _, _, vt = np.linalg.svd(q - centre, full_matrices=False)
-    normal = vt[2] if vt[2] @ plane.n > 0 else -vt[2]
+    centre, normal = _least_squares_plane(q)
+    normal = normal if normal @ plane.n > 0 else -normal
     return Plane(normal, -float(normal @ centre), len(q))
+
+
+def reuse_plane(
+    points: np.ndarray, prior: Plane, *, tol: float = 0.006, min_share: float = 0.5, min_inliers: int = 50
+) -> Plane | None:
+    """``prior`` (e.g. the previous frame's support) refit by least squares if it is still the main plane.
+
+    ``points`` (N, 3) camera-frame metres, NaN rows ignored. The points within ``tol``
+    (m) of ``prior`` are refit (as :func:`fit_support_plane` refits its best
+    hypothesis) and the refit plane's inliers counted. It is returned when they are
+    at least ``min_share`` of the points -- a plane holding most of them is the one
+    RANSAC would find -- and at least ``min_inliers``; else None (the camera or the
+    support moved: run :func:`fit_support_plane`). The normal points towards the camera.
+    """
+    p = _finite_rows(points.reshape(-1, 3))
+    need = max(min_inliers, 3, min_share * len(p))
+    inl = np.abs(p @ prior.n + prior.d) < tol
+    if int(inl.sum()) < need:
+        return None
+    centre, normal = _least_squares_plane(p[inl])
+    if normal @ centre > 0:  # towards the camera (the origin)
+        normal = -normal
+    d = -float(normal @ centre)
+    n_inl = int(np.count_nonzero(np.abs(p @ normal + d) < tol))
+    return Plane(normal, d, n_inl) if n_inl >= need else None
+
+
+def _finite_rows(p: np.ndarray) -> np.ndarray:
+    """The rows of ``p`` (N, 3) without NaN or inf (``p`` itself when all are finite)."""
+    ok = np.isfinite(p).all(axis=1)
+    return p if ok.all() else p[ok]
+
+
+def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centroid, unit normal) of the total-least-squares plane of points ``q`` (N, 3), m.
+
+    The normal is the eigenvector of the smallest eigenvalue of the 3x3 scatter
+    matrix (the last right singular vector of the centred points, without their SVD);
+    its sign is arbitrary.
+    """
+    centre = q.mean(axis=0)
+    c = q - centre
+    _, vecs = np.linalg.eigh(c.T @ c)
+    return centre, vecs[:, 0]
 
 
 def cell_points(z: np.ndarray, cell: int, K: Intrinsics, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
@@ -90,8 +132,7 @@ def fit_support_plane(
     hypotheses are scored on ``score_points`` of the points; the best is refit by
     least squares on all its inliers. Deterministic for a given ``seed``.
     """
-    p = points.reshape(-1, 3)
-    p = p[np.isfinite(p).all(axis=1)]
+    p = _finite_rows(points.reshape(-1, 3))
     if len(p) < max(min_inliers, 3):
         return None
     rng = np.random.default_rng(seed)
@@ -111,10 +152,7 @@ def fit_support_plane(
     inl = np.abs(p @ n[k] + d[k]) < tol
     if int(inl.sum()) < min_inliers:
         return None
-    q = p[inl]
-    centre = q.mean(axis=0)
-    _, _, vt = np.linalg.svd(q - centre, full_matrices=False)
-    normal = vt[2]
+    centre, normal = _least_squares_plane(p[inl])
     if normal @ centre > 0:  # point the normal towards the camera (the origin)
         normal = -normal
     dd = -float(normal @ centre)
@@ -131,15 +169,21 @@ def support_cells(
     tol: float = 0.006,
     seed: int = 0,
     origin: tuple[int, int] = (0, 0),
+    prior: Plane | None = None,
 ) -> tuple[np.ndarray, Plane | None]:
     """(gh, gw) bool cells lying on the support plane, and the plane (None: no large plane).
 
     The plane is accepted when its inlier cells cover at least ``min_area_m2`` of
     surface (each cell's area at its depth), e.g. a few times the block's largest face.
     ``origin``: pixel (x, y) of the grid's first cell when it covers a window.
+    ``prior``: a plane expected to be the support (the previous frame's, camera
+    frame): refit by least squares when it still holds most cells (:func:`reuse_plane`),
+    else the RANSAC of :func:`fit_support_plane` runs.
     """
     pts = cell_points(z, cell, K, origin)
-    plane = fit_support_plane(pts, tol=tol, seed=seed)
+    plane = None if prior is None else reuse_plane(pts, prior, tol=tol)
+    if plane is None:
+        plane = fit_support_plane(pts, tol=tol, seed=seed)
     if plane is None:
         return np.zeros(z.shape, dtype=bool), None
     with np.errstate(invalid="ignore"):

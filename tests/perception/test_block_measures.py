@@ -150,3 +150,12 @@ def test_depth_groups_split_touching_objects_at_depth_steps_and_bridge_gaps() ->
     assert n == 4  # background label 0 + three groups
     assert len(np.unique(lab[5:15, 5:14])) == 1 and len(np.unique(lab[5:15, 15:25])) == 1
     assert lab[7, 7] != lab[7, 20] and lab[7, 30] != lab[7, 20]
+
+
+def test_a_depth_unit_is_the_depth_divided_by_it() -> None:
+    model, fit, frame, mask = _good_fit()
+    k = 1.013
+    scaled = frame.depth * np.float32(k)
+    a = check_block(model, fit, K, mask, (0, 0), scaled / np.float32(k), ValidationParams())
+    b = check_block(model, fit, K, mask, (0, 0), scaled, ValidationParams(), depth_unit=k)
+    assert a == b and a.ok

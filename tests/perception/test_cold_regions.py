@@ -7,7 +7,7 @@ import numpy as np
 from drivers.types import DEFAULT_TARGET, Intrinsics
 from servo_app.perception.cold_regions import BlockAreas, RegionParams, find_regions, frame_cue
 from servo_app.perception.colour_model import TargetColour
-from servo_app.perception.support_plane import cell_points, fit_support_plane, support_cells
+from servo_app.perception.support_plane import cell_points, fit_support_plane, reuse_plane, support_cells
 
 K = Intrinsics(600.0, 600.0, 319.5, 239.5, 640, 480)
 PINK = DEFAULT_TARGET.color_rgb
@@ -112,3 +112,46 @@ def test_block_areas() -> None:
     a = BlockAreas.of((0.1, 0.05, 0.03))
     assert np.isclose(a.min_face, 0.0015) and np.isclose(a.max_face, 0.005)
     assert np.isclose(a.max_silhouette, np.sqrt(0.005**2 + 0.003**2 + 0.0015**2))
+
+
+def _table_cells(tilt: float = 0.3, z0: float = 0.45) -> tuple[np.ndarray, np.ndarray]:
+    """Cell depths (60, 80) of a tilted table with a raised block, and the table's normal."""
+    depth, n = _tilted_table(z0, tilt)
+    z = depth[4::8, 4::8][:60, :80].copy()
+    z[25:35, 30:45] -= 0.04  # a block on it: not the plane
+    return z, n
+
+
+def test_the_previous_plane_is_refit_when_it_still_holds_most_cells() -> None:
+    z, n = _table_cells()
+    plane = support_cells(z, 8, K, 0.01)[1]
+    assert plane is not None
+    z2, _ = _table_cells(z0=0.452)  # the camera moved 2 mm along its axis
+    prior_fit = reuse_plane(cell_points(z2, 8, K), plane, tol=0.005)
+    assert prior_fit is not None
+    assert abs(prior_fit.n @ n) > 0.9999 and prior_fit.n[2] < 0
+    fresh = fit_support_plane(cell_points(z2, 8, K), tol=0.005)
+    assert fresh is not None
+    assert abs(prior_fit.d - fresh.d) < 1e-4 and prior_fit.n @ fresh.n > 0.99999
+    cells, reused = support_cells(z2, 8, K, 0.01, tol=0.005, prior=plane)
+    assert reused is not None and cells[5, 5] and not cells[30, 35]
+
+
+def test_a_plane_that_no_longer_fits_falls_back_to_ransac() -> None:
+    z, _ = _table_cells()
+    plane = support_cells(z, 8, K, 0.01)[1]
+    assert plane is not None
+    z2, n2 = _table_cells(tilt=0.2, z0=0.5)  # the camera moved: the table is elsewhere in its frame
+    assert reuse_plane(cell_points(z2, 8, K), plane, tol=0.005) is None
+    cells, found = support_cells(z2, 8, K, 0.01, tol=0.005, prior=plane)
+    assert found is not None and abs(found.n @ n2) > 0.9999  # RANSAC found the table again
+    assert cells[5, 5] and not cells[30, 35]
+
+
+def test_a_prior_holding_only_a_minority_of_cells_is_not_reused() -> None:
+    z, _ = _table_cells()
+    plane = support_cells(z, 8, K, 0.01)[1]
+    assert plane is not None
+    z2 = z.copy()
+    z2[:, 30:] -= 0.1  # most of the window is now another surface
+    assert reuse_plane(cell_points(z2, 8, K), plane, tol=0.005) is None

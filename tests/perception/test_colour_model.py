@@ -130,3 +130,32 @@ def test_region_offset_splits_paler_from_another_hue() -> None:
     deep = np.array([250.0, 60.0, 160.0])  # more saturated than the target
     assert model.region_offset(np.tile(deep, (50, 1))).along < -0.03
     assert model.region_offset(np.zeros((50, 3))).distance == math.inf  # too dark to judge
+
+
+def test_learning_from_a_mask_is_learning_from_its_pixels() -> None:
+    rng = np.random.default_rng(5)
+    for n in (30, 2500, 9000):
+        img = rng.integers(30, 256, (150, 150, 3), dtype=np.uint8)
+        mask = np.zeros(img.shape[0] * img.shape[1], dtype=bool)
+        mask[rng.choice(mask.size, n, replace=False)] = True
+        mask = mask.reshape(img.shape[:2])
+        a, b = TargetColour((230, 80, 150)), TargetColour((230, 80, 150))
+        a.learn(img[mask])
+        b.learn_mask(img, mask)
+        assert np.array_equal(a.mean, b.mean) and np.array_equal(a.cov, b.cov)
+
+
+def test_the_tests_are_the_gate_and_the_ratio_of_the_scores() -> None:
+    rng = np.random.default_rng(6)
+    colour = TargetColour((220, 90, 140))
+    scene = colour.for_scene(rng.integers(0, 256, (30, 40, 3)).astype(np.float32))
+    img = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
+    img[::2] = (np.array([220, 90, 140]) + rng.normal(0, 20, (45, 120, 3))).clip(0, 255).astype(np.uint8)
+    crop = img[5:80, 3:100]  # a window (not contiguous)
+    gate, distinct = scene.tests(crop)
+    m2, log_ratio, s = scene._scores(crop)
+    p = scene.params
+    expected = (m2 <= p.max_distance**2) & (s >= 3.0 * p.min_level)
+    assert np.array_equal(gate, expected)
+    assert np.array_equal(distinct, expected & (log_ratio >= np.log(p.likelihood_ratio)))
+    assert 0 < distinct.sum() < gate.sum()

@@ -182,3 +182,29 @@ def test_resting_prior_is_off_when_the_block_is_not_on_the_plane() -> None:
         register.refine_pose(pts, MODEL, T, frame.intrinsics, contour, prior, away),
         register.refine_pose(pts, MODEL, T, frame.intrinsics, contour),
     )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_silhouette_jacobian_matches_finite_differences(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    K = render_frame(box_pose(0.4), seed=0)[0].intrinsics
+    T = box_pose(rng.uniform(0.3, 0.5), tuple(rng.uniform(-0.03, 0.03, 2)), rng.uniform(-3, 3), (0.3, -0.2))
+    corners = np.asarray(DEFAULT_TARGET.corners()) * 1.02
+    uv = K.project(corners @ T[:3, :3].T + T[:3, 3])
+    lo, hi = uv.min(axis=0) - 10, uv.max(axis=0) + 10
+    b = rng.uniform(lo, hi, (200, 2))  # pixels inside and outside the outline
+    f, J = register.silhouette_residuals(T, corners, K, b, True)
+    hull = uv[register._hull_order(uv)]
+    assert np.allclose(f, register.polygon_signed_distance(hull, b))
+    eps = 1e-6
+    for i in range(7):
+        if i < 6:
+            d = np.zeros(6)
+            d[i] = eps
+            fp = register.silhouette_residuals(T @ register._delta_matrix(d), corners, K, b, True)[0]
+            fm = register.silhouette_residuals(T @ register._delta_matrix(-d), corners, K, b, True)[0]
+        else:
+            fp = register.silhouette_residuals(T, corners * np.exp(eps), K, b, True)[0]
+            fm = register.silhouette_residuals(T, corners * np.exp(-eps), K, b, True)[0]
+        assert np.allclose(J[:, i], (fp - fm) / (2 * eps), rtol=1e-5, atol=1e-4), i
+    assert register.silhouette_residuals(T, corners, K, b, False)[1].shape == (200, 6)

@@ -366,3 +366,26 @@ def test_a_mask_that_holds_a_touching_box_of_the_block_colour_is_split_and_the_b
     assert np.count_nonzero(union & ~block) > 0.3 * np.count_nonzero(block)
     et, er = _err(pipe.estimate_with_mask(frame, union), T)
     assert et < 2.0 and er < 1.0
+
+
+def test_tracking_reuses_the_previous_support_plane_and_reset_forgets_it() -> None:
+    T = box_pose(0.42, (0.01, 0.0), 0.7, (0.1, -0.1))
+    T2 = compose(make_T(np.eye(3), [0.003, -0.002, 0.002]), T)
+    frame, _ = render_frame(T, seed=3)
+    frame2, _ = render_frame(T2, seed=4)
+    poses = []
+    for reuse in (True, False):
+        params = RGBDParams()
+        params = params.model_copy(
+            update={"tracking": params.tracking.model_copy(update={"reuse_plane": reuse})}
+        )
+        p = RGBDPipeline(DEFAULT_TARGET, params)
+        assert p.estimate(frame).found
+        assert p._prev_plane is not None  # the support of the detection, for the next frame
+        poses.append(p.estimate(frame2))
+        p.reset()
+        assert p._prev_plane is None and not p.tracking
+    et, er = _err(poses[0], T2)
+    assert et < 1.0 and er < 1.0
+    dt, _ = symmetric_error(poses[0].T_camera_object, poses[1].T_camera_object, SIZE)
+    assert dt < 2e-4  # a refit of the previous plane and RANSAC agree
