@@ -77,3 +77,45 @@ def depth_scale_from_height(
     spread = float(np.std(heights[sel]))
     sigma = math.hypot(1.25 * spread / math.sqrt(n), 0.0001) / edge  # + the plane's own uncertainty
     return h / edge, sigma
+
+
+class DepthScaleMemory:
+    """The depth scale ``k`` over the confirmed detections of a track (camera property, unitless).
+
+    A depth camera's scale error is a property of the sensor (its temperature, its
+    calibration), the same in every frame, while one frame measures it only to
+    about 0.15 % -- 0.6 mm at 0.4 m. The memory keeps an exponentially weighted,
+    inverse-variance mean of the measurements of confirmed detections (weight
+    ``1 / sigma_k^2``, forgetting factor ``1 - 1 / frames``, so it follows a slow
+    drift), and ``combined`` fuses it with the current frame's measurement.
+    ``frames`` = 0 turns it off (each frame's own measurement). ``reset`` forgets it.
+    """
+
+    def __init__(self, frames: int) -> None:
+        self.frames = int(frames)
+        self.reset()
+
+    def reset(self) -> None:
+        self._w = 0.0  # sum of weights, 1 / unit^2
+        self._s = 0.0  # weighted sum of k
+
+    @property
+    def empty(self) -> bool:
+        return self._w <= 0.0
+
+    def combined(self, k: float, sigma: float) -> tuple[float, float]:
+        """(k, sigma_k) of the memory and this frame's measurement ``k`` +- ``sigma`` (NaN: none)."""
+        w, s = self._w, self._s
+        if not (math.isnan(k) or math.isnan(sigma)) and sigma > 0:
+            w, s = w + 1.0 / sigma**2, s + k / sigma**2
+        if w <= 0.0:
+            return math.nan, math.nan
+        return s / w, 1.0 / math.sqrt(w)
+
+    def commit(self, k: float, sigma: float) -> None:
+        """Add a confirmed detection's own measurement (ignored when NaN, or when off)."""
+        if self.frames <= 0 or math.isnan(k) or math.isnan(sigma) or sigma <= 0:
+            return
+        keep = 1.0 - 1.0 / self.frames
+        self._w = self._w * keep + 1.0 / sigma**2
+        self._s = self._s * keep + k / sigma**2

@@ -86,6 +86,13 @@ class RegistrationParams(StageParams):
         description="measure the depth scale by the block's height above its support plane and divide the "
         "pose by it (see validation.max_scale_error)",
     )
+    depth_scale_frames: Int = Field(
+        30,
+        ge=0,
+        le=100000,
+        description="the depth scale is a camera property: fuse each frame's measurement with those of the "
+        "track's confirmed detections, forgetting over about this many frames (0 = each frame alone)",
+    )
     scale_min_px: Float = Field(
         60.0,
         ge=0,

@@ -75,7 +75,7 @@ from servo_app.perception.cold_regions import (
     grow_box,
 )
 from servo_app.perception.colour_model import TargetColour
-from servo_app.perception.depth_scale import depth_scale_from_height
+from servo_app.perception.depth_scale import DepthScaleMemory, depth_scale_from_height
 from servo_app.perception.footprint_split import footprint_pieces
 from servo_app.perception.mask_edges import settle_boundary
 from servo_app.perception.model_check import RANK_FIT, check_block, fit_acceptable
@@ -137,8 +137,10 @@ class _Sizes:
 
     scale: float = math.nan
     scale_sigma: float = math.nan
-    depth_scale: float = math.nan
+    depth_scale: float = math.nan  # used: this frame's measurement fused with the track's memory
     depth_scale_sigma: float = math.nan
+    frame_depth_scale: float = math.nan  # this frame's own measurement (what the memory learns)
+    frame_depth_scale_sigma: float = math.nan
 
 
 @dataclass
@@ -157,6 +159,7 @@ class _Result:
     occluded: float = 0.0  # fraction of the mask outline next to something nearer
     colour_distance: float = math.inf  # rg distance of the mask's median colour to the target's
     unchecked: bool = False  # not registered: the frame's registration budget was spent
+    frame_depth_scale: tuple[float, float] = (math.nan, math.nan)  # this frame's own k, sigma_k
 
 
 def _index(frame: object) -> object:
@@ -247,6 +250,7 @@ class RGBDPipeline:
         self._frame_plane: Plane | None = None  # the support plane of this frame's last cue
         self._scaled_models: dict[float, BlockModel] = {}
         self._fits_left = self.params.validation.max_fits  # registrations left in this frame
+        self.depth_scale = DepthScaleMemory(self.params.registration.depth_scale_frames)
 
     # -- state ---------------------------------------------------------------
     def reset(self) -> None:
@@ -254,6 +258,7 @@ class RGBDPipeline:
         self._prev = None
         self._prev_plane = None
         self.colour.reset()
+        self.depth_scale.reset()
 
     @property
     def tracking(self) -> bool:
@@ -367,7 +372,7 @@ class RGBDPipeline:
                 if p.tracking.predicted_mask:
                     res = self._track_predicted(frame, cue, roi, self._prev, timings)
                     if res.pose is not None:
-                        self._learn_colour(frame, res)
+                        self._confirmed(frame, res)
                         self._store_debug(res, [roi], "tracking", frame.color.shape[:2])
                         return res.pose
                     self._fits_left = p.validation.max_fits
@@ -482,7 +487,7 @@ class RGBDPipeline:
             )
         if len(found) == 1:
             r = found[0]
-            self._learn_colour(frame, r)
+            self._confirmed(frame, r)
             self._store_debug(r, rois, mode, frame.color.shape[:2])
             return r
         if len(found) > 1:
@@ -801,6 +806,7 @@ class RGBDPipeline:
         ref, ref_name = symmetry_reference(self.symmetry, T_track, self.T_cdes_object)
         T, sym = resolve_symmetry(fit.T_camera_object, self.model, ref, ref_name)
         _add(timings, "validate", t0)
+        res.frame_depth_scale = (sizes.frame_depth_scale, sizes.frame_depth_scale_sigma)
         res.pose = ObjectPose(
             T,
             PoseQuality(
@@ -856,11 +862,13 @@ class RGBDPipeline:
                 )
                 fit = Fit(fit.T_camera_object, f0.fitness, f0.rmse, f0.inliers, "track")
             return fit, sizes, pts
+        k_frame, k_frame_sigma = math.nan, math.nan
         k, k_sigma = math.nan, math.nan
         if p.registration.correct_depth_scale:
-            k, k_sigma = depth_scale_from_height(pts, plane, T_r, self.target.size)
-            if not abs(k - 1.0) <= p.validation.max_calibration_error:
-                k, k_sigma = math.nan, math.nan
+            k_frame, k_frame_sigma = depth_scale_from_height(pts, plane, T_r, self.target.size)
+            if not abs(k_frame - 1.0) <= p.validation.max_calibration_error:
+                k_frame, k_frame_sigma = math.nan, math.nan
+            k, k_sigma = self.depth_scale.combined(k_frame, k_frame_sigma)
         if not math.isnan(k):  # the data in true units: depth / k
             pts = pts / k
             T_r = T_r.copy()
@@ -870,6 +878,8 @@ class RGBDPipeline:
             scale_sigma=s_sigma,
             depth_scale=k,
             depth_scale_sigma=k_sigma,
+            frame_depth_scale=k_frame,
+            frame_depth_scale_sigma=k_frame_sigma,
         )
         model = self._model_of_size(sizes.scale)  # scored as the block of the fitted size
         fit_r = surface_fit(pts, model, T_r, p.registration.fine_max_correspondence_m)
@@ -956,6 +966,11 @@ class RGBDPipeline:
             return 0.0
         uv = K.project(c)
         return float(np.max(uv.max(axis=0) - uv.min(axis=0)))
+
+    def _confirmed(self, frame: Frame, r: _Result) -> None:
+        """A detection is reported: the colour model and the depth-scale memory learn from it."""
+        self._learn_colour(frame, r)
+        self.depth_scale.commit(*r.frame_depth_scale)
 
     def _learn_colour(self, frame: Frame, r: _Result) -> None:
         """Move the target colour model towards the pixels of a confirmed detection."""

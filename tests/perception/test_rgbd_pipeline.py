@@ -389,3 +389,19 @@ def test_tracking_reuses_the_previous_support_plane_and_reset_forgets_it() -> No
     assert et < 1.0 and er < 1.0
     dt, _ = symmetric_error(poses[0].T_camera_object, poses[1].T_camera_object, SIZE)
     assert dt < 2e-4  # a refit of the previous plane and RANSAC agree
+
+
+def test_the_depth_scale_is_remembered_over_a_track_and_forgotten_on_reset() -> None:
+    """1 % too much depth: a tracked sequence keeps its estimate and the pose stays corrected."""
+    pipe = RGBDPipeline(DEFAULT_TARGET)
+    T = box_pose(0.45, (0.0, 0.01), -0.7, (0.2, 0.3))
+    sigmas = []
+    for seed in range(4):
+        frame, _ = render_frame(T, seed=40 + seed)
+        pose = pipe.estimate(_miscalibrated(frame, 1.01, 1.0))
+        assert _err(pose, T)[0] < 1.5
+        assert abs(pose.quality.depth_scale - 1.01) < 0.003
+        sigmas.append(pipe.depth_scale.combined(float("nan"), float("nan"))[1])
+    assert sigmas[-1] < 0.6 * sigmas[0]  # four confirmed measurements: about half the spread of one
+    pipe.reset()
+    assert pipe.depth_scale.empty
