@@ -117,6 +117,15 @@ class TargetConfig(StageParams):
         ),
     )
 
+    rests_level: bool = Field(
+        False,
+        description="the block rests on a level surface (table, AGV deck) with the robot base level: "
+        "the tilt of each measured pose is removed (a planar camera cannot see small tilts)",
+    )
+    level_max_tilt_deg: Annotated[float, Strict(), Field(gt=0, le=30)] = Field(
+        5.0, description="with rests_level: a measured tilt above this is kept (not resting level), deg"
+    )
+
     def box(self) -> BoxTarget:
         """The target as a ``drivers.types.BoxTarget``."""
         return BoxTarget(size=tuple(self.size_m), color_rgb=tuple(self.color_rgb))

@@ -356,6 +356,9 @@ class ServoSession:
             self.group,
             safety=s.safety,
             blob_finder=blob_finder,
+            level_max_tilt_rad=math.radians(cfg.target.level_max_tilt_deg)
+            if cfg.target.rests_level
+            else None,
             **law_args,
         )
         stop_on_converge = o.stop_on_converge if o.stop_on_converge is not None else o.target == "static"

@@ -41,6 +41,7 @@ from drivers.transforms import invert, pose_error, validate_T
 from drivers.types import Frame
 from servo_app.control import JointMapper, PandaKinematics, PoseServoLaw, pose_features
 from servo_app.control.acquisition import CameraModel
+from servo_app.control.level_support import level_object
 from servo_app.control.supervision import SafetyParams, passed_model_check
 from servo_app.control.symmetry import align_to_reference, choose_desired
 from servo_app.control.target_filter import FilterOutcome, TargetEstimate, TargetFilter
@@ -162,6 +163,9 @@ class VisionWorker:
         blob_finder: given -> every result carries the frame's colour blob (a partial observation
             for the image-based acquisition), and a frame without a pose but with a blob is
             ``PARTIAL`` instead of ``LOST``.
+        level_max_tilt_rad: given -> the block rests level (``target.rests_level``): each
+            measured ``T_base_object`` within this tilt of level has its tilt removed
+            (``servo_app.control.level_support``) before the filter sees it.
     """
 
     def __init__(
@@ -177,8 +181,10 @@ class VisionWorker:
         law: PoseServoLaw | None = None,
         mapper: JointMapper | None = None,
         blob_finder: ColourBlobFinder | None = None,
+        level_max_tilt_rad: float | None = None,
     ) -> None:
         self.estimator = estimator
+        self.level_max_tilt_rad = level_max_tilt_rad
         self.blob_finder = blob_finder
         self.kin = kin
         self.X = validate_T(T_flange_camera, "T_flange_camera").copy()
@@ -297,6 +303,8 @@ class VisionWorker:
         quality: PoseQuality,
     ) -> VisionResult:
         T_b_o = T_b_c @ T_c_o
+        if self.level_max_tilt_rad is not None:
+            T_b_o = level_object(T_b_o, self.level_max_tilt_rad)[0]
         status, reason = VisionStatus.OK, ""
         if self.state is Acquisition.INIT:
             self.filter.reset(T_b_o, t)

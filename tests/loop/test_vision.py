@@ -159,3 +159,19 @@ def test_the_estimators_quality_travels_with_the_result():
     assert r.fused and not r.pose_checked
     r = worker([None]).process(Frame(0), PANDA_Q_READY, 0.0)
     assert r.quality is None and not r.pose_checked
+
+
+def test_a_level_resting_block_has_its_measured_tilt_removed():
+    """With target.rests_level a 0.4 deg tilt (a planar camera cannot see it) is removed in the base frame."""
+    from drivers.transforms import R_from_thetau
+
+    kin = PandaKinematics()
+    T_b_c = kin.fk(PANDA_Q_READY) @ X
+    T_b_level = make_T(np.eye(3), [0.5, 0.0, 0.02])  # object z up: resting level
+    T_b_tilted = T_b_level.copy()
+    T_b_tilted[:3, :3] = R_from_thetau([0.007, 0.0, 0.0])
+    T_c_o = invert(T_b_c) @ T_b_tilted
+    plain = worker([T_c_o]).process(Frame(0), PANDA_Q_READY, 0.0)
+    assert pose_error(plain.T_base_object, T_b_level)[1] > 0.006
+    levelled = worker([T_c_o], level_max_tilt_rad=np.radians(5.0)).process(Frame(0), PANDA_Q_READY, 0.0)
+    np.testing.assert_allclose(levelled.T_base_object, T_b_level, atol=1e-9)
