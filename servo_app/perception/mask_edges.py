@@ -52,20 +52,21 @@ def settle_boundary(
     edge = (cv2.dilate(m8, k_band) > 0) & ~(cv2.erode(m8, k_band, borderValue=0) > 0)
     if not np.any(edge):
         return mask
-    inside = cv2.erode(m8, k_core, borderValue=0).astype(np.float32)
-    outside = (1 - cv2.dilate(m8, k_core)).astype(np.float32)
-    col = np.asarray(color, dtype=np.float32)
+    inside = cv2.erode(m8, k_core, borderValue=0)
+    outside = 1 - cv2.dilate(m8, k_core)
     size = (window, window)
-    n_in = cv2.boxFilter(inside, -1, size, normalize=False)
-    n_out = cv2.boxFilter(outside, -1, size, normalize=False)
+    f32 = cv2.CV_32F  # sums of whole grey levels: exact in float32
+    n_in = cv2.boxFilter(inside, f32, size, normalize=False)
+    n_out = cv2.boxFilter(outside, f32, size, normalize=False)
     ys, xs = np.nonzero(edge & (n_in > 0) & (n_out > 0))
     if len(ys) == 0:
         return mask
-    t = cv2.boxFilter(col * inside[..., None], -1, size, normalize=False)[ys, xs] / n_in[ys, xs, None]
-    b = cv2.boxFilter(col * outside[..., None], -1, size, normalize=False)[ys, xs] / n_out[ys, xs, None]
+    col = color if color.dtype == np.uint8 else np.asarray(color, dtype=np.float32)
+    t = cv2.boxFilter(col * inside[..., None], f32, size, normalize=False)[ys, xs] / n_in[ys, xs, None]
+    b = cv2.boxFilter(col * outside[..., None], f32, size, normalize=False)[ys, xs] / n_out[ys, xs, None]
     d = t - b
     contrast2 = np.einsum("ij,ij->i", d, d)
-    alpha = np.einsum("ij,ij->i", col[ys, xs] - b, d) / np.maximum(contrast2, 1e-6)
+    alpha = np.einsum("ij,ij->i", col[ys, xs].astype(np.float32) - b, d) / np.maximum(contrast2, 1e-6)
     decided = contrast2 >= min_contrast**2
     out = np.asarray(mask, dtype=bool).copy()
     out[ys[decided], xs[decided]] = alpha[decided] >= 0.5

@@ -321,11 +321,10 @@ def silhouette_scores(
         x1, y1 = min(hi[0], W), min(hi[1], H)
         if x1 > x0 and y1 > y0:
             zc = np.full(canvas.shape, np.inf, dtype=np.float32)
-            crop = depth[y0:y1, x0:x1]
-            if depth_unit != 1.0:
-                crop = crop / np.float32(depth_unit)
-            zc[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = np.nan_to_num(crop, nan=np.inf)
-            occluded = canvas & ~m & (zc < c[:, 2].min() - step)
+            inner = zc[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]]
+            np.divide(depth[y0:y1, x0:x1], np.float32(depth_unit), out=inner)  # NaN compares False, as inf
+            with np.errstate(invalid="ignore"):
+                occluded = canvas & ~m & (zc < c[:, 2].min() - step)
             visible = np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1)
             return mask_iou(canvas & ~occluded, m), float(visible)
     return mask_iou(canvas, m), float(np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1))
@@ -396,13 +395,40 @@ def box_sdf(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = np.abs(p) - half
     qp = np.maximum(q, 0.0)
     out = np.sqrt(np.einsum("ij,ij->i", qp, qp))
-    sd = out + np.minimum(q.max(axis=1), 0.0)
+    sd = out + np.minimum(np.maximum(np.maximum(q[:, 0], q[:, 1]), q[:, 2]), 0.0)
     o = out > 1e-12
     g = qp / np.where(o, out, 1.0)[:, None]
     if not o.all():  # inside (or on) the box: the gradient of the nearest face, one-hot
         ins = ~o
         g[ins] = np.argmax(q[ins], axis=1)[:, None] == np.arange(3)
     return sd, np.where(p < 0, -g, g)
+
+
+def _box_jacobian(p: np.ndarray, half: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``box_sdf`` of object-frame points ``p`` (3, N) and its Jacobian (6 or 7, N) for ``_gauss_newton``.
+
+    Rows of the Jacobian: -g (v), g x p (w) and, with ``with_scale``, -sum |g| half
+    (log s), for the gradient g of ``box_sdf``; the points as rows of coordinates
+    (3, N), so every operation runs on contiguous rows.
+    """
+    q = np.abs(p) - half[:, None]
+    qp = np.maximum(q, 0.0)
+    out = np.sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2])
+    sd = out + np.minimum(np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0)
+    o = out > 1e-12
+    # outside: qp / |qp|; inside (or on) the box: the gradient of the nearest face, one-hot
+    g = np.where(o, qp / np.where(o, out, 1.0), np.argmax(q, axis=0) == _AXES)
+    g = np.where(p < 0, -g, g)
+    J = np.empty((7 if with_scale else 6, p.shape[1]))
+    np.negative(g, out=J[:3])
+    J[3:6] = g[_NEXT] * p[_PREV] - g[_PREV] * p[_NEXT]  # g x p
+    if with_scale:  # d sd / d log s: the faces move out by s h along their normals
+        J[6] = -(half @ np.abs(g))
+    return sd, J
+
+
+_AXES = np.arange(3)[:, None]
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def _hull_order(uv: np.ndarray) -> np.ndarray:
@@ -508,18 +534,6 @@ def silhouette_residuals(
     return f, J
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two (N, 3) arrays (np.cross without its overhead)."""
-    return np.stack(
-        [
-            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-        ],
-        axis=1,
-    )
-
-
 def refine_pose(
     points: np.ndarray,
     model: BlockModel,
@@ -603,6 +617,7 @@ def _gauss_newton(
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) > params.max_points:
         pts = pts[:: int(np.ceil(len(pts) / params.max_points))]
+    pts_t = np.ascontiguousarray(pts.T)  # (3, N): see ``_box_jacobian``
     k_d = params.huber_k / params.sigma_depth
     k_s = params.huber_px / params.sigma_px
     n = 7 if with_scale else 6
@@ -615,18 +630,16 @@ def _gauss_newton(
                 resting_face(T, scale * half, support, params.resting_max_tilt_deg, params.resting_max_gap)
                 is not None
             )
-        R, t = T[:3, :3], T[:3, 3]
-        p = (pts - t) @ R  # object frame
-        sd, g = box_sdf(p, scale * half)
-        cols = [-g, _cross_rows(g, p)]
-        if with_scale:  # d sd / d log s: the faces move out by s h along their normals
-            cols.append(-(np.abs(g) * (scale * half)).sum(axis=1, keepdims=True))
-        Jd = np.concatenate(cols, axis=1) / params.sigma_depth
+        Rt = T[:3, :3].T
+        p = Rt @ pts_t  # object frame, (3, N)
+        p -= (Rt @ T[:3, 3])[:, None]
+        sd, Jd = _box_jacobian(p, scale * half, with_scale)
+        Jd /= params.sigma_depth
         rd = sd / params.sigma_depth
         wd = np.minimum(1.0, k_d / np.maximum(np.abs(rd), 1e-12))
-        JdW = Jd * wd[:, None]
-        H = JdW.T @ Jd
-        grad = JdW.T @ rd
+        JdW = Jd * wd
+        H = JdW @ Jd.T
+        grad = JdW @ rd
         if len(b) >= 6:
             rs, Js = silhouette_residuals(T, scale * corners, K, b, with_scale)
             rs = (rs + 0.5) / params.sigma_px
@@ -695,10 +708,12 @@ def _resting_residuals(
     c[:, others[0]] = half[others[0]] * np.array([1.0, 1.0, -1.0, -1.0])
     c[:, others[1]] = half[others[1]] * np.array([1.0, -1.0, 1.0, -1.0])
     r = (c @ T[:3, :3].T + T[:3, 3]) @ n + d
-    cols = [np.tile(m, (4, 1)), _cross_rows(c, np.tile(m, (4, 1)))]
+    J = np.empty((4, 7 if with_scale else 6))
+    J[:, :3] = m
+    J[:, 3:6] = c @ np.array([[0.0, -m[2], m[1]], [m[2], 0.0, -m[0]], [-m[1], m[0], 0.0]])  # c x m
     if with_scale:
-        cols.append((c @ m)[:, None])
-    return np.concatenate(cols, axis=1) / sigma, r / sigma
+        J[:, 6] = c @ m
+    return J / sigma, r / sigma
 
 
 def surface_fit(points: np.ndarray, model: BlockModel, T_camera_object: np.ndarray, max_dist: float) -> Fit:

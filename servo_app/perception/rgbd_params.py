@@ -148,8 +148,12 @@ class TrackingParams(StageParams):
     )
     max_nodes: Int = Field(300, ge=50, le=20000, description="target number of graph nodes in the focus")
     refine_iterations: Int = Field(4, ge=1, le=100, description="Gauss-Newton steps from the previous pose")
-    refine_points: Int = Field(600, ge=20, le=100000, description="scene points used by the refinement")
-    refine_boundary: Int = Field(240, ge=12, le=100000, description="mask contour points in the refinement")
+    refine_points: Int = Field(
+        300, ge=20, le=100000, description="scene points used by the refinement from the previous pose"
+    )
+    refine_boundary: Int = Field(
+        120, ge=12, le=100000, description="mask contour points in the refinement from the previous pose"
+    )
 
 
 class ValidationParams(StageParams):

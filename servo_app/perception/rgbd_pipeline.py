@@ -937,10 +937,13 @@ class RGBDPipeline:
     def _local_support(
         self, plane: Plane, mask: np.ndarray, wdepth: np.ndarray, K: Intrinsics, origin: tuple[int, int]
     ) -> Plane:
-        """The support plane refit on the window's depth around (not under) the mask (``refit_plane``)."""
+        """The support plane refit on the window's depth around (not under) the mask (``refit_plane``).
+
+        Every 4th pixel in u and v: a plane's least-squares fit needs far fewer points than the window has.
+        """
         p = self.params
         ring = ~(cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0)
-        pts = backproject(wdepth, K, ring, (p.depth_min_m, p.depth_max_m), step=2, offset=origin)
+        pts = backproject(wdepth, K, ring, (p.depth_min_m, p.depth_max_m), step=4, offset=origin)
         return refit_plane(pts, plane, tol=p.regions.plane_tol_m)
 
     def _model_of_size(self, scale: float) -> BlockModel:

@@ -159,3 +159,15 @@ def test_a_depth_unit_is_the_depth_divided_by_it() -> None:
     a = check_block(model, fit, K, mask, (0, 0), scaled / np.float32(k), ValidationParams())
     b = check_block(model, fit, K, mask, (0, 0), scaled, ValidationParams(), depth_unit=k)
     assert a == b and a.ok
+
+
+def test_settle_boundary_same_on_uint8_and_float_colour() -> None:
+    rng = np.random.default_rng(5)
+    img = np.full((60, 70, 3), (90, 95, 100), np.uint8)
+    img[15:45, 20:52] = (220, 110, 150)
+    img = np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)
+    grown = np.zeros((60, 70), bool)
+    grown[13:47, 18:54] = True
+    settled = settle_boundary(grown, img, band=1)
+    assert np.array_equal(settled, settle_boundary(grown, img.astype(np.float32), band=1))
+    assert np.count_nonzero(settled) < np.count_nonzero(grown)

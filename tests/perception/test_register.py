@@ -208,3 +208,37 @@ def test_the_silhouette_jacobian_matches_finite_differences(seed: int) -> None:
             fm = register.silhouette_residuals(T, corners * np.exp(-eps), K, b, True)[0]
         assert np.allclose(J[:, i], (fp - fm) / (2 * eps), rtol=1e-5, atol=1e-4), i
     assert register.silhouette_residuals(T, corners, K, b, False)[1].shape == (200, 6)
+
+
+def _cross_rows_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.cross(a, b)
+
+
+def test_box_jacobian_matches_box_sdf_and_its_derivatives() -> None:
+    rng = np.random.default_rng(3)
+    half = np.array([0.03, 0.02, 0.015])
+    p = rng.normal(scale=0.03, size=(400, 3))
+    p[:50] = rng.uniform(-1.0, 1.0, size=(50, 3)) * half  # inside the box too
+    sd, g = register.box_sdf(p, half)
+    sd_t, J = register._box_jacobian(np.ascontiguousarray(p.T), half, with_scale=True)
+    np.testing.assert_allclose(sd_t, sd, rtol=0, atol=1e-15)
+    # the columns the refinement used: -g, g x p, -sum |g| h
+    np.testing.assert_allclose(J[:3], -g.T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(J[3:6], _cross_rows_reference(g, p).T, atol=1e-15)
+    np.testing.assert_allclose(J[6], -(np.abs(g) * half).sum(axis=1), atol=1e-15)
+    assert register._box_jacobian(np.ascontiguousarray(p.T), half, with_scale=False)[1].shape == (6, 400)
+
+
+def test_resting_residuals_jacobian_is_the_derivative_of_the_corner_heights() -> None:
+    T = make_T(R_from_thetau(np.array([0.05, -0.03, 0.4])), np.array([0.01, 0.02, 0.5]))
+    n = np.array([0.0, -0.6, -0.8])
+    support = (n, 0.42)
+    half = MODEL.half
+    J, r = register._resting_residuals(T, half, support, 1.0, with_scale=True)
+    eps = 1e-7
+    for i in range(7):
+        delta = np.zeros(7)
+        delta[i] = eps
+        T_d = T @ register._delta_matrix(delta[:6])
+        _, r_d = register._resting_residuals(T_d, half * np.exp(delta[6]), support, 1.0, with_scale=True)
+        np.testing.assert_allclose((r_d - r) / eps, J[:, i], atol=1e-5)
