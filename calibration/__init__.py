@@ -1,8 +1,15 @@
-"""Hand-eye (AX = XB) calibration for rgbd-servo: camera on the Panda flange (eye-in-hand).
+"""Calibration for rgbd-servo: hand-eye (AX = XB; eye-in-hand and eye-to-hand), camera intrinsics, stereo.
 
 Modules:
 
-* :mod:`calibration.target` -- ChArUco / ArUco grid boards, detection, ``T_camera_target`` by solvePnP;
+* :mod:`calibration.target` -- boards (ChArUco, ArUco grid, chessboard, circle grids), detection,
+  ``T_camera_target`` by solvePnP; :mod:`calibration.board_grids` (the marker-free boards),
+  :mod:`calibration.board_file` (the board YAML file), :mod:`calibration.board_views` (boards in image files);
+* :mod:`calibration.intrinsics_calib` -- camera intrinsics with coverage/tilt checks and 1-sigma;
+* :mod:`calibration.stereo_calib`, :mod:`calibration.stereo_file` -- fixed stereo head and its file
+  (``load_projection_matrices`` for the stereo triangulation);
+* :mod:`calibration.eye_to_hand` -- fixed camera, board on the flange: ``T_base_camera`` and pose proposals;
+* :mod:`calibration.sample_file` -- reading one recorded sample without trusting it;
 * :mod:`calibration.handeye` -- the solve: OpenCV solvers, method choice, outliers, verdict, result;
 * :mod:`calibration.handeye_inputs` -- samples, thresholds and errors of the solve (no OpenCV import);
 * :mod:`calibration.handeye_checks` -- input checks (units, degenerate motion, AX = XB invariants) and the

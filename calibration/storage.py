@@ -58,10 +58,12 @@ from typing import Any
 import cv2
 import numpy as np
 import yaml
+from pydantic import ValidationError
 
 from calibration.handeye import HandEyeResult
 from calibration.handeye_inputs import Thresholds
-from calibration.target import TargetSpec
+from calibration.sample_file import SampleFileError, read_sample, read_yaml_mapping
+from calibration.target import TargetSpec, validation_text
 from drivers.intrinsics_file import intrinsics_from_dict, intrinsics_to_dict
 from drivers.transforms import validate_T
 from drivers.types import DeviceInfo, Intrinsics
@@ -72,7 +74,9 @@ __all__ = [
     "CalibrationSession",
     "HandEyeCalibration",
     "HandEyeFileError",
+    "SessionError",
     "SessionSample",
+    "SessionScan",
     "atomic_write_bytes",
     "atomic_write_text",
     "check_hand_eye_file",
@@ -536,6 +540,10 @@ def _intrinsics_mismatch(stored: Intrinsics, now: Intrinsics, tol: float) -> lis
 # =============================================================================
 # Session folder
 # =============================================================================
+class SessionError(ValueError):
+    """A session folder that cannot be opened (one line naming the file and the reason)."""
+
+
 @dataclass(frozen=True)
 class SessionSample:
     """One recorded pose: image file, joints (rad), flange pose (m) and extra metadata."""
@@ -546,6 +554,15 @@ class SessionSample:
     q: np.ndarray
     T_base_flange: np.ndarray
     meta: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SessionScan:
+    """Result of checking a session's sample files: usable samples, skipped (label, why), warnings."""
+
+    samples: list[SessionSample]
+    skipped: list[tuple[str, str]]
+    warnings: list[str]
 
 
 def _encode_png(image: np.ndarray) -> bytes:
@@ -624,22 +641,52 @@ class CalibrationSession:
         return cls(path, meta)
 
     @classmethod
-    def open(cls, path: str | Path) -> CalibrationSession:
-        """Open an existing session folder; raises ValueError/FileNotFoundError saying what is wrong."""
+    def open(
+        cls,
+        path: str | Path,
+        *,
+        target: TargetSpec | None = None,
+        intrinsics: Intrinsics | None = None,
+    ) -> CalibrationSession:
+        """Open an existing session folder.
+
+        ``target``/``intrinsics`` replace the recorded ones (a board recorded with the wrong
+        spec, or a ``session.yaml`` that is damaged: with both given, a garbled one is
+        skipped). Raises :class:`SessionError` (a ``ValueError``) or ``FileNotFoundError``
+        with one line saying what is wrong.
+        """
         path = Path(path)
         meta_path = path / cls.META
+        if not path.is_dir():
+            raise FileNotFoundError(f"{path}: no such session folder")
         if not meta_path.is_file():
             raise FileNotFoundError(f"{path} is not a calibration session (no {cls.META})")
-        meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
-        if not isinstance(meta, dict) or meta.get("format") != SESSION_FORMAT:
-            raise ValueError(f"{meta_path}: not a {SESSION_FORMAT} file")
+        try:
+            meta = read_yaml_mapping(meta_path, "the session's target and intrinsics")
+            if meta.get("format") != SESSION_FORMAT:
+                raise SampleFileError(
+                    f"{cls.META}: format is {meta.get('format')!r}, expected {SESSION_FORMAT!r}"
+                )
+        except SampleFileError as exc:
+            if target is None or intrinsics is None:
+                raise SessionError(
+                    f"{meta_path}: {str(exc).removeprefix(cls.META + ': ')} "
+                    "(give --board FILE and --intrinsics FILE to solve without it)"
+                ) from None
+            meta = {"format": SESSION_FORMAT, "version": VERSION, "warning": f"{meta_path}: {exc}"}
+        if target is not None:
+            meta = {**meta, "target": target.model_dump()}
+        if intrinsics is not None:
+            meta = {**meta, "intrinsics": intrinsics_to_dict(intrinsics)}
         for key in ("target", "intrinsics"):
             if not isinstance(meta.get(key), Mapping):
-                raise ValueError(f"{meta_path}: missing {key}")
+                raise SessionError(f"{meta_path}: missing {key} (expected a mapping)")
         try:
             return cls(path, meta)
+        except ValidationError as exc:
+            raise SessionError(f"{meta_path}: target: {validation_text(exc)}") from None
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{meta_path}: {exc}") from None
+            raise SessionError(f"{meta_path}: {exc}") from None
 
     # -- samples -------------------------------------------------------------
     @property
@@ -693,20 +740,51 @@ class CalibrationSession:
         )
 
     def samples(self) -> list[SessionSample]:
-        """Complete samples in index order (raises ValueError naming a corrupt sample file)."""
-        out = []
+        """The usable samples in index order (see :meth:`scan` for the files it skips and why)."""
+        return self.scan().samples
+
+    def scan(self) -> SessionScan:
+        """Every sample file checked: the usable samples, and each skipped file with a one-line reason.
+
+        A sample is skipped (never an exception) when its YAML is garbled, empty or lacks a key,
+        its pose is not rigid, or its image is missing; an image without YAML is an interrupted
+        capture. A pose whose rotation is a little off orthonormal is re-orthonormalised with a
+        warning (:mod:`calibration.sample_file`).
+        """
+        out: list[SessionSample] = []
+        skipped: list[tuple[str, str]] = []
+        warnings: list[str] = []
+        if not self.samples_dir.is_dir():
+            return SessionScan([], [(self.SAMPLES, f"{self.samples_dir}: no samples folder")], [])
+        for p in self.incomplete():
+            skipped.append(
+                (
+                    p.stem,
+                    f"{self.SAMPLES}/{p.with_suffix('.yaml').name} missing: image without pose data "
+                    "(interrupted capture?)",
+                )
+            )
         for yml in sorted(self.samples_dir.glob("sample_*.yaml")):
             try:
-                meta = yaml.safe_load(yml.read_text(encoding="utf-8"))
-                q = np.asarray(meta["q"], dtype=np.float64)
-                T = validate_T(meta["T_base_flange"], "T_base_flange", tol=ROTATION_TOL)
-                image = self.samples_dir / str(meta["image"])
-            except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-                raise ValueError(f"{yml}: unreadable sample ({exc})") from None
-            if not image.is_file():
-                raise ValueError(f"{yml}: its image {image.name} is missing")
-            out.append(SessionSample(int(meta.get("index", len(out))), yml.stem, image, q, T, meta))
-        return out
+                values = read_sample(yml)
+            except SampleFileError as exc:
+                skipped.append((yml.stem, f"{self.SAMPLES}/{exc}"))
+                continue
+            if not values.image.is_file():
+                skipped.append(
+                    (yml.stem, f"{self.SAMPLES}/{values.image.name} missing (named by {yml.name})")
+                )
+                continue
+            warnings += [f"{self.SAMPLES}/{w}" for w in values.warnings]
+            index = values.meta.get("index")
+            if not isinstance(index, int) or isinstance(index, bool):
+                digits = yml.stem.split("_")[-1]
+                index = int(digits) if digits.isdigit() else len(out)
+            out.append(
+                SessionSample(index, yml.stem, values.image, values.q, values.T_base_flange, values.meta)
+            )
+        skipped.sort(key=lambda item: item[0])
+        return SessionScan(out, skipped, warnings)
 
     def incomplete(self) -> list[Path]:
         """Images without a sample YAML (a capture interrupted between the two writes)."""
@@ -716,9 +794,14 @@ class CalibrationSession:
 
     def load_image(self, sample: SessionSample) -> np.ndarray:
         """The sample's image as captured (RGB HxWx3 or mono HxW, uint8)."""
-        img = cv2.imread(str(sample.image_path), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise ValueError(f"{sample.image_path}: cannot decode the image")
+        try:
+            img = cv2.imread(str(sample.image_path), cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            img = None
+        if img is None or img.dtype != np.uint8 or img.ndim not in (2, 3):
+            raise ValueError(f"{self.SAMPLES}/{sample.image_path.name}: cannot decode the image")
+        if img.ndim == 3 and img.shape[2] == 4:
+            img = img[:, :, :3]
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if img.ndim == 3 else img
 
     # -- results -------------------------------------------------------------

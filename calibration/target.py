@@ -1,11 +1,22 @@
-"""Calibration targets (ChArUco board or ArUco grid board) and their detection.
+"""Calibration targets (ChArUco, ArUco grid, chessboard, circle grids) and their detection.
 
 Target frame (OpenCV's board convention, checked on OpenCV 5.1): origin at the
 board's top-left outer corner as printed, +x along the rows (to the right of
 the printed image), +y down the printed image, +z into the board (away from a
-viewer facing the print). Units are metres. ``board.generateImage`` maps board
-point (x, y) to texture pixel ``(x * s - 0.5, y * s - 0.5)`` for ``s`` pixels
-per metre (pixel centres at integers).
+viewer facing the print). Units are metres. :meth:`CalibrationTarget.image`
+maps board point (x, y) to texture pixel ``(x * s - 0.5, y * s - 0.5)`` for
+``s`` pixels per metre (pixel centres at integers).
+
+Kinds (:class:`TargetSpec`; a board is described in one YAML file,
+:mod:`calibration.board_file`):
+
+* ``charuco``: ChArUco (``cv2.aruco.CharucoDetector``), points = inner chessboard corners;
+* ``aruco_grid``: ArUco grid board (``cv2.aruco.GridBoard``), points = marker corners;
+* ``chessboard``: plain chessboard (``cv2.findChessboardCornersSB`` + ``cornerSubPix``);
+* ``circles`` / ``acircles``: symmetric / asymmetric circle grids (``cv2.findCirclesGrid``).
+
+The marker-free kinds are found whole or not at all; their point order is
+fixed as described in :mod:`calibration.board_grids`.
 
 :meth:`CalibrationTarget.detect` finds the board in an image and estimates
 ``T_camera_target`` (pose of the target frame in the camera optical frame, m)
@@ -16,39 +27,72 @@ points are kept for the hand-eye reprojection refinement.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from calibration.board_grids import detect_grid, draw_grid, grid_points, grid_shape
 from drivers.transforms import make_T
 from drivers.types import Intrinsics
 
-__all__ = ["CalibrationTarget", "Detection", "TargetSpec"]
+__all__ = ["BOARD_KINDS", "CalibrationTarget", "Detection", "TargetSpec", "validation_text"]
 
 #: Fewest points a pose is estimated from (ChArUco corners or marker corners).
 MIN_POINTS = 6
+BoardKind = Literal["charuco", "aruco_grid", "chessboard", "circles", "acircles"]
+BOARD_KINDS: tuple[str, ...] = ("charuco", "aruco_grid", "chessboard", "circles", "acircles")
+_ARUCO_KINDS = ("charuco", "aruco_grid")
+_GRID_KINDS = ("chessboard", "circles", "acircles")
+
+
+def validation_text(exc: ValidationError) -> str:
+    """A pydantic error as one line: ``key: message; key: message``."""
+    parts = []
+    for e in exc.errors(include_url=False):
+        key = ".".join(str(x) for x in e["loc"])
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        if e["type"] == "missing":
+            parts.append(f"missing key {key!r}")
+        elif e["type"] == "extra_forbidden":
+            parts.append(f"unknown key {key!r}")
+        else:
+            parts.append(f"{key}: {msg}" if key else msg)
+    return "; ".join(parts)
 
 
 class TargetSpec(BaseModel):
     """Geometry of a printed calibration target (metres).
 
-    ``charuco``: a ``squares_x`` x ``squares_y`` chessboard of ``square_m``
-    squares with ``marker_m`` ArUco markers in the white squares; the points
-    are the inner chessboard corners. ``aruco_grid``: ``squares_x`` x
-    ``squares_y`` markers of ``marker_m`` separated by ``separation_m``; the
-    points are the marker corners.
+    * ``charuco``: a ``squares_x`` x ``squares_y`` chessboard of ``square_m``
+      squares with ``marker_m`` ArUco markers in the white squares; the points
+      are the inner chessboard corners.
+    * ``aruco_grid``: ``squares_x`` x ``squares_y`` markers of ``marker_m``
+      separated by ``separation_m``; the points are the marker corners.
+    * ``chessboard``: ``squares_x`` x ``squares_y`` squares of ``square_m``
+      (top-left black); the points are the inner corners. Make
+      ``squares_x + squares_y`` odd (e.g. 9 x 6): the view then fixes the
+      board's orientation.
+    * ``circles``: ``squares_x`` x ``squares_y`` black circles of diameter
+      ``marker_m``, centres ``square_m`` apart.
+    * ``acircles``: OpenCV's asymmetric grid: ``squares_x`` circles per row
+      (``2 square_m`` apart), ``squares_y`` rows ``square_m`` apart, odd rows
+      shifted by ``square_m``; circles of diameter ``marker_m``.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    kind: Literal["charuco", "aruco_grid"] = Field("charuco", description="board type")
-    squares_x: int = Field(7, ge=2, le=50, description="squares (charuco) or markers (grid) along x")
-    squares_y: int = Field(5, ge=2, le=50, description="squares (charuco) or markers (grid) along y")
-    square_m: float = Field(0.04, gt=0, le=0.5, description="chessboard square edge (m; charuco only)")
-    marker_m: float = Field(0.03, gt=0, le=0.5, description="ArUco marker edge (m)")
+    kind: BoardKind = Field("charuco", description="board type")
+    squares_x: int = Field(
+        7, ge=2, le=50, description="squares (charuco, chessboard), markers or circles along x"
+    )
+    squares_y: int = Field(5, ge=2, le=50, description="squares, markers or circles along y")
+    square_m: float = Field(
+        0.04, gt=0, le=0.5, description="square edge (charuco, chessboard) or circle pitch (circle grids), m"
+    )
+    marker_m: float = Field(0.03, gt=0, le=0.5, description="ArUco marker edge or circle diameter (m)")
     separation_m: float = Field(0.01, gt=0, le=0.5, description="gap between markers (m; aruco_grid only)")
     dictionary: str = Field("DICT_5X5_100", description="cv2.aruco predefined dictionary name")
     legacy_pattern: bool = Field(False, description="charuco boards printed by OpenCV < 4.6 with even rows")
@@ -67,23 +111,49 @@ class TargetSpec(BaseModel):
             raise ValueError(
                 f"marker_m ({self.marker_m} m) must be smaller than square_m ({self.square_m} m)"
             )
-        n_markers = self.n_markers
-        size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList.shape[0]
-        if n_markers > size:
-            raise ValueError(f"the board needs {n_markers} markers but {self.dictionary} has only {size}")
+        if self.kind == "chessboard" and min(self.squares_x, self.squares_y) < 3:
+            raise ValueError(
+                f"a chessboard needs at least 3 x 3 squares (2 x 2 inner corners), got "
+                f"{self.squares_x} x {self.squares_y}"
+            )
+        if self.kind == "chessboard" and self.squares_x == self.squares_y:
+            raise ValueError("a chessboard with as many squares along x as along y has no orientation")
+        if self.kind in ("circles", "acircles") and self.marker_m >= self.square_m:
+            raise ValueError(
+                f"the circle diameter marker_m ({self.marker_m} m) must be smaller than the pitch "
+                f"square_m ({self.square_m} m)"
+            )
+        if self.kind == "circles" and self.squares_x == self.squares_y:
+            raise ValueError("a circle grid with as many circles along x as along y has no orientation")
+        if self.kind in _ARUCO_KINDS:
+            n_markers = self.n_markers
+            size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList.shape[0]
+            if n_markers > size:
+                raise ValueError(f"the board needs {n_markers} markers but {self.dictionary} has only {size}")
         return self
 
     @property
     def n_markers(self) -> int:
         if self.kind == "charuco":
             return (self.squares_x * self.squares_y) // 2
-        return self.squares_x * self.squares_y
+        if self.kind == "aruco_grid":
+            return self.squares_x * self.squares_y
+        return 0
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(cols, rows) of the points of a marker-free board (OpenCV's ``patternSize``)."""
+        return grid_shape(self.kind, self.squares_x, self.squares_y)
 
     @property
     def size_m(self) -> tuple[float, float]:
         """Printed size (width along x, height along y) of the pattern (m)."""
-        if self.kind == "charuco":
+        if self.kind in ("charuco", "chessboard"):
             return self.squares_x * self.square_m, self.squares_y * self.square_m
+        if self.kind == "circles":
+            return (self.squares_x + 1) * self.square_m, (self.squares_y + 1) * self.square_m
+        if self.kind == "acircles":
+            return (2 * self.squares_x + 1) * self.square_m, (self.squares_y + 1) * self.square_m
         pitch = self.marker_m + self.separation_m
         return (
             self.squares_x * pitch - self.separation_m,
@@ -92,13 +162,28 @@ class TargetSpec(BaseModel):
 
     def describe(self) -> str:
         w, h = self.size_m
+        mm = f"({w * 1e3:.0f} x {h * 1e3:.0f} mm)"
+        sq, mk = self.square_m * 1e3, self.marker_m * 1e3
         if self.kind == "charuco":
-            what = f"ChArUco {self.squares_x}x{self.squares_y}, square {self.square_m * 1e3:g} mm, "
+            what = (
+                f"ChArUco {self.squares_x}x{self.squares_y}, square {sq:g} mm, marker {mk:g} mm, "
+                f"{self.dictionary}"
+            )
+        elif self.kind == "aruco_grid":
+            what = (
+                f"ArUco grid {self.squares_x}x{self.squares_y}, gap {self.separation_m * 1e3:g} mm, "
+                f"marker {mk:g} mm, {self.dictionary}"
+            )
+        elif self.kind == "chessboard":
+            cols, rows = self.grid_shape
+            what = (
+                f"chessboard {self.squares_x}x{self.squares_y} squares ({cols}x{rows} inner corners), "
+                f"square {sq:g} mm"
+            )
         else:
-            what = f"ArUco grid {self.squares_x}x{self.squares_y}, gap {self.separation_m * 1e3:g} mm, "
-        return (
-            f"{what}marker {self.marker_m * 1e3:g} mm, {self.dictionary} ({w * 1e3:.0f} x {h * 1e3:.0f} mm)"
-        )
+            sym = "symmetric" if self.kind == "circles" else "asymmetric"
+            what = f"{sym} circle grid {self.squares_x}x{self.squares_y}, pitch {sq:g} mm, diameter {mk:g} mm"
+        return f"{what} {mm}"
 
 
 @dataclass(frozen=True)
@@ -164,11 +249,15 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
 
 class CalibrationTarget:
-    """A :class:`TargetSpec` made concrete with OpenCV's ``cv2.aruco`` board and detectors."""
+    """A :class:`TargetSpec` made concrete with OpenCV's board objects and detectors."""
 
     def __init__(self, spec: TargetSpec | None = None) -> None:
         self.spec = spec if spec is not None else TargetSpec()
         s = self.spec
+        self.board: cv2.aruco.Board | None = None
+        if s.kind in _GRID_KINDS:
+            self.points = grid_points(s.kind, s.squares_x, s.squares_y, s.square_m)
+            return
         self.dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, s.dictionary))
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -213,7 +302,11 @@ class CalibrationTarget:
             raise ValueError(f"px_per_m must be > 0 and margin_m >= 0, got {px_per_m}, {margin_m}")
         w, h = self.size_m
         size = (round(w * px_per_m), round(h * px_per_m))
-        img = self.board.generateImage(size, marginSize=0, borderBits=1)
+        s = self.spec
+        if self.board is None:
+            img = draw_grid(s.kind, s.squares_x, s.squares_y, s.square_m, s.marker_m, (w, h), px_per_m)
+        else:
+            img = _generate_image(self.board, size)
         m = round(margin_m * px_per_m)
         img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
         sx, sy = size[0] / w, size[1] / h
@@ -229,11 +322,35 @@ class CalibrationTarget:
                 f"image is {gray.shape[1]}x{gray.shape[0]} "
                 f"but intrinsics are {intrinsics.width}x{intrinsics.height}"
             )
+        det = self.find_points(gray)
+        if det.message:
+            return det
+        T, rms = estimate_pose(det.object_points, det.image_points, intrinsics)
+        if T is None:
+            return replace(det, message="solvePnP failed")
+        return replace(det, T_camera_target=T, reprojection_rms_px=rms)
+
+    def find_points(self, image: np.ndarray) -> Detection:
+        """The board's points in an RGB or mono image, without a pose (no intrinsics needed).
+
+        ``message`` says why the points are unusable ("" when there are at least
+        :data:`MIN_POINTS` of them and they are not collinear).
+        """
+        gray = _gray(image)
+        if self.spec.kind in _GRID_KINDS:
+            s = self.spec
+            img, obj, why = detect_grid(s.kind, gray, s.squares_x, s.squares_y, s.square_m)
+            if img is None:
+                return self._empty(0, why)
+            return Detection(img, obj, np.arange(len(obj), dtype=np.int64), None, float("nan"), 0)
         if self.spec.kind == "charuco":
             corners, ids, marker_corners, marker_ids = self._charuco.detectBoard(gray)
             n_markers = 0 if marker_ids is None else len(marker_ids)
             if ids is None or len(ids) == 0:
-                return self._empty(n_markers, f"no ChArUco corners found ({n_markers} markers seen)")
+                return self._empty(
+                    n_markers, f"no ChArUco corners found ({n_markers} {self.spec.dictionary} markers seen)"
+                )
+            assert isinstance(self.board, cv2.aruco.CharucoBoard)
             obj, img = self.board.matchImagePoints(corners, ids)
             ids = np.asarray(ids, dtype=np.int64).reshape(-1)
             collinear = len(ids) >= 3 and bool(self.board.checkCharucoCornersCollinear(ids.reshape(-1, 1)))
@@ -241,7 +358,8 @@ class CalibrationTarget:
             marker_corners, marker_ids, _ = self._aruco.detectMarkers(gray)
             n_markers = 0 if marker_ids is None else len(marker_ids)
             if n_markers == 0:
-                return self._empty(0, "no ArUco markers found")
+                return self._empty(0, f"no ArUco markers of {self.spec.dictionary} found")
+            assert self.board is not None
             obj, img = self.board.matchImagePoints(marker_corners, marker_ids)
             mids = np.asarray(marker_ids, dtype=np.int64).reshape(-1)
             ids = (mids[:, None] * 4 + np.arange(4)[None, :]).reshape(-1)
@@ -250,16 +368,12 @@ class CalibrationTarget:
         img = np.asarray(img, dtype=np.float64).reshape(-1, 2)
         if len(obj) != len(ids):  # grid: markers not on the board are dropped by matchImagePoints
             ids = np.arange(len(obj))
+        message = ""
         if len(obj) < MIN_POINTS:
-            return Detection(
-                img, obj, ids, None, float("nan"), n_markers, f"only {len(obj)} points (< {MIN_POINTS})"
-            )
-        if collinear:
-            return Detection(img, obj, ids, None, float("nan"), n_markers, "detected corners are collinear")
-        T, rms = estimate_pose(obj, img, intrinsics)
-        if T is None:
-            return Detection(img, obj, ids, None, float("nan"), n_markers, "solvePnP failed")
-        return Detection(img, obj, ids, T, rms, n_markers)
+            message = f"only {len(obj)} points (< {MIN_POINTS})"
+        elif collinear:
+            message = "detected corners are collinear"
+        return Detection(img, obj, ids, None, float("nan"), n_markers, message)
 
     @staticmethod
     def _empty(n_markers: int, message: str) -> Detection:
@@ -272,6 +386,18 @@ class CalibrationTarget:
             n_markers,
             message,
         )
+
+
+def _generate_image(board: cv2.aruco.Board, size: tuple[int, int]) -> np.ndarray:
+    """``board.generateImage`` at ``size`` (px). OpenCV 5.1's GridBoard asserts on some sizes; then a
+    size a few pixels larger is drawn and resampled to ``size`` (a scale error under 0.5 %)."""
+    for dw, dh in ((0, 0), (1, 0), (0, 1), (1, 1), (2, 0), (0, 2), (2, 2), (3, 3), (4, 4)):
+        try:
+            img = board.generateImage((size[0] + dw, size[1] + dh), marginSize=0, borderBits=1)
+        except cv2.error:
+            continue
+        return img if (dw, dh) == (0, 0) else cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    raise ValueError(f"OpenCV cannot draw this board at {size[0]}x{size[1]} px: try another --dpi")
 
 
 def estimate_pose(

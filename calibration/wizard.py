@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
 
 from calibration.handeye import DEFAULT_METHODS, HandEyeResult, solve_hand_eye
-from calibration.handeye_inputs import HandEyeError, HandEyeSample, NoiseModel, Thresholds
+from calibration.handeye_inputs import HandEyeError, HandEyeInputError, HandEyeSample, NoiseModel, Thresholds
 from calibration.motion import move_to
 from calibration.poses import PlannedPose, plan_poses
 from calibration.storage import CalibrationSession, SessionSample, hand_eye_document, save_hand_eye
@@ -211,40 +212,68 @@ def solve_session(
     fk: Callable[[np.ndarray], np.ndarray] | None = None,
     write: bool = True,
     noise: NoiseModel | None = None,
+    target: TargetSpec | None = None,
+    intrinsics: Intrinsics | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> SessionSolve:
     """Detect the board in every saved image of a session and solve the hand-eye calibration.
 
     ``fk`` recomputes ``T_base_flange`` from the recorded joints (e.g. with a
-    corrected robot model) instead of using the recorded poses. With ``write``
-    the result goes to ``DIR/hand_eye.yaml`` and the report to ``DIR/report.txt``
-    (a failed solve writes only the report). Raises ``HandEyeError`` subclasses
-    when the data cannot give a calibration, ``FileNotFoundError``/``ValueError``
-    for a missing or corrupt session.
+    corrected robot model) instead of using the recorded poses. ``target`` /
+    ``intrinsics`` replace the session's (see :meth:`CalibrationSession.open`).
+    A damaged or missing sample file, an image that does not decode and an image
+    the board is not found in are skipped, each with one line to ``warn`` (as it
+    happens, before the solve) naming the file and why; the solve goes on with the
+    rest. With ``write`` the result goes to ``DIR/hand_eye.yaml`` and the report to
+    ``DIR/report.txt`` (a failed solve writes only the report). Raises
+    ``HandEyeError`` subclasses when the data cannot give a calibration,
+    ``FileNotFoundError``/``ValueError`` (one line) for a session that cannot be opened.
     """
-    session = CalibrationSession.open(path)
-    target = CalibrationTarget(session.target)
+    say = warn if warn is not None else (lambda _text: None)
+    session = CalibrationSession.open(path, target=target, intrinsics=intrinsics)
+    tgt = CalibrationTarget(session.target)
     intr = session.intrinsics
     samples: list[HandEyeSample] = []
     used: list[str] = []
-    skipped: list[tuple[str, str]] = [
-        (p.stem, "image without pose data (interrupted capture)") for p in session.incomplete()
-    ]
-    for s in session.samples():
+    if "warning" in session.meta:
+        say(f"warning: {session.meta['warning']} (using the given board and intrinsics)")
+    scan = session.scan()
+    skipped: list[tuple[str, str]] = []
+
+    def skip(label: str, why: str) -> None:
+        skipped.append((label, why))
+        say(f"skipped {label}: {why}")
+
+    for label, why in scan.skipped:
+        skip(label, why)
+    for text in scan.warnings:
+        say(f"warning: {text}")
+    for s in scan.samples:
         try:
-            det = target.detect(session.load_image(s), intr)
-        except ValueError as exc:
-            skipped.append((s.label, str(exc)))
+            det = tgt.detect(session.load_image(s), intr)
+        except (ValueError, cv2.error) as exc:
+            skip(s.label, str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__)
             continue
-        quality = judge_detection(det, intr, len(target.points))
+        quality = judge_detection(det, intr, len(tgt.points))
         if not quality.usable:
-            skipped.append((s.label, quality.reason))
+            skip(s.label, f"{CalibrationSession.SAMPLES}/{s.image_path.name}: {quality.reason}")
             continue
         T_bf = validate_T(fk(s.q), "fk(q)") if fk is not None else s.T_base_flange
         assert det.T_camera_target is not None
         samples.append(HandEyeSample(T_bf, det.T_camera_target, det.image_points, det.object_points, s.label))
         used.append(s.label)
+    if not samples and scan.samples:
+        hint = board_hint(session, tgt)
+        if hint:
+            say(hint)
+            skipped.append(("board", hint))
     skipped_text = "".join(f"\nskipped {label}: {why}" for label, why in skipped)
     try:
+        if not samples:
+            raise HandEyeInputError(
+                "hand-eye inputs rejected before solving:",
+                [f"no usable sample ({len(skipped)} skipped, listed above)"],
+            )
         result = solve_hand_eye(
             samples,
             intrinsics=intr,
@@ -271,9 +300,44 @@ def solve_session(
     )
     result_path = None
     if write:
-        report = f"session {session.path}\n{len(used)} usable samples\n{result.summary()}{skipped_text}\n"
+        notes = "".join(f"\nwarning: {w}" for w in scan.warnings)
+        report = (
+            f"session {session.path}\n{len(used)} usable samples\n{result.summary()}{skipped_text}{notes}\n"
+        )
         result_path = session.write_result(doc, report)
     return SessionSolve(result, doc, tuple(used), tuple(skipped), session, result_path)
+
+
+def board_hint(session: CalibrationSession, target: CalibrationTarget) -> str:
+    """Why no image showed the session's board, when another board kind is in the first image ("" if
+    none is): the usual mistake is a session recorded with the wrong board spec."""
+    from calibration.target import BOARD_KINDS
+
+    first = session.samples()[0]
+    try:
+        image = session.load_image(first)
+    except ValueError:
+        return ""
+    spec = target.spec
+    guesses = []
+    for kind in BOARD_KINDS:
+        if kind == spec.kind:
+            continue
+        try:
+            guesses.append(TargetSpec.model_validate({**spec.model_dump(), "kind": kind}))
+        except ValueError:  # this geometry cannot be that kind
+            continue
+    for guess in guesses:
+        try:
+            det = CalibrationTarget(guess).detect(image, session.intrinsics)
+        except (ValueError, cv2.error):
+            continue
+        if det.n_points >= MIN_USABLE_POINTS:
+            return (
+                f"no image shows the session's board ({spec.describe()}), but {first.label} shows a "
+                f"{guess.kind} board: solve with --board FILE describing the printed board"
+            )
+    return ""
 
 
 # =============================================================================
@@ -546,7 +610,9 @@ def run_wizard(
         f"{counts['rejected']} rejected, {counts['skipped']} skipped); solving..."
     )
     try:
-        solved = solve_session(session.path, thresholds=opt.thresholds, methods=opt.methods, noise=opt.noise)
+        solved = solve_session(
+            session.path, thresholds=opt.thresholds, methods=opt.methods, noise=opt.noise, warn=con.say
+        )
     except HandEyeError as exc:
         result.error = str(exc)
         con.say(f"calibration FAILED: {exc}")
@@ -557,8 +623,6 @@ def run_wizard(
         return result
     result.solve = solved
     con.say(solved.result.summary())
-    for label, why in solved.skipped:
-        con.say(f"skipped {label}: {why}")
     if output is not None:
         if solved.result.ok or opt.force:
             result.output = save_hand_eye(output, solved.document)

@@ -13,13 +13,23 @@
   ``--synthetic``): the config's hand-eye transform is then the ground truth,
   the wizard starts from a deliberately wrong guess, and the error of the
   result against the truth is printed.
-* ``rgbd-servo calibrate solve DIR [--output FILE]`` re-solves a saved session.
+* ``rgbd-servo calibrate solve DIR [--output FILE] [--board FILE] [--intrinsics FILE]``
+  re-solves a saved session; a damaged or missing sample file is skipped with one
+  line on stderr naming it.
 * ``rgbd-servo calibrate check FILE`` validates a hand-eye file (what the servo
   pre-flight checks); exit status 0 when usable, 1 otherwise.
-* ``rgbd-servo calibrate board OUT.png [--dpi 300]`` writes the printable board.
+* ``rgbd-servo calibrate board OUT.png [--board KIND|FILE] [--dpi 300]`` writes the
+  printable board and its board YAML file.
+* ``rgbd-servo calibrate intrinsics IMAGES... --board FILE [--output F.yaml]
+  [--compare F.yaml | --compare-camera --config CFG]`` calibrates a camera's
+  intrinsics (the file the basler backend reads) or checks given ones.
+* ``rgbd-servo calibrate stereo LEFT RIGHT --board FILE [--output F.yaml]``
+  calibrates a fixed stereo head (the file ``calibration.stereo_file`` loads).
 
 Exit status: 0 success, 1 a calibration that misses the quality thresholds (or
-a file with problems), 2 an error (bad config, no board in view, rejected data).
+a file with problems, or compared intrinsics that disagree), 2 an error (bad
+options or input file, a session that cannot be opened, no board in view,
+rejected data such as too few poses or poor image coverage).
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ import datetime as dt
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 from pydantic import ValidationError
@@ -37,31 +47,70 @@ from pydantic import ValidationError
 if TYPE_CHECKING:
     from calibration.handeye_inputs import NoiseModel, Thresholds
     from calibration.target import TargetSpec
+    from drivers.types import Intrinsics
 
 #: Error of the initial hand-eye guess in synthetic mode (m, rad): the wizard must not need the truth.
 SYNTHETIC_GUESS_ERROR = ((0.008, -0.006, 0.010), (0.03, -0.02, 0.04))
 
 
 # -- shared options -------------------------------------------------------------
+def _fail(command: str, message: object) -> int:
+    """Print one error line for ``command`` and return the error exit status (2)."""
+    print(f"rgbd-servo {command}: {message}", file=sys.stderr)
+    return 2
+
+
+def _die(message: str) -> NoReturn:
+    """Print one error line and exit with the error status (2): bad options or input files."""
+    print(message, file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _warn(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
 def _add_board_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("calibration board")
-    g.add_argument("--board", choices=["charuco", "aruco_grid"], default="charuco", help="board type")
-    g.add_argument("--squares", default="7x5", help="squares (charuco) or markers (grid), XxY (default 7x5)")
-    g.add_argument("--square-mm", type=float, default=40.0, help="chessboard square edge, mm (charuco)")
-    g.add_argument("--marker-mm", type=float, default=30.0, help="marker edge, mm")
+    from calibration.target import BOARD_KINDS
+
+    g = p.add_argument_group("calibration board (or one board YAML file: --board FILE.yaml)")
+    g.add_argument(
+        "--board",
+        default="charuco",
+        metavar="KIND|FILE",
+        help=f"board kind ({', '.join(BOARD_KINDS)}) or a board YAML file (default charuco)",
+    )
+    g.add_argument(
+        "--squares",
+        default="7x5",
+        help="squares (charuco, chessboard), markers (aruco_grid) or circles, XxY (default 7x5)",
+    )
+    g.add_argument(
+        "--square-mm", type=float, default=40.0, help="square edge (charuco, chessboard) or circle pitch, mm"
+    )
+    g.add_argument("--marker-mm", type=float, default=30.0, help="marker edge or circle diameter, mm")
     g.add_argument("--separation-mm", type=float, default=10.0, help="gap between markers, mm (aruco_grid)")
     g.add_argument("--dictionary", default="DICT_5X5_100", help="cv2.aruco dictionary (default DICT_5X5_100)")
 
 
 def _spec(args: argparse.Namespace) -> TargetSpec:
-    from calibration.target import TargetSpec
+    from calibration.board_file import BoardFileError, load_board
+    from calibration.target import BOARD_KINDS, TargetSpec, validation_text
 
+    if args.board not in BOARD_KINDS:
+        if not args.board.lower().endswith((".yaml", ".yml", ".json")) and not Path(args.board).exists():
+            _die(
+                f"rgbd-servo calibrate: --board: got {args.board!r}; expected one of "
+                f"{', '.join(BOARD_KINDS)} or a board YAML file"
+            )
+        try:
+            return load_board(args.board)
+        except BoardFileError as exc:
+            _die(f"rgbd-servo calibrate: {exc}")
     try:
         sx, sy = (int(v) for v in args.squares.lower().split("x"))
     except ValueError:
-        raise SystemExit(
-            f"rgbd-servo calibrate: --squares must look like 7x5, got {args.squares!r}"
-        ) from None
+        _die(f"rgbd-servo calibrate: --squares must look like 7x5, got {args.squares!r}")
     try:
         return TargetSpec(
             kind=args.board,
@@ -73,8 +122,31 @@ def _spec(args: argparse.Namespace) -> TargetSpec:
             dictionary=args.dictionary,
         )
     except ValidationError as exc:
-        msgs = "; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors(include_url=False))
-        raise SystemExit(f"rgbd-servo calibrate: bad board: {msgs}") from None
+        _die(f"rgbd-servo calibrate: bad board: {validation_text(exc)}")
+
+
+def _board_file(path: Path | None) -> TargetSpec | None:
+    """The board of a ``--board FILE`` option of a sub-command (None when not given)."""
+    from calibration.board_file import BoardFileError, load_board
+
+    if path is None:
+        return None
+    try:
+        return load_board(path)
+    except BoardFileError as exc:
+        _die(f"rgbd-servo calibrate: {exc}")
+
+
+def _intrinsics_file(path: Path | None) -> Intrinsics | None:
+    """The intrinsics of an ``--intrinsics FILE`` option (None when not given)."""
+    from drivers.intrinsics_file import IntrinsicsFileError, load_intrinsics
+
+    if path is None:
+        return None
+    try:
+        return load_intrinsics(path)
+    except IntrinsicsFileError as exc:
+        _die(f"rgbd-servo calibrate: {exc}")
 
 
 def _thresholds(args: argparse.Namespace) -> Thresholds:
@@ -93,7 +165,7 @@ def _noise(args: argparse.Namespace) -> NoiseModel:
     try:
         return NoiseModel.from_mm_deg(args.robot_sigma_mm, args.robot_sigma_deg)
     except ValueError as exc:
-        raise SystemExit(f"rgbd-servo calibrate: {exc}") from None
+        _die(f"rgbd-servo calibrate: {exc}")
 
 
 def _add_output_args(p: argparse.ArgumentParser) -> None:
@@ -177,7 +249,10 @@ def _run_wizard(args: argparse.Namespace) -> int:
     if args.resume and not (session_dir / CalibrationSession.META).exists():
         print(f"rgbd-servo calibrate: --resume: {session_dir} holds no session", file=sys.stderr)
         return 2
-    earlier = len(CalibrationSession.open(session_dir).samples()) if args.resume else 0
+    try:
+        earlier = len(CalibrationSession.open(session_dir).samples()) if args.resume else 0
+    except (FileNotFoundError, ValueError) as exc:
+        return _fail("calibrate", exc)
     if args.poses + 1 + earlier < args.min_poses:  # the start pose is captured too
         print(
             f"rgbd-servo calibrate: --poses {args.poses} gives at most {args.poses + 1 + earlier} poses "
@@ -279,21 +354,22 @@ def _run_solve(args: argparse.Namespace) -> int:
             noise=_noise(args),
             refine=not args.no_refine,
             drop_outliers=not args.keep_outliers,
+            target=_board_file(args.board),
+            intrinsics=_intrinsics_file(args.intrinsics),
+            warn=_warn,
         )
     except HandEyeError as exc:
         print(f"calibration FAILED: {exc}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"rgbd-servo calibrate solve: {exc}", file=sys.stderr)
-        return 2
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        return _fail("calibrate solve", exc)
     r = solved.result
     written = None
     if args.output is not None and (r.ok or args.force):
         try:
             written = save_hand_eye(args.output, solved.document)
         except (HandEyeFileError, OSError) as exc:
-            print(f"rgbd-servo calibrate solve: {exc}", file=sys.stderr)
-            return 2
+            return _fail("calibrate solve", exc)
     if args.json:
         out = {
             "ok": r.ok,
@@ -310,8 +386,8 @@ def _run_solve(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(r.summary())
-        for label, why in solved.skipped:
-            print(f"skipped {label}: {why}")
+        if solved.skipped:
+            print(f"{len(solved.skipped)} sample(s) skipped (listed above and in the session's report.txt)")
         print(f"session result: {solved.result_path}")
         if written:
             print(f"wrote {written}")
@@ -340,27 +416,233 @@ def _run_check(args: argparse.Namespace) -> int:
 def _run_board(args: argparse.Namespace) -> int:
     import cv2
 
+    from calibration.board_file import save_board
     from calibration.target import CalibrationTarget
 
     spec = _spec(args)
+    if args.dpi <= 0 or args.margin_mm < 0:
+        return _fail(
+            "calibrate board", f"--dpi must be > 0 and --margin-mm >= 0, got {args.dpi}, {args.margin_mm}"
+        )
     px_per_m = args.dpi / 0.0254
     img, _ = CalibrationTarget(spec).image(px_per_m, args.margin_mm / 1e3)
-    if not cv2.imwrite(str(args.out), img):
-        print(f"rgbd-servo calibrate board: cannot write {args.out}", file=sys.stderr)
-        return 2
+    try:
+        ok = cv2.imwrite(str(args.out), img)
+    except cv2.error:
+        ok = False
+    if not ok:
+        return _fail("calibrate board", f"cannot write {args.out} (a .png path in an existing folder?)")
     h, w = img.shape
     print(
         f"wrote {args.out}: {spec.describe()}, {w}x{h} px at {args.dpi:g} dpi "
         f"({w / px_per_m * 1e3:.0f} x {h / px_per_m * 1e3:.0f} mm with margin). Print at 100 % scale, "
-        "glue it flat and measure a square: pass the measured --square-mm/--marker-mm."
+        "glue it flat and measure a square: write the measured sizes in the board file."
     )
+    spec_path = args.spec if args.spec is not None else args.out.with_suffix(".yaml")
+    try:
+        save_board(spec_path, spec)
+    except OSError as exc:
+        return _fail("calibrate board", f"cannot write {spec_path}: {exc.strerror or exc}")
+    print(f"wrote {spec_path}: the board file (--board {spec_path})")
     return 0
+
+
+def _grid(text: str, option: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        _die(f"rgbd-servo calibrate: {option} must look like 4x3, got {text!r}")
+    if a < 1 or b < 1:
+        _die(f"rgbd-servo calibrate: {option} must be at least 1x1, got {text!r}")
+    return a, b
+
+
+def _coverage_limits(args: argparse.Namespace) -> Any:
+    from calibration.intrinsics_calib import CoverageLimits
+
+    return CoverageLimits(
+        cells=_grid(args.cells, "--cells"),
+        min_views=args.min_views,
+        min_tilt_deg=args.min_tilt_deg,
+        max_rms_px=args.max_rms_px,
+    )
+
+
+def _camera_intrinsics(config: str) -> Intrinsics:
+    """The intrinsics the camera of ``config`` reports (an SR300: its factory values); opens it."""
+    from drivers.errors import DriverError
+    from servo_app.config import ConfigError, config_path_or_name, load_config
+    from servo_app.devices import make_context
+
+    try:
+        cfg = load_config(config_path_or_name(config))
+        camera = cfg.camera.create(make_context(cfg))
+        with camera:
+            return camera.intrinsics
+    except (ConfigError, DriverError, OSError, ValueError) as exc:
+        _die(f"rgbd-servo calibrate intrinsics: --compare-camera: {exc}")
+
+
+def _run_intrinsics(args: argparse.Namespace) -> int:
+    from calibration.board_views import expand_images, views_from_images
+    from calibration.intrinsics_calib import (
+        IntrinsicsError,
+        calibrate_intrinsics,
+        compare_intrinsics,
+        intrinsics_file_text,
+    )
+    from calibration.storage import atomic_write_text
+    from calibration.target import CalibrationTarget
+
+    spec = _spec(args)
+    reference = _intrinsics_file(args.compare)
+    if args.compare_camera:
+        reference = _camera_intrinsics(args.config)
+    paths = expand_images(args.images)
+    if not paths:
+        return _fail("calibrate intrinsics", f"no images in {' '.join(map(str, args.images))}")
+    if not args.json:
+        print(f"board: {spec.describe()}; {len(paths)} images")
+    views = views_from_images(CalibrationTarget(spec), paths, args.min_points, _warn)
+    try:
+        cal = calibrate_intrinsics(
+            views, limits=_coverage_limits(args), fix_k3=not args.k3, zero_tangential=args.no_tangential
+        )
+    except IntrinsicsError as exc:
+        print(f"intrinsics calibration REFUSED ({len(views)} usable views of {len(paths)}):", file=sys.stderr)
+        for p in exc.problems or (str(exc),):
+            print(f"  - {p}", file=sys.stderr)
+        return 2
+    comparison = None
+    if reference is not None:
+        try:
+            comparison = compare_intrinsics(reference, cal, views)
+        except IntrinsicsError as exc:
+            return _fail("calibrate intrinsics", exc)
+    written = None
+    if args.output is not None and (cal.ok or args.force):
+        text = intrinsics_file_text(
+            cal, json_format=args.output.suffix.lower() == ".json", source=spec.describe()
+        )
+        try:
+            written = atomic_write_text(args.output, text)
+        except OSError as exc:
+            return _fail("calibrate intrinsics", f"cannot write {args.output}: {exc.strerror or exc}")
+    if args.json:
+        k = cal.intrinsics
+        out: dict[str, Any] = {
+            "ok": cal.ok,
+            "intrinsics": {
+                "fx": k.fx,
+                "fy": k.fy,
+                "cx": k.cx,
+                "cy": k.cy,
+                "width": k.width,
+                "height": k.height,
+            },
+            "coeffs": list(k.coeffs),
+            "rms_px": cal.rms_px,
+            "std": cal.std,
+            "n_views": len(cal.labels),
+            "per_view_rms_px": dict(zip(cal.labels, cal.per_view_rms_px, strict=True)),
+            "problems": list(cal.problems),
+            "warnings": list(cal.warnings),
+            "output": str(written) if written else None,
+        }
+        if comparison is not None:
+            out["comparison"] = {
+                "difference_px": comparison.difference_px,
+                "difference_sigma": comparison.difference_sigma,
+                "rms_reference_px": comparison.rms_reference_px,
+                "rms_calibrated_px": comparison.rms_calibrated_px,
+                "agrees": comparison.agrees,
+            }
+        print(json.dumps(out, indent=2))
+    else:
+        print(cal.summary())
+        if comparison is not None:
+            print(comparison.summary())
+        if written:
+            print(f"wrote {written} (for the basler backend: camera.basler.intrinsics_file: {written})")
+        elif args.output is not None:
+            print(
+                f"NOT writing {args.output}: the calibration misses a quality threshold (--force writes it)"
+            )
+    if not cal.ok:
+        return 1
+    return 0 if comparison is None or comparison.agrees else 1
+
+
+def _run_stereo(args: argparse.Namespace) -> int:
+    from calibration.board_views import expand_images
+    from calibration.intrinsics_calib import IntrinsicsError
+    from calibration.stereo_calib import StereoError, calibrate_stereo, stereo_pairs
+    from calibration.stereo_file import save_stereo
+    from calibration.target import CalibrationTarget
+
+    spec = _spec(args)
+    left_intr = _intrinsics_file(args.left_intrinsics)
+    right_intr = _intrinsics_file(args.right_intrinsics)
+    left, right = expand_images([args.left]), expand_images([args.right])
+    if not left or not right:
+        return _fail("calibrate stereo", f"no images in {args.left if not left else args.right}")
+    if not args.json:
+        print(f"board: {spec.describe()}; {len(left)} left and {len(right)} right images")
+    pairs = stereo_pairs(CalibrationTarget(spec), left, right, args.min_points, _warn)
+    try:
+        cal = calibrate_stereo(
+            pairs,
+            left=left_intr,
+            right=right_intr,
+            limits=_coverage_limits(args),
+            fix_k3=not args.k3,
+            max_rms_px=args.max_rms_px,
+        )
+    except (StereoError, IntrinsicsError) as exc:
+        print(f"stereo calibration REFUSED ({len(pairs)} usable pairs):", file=sys.stderr)
+        for p in getattr(exc, "problems", ()) or (str(exc),):
+            print(f"  - {p}", file=sys.stderr)
+        return 2
+    written = None
+    if args.output is not None and (cal.ok or args.force):
+        try:
+            written = save_stereo(args.output, cal)
+        except OSError as exc:
+            return _fail("calibrate stereo", f"cannot write {args.output}: {exc.strerror or exc}")
+    if args.json:
+        P1, P2 = cal.projection_matrices()
+        print(
+            json.dumps(
+                {
+                    "ok": cal.ok,
+                    "baseline_m": cal.baseline_m,
+                    "baseline_std_m": cal.baseline_std_m,
+                    "T_right_left": cal.T_right_left.tolist(),
+                    "rms_px": cal.rms_px,
+                    "n_pairs": len(cal.labels),
+                    "P_left": P1.tolist(),
+                    "P_right": P2.tolist(),
+                    "problems": list(cal.problems),
+                    "output": str(written) if written else None,
+                },
+                indent=2,
+            )
+        )
+    else:
+        print(cal.summary())
+        if written:
+            print(f"wrote {written} (calibration.stereo_file.load_projection_matrices reads it)")
+        elif args.output is not None:
+            print(
+                f"NOT writing {args.output}: the calibration misses a quality threshold (--force writes it)"
+            )
+    return 0 if cal.ok else 1
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
-        help="hand-eye calibration wizard (camera on the flange); also: solve, check, board",
+        help="hand-eye calibration wizard (camera on the flange); also: solve check board intrinsics stereo",
         description="Eye-in-hand hand-eye calibration. Without a sub-command: run the wizard.",
     )
     p.add_argument("--config", default="mock", help="run config file or shipped name (default: mock)")
@@ -382,13 +664,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_quality_args(p)
     p.set_defaults(func=_run_wizard)
 
-    ss = p.add_subparsers(dest="calibrate_command", metavar="{solve,check,board}")
+    ss = p.add_subparsers(dest="calibrate_command", metavar="{solve,check,board,intrinsics,stereo}")
     s = ss.add_parser("solve", help="re-solve a saved calibration session folder")
     s.add_argument("dir", type=Path, help="session folder")
     _add_output_args(s)
     s.add_argument("--no-refine", action="store_true", help="skip the reprojection refinement")
     s.add_argument("--keep-outliers", action="store_true", help="do not drop outlier poses")
     s.add_argument("--json", action="store_true", help="print JSON")
+    s.add_argument("--board", type=Path, help="board YAML file replacing the session's recorded board")
+    s.add_argument("--intrinsics", type=Path, help="intrinsics file replacing the session's recorded ones")
     _add_quality_args(s)
     s.set_defaults(func=_run_solve)
 
@@ -403,5 +687,72 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("out", type=Path, help="PNG file")
     b.add_argument("--dpi", type=float, default=300.0, help="print resolution (default 300)")
     b.add_argument("--margin-mm", type=float, default=10.0, help="white margin, mm (default 10)")
+    b.add_argument("--spec", type=Path, help="board YAML file to write (default: OUT with suffix .yaml)")
     _add_board_args(b)
     b.set_defaults(func=_run_board)
+
+    i = ss.add_parser(
+        "intrinsics",
+        help="camera intrinsics from images of a board (writes the file the basler backend reads)",
+        description="Calibrate a camera's intrinsics (pinhole + plumb-bob distortion) from board images.",
+    )
+    i.add_argument("images", nargs="+", type=Path, help="image files or folders of images")
+    i.add_argument("--output", type=Path, help="intrinsics file to write (YAML, or JSON by suffix)")
+    i.add_argument(
+        "--force", action="store_true", help="write --output even when a quality threshold is missed"
+    )
+    i.add_argument(
+        "--compare", type=Path, help="intrinsics file to hold against the board (e.g. factory values)"
+    )
+    i.add_argument(
+        "--compare-camera",
+        action="store_true",
+        help="hold the intrinsics the --config camera reports (an SR300's factory values) against the board",
+    )
+    i.add_argument("--config", default="mock", help="run config whose camera --compare-camera opens")
+    i.add_argument("--cells", default="4x3", help="image cells (XxY) that must all hold board points")
+    i.add_argument("--min-views", type=int, default=8, help="fewest usable views (default 8)")
+    i.add_argument("--min-tilt-deg", type=float, default=15.0, help="tilt of a tilted view, deg (default 15)")
+    i.add_argument(
+        "--min-points", type=int, default=8, help="fewest board points in a usable view (default 8)"
+    )
+    i.add_argument(
+        "--max-rms-px", type=float, default=1.0, help="largest RMS reprojection error, px (default 1)"
+    )
+    i.add_argument("--k3", action="store_true", help="also estimate k3 (wide-angle lenses)")
+    i.add_argument("--no-tangential", action="store_true", help="fix p1 = p2 = 0")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    _add_board_args(i)
+    i.set_defaults(func=_run_intrinsics)
+
+    st = ss.add_parser(
+        "stereo",
+        help="fixed stereo head: both intrinsics, extrinsics, rectification, projection matrices",
+        description="Calibrate a fixed binocular head from image pairs of a board (the i-th left and "
+        "right images, in name order, are one pair).",
+    )
+    st.add_argument("left", type=Path, help="folder (or image) of the left camera's views")
+    st.add_argument("right", type=Path, help="folder (or image) of the right camera's views")
+    st.add_argument("--output", type=Path, help="stereo file to write (YAML)")
+    st.add_argument(
+        "--force", action="store_true", help="write --output even when a quality threshold is missed"
+    )
+    st.add_argument(
+        "--left-intrinsics", type=Path, help="keep these left intrinsics (file) instead of calibrating"
+    )
+    st.add_argument("--right-intrinsics", type=Path, help="keep these right intrinsics (file)")
+    st.add_argument("--cells", default="4x3", help="image cells (XxY) that must all hold board points")
+    st.add_argument("--min-views", type=int, default=8, help="fewest usable views (default 8)")
+    st.add_argument(
+        "--min-tilt-deg", type=float, default=15.0, help="tilt of a tilted view, deg (default 15)"
+    )
+    st.add_argument(
+        "--min-points", type=int, default=8, help="fewest board points in a usable view (default 8)"
+    )
+    st.add_argument(
+        "--max-rms-px", type=float, default=1.0, help="largest RMS reprojection error, px (default 1)"
+    )
+    st.add_argument("--k3", action="store_true", help="also estimate k3 (wide-angle lenses)")
+    st.add_argument("--json", action="store_true", help="print JSON")
+    _add_board_args(st)
+    st.set_defaults(func=_run_stereo)

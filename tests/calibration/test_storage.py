@@ -227,5 +227,7 @@ def test_session_create_resume_rules(tmp_path: Path) -> None:
         CalibrationSession.open(tmp_path)
     bad = tmp_path / "s" / "samples" / "sample_000.yaml"
     bad.write_text("q: [1, 2]\n")
-    with pytest.raises(ValueError, match=r"sample_000\.yaml: unreadable sample"):
-        CalibrationSession.open(tmp_path / "s").samples()
+    scan = CalibrationSession.open(tmp_path / "s").scan()
+    assert scan.samples == [] and scan.skipped == [
+        ("sample_000", "samples/sample_000.yaml: missing key(s) T_base_flange, image")
+    ]
