@@ -47,6 +47,8 @@ target:
   size_m: [0.08, 0.05, 0.04]     # full edge lengths along object x, y, z (m): the pink block
   color_rgb: [235, 110, 170]     # sRGB face colour, 0..255
   symmetry: nearest_previous     # equivalent pose to report: nearest_previous | nearest_desired | none
+  rests_level: false             # true if the table / AGV deck and the robot base are level to ~0.1 deg:
+                                 # the measured tilt is removed (planar camera: it cannot see small tilts)
 
 hand_eye:
   # YAML file written by the hand-eye calibration, with key T_flange_camera
@@ -67,6 +69,8 @@ perception:
     registration:
       huber_k_m: 0.002           # Huber threshold k (m)
       correct_depth_scale: true  # measure the SR300's depth scale on the block's height and correct it
+      depth_scale_frames: 30     # fuse that measurement over the track's detections (0 = each frame alone)
+      resting_sigma_m: 0.0001    # the block lies flat on its support: bottom-corner prior (m; 0 = off)
     validation:
       max_scale_error: 0.03      # a larger depth-scale or intrinsics disagreement: inconsistent_scale, no pose
     tracking:
@@ -92,6 +96,10 @@ servo:
   convergence:
     translation_tol_m: 0.0005    # convergence threshold on |t| (m)
     rotation_tol_rad: 0.0087266  # convergence threshold on |theta u| (rad; 0.5 deg)
+    window_frames: 5             # judged on the error averaged over this many checked frames ...
+    enter_fraction: 0.6          # ... below this fraction of the tolerances (hysteresis)
+  acquisition:
+    enabled: true                # start from a partial view: an image-based phase brings the block into view
   safety:
     stale_frame_s: 0.1           # stop when the newest pose is older (s)
     pose_jump_m: 0.03            # stop on a position jump between frames (m)
