@@ -132,6 +132,37 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class StereoFrame(Frame):
+    """Both images of a stereo head from one instant: ``color`` is the left view.
+
+    Attributes (besides :class:`Frame`'s, which describe the left camera):
+        right_color: ``H x W x 3`` uint8 RGB of the right camera, captured at the same time.
+        right_intrinsics: intrinsics of ``right_color`` (px).
+        T_left_right: pose of the right optical frame in the left optical frame (4x4, m): the
+            rig's extrinsic calibration.
+    """
+
+    right_color: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3), np.uint8))
+    right_intrinsics: Intrinsics | None = None
+    T_left_right: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.right_intrinsics is None:
+            raise ValueError("a StereoFrame needs right_intrinsics")
+        h, w = self.right_color.shape[:2]
+        if (w, h) != (self.right_intrinsics.width, self.right_intrinsics.height):
+            raise ValueError(
+                f"right colour is {w}x{h} but its intrinsics say "
+                f"{self.right_intrinsics.width}x{self.right_intrinsics.height}"
+            )
+        if self.right_color.dtype != np.uint8:
+            raise ValueError(f"right colour must be uint8, got {self.right_color.dtype}")
+        if np.shape(self.T_left_right) != (4, 4) or not np.all(np.isfinite(self.T_left_right)):
+            raise ValueError("T_left_right must be a finite 4x4 matrix")
+
+
+@dataclass(frozen=True)
 class RobotLimits:
     """Per-joint limits, all arrays of length n_joints, SI units (rad, rad/s...)."""
 

@@ -2,7 +2,11 @@
 
 Which camera is a config key: ``sr300`` (RGB-D, eye-in-hand), ``basler``
 (planar, eye-in-hand, RGB or mono per ``sim.basler.mono``), ``stereo_left`` /
-``stereo_right`` (fixed head). ``width``/``height`` override the model's
+``stereo_right`` (fixed head, one side), or ``stereo``: both sides of the head as one
+:class:`~drivers.types.StereoFrame` whose two images were rendered from the same
+sim instant (paper 2's synchronised pair; ``color`` is the left view, and the frame
+carries the right view, its intrinsics and the rig's ``T_left_right``).
+``width``/``height`` override the model's
 native resolution (intrinsics scale with ``Intrinsics.scaled``). Frame
 timing, ``read``/``latest`` semantics in lockstep and realtime: see
 ``drivers.mujoco.world``. Ground truth is on ``world.truth``, not here.
@@ -10,16 +14,18 @@ timing, ``read``/``latest`` semantics in lockstep and realtime: see
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from drivers.camera import Camera, CameraCapabilities
 from drivers.device import BackendContext, BackendParams
-from drivers.errors import DeviceNotOpen
+from drivers.errors import DeviceNotOpen, FrameTimeout
 from drivers.mujoco.backend import SimWorldDevice
 from drivers.mujoco.cameras import CameraName
-from drivers.types import DeviceInfo, Frame, Intrinsics
+from drivers.transforms import invert
+from drivers.types import DeviceInfo, Frame, Intrinsics, StereoFrame
 
 if TYPE_CHECKING:
     from drivers.mujoco.world import CameraStream, SimWorld
@@ -29,14 +35,19 @@ _MODELS = {
     "basler": "Basler acA640-90gc (MuJoCo)",
     "stereo_left": "stereo head left (MuJoCo)",
     "stereo_right": "stereo head right (MuJoCo)",
+    "stereo": "stereo head, synchronised pair (MuJoCo)",
 }
+
+#: How long (s) a stereo read waits for the right image of a pair whose left one has arrived.
+_PAIR_WAIT_S = 0.5
 
 
 class MujocoCameraParams(BackendParams):
     """Config keys of the ``mujoco`` camera."""
 
-    camera: CameraName = Field(
-        "sr300", description="sr300 (RGB-D) | basler (planar) | stereo_left | stereo_right"
+    camera: CameraName | Literal["stereo"] = Field(
+        "sr300",
+        description="sr300 (RGB-D) | basler (planar) | stereo_left | stereo_right | stereo (both at once)",
     )
     width: int | None = Field(None, gt=0, le=1920, description="image width override (px); None = native")
     height: int | None = Field(None, gt=0, le=1440, description="image height override (px); None = native")
@@ -70,14 +81,35 @@ class MujocoCamera(SimWorldDevice, Camera):
         self._p: MujocoCameraParams = self.params
         self.has_depth = self.capabilities(self._p).has_depth
         self._stream: CameraStream | None = None
+        self._right: CameraStream | None = None  # stereo mode: the right camera's stream
+        self._T_left_right = np.eye(4)
+
+    @property
+    def stereo(self) -> bool:
+        """Frames are :class:`StereoFrame` pairs of the fixed head."""
+        return self._p.camera == "stereo"
 
     def _on_attach(self, world: SimWorld) -> None:
-        self._stream = world.open_stream(self._p.camera, self._p.width, self._p.height)
+        w, h = self._p.width, self._p.height
+        if not self.stereo:
+            self._stream = world.open_stream(self._p.camera, w, h)
+            return
+        st = world.params.stereo
+        self._T_left_right = invert(st.T_base_camera("left")) @ st.T_base_camera("right")
+        # opened together: both streams capture at the same sim instants with the same indices
+        self._stream = world.open_stream("stereo_left", w, h)
+        try:
+            self._right = world.open_stream("stereo_right", w, h)
+        except BaseException:
+            world.close_stream(self._stream)
+            self._stream = None
+            raise
 
     def _on_detach(self, world: SimWorld) -> None:
-        stream, self._stream = self._stream, None
-        if stream is not None:
-            world.close_stream(stream)
+        for stream in (self._stream, self._right):
+            if stream is not None:
+                world.close_stream(stream)
+        self._stream = self._right = None
 
     def info(self) -> DeviceInfo:
         self._require_open()
@@ -106,8 +138,44 @@ class MujocoCamera(SimWorldDevice, Camera):
 
     def _read(self, timeout: float) -> Frame:
         world, stream = self._opened()
-        return world.wait_frame(stream, timeout)
+        left = world.wait_frame(stream, timeout)
+        return self._pair(world, left) if self.stereo else left
 
     def _latest(self) -> Frame | None:
         world, stream = self._opened()
-        return world.take_frame(stream)
+        left = world.take_frame(stream)
+        if left is None or not self.stereo:
+            return left
+        return self._pair(world, left)
+
+    def _pair(self, world: SimWorld, left: Frame) -> StereoFrame:
+        """The right image captured with ``left`` (same index, same sim instant) and the pair as one frame.
+
+        In lockstep both were rendered in the same step; in real time the right one is
+        at most one render behind. A right image newer than ``left`` means ``left``'s
+        partner was dropped: the pair is then rebuilt on the next left image.
+        """
+        assert self._right is not None and self._stream is not None, "stereo mode opens both streams"
+        right = world.take_frame(self._right)
+        while right is None or right.index != left.index:
+            if right is not None and right.index > left.index:
+                left = world.wait_frame(self._stream, _PAIR_WAIT_S)
+                if left.index == right.index:
+                    break
+                right = None
+                continue
+            try:
+                right = world.wait_frame(self._right, _PAIR_WAIT_S)
+            except FrameTimeout:
+                raise FrameTimeout(f"stereo head: no right image for frame {left.index}") from None
+        return StereoFrame(
+            color=left.color,
+            depth=None,
+            intrinsics=left.intrinsics,
+            index=left.index,
+            t_host=left.t_host,
+            t_device=left.t_device,
+            right_color=right.color,
+            right_intrinsics=right.intrinsics,
+            T_left_right=self._T_left_right.copy(),
+        )

@@ -121,6 +121,18 @@ def config_overrides(cfg: AppConfig, args: argparse.Namespace) -> dict[str, Any]
         o["perception.estimator"] = args.estimator
     if args.no_feed_forward:
         o["servo.feed_forward"] = False
+    if args.object is not None:
+        if (args.estimator or cfg.perception.estimator) != "endpoint":
+            raise ValueError(
+                "--object: only for the stereo end-point task (perception.estimator: endpoint, "
+                "e.g. --config config/stereo-sim.yaml)"
+            )
+        o["perception.endpoint.object"] = args.object
+    elif (args.estimator or cfg.perception.estimator) == "endpoint" and (
+        getattr(cfg.perception.params("endpoint"), "object", None) is None
+    ):
+        names = [ob.name for ob in cfg.perception.params("endpoint").objects]  # type: ignore[attr-defined]
+        raise ValueError(f"the stereo end-point task needs --object NAME (one of {', '.join(names)})")
     return o
 
 
@@ -462,6 +474,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=("process", "thread"),
         default="process",
         help="realtime: perception in its own process (default) or a thread",
+    )
+    p.add_argument(
+        "--object",
+        default=None,
+        metavar="NAME",
+        help="stereo end-point task: the object to servo above (perception.endpoint.object)",
     )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
     p.add_argument("--log-dir", default=None, help="write the run record here")

@@ -264,6 +264,96 @@ class MujocoScene(Scene):
             self.devices.agv.stop()
 
 
+@dataclass(frozen=True)
+class EndpointGoal:
+    """What the stereo end-point task servos to: the chosen object and the pre-grasp point.
+
+    Attributes:
+        object: the object's name (``sim.stereo_task.objects``).
+        pregrasp_height_m: marker centre above the object's top (m).
+        R_base_goal: desired flange orientation in the base frame (3x3).
+        T_cdes_object: ``servo.T_cdes_object`` (4x4, m): the loop's object is the pre-grasp pose
+            composed with it.
+    """
+
+    object: str
+    pregrasp_height_m: float
+    R_base_goal: np.ndarray
+    T_cdes_object: np.ndarray
+
+
+class StereoTaskScene(MujocoScene):
+    """Paper 2's eye-to-hand task in the MuJoCo world: the "camera" is the gripper marker.
+
+    The servo's hand-eye ``X`` is ``T_flange_marker`` (identity rotation, the marker offset) and
+    its object is the pre-grasp pose ``[R_base_goal, top + pregrasp_height · z]`` of the chosen
+    cylinder composed with ``T_cdes_object`` (so the desired marker pose is the pre-grasp pose).
+    ``truth(frame)`` is the true ``T_marker_goal`` at the frame's capture (from the flange pose
+    recorded with the left image) and the loop's true error is
+    the true marker-to-pre-grasp-point distance (m) and the flange's orientation error (rad).
+
+    Raises:
+        SceneError: the world has no stereo task, or no such object.
+    """
+
+    name = "mujoco-stereo"
+    #: The start set-up checks the marker in both views, not a block in an eye-in-hand image.
+    end_point = True
+
+    def __init__(self, devices: Devices, goal: EndpointGoal) -> None:
+        super().__init__(devices)
+        task = self.world.params.stereo_task
+        if not task.enabled:
+            raise SceneError("the stereo task needs sim.stereo_task.enabled: true")
+        try:
+            obj = task.object(goal.object)
+        except KeyError as exc:
+            raise SceneError(str(exc.args[0])) from None
+        self.goal = goal
+        self.marker_offset = np.asarray(task.marker.offset, dtype=np.float64)
+        self.T_base_goal = np.eye(4)
+        self.T_base_goal[:3, :3] = goal.R_base_goal
+        self.T_base_goal[:3, 3] = obj.top() + np.array([0.0, 0.0, goal.pregrasp_height_m])
+        self.T_base_goal = self.T_base_goal @ np.asarray(goal.T_cdes_object, dtype=np.float64)
+
+    def _T_base_marker(self, T_base_flange: np.ndarray) -> np.ndarray:
+        T = np.array(T_base_flange, dtype=np.float64)
+        T[:3, 3] = T[:3, :3] @ self.marker_offset + T[:3, 3]
+        return T
+
+    def truth(self, frame: Frame) -> np.ndarray | None:
+        try:
+            ft = self.world.truth.frame("stereo_left", frame.index)
+        except KeyError:
+            return None
+        return invert(self._T_base_marker(ft.T_base_flange)) @ self.T_base_goal
+
+    def T_base_object(self) -> np.ndarray:
+        return self.T_base_goal.copy()
+
+    def marker_pixels(self) -> dict[str, int]:
+        """Pixels of the marker in each view of the head now (segmentation render)."""
+        from drivers.mujoco.stereo_task import MARKER_GEOM
+
+        w = self.world
+        gid = w.mj.mj_name2id(w.model, w.mj.mjtObj.mjOBJ_GEOM, MARKER_GEOM)
+        return {
+            side: int((w.render_segmentation(f"stereo_{side}") == gid).sum()) for side in ("left", "right")
+        }
+
+    def place_camera(self, T_base_camera: np.ndarray, kin: PandaKinematics, X: np.ndarray) -> np.ndarray:
+        """IK to put the marker frame at ``T_base_camera``; refuses a start where the head cannot see it."""
+        q = super().place_camera(T_base_camera, kin, X)
+        px = self.marker_pixels()
+        hidden = [side for side, n in px.items() if n < 15]
+        if hidden:
+            raise SceneError(
+                f"at the start the gripper marker would not be seen by the {' and '.join(hidden)} camera "
+                f"of the stereo head ({px} px): choose another --offset"
+            )
+        return q
+
+
 class MockScene(Scene):
     """Mock camera + mock robot: the box is kept where it is in the base frame as the arm moves.
 
@@ -315,11 +405,14 @@ class MockScene(Scene):
         self.velocity = speed * d / np.linalg.norm(d)
 
 
-def make_scene(devices: Devices, kin: PandaKinematics, T_flange_camera: np.ndarray) -> Scene:
-    """The scene matching the device backends (mujoco, mock, else hardware)."""
+def make_scene(
+    devices: Devices, kin: PandaKinematics, T_flange_camera: np.ndarray, goal: EndpointGoal | None = None
+) -> Scene:
+    """The scene matching the device backends (mujoco, mock, else hardware); ``goal`` given and the
+    MuJoCo backends: the stereo end-point task (:class:`StereoTaskScene`)."""
     cam, rob = devices.camera.backend_name, devices.robot.backend_name
     if cam == "mujoco" and rob == "mujoco":
-        return MujocoScene(devices)
+        return MujocoScene(devices) if goal is None else StereoTaskScene(devices, goal)
     if cam == "mock" and rob == "mock":
         return MockScene(devices, kin, T_flange_camera)
     return Scene()

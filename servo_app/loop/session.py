@@ -35,7 +35,7 @@ from servo_app.loop.agv_watch import DEFAULT_PERIOD_S, AgvWatch
 from servo_app.loop.control_thread import ControlCore, Event
 from servo_app.loop.recovery import DEFAULT_MAX_RESTARTS, PerceptionRecovery
 from servo_app.loop.runlog import RunLog, make_run_dir
-from servo_app.loop.scene import Scene, make_scene, setup_offset, true_error
+from servo_app.loop.scene import EndpointGoal, Scene, make_scene, setup_offset, true_error
 from servo_app.loop.servo_update import ApproachCap, ServoUpdate
 from servo_app.loop.status import EndReason, EventKind, RunFailure, VisionStatus
 from servo_app.loop.truth_estimator import TruthEstimator
@@ -244,6 +244,24 @@ class RunOptions(BaseModel):
     )
 
 
+def endpoint_goal(cfg: AppConfig, estimator: str) -> EndpointGoal | None:
+    """The stereo end-point task's goal when the run uses the ``endpoint`` estimator, else None.
+
+    Raises:
+        ValueError: ``perception.endpoint.object`` is not set (``run --object``).
+    """
+    if estimator != "endpoint":
+        return None
+    p = cfg.perception.params("endpoint")
+    obj = p.chosen()  # type: ignore[attr-defined]
+    return EndpointGoal(
+        obj.name,
+        float(p.pregrasp_height_m),  # type: ignore[attr-defined]
+        p.R_goal(),  # type: ignore[attr-defined]
+        np.asarray(cfg.servo.T_cdes_object, dtype=np.float64),
+    )
+
+
 class ServoSession:
     """Everything one run needs, built from the config (see module docstring)."""
 
@@ -267,10 +285,14 @@ class ServoSession:
         self.kin = PandaKinematics()
         self.X = hand_eye(cfg)
         self.group = symmetry_group(cfg)
-        self.scene = scene if scene is not None else make_scene(devices, self.kin, self.X)
+        name = o.estimator or cfg.perception.estimator
+        self.scene = (
+            scene if scene is not None else make_scene(devices, self.kin, self.X, endpoint_goal(cfg, name))
+        )
         self.setup: dict[str, Any] = {}
         # the image-based acquisition runs on the predictive update only (per_frame is the classic loop)
         acquire = s.acquisition.enabled and o.servo_update == "predictive"
+        end_point = getattr(self.scene, "end_point", False)  # the "camera" is a tool seen by a fixed camera
         if o.offset is not None and self.scene.has_truth:
             self.setup = setup_offset(
                 self.scene,
@@ -278,8 +300,8 @@ class ServoSession:
                 self.X,
                 s.T_cdes_object,
                 o.offset,
-                devices.camera.intrinsics,
-                cfg.target.size_m,
+                None if end_point else devices.camera.intrinsics,
+                None if end_point else cfg.target.size_m,
                 require_full_view=not acquire,
             )
             self.scene.sync(devices.robot.state().t)
@@ -288,7 +310,6 @@ class ServoSession:
         self.smoother = build_smoother(cfg, limits, self.q_start)
         ff = s.feed_forward if o.feed_forward is None else o.feed_forward
         self.feed_forward = ff
-        name = o.estimator or cfg.perception.estimator
         if name != TRUTH and name not in ESTIMATORS:
             raise ESTIMATORS.unknown(name)
         fparams = (

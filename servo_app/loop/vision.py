@@ -6,7 +6,9 @@ in whatever thread or process the runner chose, and returns an immutable
 
 * the perception pipeline (tracking mode: previous pose, ROI);
 * the target estimate in the base frame (``target_filter``), fed with
-  ``T_base_object = FK(q_frame) · T_flange_camera · T_camera_object``;
+  ``T_base_object = FK(q_frame) · T_flange_camera · T_camera_object``, or, for an end-point
+  measurement (``ObjectPose.base_offset``: a fixed camera sees the tool and the goal),
+  ``T_base_object = [R_base_goal, p_tool_FK(q_frame) + (p_goal - p_tool)_vision]``;
 * the acquisition state machine::
 
       INIT --found--> TRACKING --jump--> REACQUIRING --2 consistent frames--> TRACKING
@@ -268,6 +270,12 @@ class VisionWorker:
         try:
             T_c_o = validate_T(pose.T_camera_object, "T_camera_object")
             T_b_c = self.kin.fk(q_frame) @ self.X
+            if pose.base_offset is not None:
+                # end-point measurement: the goal relative to the tool, both seen by one fixed camera;
+                # the tool ("camera") position comes from FK, so the camera's calibration error cancels
+                T_b_o = np.array(validate_T(pose.base_offset, "base_offset"), dtype=np.float64)
+                T_b_o[:3, 3] += T_b_c[:3, 3]
+                T_c_o = invert(T_b_c) @ T_b_o
         except ValueError as exc:
             return self._lost(index, t_frame, f"error: {exc}", t0, VisionStatus.ERROR, timings)
         return self._measured(index, t_frame, T_c_o, T_b_c, t0, timings, pose.quality)

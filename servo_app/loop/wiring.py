@@ -53,11 +53,20 @@ def hand_eye(cfg: AppConfig) -> np.ndarray:
 def build_estimator(cfg: AppConfig, name: str | None = None) -> PoseEstimator:
     """The estimator ``name`` (default ``perception.estimator``) with its ``perception.<name>`` section.
 
+    An estimator class with a ``params_for_config(params, cfg)`` classmethod completes its section
+    from the rest of the config first (``endpoint``: the head calibration of the sim section).
+
     Raises:
         UnknownBackend: no estimator of that name (the message lists the known ones).
+        ValueError: the section cannot be completed (e.g. no head calibration).
     """
     name = name or cfg.perception.estimator
-    return ESTIMATORS.resolve(name).from_config(cfg.perception.params(name), cfg.estimator_context())
+    cls = ESTIMATORS.resolve(name)
+    params = cfg.perception.params(name)
+    complete = getattr(cls, "params_for_config", None)
+    if complete is not None:  # an estimator whose section may take a default from elsewhere in the config
+        params = complete(params, cfg)
+    return cls.from_config(params, cfg.estimator_context())
 
 
 def build_law(cfg: AppConfig) -> PoseServoLaw:

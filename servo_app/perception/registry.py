@@ -89,6 +89,7 @@ ESTIMATORS: Registry[EstimatorClass] = Registry(
         "hsv": "servo_app.perception.hsv_estimator:HsvEstimator",
         "planar": "servo_app.perception.planar_estimator:PlanarEstimator",
         "traditional": "servo_app.perception.traditional:TraditionalPipeline",
+        "endpoint": "servo_app.endpoint.estimator:EndpointEstimator",
     },
 )
 

@@ -57,19 +57,32 @@ class ObjectPose:
     ``T_camera_object`` is a finite 4x4 float64 matrix (metres) when
     ``quality.found`` is True and ``None`` otherwise -- never a NaN pose.
     ``t_frame`` is the host timestamp (s, ``time.monotonic``) of the frame it came from.
+
+    ``base_offset`` (end-point measurement of a fixed camera that sees both the tool and the
+    goal, :mod:`servo_app.endpoint.estimator`): a finite 4x4 whose rotation is the goal's
+    orientation in the base frame (``R_base_goal``) and whose translation is
+    ``p_goal - p_tool`` measured by vision in the base frame (m). The servo loop then takes the
+    tool position from FK and adds this offset (``VisionWorker``), so a calibration error of
+    the fixed camera cancels to first order. ``T_camera_object`` then holds the same
+    measurement in the tool frame with base-aligned axes (``[R_base_goal, p_goal - p_tool]``).
+    None for an ordinary (camera-frame) pose.
     """
 
     T_camera_object: np.ndarray | None
     quality: PoseQuality
     t_frame: float = 0.0
+    base_offset: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.quality.found:
             T = self.T_camera_object
             if T is None or np.shape(T) != (4, 4) or not np.all(np.isfinite(T)):
                 raise ValueError("a found ObjectPose needs a finite 4x4 T_camera_object")
-        elif self.T_camera_object is not None:
-            raise ValueError("a not-found ObjectPose must have T_camera_object=None")
+            B = self.base_offset
+            if B is not None and (np.shape(B) != (4, 4) or not np.all(np.isfinite(B))):
+                raise ValueError("base_offset must be a finite 4x4 matrix")
+        elif self.T_camera_object is not None or self.base_offset is not None:
+            raise ValueError("a not-found ObjectPose must have T_camera_object=None and base_offset=None")
 
     @property
     def found(self) -> bool:
@@ -87,6 +100,7 @@ class ObjectPose:
             self.T_camera_object,
             replace(self.quality, timings_ms=rounded),
             self.t_frame if t_frame is None else t_frame,
+            self.base_offset,
         )
 
 

@@ -47,7 +47,7 @@ def test_a_colour_only_camera_with_the_rgbd_estimator(
     code, err = check(path, override, capsys=capsys)
     assert code == 2
     assert_one_clear_line(err, "perception.estimator")
-    assert "needs depth" in err and "expected one of: hsv, planar" in err
+    assert "needs depth" in err and "expected one of: endpoint, hsv, planar" in err
     code, _ = check(path, override, "perception.estimator=planar", capsys=capsys)
     assert code == 0
 

@@ -185,7 +185,7 @@ def test_filter_noise_model_follows_the_camera_and_the_estimators_use_of_depth()
 def test_an_unknown_estimator_is_a_clear_error() -> None:
     with pytest.raises(ConfigError, match=r"perception\.estimator.*'rgbd'"):
         cfg_with(**{"perception.estimator": "stereo"})
-    with pytest.raises(KeyError, match=r"unknown estimator 'stereo'.*known estimators: hsv, planar"):
+    with pytest.raises(KeyError, match=r"unknown estimator .stereo.*known estimators: endpoint, hsv, planar"):
         wiring.build_estimator(cfg_with(), "stereo")
 
 

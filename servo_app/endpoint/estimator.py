@@ -1,0 +1,476 @@
+"""``endpoint``: paper 2's end-point measurement from a fixed stereo head (eye-to-hand).
+
+The head sees the coloured gripper marker and the coloured objects. Per synchronised
+pair (:class:`drivers.types.StereoFrame`) this estimator reports the pre-grasp point of
+the chosen object *relative to the marker*, both measured by the same two cameras
+through the same head calibration ``T_base_left`` (pose of the left optical frame in the
+robot base frame, m)::
+
+    p_X      = C(T_base_left · p_left_X)                     every class X, base frame (m)
+    p_goal   = p_object + (height / 2 + pregrasp_height_m) · n_up
+    offset   = p_goal - p_marker + R_goal · t_cdes            ObjectPose.base_offset[:3, 3]
+
+where ``[R_goal · R_cdes, offset]`` is ``T_base_object - p_marker`` for the loop's object
+``[R_goal, p_goal] · T_cdes_object`` (``servo.T_cdes_object``; the desired "camera" -- the
+marker -- is then the pre-grasp pose). ``R_goal · t_cdes`` is added in the base frame and
+taken off again by the loop through FK, so it needs no vision.
+
+with ``C`` the optional compensation (:mod:`servo_app.endpoint.compensation`, identity by
+default) and ``n_up`` the table normal: the normal of the plane through the objects'
+centres (``up: objects``, all objects stand on the table; averaged over the frames, since
+the head and the table do not move) or the calibration's base z (``up: calibration``).
+The servo loop adds the offset to the marker's FK position
+(:class:`servo_app.loop.vision.VisionWorker`), so a translation error of the head
+calibration cancels exactly and a rotation error to first order in the remaining
+distance: the end-point closed loop. Measuring ``n_up`` from the objects removes the
+rotation error from the one vector vision does not see, the pre-grasp height.
+
+Blob centroids are not the projections of the objects' centres: an upright cylinder seen
+from above and in front shows its top and front. Each centroid is corrected by the
+offset between the model silhouette's area centroid (convex hull of the projected top and
+bottom circles; a sphere's projected outline for the marker) and the projected centre, at
+the current estimate, then re-triangulated (two iterations). Two objects of one colour:
+the larger blob in the left view wins (:class:`~servo_app.perception.stereo_objects.StereoObjectLocator`).
+
+A class out of one view, or hidden (the arm in front of the marker): not found, with the
+reason naming the class and the view (``marker: not in the left view``): the loop holds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import ClassVar, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, Field, field_validator, model_validator
+
+from drivers.transforms import T_from_xyz_rpy, invert, make_T
+from drivers.types import Frame, Intrinsics, StereoFrame
+from servo_app.endpoint.compensation import Compensation
+from servo_app.params import StageParams, expect
+from servo_app.perception.registry import EstimatorContext
+from servo_app.perception.stereo import projection_matrices, triangulate_points
+from servo_app.perception.stereo_objects import StereoObjectLocator, StereoScene, classifier_from_colours
+from servo_app.perception.types import ObjectPose, PoseQuality
+
+#: Desired gripper orientation at the pre-grasp point: flange z down (R_base_flange).
+R_FLANGE_DOWN = np.diag([1.0, -1.0, -1.0])
+
+
+class EndpointObject(StageParams):
+    """One object the head can servo to: its class colour and height."""
+
+    name: str = Field(..., min_length=1, description="class name (run --object)")
+    rgb: tuple[int, int, int] = Field(..., description="nominal sRGB colour 0..255")
+    radius: float = Field(0.025, gt=0.0, le=0.2, description="cylinder radius, m")
+    height: float = Field(0.08, gt=0.0, le=0.5, description="height above the table, m")
+    xy: tuple[float, float] | None = Field(
+        None,
+        description="where the simulator puts it (base frame, m): not used, so one YAML list serves both",
+    )
+
+
+class EndpointMarker(StageParams):
+    """The coloured marker on the gripper (a sphere)."""
+
+    name: str = Field("marker", min_length=1, description="class name")
+    rgb: tuple[int, int, int] = Field((120, 40, 200), description="nominal sRGB colour 0..255")
+    radius: float = Field(0.018, gt=0.0, le=0.1, description="sphere radius, m")
+    offset: tuple[float, float, float] | None = Field(
+        None, description="the simulator's mount in the flange (m): not used (the servo's hand_eye is it)"
+    )
+
+
+def _default_objects() -> list[EndpointObject]:
+    return [
+        EndpointObject(name="red", rgb=(200, 40, 35)),
+        EndpointObject(name="green", rgb=(40, 160, 60)),
+        EndpointObject(name="blue", rgb=(40, 70, 200)),
+        EndpointObject(name="cyan", rgb=(40, 190, 200)),
+    ]
+
+
+class EndpointParams(StageParams):
+    """``perception.endpoint``: the stereo end-point estimator (module doc)."""
+
+    object: str | None = Field(None, description="the object to servo to (run --object); one of objects")
+    objects: list[EndpointObject] = Field(default_factory=_default_objects, description="the objects")
+    marker: EndpointMarker = Field(default_factory=EndpointMarker, description="the gripper marker")
+    pregrasp_height_m: float = Field(
+        0.10, ge=0.0, le=0.5, description="marker centre above the object's top at the pre-grasp point, m"
+    )
+    goal_yaw_deg: float = Field(
+        0.0,
+        ge=-180.0,
+        le=180.0,
+        description="gripper yaw about the vertical at the goal, deg (flange z down)",
+    )
+    T_base_left: tuple[tuple[float, ...], ...] | None = Field(
+        None,
+        description="head calibration: left optical frame in the base frame (4x4, m); null = the "
+        "simulator's head (sim.stereo)",
+    )
+    head_error: tuple[float, float, float, float, float, float] = Field(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        description="error added to T_base_left (tx ty tz m, rx ry rz deg, in the left camera frame): "
+        "tests the end-point property",
+    )
+    up: Literal["objects", "calibration"] = Field(
+        "objects", description="table normal: plane through the objects' centres, or the calibration's z"
+    )
+    compensation_file: str | None = Field(
+        None,
+        description="compensation YAML (key compensation: Compensation.to_dict()); null = none",
+    )
+    colour_radius: float = Field(14.0, gt=0.0, le=90.0, description="H-S circle radius of each class")
+    min_area_px: int = Field(15, ge=1, description="smallest blob kept, px")
+    max_epipolar_px: float = Field(4.0, gt=0.0, description="largest distance from the epipolar line, px")
+    silhouette_correction: bool = Field(
+        True, description="correct blob centroids by the model silhouette's centroid offset"
+    )
+
+    @field_validator("T_base_left")
+    @classmethod
+    def _matrix(cls, v: tuple[tuple[float, ...], ...] | None) -> tuple[tuple[float, ...], ...] | None:
+        if v is None:
+            return v
+        T = np.asarray(v, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"expected a finite 4x4 matrix, got shape {T.shape}")
+        R = T[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0 or np.any(T[3] != [0, 0, 0, 1]):
+            raise ValueError("expected a rigid transform (rotation block orthonormal, last row 0 0 0 1)")
+        return v
+
+    @model_validator(mode="after")
+    def _names(self) -> EndpointParams:
+        names = [o.name for o in self.objects]
+        if len(set(names)) != len(names):
+            raise ValueError(f"object names must be unique, got {names}")
+        if self.marker.name in names:
+            raise ValueError(f"the marker's name {self.marker.name!r} is also an object's")
+        if self.object is not None and self.object not in names:
+            raise ValueError(f"object {self.object!r} is not one of the objects {names}")
+        return self
+
+    def chosen(self) -> EndpointObject:
+        """The object to servo to; ``ValueError`` when none is chosen."""
+        for o in self.objects:
+            if o.name == self.object:
+                return o
+        raise ValueError(
+            f"no object chosen: give --object NAME (one of {[o.name for o in self.objects]}) "
+            "or perception.endpoint.object"
+        )
+
+    def head(self) -> np.ndarray:
+        """``T_base_left`` with ``head_error`` applied (4x4, m): what the estimator believes."""
+        if self.T_base_left is None:
+            raise ValueError("perception.endpoint.T_base_left: no head calibration given")
+        e = np.asarray(self.head_error, dtype=np.float64)
+        return np.asarray(self.T_base_left, dtype=np.float64) @ T_from_xyz_rpy(e[:3], np.radians(e[3:]))
+
+    def R_goal(self) -> np.ndarray:
+        """Desired flange orientation in the base frame: z down, turned by ``goal_yaw_deg``."""
+        c, s = math.cos(math.radians(self.goal_yaw_deg)), math.sin(math.radians(self.goal_yaw_deg))
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return Rz @ R_FLANGE_DOWN
+
+
+def _K(i: Intrinsics) -> np.ndarray:
+    return np.array([[i.fx, 0.0, i.cx], [0.0, i.fy, i.cy], [0.0, 0.0, 1.0]])
+
+
+def _fibonacci_sphere(n: int = 160) -> np.ndarray:
+    k = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * k / n)
+    theta = math.pi * (1 + 5**0.5) * k
+    return np.column_stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)])
+
+
+_SPHERE = _fibonacci_sphere()
+
+#: An object's blob smaller than this share of its model silhouette is partly hidden.
+MIN_AREA_FRACTION = 0.85
+
+
+def _cylinder(o: EndpointObject) -> np.ndarray:
+    """Points on the top and bottom circles of upright cylinder ``o`` about its centre (z = axis, m)."""
+    return np.vstack(
+        [
+            np.column_stack([o.radius * _CIRCLE, np.full(len(_CIRCLE), z)])
+            for z in (-o.height / 2, o.height / 2)
+        ]
+    )
+
+
+def _frame_of(axis: np.ndarray) -> np.ndarray:
+    """A rotation whose z column is the unit vector ``axis``."""
+    x = np.cross(axis, [1.0, 0.0, 0.0])
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(axis, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(axis, x), axis])
+
+
+_CIRCLE = np.column_stack(
+    [
+        np.cos(np.linspace(0, 2 * math.pi, 48, endpoint=False)),
+        np.sin(np.linspace(0, 2 * math.pi, 48, endpoint=False)),
+    ]
+)
+
+
+def silhouette(P: np.ndarray, points: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, float]:
+    """(area centroid of the convex hull of ``points`` projected by ``P`` minus the projected
+    ``centre`` (px), the hull's area (px²)).
+
+    ``points`` (N, 3) and ``centre`` (3,) in the frame of ``P`` (3x4), m. For a convex solid, the
+    hull of its projected boundary points is its silhouette.
+    """
+    h = np.hstack([points, np.ones((len(points), 1))]) @ P.T
+    uv = (h[:, :2] / h[:, 2:3]).astype(np.float32)
+    hull = cv2.convexHull(uv)
+    m = cv2.moments(hull)
+    if abs(m["m00"]) < 1e-9:
+        return np.zeros(2), 0.0
+    c = P @ np.append(centre, 1.0)
+    return np.array([m["m10"] / m["m00"] - c[0] / c[2], m["m01"] / m["m00"] - c[1] / c[2]]), float(m["m00"])
+
+
+class EndpointEstimator:
+    """The stereo end-point estimator (module doc). State: the averaged table normal."""
+
+    Params: ClassVar[type[BaseModel]] = EndpointParams
+    needs_depth: ClassVar[bool] = False
+    uses_depth: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        params: EndpointParams,
+        compensation: Compensation | None = None,
+        T_cdes_object: np.ndarray | None = None,
+    ) -> None:
+        self.params = params
+        self.T_cdes_object = np.eye(4) if T_cdes_object is None else np.asarray(T_cdes_object, np.float64)
+        #: why this estimator cannot measure (no object chosen, no head calibration), or ""
+        self.unusable = ""
+        try:
+            self.target = params.chosen()
+            self.T_base_left = params.head()
+        except ValueError as exc:
+            self.unusable = f"error: {exc}"
+            self.target = params.objects[0]
+            self.T_base_left = np.eye(4)
+        self.compensation = compensation or Compensation.identity()
+        colours = {o.name: o.rgb for o in params.objects} | {params.marker.name: params.marker.rgb}
+        self._classifier = classifier_from_colours(colours, radius=params.colour_radius)
+        self._locator: StereoObjectLocator | None = None
+        self._locator_key: tuple | None = None
+        self._up_sum = np.zeros(3)
+        self._seen: dict[str, tuple[np.ndarray, int]] = {}  # unoccluded object centres (base, m): sum, count
+        self.last_scene: StereoScene | None = None
+
+    @classmethod
+    def from_config(cls, params: BaseModel, context: EstimatorContext) -> EndpointEstimator:
+        p = expect(params, EndpointParams, "endpoint")
+        comp = None
+        if p.compensation_file is not None:
+            comp = load_compensation(Path(p.compensation_file))
+        return cls(p, comp, context.T_cdes_object)
+
+    @classmethod
+    def params_for_config(cls, params: BaseModel, cfg: object) -> BaseModel:
+        """``params`` with ``T_base_left`` filled from the simulator's head when the config gives none,
+        and a relative ``compensation_file`` resolved against the config file's directory."""
+        p = expect(params, EndpointParams, "endpoint")
+        update: dict = {}
+        if p.T_base_left is None:
+            stereo = getattr(getattr(cfg, "sim_params", None), "stereo", None)
+            if stereo is not None:  # else the estimator reports "no head calibration" on every frame
+                update["T_base_left"] = tuple(
+                    tuple(float(v) for v in row) for row in stereo.T_base_camera("left")
+                )
+        if p.compensation_file is not None and not Path(p.compensation_file).is_absolute():
+            source = getattr(cfg, "source", None)
+            if source and Path(str(source)).exists():
+                update["compensation_file"] = str(Path(str(source)).parent / p.compensation_file)
+        return p.model_copy(update=update) if update else p
+
+    def reset(self) -> None:
+        """Forget the averaged table normal and the objects seen (the next frame starts them again)."""
+        self._up_sum = np.zeros(3)
+        self._seen = {}
+
+    def _locator_for(self, frame: StereoFrame) -> StereoObjectLocator:
+        key = (frame.intrinsics, frame.right_intrinsics, np.asarray(frame.T_left_right).tobytes())
+        if self._locator is None or key != self._locator_key:
+            assert frame.right_intrinsics is not None
+            P1, P2 = projection_matrices(
+                _K(frame.intrinsics), _K(frame.right_intrinsics), invert(frame.T_left_right)
+            )
+            self._locator = StereoObjectLocator(
+                self._classifier,
+                P1,
+                P2,
+                min_area_px=self.params.min_area_px,
+                max_epipolar_px=self.params.max_epipolar_px,
+                detect_width=min(320, frame.intrinsics.width),
+            )
+            self._locator_key = key
+        return self._locator
+
+    # -- geometry -------------------------------------------------------------------------------
+    def to_base(self, p_left: np.ndarray) -> np.ndarray:
+        """A left-optical-frame point (m) in the base frame through the head calibration and compensation."""
+        T = self.T_base_left
+        return self.compensation.apply(T[:3, :3] @ p_left + T[:3, 3])
+
+    def _whole(self, loc: StereoObjectLocator, name: str, p_left: np.ndarray, up_left: np.ndarray) -> bool:
+        """Whether both blobs of object ``name`` (centre ``p_left``, left frame, m) have at least
+        ``MIN_AREA_FRACTION`` of the model silhouette's area: not partly hidden (by the arm)."""
+        o = next(o for o in self.params.objects if o.name == name)
+        cp = self.last_scene.points[name] if self.last_scene is not None else None
+        if cp is None or not cp.found:
+            return False
+        pts = p_left + _cylinder(o) @ _frame_of(up_left).T
+        areas = (silhouette(loc.P_left, pts, p_left)[1], silhouette(loc.P_right, pts, p_left)[1])
+        return all(a >= MIN_AREA_FRACTION * m for a, m in zip(cp.area_px, areas, strict=True))
+
+    def _remember(self, name: str, p: np.ndarray) -> None:
+        s, n = self._seen.get(name, (np.zeros(3), 0))
+        self._seen[name] = (s + p, n + 1)
+
+    def _up(self) -> np.ndarray:
+        """Table normal in the base frame from the objects seen whole so far (see module doc)."""
+        z = np.array([0.0, 0.0, 1.0])
+        if self.params.up == "calibration":
+            return z
+        heights = {o.name: o.height for o in self.params.objects}
+        centres = {k: s / n for k, (s, n) in self._seen.items()}
+        names = [n for n in centres if n in heights]
+        if len(names) >= 3:
+            pts = np.array([centres[n] for n in names])
+            h = np.array([heights[n] / 2 for n in names])
+            n = z
+            for _ in range(2):  # the centres are at h/2 above the table: fit the table plane
+                q = pts - h[:, None] * n
+                sv = np.linalg.svd(q - q.mean(axis=0))
+                if sv[1][1] < 1e-3 * np.sqrt(len(q)):  # collinear: no plane
+                    break
+                n = sv[2][-1] * (1.0 if sv[2][-1] @ z >= 0 else -1.0)
+            else:
+                self._up_sum = n
+        norm = np.linalg.norm(self._up_sum)
+        return self._up_sum / norm if norm > 0 else z
+
+    def _corrected(
+        self,
+        P1: np.ndarray,
+        P2: np.ndarray,
+        uv1: tuple[float, float] | None,
+        uv2: tuple[float, float] | None,
+        shape: np.ndarray,
+        up_left: np.ndarray | None,
+    ) -> np.ndarray:
+        """Triangulated centre (left frame, m) with the silhouette centroid bias removed.
+
+        ``shape``: the solid's boundary points about its centre in a frame whose z is ``up_left``
+        (None: a sphere, no axis).
+        """
+        assert uv1 is not None and uv2 is not None, "a found class has both centroids"
+        a, b = np.asarray(uv1, float), np.asarray(uv2, float)
+        p = triangulate_points(P1, P2, a[None], b[None])[0]
+        if not self.params.silhouette_correction:
+            return p
+        R = np.eye(3) if up_left is None else _frame_of(up_left)
+        for _ in range(2):
+            pts = p + shape @ R.T
+            d1 = silhouette(P1, pts, p)[0]
+            d2 = silhouette(P2, pts, p)[0]
+            p = triangulate_points(P1, P2, (a - d1)[None], (b - d2)[None])[0]
+        return p
+
+    # -- the estimator --------------------------------------------------------------------------
+    def estimate(self, frame: Frame) -> ObjectPose:
+        """The pre-grasp point relative to the marker (``ObjectPose.base_offset``), or not found with why."""
+        t0 = time.perf_counter()
+        if self.unusable:
+            return ObjectPose.not_found(self.unusable, frame.t_host)
+        if not isinstance(frame, StereoFrame):
+            return ObjectPose.not_found(
+                "error: the endpoint estimator needs a stereo pair (camera.params.camera: stereo)",
+                frame.t_host,
+            )
+        loc = self._locator_for(frame)
+        scene = loc.locate(frame.color, frame.right_color)
+        self.last_scene = scene
+        p = self.params
+        need = (self.target.name, p.marker.name)
+        missing = scene.missing(need)
+        if missing:
+            return ObjectPose.not_found(
+                "not_found: " + "; ".join(missing), frame.t_host, timings_ms=dict(scene.timings_ms)
+            )
+        t1 = time.perf_counter()
+        R_bl = self.T_base_left[:3, :3]
+        # table normal from the raw centres of the objects seen whole (the head and the objects
+        # do not move: each object's centre is averaged over the frames it was seen whole in)
+        up_left = R_bl.T @ self._up()
+        whole = set()
+        for o in p.objects:
+            cp = scene.points[o.name]
+            if cp.found and cp.p_left is not None and self._whole(loc, o.name, cp.p_left, up_left):
+                whole.add(o.name)
+                self._remember(o.name, self.to_base(cp.p_left))
+        up = self._up()
+        up_left = R_bl.T @ up
+        o = self.target
+        po, pm = scene.points[o.name], scene.points[p.marker.name]
+        if o.name not in whole:
+            return ObjectPose.not_found(
+                f"not_found: {o.name}: partly hidden in a view (blob smaller than "
+                f"{MIN_AREA_FRACTION:.0%} of its silhouette)",
+                frame.t_host,
+                timings_ms=dict(scene.timings_ms),
+            )
+        p_obj = self.to_base(
+            self._corrected(loc.P_left, loc.P_right, po.uv_left, po.uv_right, _cylinder(o), up_left)
+        )
+        p_mk = self.to_base(
+            self._corrected(loc.P_left, loc.P_right, pm.uv_left, pm.uv_right, p.marker.radius * _SPHERE, None)
+        )
+        p_goal = p_obj + (o.height / 2 + p.pregrasp_height_m) * up
+        # the loop's object is the goal pose composed with servo.T_cdes_object, so that the desired
+        # "camera" (marker) pose is the pre-grasp pose: T_base_object = [R_goal, p_goal] · T_cdes_object
+        R_goal = p.R_goal()
+        Tc = self.T_cdes_object
+        offset = make_T(R_goal @ Tc[:3, :3], p_goal - p_mk + R_goal @ Tc[:3, 3])
+        timings = dict(scene.timings_ms) | {"endpoint": (time.perf_counter() - t1) * 1e3}
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        quality = PoseQuality(
+            True,
+            inliers=int(min(po.area_px) + min(pm.area_px)),
+            fitness=1.0,
+            rmse=max(po.epipolar_px, pm.epipolar_px),
+            mask_area=int(po.area_px[0] + pm.area_px[0]),
+        )
+        return ObjectPose(offset.copy(), quality, frame.t_host, offset).with_timings(timings)
+
+
+def load_compensation(path: Path) -> Compensation:
+    """A stored compensation: YAML with key ``compensation`` (``Compensation.to_dict()``)."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text())
+        return Compensation.from_dict(data["compensation"])
+    except FileNotFoundError:
+        raise ValueError(f"perception.endpoint.compensation_file: {path} does not exist") from None
+    except (KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
+        raise ValueError(
+            f"perception.endpoint.compensation_file: {path}: not a compensation file ({exc})"
+        ) from None
