@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, str] = {
     "perception": "pose accuracy and latency of the perception pipelines on rendered frames",
     "servo": "servo convergence, time-optimal ratio, smoother cost and 1 kHz jitter",
     "calibration": "hand-eye accuracy vs OpenCV's five methods on noisy synthetic data, 1-sigma coverage",
+    "stereo": "paper 2's stereo end-point loop: PID vs fuzzy over seeded starts, stereo perception ms",
 }
 
 

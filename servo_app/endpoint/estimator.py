@@ -195,6 +195,11 @@ _SPHERE = _fibonacci_sphere()
 
 #: An object's blob smaller than this share of its model silhouette is partly hidden.
 MIN_AREA_FRACTION = 0.85
+#: A static object's frame enters its average only when both its blobs have at least this share
+#: of the largest area seen for it in that view (the arm hides a little of it in the others).
+FULL_AREA_FRACTION = 0.97
+#: Frames kept per object for its average (the oldest are dropped).
+MAX_SAMPLES = 400
 
 
 def _cylinder(o: EndpointObject) -> np.ndarray:
@@ -271,8 +276,12 @@ class EndpointEstimator:
         self._locator: StereoObjectLocator | None = None
         self._locator_key: tuple | None = None
         self._up_sum = np.zeros(3)
-        self._seen: dict[str, tuple[np.ndarray, int]] = {}  # unoccluded object centres (base, m): sum, count
+        # per object, the frames it was seen whole in: corrected centre (base, m), left, right area (px)
+        self._seen: dict[str, list[tuple[np.ndarray, int, int]]] = {}
         self.last_scene: StereoScene | None = None
+        #: the last estimate's corrected centres and table normal (base frame, m): keys
+        #: ``object``, ``marker``, ``up``, ``goal`` (empty before the first estimate)
+        self.last_points: dict[str, np.ndarray] = {}
 
     @classmethod
     def from_config(cls, params: BaseModel, context: EstimatorContext) -> EndpointEstimator:
@@ -340,9 +349,37 @@ class EndpointEstimator:
         areas = (silhouette(loc.P_left, pts, p_left)[1], silhouette(loc.P_right, pts, p_left)[1])
         return all(a >= MIN_AREA_FRACTION * m for a, m in zip(cp.area_px, areas, strict=True))
 
-    def _remember(self, name: str, p: np.ndarray) -> None:
-        s, n = self._seen.get(name, (np.zeros(3), 0))
-        self._seen[name] = (s + p, n + 1)
+    def _remember(self, name: str, p: np.ndarray, area_px: tuple[int, int]) -> None:
+        samples = self._seen.setdefault(name, [])
+        samples.append((p, int(area_px[0]), int(area_px[1])))
+        if len(samples) > MAX_SAMPLES:
+            del samples[0]
+
+    def centre(self, name: str) -> np.ndarray | None:
+        """Object ``name``'s centre (base frame, m) averaged over the frames in which both its blobs
+        have at least ``FULL_AREA_FRACTION`` of the largest area seen in that view; None if never seen.
+
+        The head and the objects do not move, so a blob smaller than the largest is partly hidden (the
+        arm passing in front) even when it passes the model check (``MIN_AREA_FRACTION``).
+        """
+        samples = self._seen.get(name)
+        if not samples:
+            return None
+        a_l = max(s[1] for s in samples)
+        a_r = max(s[2] for s in samples)
+        full = [
+            s[0] for s in samples if s[1] >= FULL_AREA_FRACTION * a_l and s[2] >= FULL_AREA_FRACTION * a_r
+        ]
+        return np.mean(full, axis=0)
+
+    def centres(self) -> dict[str, np.ndarray]:
+        """Every object seen whole so far: its averaged centre (base frame, m), see :meth:`centre`."""
+        out = {}
+        for name in self._seen:
+            c = self.centre(name)
+            if c is not None:
+                out[name] = c
+        return out
 
     def _up(self) -> np.ndarray:
         """Table normal in the base frame from the objects seen whole so far (see module doc)."""
@@ -350,7 +387,7 @@ class EndpointEstimator:
         if self.params.up == "calibration":
             return z
         heights = {o.name: o.height for o in self.params.objects}
-        centres = {k: s / n for k, (s, n) in self._seen.items()}
+        centres = self.centres()
         names = [n for n in centres if n in heights]
         if len(names) >= 3:
             pts = np.array([centres[n] for n in names])
@@ -417,15 +454,17 @@ class EndpointEstimator:
             )
         t1 = time.perf_counter()
         R_bl = self.T_base_left[:3, :3]
-        # table normal from the raw centres of the objects seen whole (the head and the objects
-        # do not move: each object's centre is averaged over the frames it was seen whole in)
+        # table normal from the silhouette-corrected centres of the objects seen whole (the head and
+        # the objects do not move: each object's centre is averaged over the frames it was seen
+        # whole in, see centre())
         up_left = R_bl.T @ self._up()
         whole = set()
-        for o in p.objects:
-            cp = scene.points[o.name]
-            if cp.found and cp.p_left is not None and self._whole(loc, o.name, cp.p_left, up_left):
-                whole.add(o.name)
-                self._remember(o.name, self.to_base(cp.p_left))
+        for ob in p.objects:
+            cp = scene.points[ob.name]
+            if cp.found and cp.p_left is not None and self._whole(loc, ob.name, cp.p_left, up_left):
+                whole.add(ob.name)
+                c = self._corrected(loc.P_left, loc.P_right, cp.uv_left, cp.uv_right, _cylinder(ob), up_left)
+                self._remember(ob.name, self.to_base(c), cp.area_px)
         up = self._up()
         up_left = R_bl.T @ up
         o = self.target
@@ -437,13 +476,13 @@ class EndpointEstimator:
                 frame.t_host,
                 timings_ms=dict(scene.timings_ms),
             )
-        p_obj = self.to_base(
-            self._corrected(loc.P_left, loc.P_right, po.uv_left, po.uv_right, _cylinder(o), up_left)
-        )
+        p_obj = self.centre(o.name)
+        assert p_obj is not None, "a whole object has been remembered"
         p_mk = self.to_base(
             self._corrected(loc.P_left, loc.P_right, pm.uv_left, pm.uv_right, p.marker.radius * _SPHERE, None)
         )
         p_goal = p_obj + (o.height / 2 + p.pregrasp_height_m) * up
+        self.last_points = {"object": p_obj, "marker": p_mk, "up": up, "goal": p_goal}
         # the loop's object is the goal pose composed with servo.T_cdes_object, so that the desired
         # "camera" (marker) pose is the pre-grasp pose: T_base_object = [R_goal, p_goal] · T_cdes_object
         R_goal = p.R_goal()

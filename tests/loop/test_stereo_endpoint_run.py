@@ -28,6 +28,6 @@ def test_with_2cm_2deg_of_head_error_the_gripper_still_reaches_the_pre_grasp_poi
         summary = run_lockstep(ServoSession(cfg, devices, RunOptions(write_log=False, max_time_s=15.0)))
     assert summary["converged"], summary["end_reason"]
     # a 2 cm / 2 deg head error alone would put the gripper ~2 cm off; the end-point loop removes
-    # it up to the stereo centroids' few-mm bias (measured 2.8 mm for blue)
-    assert summary["final_true_error"]["t_mm"] < 5.0
+    # it up to the stereo centroids' bias (measured 1.8 mm for blue)
+    assert summary["final_true_error"]["t_mm"] < 2.0
     assert summary["stream"]["limit_violations"] == 0

@@ -1,0 +1,203 @@
+"""Paper 2's stereo end-point loop: PID vs fuzzy (``rgbd-servo bench stereo``).
+
+``config/stereo-sim.yaml`` in the lockstep sim, with the ``endpoint`` estimator (a fixed
+stereo head sees the gripper marker and the objects). Starts are seeded offsets around the
+default start (``servo_app.loop.session.DEFAULT_OFFSET``: marker pose relative to the
+pre-grasp pose, tx ty tz m, rx ry rz deg) perturbed by ``--spread`` (m, deg, one sigma); start
+``k`` servos to object ``k mod 4``, so every object is a goal; each start runs with both laws.
+A start the head cannot see (marker out of a view, unreachable) is redrawn.
+
+Reported per law (``pid``, ``fuzzy``):
+
+* ``converged``: count / total;
+* ``time_s``: time to convergence (s, sim clock): median, max;
+* ``overshoot_mm``: how far the marker went past the goal along the start's error direction
+  (servo estimate, mm: ``max(0, -min_t e(t)·ê₀)``): median, max;
+* ``final_error_mm``: the true marker-to-pre-grasp distance at the end (simulator ground
+  truth, mm): median, max.
+
+and ``perception_ms``: CPU time of the stereo perception per pair
+(:class:`~servo_app.perception.stereo_objects.StereoObjectLocator` with the estimator's 5
+classes, and the whole ``endpoint`` estimate) at 320×240 and 640×480, median of ``--repeat``
+pairs rendered at the default start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servo_app.config import AppConfig, apply_overrides, load_config
+
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "stereo-sim.yaml"
+OBJECTS = ("red", "green", "blue", "cyan")
+LAWS = ("pid", "fuzzy")
+#: Image sizes of the perception timing (width, height px).
+SIZES = ((320, 240), (640, 480))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=str(CONFIG), help="the stereo sim config (default: stereo-sim.yaml)")
+    p.add_argument("--starts", type=int, default=12, help="seeded starts (each with both laws); default 12")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start offsets")
+    p.add_argument(
+        "--spread",
+        type=float,
+        nargs=2,
+        default=(0.02, 5.0),
+        metavar=("M", "DEG"),
+        help="one sigma of the start perturbation: translation m per axis, rotation deg per axis",
+    )
+    p.add_argument("--repeat", type=int, default=20, help="pairs timed per image size")
+    p.add_argument("--max-time", type=float, default=15.0, help="longest run, s (sim clock)")
+    p.add_argument("--quick", action="store_true", help="2 starts, 5 timed pairs (tests)")
+
+
+def _say(text: str) -> None:
+    """A progress line on stderr (stdout carries the JSON)."""
+    print(f"bench stereo: {text}", file=sys.stderr, flush=True)
+
+
+def draw_starts(n: int, seed: int, spread: tuple[float, float]) -> list[tuple[float, ...]]:
+    """``n`` offsets (tx ty tz m, rx ry rz deg): the default start plus a seeded normal perturbation."""
+    from servo_app.loop.session import DEFAULT_OFFSET
+
+    rng = np.random.default_rng(seed)
+    base = np.asarray(DEFAULT_OFFSET, dtype=np.float64)
+    out = []
+    for _ in range(n):
+        d = np.concatenate([rng.normal(0.0, spread[0], 3), rng.normal(0.0, spread[1], 3)])
+        out.append(tuple(round(float(v), 4) for v in base + d))
+    return out
+
+
+def _overshoot_mm(rows: list[dict[str, Any]]) -> float:
+    """Largest excursion past the goal along the first row's error direction (mm, servo estimate)."""
+    e = np.array(
+        [[r.get("e_tx"), r.get("e_ty"), r.get("e_tz")] for r in rows if r.get("e_tx") not in (None, "")],
+        dtype=np.float64,
+    )
+    e = e[np.all(np.isfinite(e), axis=1)]
+    if len(e) < 2 or np.linalg.norm(e[0]) < 1e-9:
+        return 0.0
+    u = e[0] / np.linalg.norm(e[0])
+    return float(max(0.0, -float((e @ u).min())) * 1e3)
+
+
+def _one(cfg: AppConfig, offset: tuple[float, ...], max_time: float) -> dict[str, Any] | None:
+    """One lockstep run from ``offset``; None if the start cannot be set up (not seen, unreachable)."""
+    from servo_app.devices import open_devices
+    from servo_app.loop.lockstep import run_lockstep
+    from servo_app.loop.scene import SceneError
+    from servo_app.loop.session import RunOptions, ServoSession
+
+    with open_devices(cfg) as dev:
+        try:
+            session = ServoSession(cfg, dev, RunOptions(write_log=False, offset=offset, max_time_s=max_time))
+        except SceneError:
+            return None
+        s = run_lockstep(session)
+        rows = session.log.rows
+    true = s.get("final_true_error") or {}
+    return {
+        "converged": bool(s["converged"]),
+        "time_s": s.get("time_to_converge_s"),
+        "overshoot_mm": round(_overshoot_mm(rows), 3),
+        "final_error_mm": None if true.get("t_mm") is None else round(float(true["t_mm"]), 3),
+        "end_reason": s["end_reason"],
+    }
+
+
+def _stats(values: list[float | None]) -> dict[str, float | None]:
+    v = [float(x) for x in values if x is not None]
+    if not v:
+        return {"median": None, "max": None}
+    return {"median": round(statistics.median(v), 3), "max": round(max(v), 3)}
+
+
+def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "converged": f"{sum(r['converged'] for r in runs)}/{len(runs)}",
+        "time_s": _stats([r["time_s"] for r in runs]),
+        "overshoot_mm": _stats([r["overshoot_mm"] for r in runs]),
+        "final_error_mm": _stats([r["final_error_mm"] for r in runs]),
+        "runs": runs,
+    }
+
+
+def perception_ms(cfg: AppConfig, repeat: int) -> dict[str, Any]:
+    """CPU ms per stereo pair (median of ``repeat``) of the locator (5 classes) and the whole estimate."""
+    from drivers.types import StereoFrame
+    from servo_app.devices import open_devices
+    from servo_app.loop.session import DEFAULT_OFFSET, RunOptions, ServoSession
+
+    out: dict[str, Any] = {}
+    for w, h in SIZES:
+        c = apply_overrides(
+            cfg, {"camera.params.width": w, "camera.params.height": h, "perception.endpoint.object": "green"}
+        )
+        with open_devices(c) as dev:
+            session = ServoSession(c, dev, RunOptions(write_log=False, offset=DEFAULT_OFFSET))
+            frame = dev.camera.read(timeout=5.0)
+            assert isinstance(frame, StereoFrame), "camera.params.camera: stereo delivers pairs"
+            est = session.estimator
+            est.estimate(frame)  # builds the locator
+            loc = est._locator  # type: ignore[attr-defined]
+            t_loc, t_est = [], []
+            for _ in range(repeat):
+                t0 = time.process_time()
+                loc.locate(frame.color, frame.right_color)
+                t1 = time.process_time()
+                est.estimate(frame)
+                t_est.append((time.process_time() - t1) * 1e3)
+                t_loc.append((t1 - t0) * 1e3)
+        out[f"{w}x{h}"] = {
+            "classes": len(loc.names),
+            "locate_ms": round(statistics.median(t_loc), 2),
+            "estimate_ms": round(statistics.median(t_est), 2),
+        }
+        _say(f"perception {w}x{h}: {out[f'{w}x{h}']}")
+    return out
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    n = 2 if args.quick else args.starts
+    repeat = 5 if args.quick else args.repeat
+    cfg = load_config(Path(args.config))
+    spread = (float(args.spread[0]), float(args.spread[1]))
+    candidates = draw_starts(4 * n, args.seed, spread)
+    results: dict[str, list[dict[str, Any]]] = {law: [] for law in LAWS}
+    starts: list[dict[str, Any]] = []
+    for off in candidates:
+        if len(starts) == n:
+            break
+        obj = OBJECTS[len(starts) % len(OBJECTS)]
+        per_law = {}
+        for law in LAWS:
+            c = apply_overrides(cfg, {"perception.endpoint.object": obj, "servo.law": law})
+            r = _one(c, off, args.max_time)
+            if r is None:
+                break
+            per_law[law] = r | {"object": obj, "start": list(off)}
+            _say(
+                f"start {len(starts)} {obj} {law}: converged {r['converged']} in {r['time_s']} s, "
+                f"true error {r['final_error_mm']} mm"
+            )
+        if len(per_law) < len(LAWS):
+            _say(f"start {off} cannot be set up: redrawn")
+            continue
+        for law in LAWS:
+            results[law].append(per_law[law])
+        starts.append({"object": obj, "offset": list(off)})
+    return {
+        "config": str(args.config),
+        "starts": starts,
+        **{law: _summary(results[law]) for law in LAWS},
+        "perception_ms": perception_ms(cfg, repeat),
+    }
