@@ -67,7 +67,12 @@ perception:
     T_base_left: null          # head calibration: left optical frame in the base frame (4x4, m); null = sim's
     head_error: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # added to T_base_left: tx ty tz (m), rx ry rz (deg)
     up: objects                # table normal from the objects' centres (objects) or base z (calibration)
-    compensation_file: null    # YAML of servo_app.endpoint.compensation (T, residuals), relative to this file; null = none
+    # paper 2's "single transformation to compensate the vision errors": every vision point (base
+    # frame) is mapped through T before use. Fit it with an automatic motion of the marker in front
+    # of the head (default FILE: this key's file, else <run.log_dir>/calibration/stereo_compensation.yaml):
+    #   rgbd-servo calibrate compensation --config config/stereo-sim.yaml [--poses 10] [--out FILE] [--yes]
+    # It belongs to the head calibration above (T_base_left, head_error): refit it when they change.
+    compensation_file: null    # that YAML (key compensation: T, residuals), relative to this file; null = none
     colour_radius: 14.0        # H-S circle radius of each colour class
     min_area_px: 15            # smallest blob (px)
     max_epipolar_px: 4.0       # stereo match tolerance (px)

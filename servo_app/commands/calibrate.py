@@ -25,11 +25,17 @@
   intrinsics (the file the basler backend reads) or checks given ones.
 * ``rgbd-servo calibrate stereo LEFT RIGHT --board FILE [--output F.yaml]``
   calibrates a fixed stereo head (the file ``calibration.stereo_file`` loads).
+* ``rgbd-servo calibrate compensation --config CFG [--poses N] [--out FILE] [--yes] [--force]``
+  (the stereo end-point task): drives the gripper marker through N poses in front of the
+  fixed head, pairs the marker measured by the head (uncompensated) with its FK position and
+  fits paper 2's compensating transform (:mod:`servo_app.endpoint.compensation_motion`); the
+  file is what ``perception.endpoint.compensation_file`` loads.
 
 Exit status: 0 success, 1 a calibration that misses the quality thresholds (or
 a file with problems, or compared intrinsics that disagree), 2 an error (bad
 options or input file, a session that cannot be opened, no board in view,
-rejected data such as too few poses or poor image coverage).
+rejected data such as too few poses or poor image coverage, an output file that
+exists without ``--force``, motion not confirmed).
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import shlex
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
@@ -639,6 +646,225 @@ def _run_stereo(args: argparse.Namespace) -> int:
     return 0 if cal.ok else 1
 
 
+# -- compensation (the stereo end-point task) ----------------------------------------------
+#: Default marker layer: from the objects' tops + the pre-grasp height up by this much (m).
+COMPENSATION_LAYER_M = 0.15
+#: The marker keeps at least this above the objects' tops during every move (m).
+COMPENSATION_PATH_CLEARANCE_M = 0.05
+#: The config key of the compensation file (what ``run`` loads, what this command writes by default).
+COMPENSATION_KEY = "perception.endpoint.compensation_file"
+
+
+def _config_without_compensation(path: Path, overrides: dict[str, Any]) -> tuple[Any, Path | None]:
+    """(The config of ``path`` with ``overrides``, but no compensation, and the compensation file the
+    config or an override names, absolute; None when none does).
+
+    The motion measures the marker uncompensated, so the compensation a config names is neither
+    loaded nor checked: it may not exist yet, or be the broken file this run replaces.
+    """
+    from servo_app.config import apply_overrides, parse_config
+    from servo_app.config.yaml_source import load_yaml
+
+    data, lines = load_yaml(path)
+    named: Path | None = None
+    perception = data.get("perception") if isinstance(data, dict) else None
+    endpoint = perception.get("endpoint") if isinstance(perception, dict) else None
+    if isinstance(endpoint, dict) and endpoint.get("compensation_file"):
+        named = Path(str(endpoint["compensation_file"])).expanduser()
+        named = named if named.is_absolute() else path.resolve().parent / named
+        endpoint["compensation_file"] = None
+    if overrides.get(COMPENSATION_KEY):
+        named = Path(str(overrides[COMPENSATION_KEY])).expanduser().resolve()
+    overrides = {k: v for k, v in overrides.items() if k != COMPENSATION_KEY}
+    cfg = parse_config(data, str(path), base_dir=path.resolve().parent, lines=lines)
+    return apply_overrides(cfg, overrides), named
+
+
+def _existing_file_note(path: Path) -> str:
+    """What is wrong with an existing compensation file, for the refusal to overwrite it ("" if usable)."""
+    from servo_app.endpoint.estimator import read_compensation
+
+    try:
+        read_compensation(path)
+    except ValueError as exc:
+        return f" and is not a usable compensation: {exc}"
+    return ""
+
+
+def _run_compensation(args: argparse.Namespace) -> int:
+    """``calibrate compensation``: the automatic motion, the fit, the report and the file (module doc)."""
+    from calibration.wizard import StdConsole
+    from drivers.errors import DriverError
+    from drivers.types import StereoFrame
+    from servo_app.config import ConfigError, config_path_or_name, parse_override
+    from servo_app.control.kinematics import PandaKinematics
+    from servo_app.control.workspace import WorkspaceGuard
+    from servo_app.devices import open_devices
+    from servo_app.endpoint.compensation import MIN_PAIRS
+    from servo_app.endpoint.compensation_motion import (
+        HeadView,
+        MotionOptions,
+        collect_pairs,
+        compensation_document,
+        fit_pairs,
+        measure_marker,
+        plan_marker_poses,
+        save_compensation,
+    )
+    from servo_app.endpoint.estimator import EndpointEstimator, EndpointParams
+    from servo_app.loop.wiring import hand_eye
+
+    cmd = "calibrate compensation"
+    if args.poses < MIN_PAIRS:
+        return _fail(
+            cmd,
+            f"--poses {args.poses}: the fit needs at least {MIN_PAIRS} usable poses; use --poses "
+            f"{MIN_PAIRS} or more (10 is better). Nothing moved, nothing written",
+        )
+    if not 0.0 < args.speed <= 1.0:
+        return _fail(cmd, f"--speed {args.speed}: expected a fraction of the joint limits in (0, 1]")
+    if args.heights is not None and not 0.0 <= args.heights[0] < args.heights[1]:
+        return _fail(cmd, f"--heights {args.heights[0]} {args.heights[1]}: expected 0 <= LOW < HIGH (m)")
+    try:
+        overrides = dict(parse_override(item) for item in args.set or ())
+        cfg, named = _config_without_compensation(config_path_or_name(args.config), overrides)
+    except (ConfigError, ValueError) as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    perception: Any = cfg.perception  # the stage sections are built at run time (mypy cannot see them)
+    servo: Any = cfg.servo
+    if perception.estimator != "endpoint":
+        return _fail(
+            cmd,
+            f"{cfg.source}: perception.estimator is {perception.estimator!r}: the compensation is "
+            "for the stereo end-point task (perception.estimator: endpoint, e.g. --config stereo-sim)",
+        )
+    raw = perception.params("endpoint")
+    assert isinstance(raw, EndpointParams)
+    # the file the config names, else a default under run.log_dir (no stereo calibration file is
+    # configured for the head: its calibration is perception.endpoint.T_base_left)
+    out = named or Path(cfg.run.log_dir) / "calibration" / "stereo_compensation.yaml"
+    if args.out is not None:
+        out = args.out
+    configured = named is not None and out.resolve() == named.resolve()
+    if out.exists() and not args.force:
+        return _fail(
+            cmd,
+            f"{out} exists{_existing_file_note(out)}: --force replaces it. Nothing moved, nothing written",
+        )
+    # the estimator that measures: the config's head calibration (and head_error), no compensation
+    params = EndpointEstimator.params_for_config(raw, cfg)
+    assert isinstance(params, EndpointParams)
+    params = params.model_copy(update={"object": params.object or params.objects[0].name})
+    estimator = EndpointEstimator(params, None, np.asarray(servo.T_cdes_object, dtype=np.float64))
+    if estimator.unusable:
+        return _fail(cmd, f"{estimator.unusable.removeprefix('error: ')}. Nothing moved")
+    try:
+        X = hand_eye(cfg)
+    except ValueError as exc:
+        return _fail(cmd, exc)
+    ws = servo.mapping.workspace
+    top = ws.table_z_m + max(o.height for o in params.objects)
+    z_range = (
+        (ws.table_z_m + args.heights[0], ws.table_z_m + args.heights[1])
+        if args.heights is not None
+        else (top + params.pregrasp_height_m, top + params.pregrasp_height_m + COMPENSATION_LAYER_M)
+    )
+    guard = WorkspaceGuard(ws, X, servo.mapping.v_max)
+    kin = PandaKinematics()
+    console = StdConsole()
+
+    def confirm(text: str) -> bool:
+        if args.yes:
+            return True
+        answer = console.ask(
+            f"{text}\nKeep the workspace clear and the emergency stop at hand. Type 'move': "
+        )
+        return answer.strip().lower() == "move"
+
+    options = MotionOptions(speed_factor=args.speed, frames=args.frames)
+    try:
+        with open_devices(cfg) as devices:
+            robot, camera = devices.robot, devices.camera
+            frame = camera.read(timeout=2.0)
+            if not isinstance(frame, StereoFrame):
+                return _fail(
+                    cmd, "the camera gives no stereo pairs (camera.params.camera: stereo). Nothing moved"
+                )
+            plan = plan_marker_poses(
+                kin,
+                robot.state().q,
+                X,
+                HeadView.of(frame, estimator.T_base_left),
+                params.R_goal(),
+                args.poses,
+                np.random.default_rng(args.seed),
+                limits=robot.limits.scaled(args.speed),
+                guard=guard,
+                z_range=z_range,
+                min_path_z=top + COMPENSATION_PATH_CLEARANCE_M,
+                marker_radius_m=params.marker.radius,
+            )
+            print(
+                f"planned {len(plan)} marker poses (asked for {args.poses}) at marker heights "
+                f"{z_range[0]:.3f}-{z_range[1]:.3f} m in the head's view"
+            )
+            if len(plan) < MIN_PAIRS:
+                return _fail(
+                    cmd,
+                    f"only {len(plan)} safe reachable poses with the marker in both views; the fit needs "
+                    f"{MIN_PAIRS}: check the head calibration and --heights. Nothing moved, nothing written",
+                )
+            pairs = collect_pairs(
+                robot,
+                camera,
+                plan,
+                lambda f: measure_marker(estimator, f),
+                lambda q: (kin.fk(q) @ X)[:3, 3],
+                options=options,
+                confirm=confirm,
+            )
+    except (DriverError, OSError, ValueError) as exc:
+        return _fail(cmd, f"{exc}. Nothing written")
+    if pairs is None:
+        return _fail(cmd, "motion not confirmed: nothing moved, nothing written")
+    try:
+        fit = fit_pairs(pairs)
+    except ValueError as exc:
+        return _fail(cmd, f"{exc}. Nothing written")
+    print(fit.summary())
+    rms_mm = 1e3 * fit.compensation.rms_after_m
+    if rms_mm > args.max_rms_mm and not args.force:
+        print(
+            f"NOT writing {out}: the RMS residual after the compensation, {rms_mm:.2f} mm, is above "
+            f"--max-rms-mm {args.max_rms_mm:g} (--force writes it anyway)"
+        )
+        return 1
+    head_error = [float(v) for v in params.head_error]
+    # the head calibration the pairs were measured through: the compensation belongs to it
+    extra: dict[str, Any] = {"config": str(cfg.source), "T_base_left": estimator.T_base_left.tolist()}
+    if any(head_error):
+        extra["head_error"] = head_error
+    try:
+        written = save_compensation(out, compensation_document(fit, extra), overwrite=args.force)
+    except (FileExistsError, ValueError) as exc:
+        return _fail(cmd, f"{exc}. Nothing written")
+    except OSError as exc:
+        return _fail(cmd, f"cannot write {out}: {exc.strerror or exc}")
+    print(f"wrote {written}")
+    if not configured:
+        sets = "".join(
+            f" --set {shlex.quote(item)}"
+            for item in args.set or ()
+            if not item.strip().startswith(COMPENSATION_KEY + "=")
+        )
+        use = shlex.quote(f"{COMPENSATION_KEY}={written.resolve()}")
+        print(
+            f"to use it: rgbd-servo run --config {shlex.quote(args.config)}{sets} --object NAME --set {use}"
+        )
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
@@ -664,7 +890,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_quality_args(p)
     p.set_defaults(func=_run_wizard)
 
-    ss = p.add_subparsers(dest="calibrate_command", metavar="{solve,check,board,intrinsics,stereo}")
+    ss = p.add_subparsers(
+        dest="calibrate_command", metavar="{solve,check,board,intrinsics,stereo,compensation}"
+    )
     s = ss.add_parser("solve", help="re-solve a saved calibration session folder")
     s.add_argument("dir", type=Path, help="session folder")
     _add_output_args(s)
@@ -756,3 +984,51 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--json", action="store_true", help="print JSON")
     _add_board_args(st)
     st.set_defaults(func=_run_stereo)
+
+    cp = ss.add_parser(
+        "compensation",
+        help="stereo end-point task: fit the head's compensating transform from an automatic motion",
+        description="Drive the gripper marker through N poses in front of the fixed stereo head, pair the "
+        "marker measured by the head (base frame through the head calibration, uncompensated) with its FK "
+        "position, fit the rigid compensation and write it (perception.endpoint.compensation_file).",
+    )
+    cp.add_argument(
+        "--config", default="stereo-sim", help="run config file or shipped name (default: stereo-sim)"
+    )
+    cp.add_argument("--poses", type=int, default=10, help="marker poses to visit (default 10; at least 4)")
+    cp.add_argument(
+        "--out",
+        type=Path,
+        help="compensation file to write (default: the configured perception.endpoint.compensation_file, "
+        "else <run.log_dir>/calibration/stereo_compensation.yaml)",
+    )
+    cp.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing file; write even when --max-rms-mm is missed",
+    )
+    cp.add_argument("--yes", action="store_true", help="do not ask before the arm moves by itself")
+    cp.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config key (YAML value), e.g. perception.endpoint.head_error=[0.02,0,0,0,2,0]",
+    )
+    cp.add_argument("--speed", type=float, default=0.2, help="fraction of the joint limits for motion")
+    cp.add_argument("--seed", type=int, default=0, help="pose proposal seed")
+    cp.add_argument(
+        "--heights",
+        type=float,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        help="marker centre heights above the table, m (default: from the objects' tops + the pre-grasp "
+        f"height up by {COMPENSATION_LAYER_M:g} m)",
+    )
+    cp.add_argument("--frames", type=int, default=3, help="stereo pairs averaged per pose (default 3)")
+    cp.add_argument(
+        "--max-rms-mm",
+        type=float,
+        default=3.0,
+        help="largest RMS residual after the compensation to write the file, mm (default 3)",
+    )
+    cp.set_defaults(func=_run_compensation)

@@ -14,6 +14,7 @@ and the pre-grasp point is where FK puts it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,11 +22,17 @@ from scipy.spatial.transform import Rotation
 
 #: Fewer pairs cannot fix a rotation reliably.
 MIN_PAIRS = 4
+#: Largest deviation from orthonormality of a stored ``T``'s rotation block.
+RIGID_TOL = 1e-6
 
 
 @dataclass(frozen=True)
 class Compensation:
-    """A rigid correction of vision points (base frame, m) and how much it helped."""
+    """A rigid correction of vision points (base frame, m) and how much it helped.
+
+    ``rms_before_m`` / ``rms_after_m``: RMS distance (m) of the fitted vision points from their FK
+    partners without and with ``T``; ``n``: the pairs fitted.
+    """
 
     T: np.ndarray  # 4x4, corrected = T @ [p_vision; 1]
     rms_before_m: float
@@ -38,6 +45,7 @@ class Compensation:
         return p @ self.T[:3, :3].T + self.T[:3, 3]
 
     def to_dict(self) -> dict:
+        """The stored form: ``T`` (4x4 rows, m), ``rms_before_m``, ``rms_after_m`` (m), ``pairs``."""
         return {
             "T": self.T.tolist(),
             "rms_before_m": self.rms_before_m,
@@ -47,13 +55,46 @@ class Compensation:
 
     @classmethod
     def from_dict(cls, d: dict) -> Compensation:
-        T = np.asarray(d["T"], dtype=np.float64)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError(f"compensation T: expected a finite 4x4 matrix, got shape {T.shape}")
-        return cls(T, float(d["rms_before_m"]), float(d["rms_after_m"]), int(d["pairs"]))
+        """The compensation of :meth:`to_dict`'s form; ``ValueError`` naming the first bad field (``T``
+        not a finite rigid 4x4 transform, residuals not finite and >= 0 m, fewer than ``MIN_PAIRS``)."""
+        if not isinstance(d, dict):
+            raise ValueError(
+                f"compensation: expected a mapping with T, rms_before_m, rms_after_m, pairs, got {d!r}"
+            )
+        missing = [k for k in ("T", "rms_before_m", "rms_after_m", "pairs") if k not in d]
+        if missing:
+            raise ValueError(f"compensation: missing {', '.join(missing)}")
+        try:
+            T = np.asarray(d["T"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError("compensation T: expected a 4x4 matrix of numbers") from None
+        if T.shape != (4, 4):
+            raise ValueError(f"compensation T: expected a 4x4 matrix, got shape {T.shape}")
+        if not np.all(np.isfinite(T)):
+            raise ValueError("compensation T: not finite (NaN or inf entries)")
+        R = T[:3, :3]
+        if (
+            np.abs(R.T @ R - np.eye(3)).max() > RIGID_TOL
+            or np.linalg.det(R) < 0
+            or np.any(T[3] != [0, 0, 0, 1])
+        ):
+            raise ValueError(
+                "compensation T: not a rigid transform (rotation block orthonormal, last row 0 0 0 1)"
+            )
+        values = {}
+        for key in ("rms_before_m", "rms_after_m"):
+            v = d[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"compensation {key}: expected a finite number >= 0 (m), got {v!r}")
+            values[key] = float(v)
+        n = d["pairs"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < MIN_PAIRS:
+            raise ValueError(f"compensation pairs: expected an integer >= {MIN_PAIRS}, got {n!r}")
+        return cls(T, values["rms_before_m"], values["rms_after_m"], n)
 
     @classmethod
     def identity(cls) -> Compensation:
+        """No correction (no fit: residuals NaN, 0 pairs)."""
         return cls(np.eye(4), float("nan"), float("nan"), 0)
 
 

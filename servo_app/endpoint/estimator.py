@@ -145,6 +145,20 @@ class EndpointParams(StageParams):
             raise ValueError("expected a rigid transform (rotation block orthonormal, last row 0 0 0 1)")
         return v
 
+    @field_validator("compensation_file")
+    @classmethod
+    def _readable_compensation(cls, v: str | None) -> str | None:
+        """A config's file (the loader makes its path absolute) is checked before any device opens."""
+        if v is not None and Path(v).is_absolute():
+            try:
+                read_compensation(Path(v))
+            except ValueError as exc:
+                raise ValueError(
+                    f"got {v!r}: {exc}; expected a compensation YAML written by 'rgbd-servo calibrate "
+                    "compensation' (relative paths: from the config file's directory)"
+                ) from None
+        return v
+
     @model_validator(mode="after")
     def _names(self) -> EndpointParams:
         names = [o.name for o in self.objects]
@@ -500,16 +514,29 @@ class EndpointEstimator:
         return ObjectPose(offset.copy(), quality, frame.t_host, offset).with_timings(timings)
 
 
-def load_compensation(path: Path) -> Compensation:
-    """A stored compensation: YAML with key ``compensation`` (``Compensation.to_dict()``)."""
+def read_compensation(path: Path) -> Compensation:
+    """A stored compensation: YAML with key ``compensation`` (``Compensation.to_dict()``); ``ValueError``
+    saying what is wrong with the file (without naming it)."""
     import yaml
 
     try:
         data = yaml.safe_load(path.read_text())
+        if not isinstance(data, dict) or "compensation" not in data:
+            raise ValueError("no 'compensation' mapping at its top level")
         return Compensation.from_dict(data["compensation"])
     except FileNotFoundError:
-        raise ValueError(f"perception.endpoint.compensation_file: {path} does not exist") from None
-    except (KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
-        raise ValueError(
-            f"perception.endpoint.compensation_file: {path}: not a compensation file ({exc})"
-        ) from None
+        raise ValueError("the file does not exist") from None
+    except yaml.MarkedYAMLError as exc:
+        where = f" at line {exc.problem_mark.line + 1}" if exc.problem_mark is not None else ""
+        raise ValueError(f"not valid YAML: {exc.problem}{where}") from None
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
+        text = " ".join(str(exc).split())  # a YAML error spans lines
+        raise ValueError(f"not a compensation file ({text})") from None
+
+
+def load_compensation(path: Path) -> Compensation:
+    """A stored compensation (:func:`read_compensation`); errors name the key and the file."""
+    try:
+        return read_compensation(path)
+    except ValueError as exc:
+        raise ValueError(f"perception.endpoint.compensation_file: {path}: {exc}") from None
