@@ -9,11 +9,12 @@ another height has its own top elsewhere, outside the footprint.
 
 ``footprint_pieces`` finds those top-face patches (camera frame, metres): the mask's
 pixels at height ``H`` +- ``tol`` above the plane, for each edge length ``H`` of the
-block, in connected components; it keeps a patch whose minimum-area rectangle on the
-plane is the block's face of the other two edges (within ``dims_tol``); the piece is
-then every mask pixel above that rectangle grown by ``grow`` and no higher than
-``H + tol``. The registration and the model check decide which piece, if any, is
-the block.
+block, opened by ``open_px`` (the side of a touching taller object crosses height ``H``
+in a strip a few pixels wide, which would join the patch), in connected components;
+it keeps a patch whose minimum-area rectangle on the plane is the block's face of the
+other two edges (within ``dims_tol``); the piece is then every mask pixel above that
+rectangle grown by ``grow`` and no higher than ``H + tol``. The registration and the
+model check decide which piece, if any, is the block.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class FootprintParams:
     dims_tol: float = 0.2  # the patch's rectangle: within 20 % of the face's edges
     grow: float = 0.003  # m, the footprint grows by this to take the side faces' edge pixels
     min_fraction: float = 0.3  # a patch covers at least this share of the face (at its depth)
+    open_px: int = 2  # px, the patches are opened by this radius: strips thinner than 2 r + 1 px go
 
 
 def _plane_axes(n: np.ndarray) -> np.ndarray:
@@ -77,6 +79,10 @@ def footprint_pieces(
         if not np.any(sel):
             continue
         top[ys[sel], xs[sel]] = 1
+        if params.open_px > 0:  # a touching object's side crosses height H in a thin strip
+            k = 2 * params.open_px + 1
+            top = cv2.morphologyEx(top, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+            sel &= top[ys, xs] > 0
         n, labels = cv2.connectedComponents(top, connectivity=8)
         lab = labels[ys, xs]
         for c in range(1, n):

@@ -117,6 +117,13 @@ class RegistrationParams(StageParams):
     resting_max_gap_m: Float = Field(
         0.004, gt=0, le=0.05, description="... and the block's bottom face this close to the plane, m"
     )
+    raised_outline_m: Float = Field(
+        0.006,
+        ge=0,
+        le=0.2,
+        description="mask outline whose outside stands this far above the support plane (a dark side face, "
+        "a touching object) is not the silhouette's edge and not fitted, m (0 = off)",
+    )
     min_points: Int = Field(30, ge=4, description="fewer cloud points: 'too_few_points'")
     ransac_fallback: Bool = Field(
         False, description="FPFH + RANSAC when every model-aware start fails (slow; rescued no tuning frame)"

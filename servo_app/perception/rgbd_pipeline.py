@@ -80,6 +80,7 @@ from servo_app.perception.footprint_split import footprint_pieces
 from servo_app.perception.mask_edges import settle_boundary
 from servo_app.perception.model_check import RANK_FIT, check_block, fit_acceptable
 from servo_app.perception.ncut import NcutParams
+from servo_app.perception.raised_outline import raised_contour
 from servo_app.perception.register import (
     Fit,
     RefineParams,
@@ -757,10 +758,20 @@ class RGBDPipeline:
         contour = outer_contour(mask, (ox, oy))
         occ = occluded_contour(contour - (ox, oy), mask, wdepth, p.segmentation.depth_step_m)
         res.occluded = float(occ.mean()) if len(occ) else 0.0
-        contour = contour[~occ]  # the block's own outline: where nothing nearer hides it
         sizes = _Sizes()
         if p.registration.refine_iterations > 0 or T_track is not None:
             local = None if plane is None else self._local_support(plane, mask, wdepth, K, (ox, oy))
+            if local is not None and p.registration.raised_outline_m > 0:
+                occ |= raised_contour(
+                    contour - (ox, oy),
+                    mask,
+                    wdepth,
+                    K,
+                    local,
+                    (ox, oy),
+                    min_height_m=p.registration.raised_outline_m,
+                )
+            contour = contour[~occ]  # the block's own outline: nothing nearer hides it, the table is outside
             fit, sizes, pts = self._refine(pts, fit, K, contour, T_track, local)
             t0 = _add(timings, "refine_pose", t0)
         if not np.all(np.isfinite(fit.T_camera_object)):

@@ -64,3 +64,27 @@ def test_nothing_of_the_block_s_size_gives_no_piece() -> None:
     assert union.sum() > 1000
     plane = _table(box_pose(0.45, (0.0, 0.0), 0.0, (0.15, 0.05)))
     assert footprint_pieces(union, frame.depth, frame.intrinsics, (0, 0), plane, DEFAULT_TARGET.size) == []
+
+
+def test_a_thin_strip_at_the_top_face_height_does_not_hide_the_face() -> None:
+    """A touching taller object's side crosses the block's top height in a strip 2 px wide."""
+    from drivers.types import Intrinsics
+
+    K = Intrinsics(600.0, 600.0, 160.0, 120.0, 320, 240)
+    table = Plane(np.array([0.0, 0.0, -1.0]), 0.5, 10000)  # z = 0.5 m, facing the camera
+    size = DEFAULT_TARGET.size
+    H = max(size)  # standing on its smallest face: the top face is the other two edges
+    z_top = 0.5 - H
+    a, b = (round(e * K.fx / z_top) for e in sorted(size)[:2])
+    depth = np.full((K.height, K.width), 0.5, np.float32)
+    mask = np.zeros(depth.shape, bool)
+    mask[60 : 60 + b, 80 : 80 + a] = True
+    depth[mask] = z_top
+    strip = (slice(60 + b // 2, 62 + b // 2), slice(80 + a, 80 + a + 60))
+    mask[strip] = True
+    depth[strip] = z_top
+    pieces = footprint_pieces(mask, depth, K, (0, 0), table, size)
+    assert pieces, "the strip widened the patch's rectangle out of the face's size"
+    top = np.zeros_like(mask)
+    top[60 : 60 + b, 80 : 80 + a] = True
+    assert mask_iou(pieces[0], top) > 0.9

@@ -1,0 +1,81 @@
+"""Mask outline pixels that are not the block's silhouette because the outside is raised off the table.
+
+The silhouette refinement pulls the block's projected outline onto the mask's
+outer contour. That is right where the block's edge meets the table, but the
+colour mask can stop short of the silhouette: a side face in deep shadow (dark,
+no longer the target's colour) is part of the block's outline in the image
+but not of the mask, and pulling the model onto the top face's edge there moves
+the pose sideways by the side face's width (2-4 mm). A touching object beside the
+block is the same case: the contour there separates two raised surfaces.
+
+So a contour pixel is *raised* when, in the band ``ring_px`` px outside the mask
+(beyond the misregistration and the flying pixels of the depth edge), most of
+the pixels within ``radius`` px of it stand more than ``min_height_m`` above the
+support plane. Those pixels are left out of the silhouette residuals, as the
+outline behind a nearer occluder is (``segment.occluded_contour``); the pose is
+then fixed there by the block's depth (the top face's cloud ends where the face
+does) and by the rest of the outline.
+
+Frames: pixels of the crop (``origin`` its top-left corner in the frame), depth
+and the plane in the camera optical frame (m).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from drivers.types import Intrinsics
+from servo_app.perception.support_plane import Plane
+
+
+def raised_contour(
+    contour: np.ndarray,
+    mask: np.ndarray,
+    depth: np.ndarray,
+    K: Intrinsics,
+    plane: Plane,
+    origin: tuple[int, int] = (0, 0),
+    *,
+    min_height_m: float = 0.006,
+    ring_px: tuple[int, int] = (3, 7),
+    radius: int = 6,
+    min_fraction: float = 0.5,
+) -> np.ndarray:
+    """Bool per contour pixel (u, v in crop coordinates): the outside next to it is raised (module doc).
+
+    Args:
+        contour: (N, 2) outline pixels (u, v) of ``mask``, crop coordinates.
+        mask: (H, W) bool, the block's mask in the crop.
+        depth: (H, W) depth of the crop (m, NaN or <= 0 invalid).
+        K: the frame's intrinsics; ``origin``: the crop's top-left pixel in the frame.
+        plane: the support plane near the block (camera frame).
+        min_height_m: an outside pixel higher than this above the plane is raised (m).
+        ring_px: (inner, outer) distance of the outside band from the mask (px).
+        radius: half-size of the square around a contour pixel whose band pixels vote (px).
+        min_fraction: raised share of the voting band pixels (with depth) that marks the pixel.
+    """
+    n = len(contour)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    m8 = mask.view(np.uint8) if mask.dtype == np.bool_ else (mask > 0).astype(np.uint8)
+    inner, outer = ring_px
+    near = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inner + 1, 2 * inner + 1)))
+    far = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * outer + 1, 2 * outer + 1)))
+    band = (far > 0) & (near == 0)
+    z = np.asarray(depth, dtype=np.float32)
+    h, w = z.shape
+    valid = band & np.isfinite(z) & (z > 0)
+    u = (np.arange(w, dtype=np.float32) + np.float32(origin[0]) - np.float32(K.cx)) / np.float32(K.fx)
+    v = (np.arange(h, dtype=np.float32) + np.float32(origin[1]) - np.float32(K.cy)) / np.float32(K.fy)
+    nx, ny, nz = (np.float32(c) for c in plane.n)
+    with np.errstate(invalid="ignore"):
+        height = z * (nx * u[None, :] + ny * v[:, None] + nz) + np.float32(plane.d)
+        raised = valid & (height > min_height_m)
+    k = (2 * radius + 1, 2 * radius + 1)
+    votes = cv2.boxFilter(valid.view(np.uint8), cv2.CV_32F, k, normalize=False)
+    up = cv2.boxFilter(raised.view(np.uint8), cv2.CV_32F, k, normalize=False)
+    cu = np.clip(np.round(contour[:, 0]).astype(int), 0, w - 1)
+    cv = np.clip(np.round(contour[:, 1]).astype(int), 0, h - 1)
+    nv, nu = votes[cv, cu], up[cv, cu]
+    return (nv > 0) & (nu > min_fraction * np.maximum(nv, 1.0))
