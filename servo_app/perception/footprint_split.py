@@ -74,7 +74,7 @@ def footprint_pieces(
     for axis in range(3):
         H = edges[axis]
         face = sorted(e for i, e in enumerate(edges) if i != axis)
-        top = np.zeros(mask.shape, np.uint8)
+        top: np.ndarray = np.zeros(mask.shape, np.uint8)
         sel = np.abs(h - H) < params.tol
         if not np.any(sel):
             continue
