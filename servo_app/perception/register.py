@@ -736,9 +736,12 @@ def outer_contour(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> np.ndar
     return c + np.asarray(offset, dtype=np.float64)
 
 
-#: The 3x3 pixel neighbourhood, (du, dv) per entry, centre at index 4.
-_NB_DU = np.repeat(np.arange(-1, 2), 3)
-_NB_DV = np.tile(np.arange(-1, 2), 3)
+#: The 5x5 pixel neighbourhood, (du, dv) per entry, centre at ``_NB_CENTRE``: a face sample is
+#: confirmed by depth within 2 px of its pixel, the colour-to-depth misregistration of an SR300.
+_NB_R = 2
+_NB_DU = np.repeat(np.arange(-_NB_R, _NB_R + 1), 2 * _NB_R + 1)
+_NB_DV = np.tile(np.arange(-_NB_R, _NB_R + 1), 2 * _NB_R + 1)
+_NB_CENTRE = len(_NB_DU) // 2
 
 
 def depth_support(
@@ -777,8 +780,9 @@ def depth_support(
     h, w = depth.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     uv, p = uv[inside], p[inside]
-    # the 3x3 neighbourhood of each sample's pixel: a thin face seen at a grazing angle
-    # projects within a pixel of the silhouette edge
+    # the 5x5 neighbourhood of each sample's pixel: a thin face seen at a grazing angle
+    # projects within a pixel of the silhouette edge, and the depth image may sit 1-2 px
+    # off the colour one (a 2 mm fit error on a 4 mm side face reads the table otherwise)
     uu = np.clip(uv[:, None, 0] + _NB_DU[None, :], 0, w - 1)
     vv = np.clip(uv[:, None, 1] + _NB_DV[None, :], 0, h - 1)
     zm = depth[vv, uu]
@@ -789,8 +793,8 @@ def depth_support(
     ok = valid.any(axis=1)
     znb, valid = znb[ok], valid[ok]
     near_model = np.where(valid, np.abs(znb), np.inf).min(axis=1) < tol
-    dz = znb[:, 4].copy()  # the pixel itself, else the median of its valid neighbours
-    centre_nan = ~valid[:, 4]
+    dz = znb[:, _NB_CENTRE].copy()  # the pixel itself, else the median of its valid neighbours
+    centre_nan = ~valid[:, _NB_CENTRE]
     if np.any(centre_nan):
         srt = np.sort(znb[centre_nan], axis=1)  # NaNs last; the median of the valid ones (nanmedian)
         cnt = valid[centre_nan].sum(axis=1)

@@ -139,6 +139,27 @@ def test_depth_support_rejects_a_block_fitted_to_a_smaller_object() -> None:
     assert s_cube < 0.85
 
 
+
+@pytest.mark.parametrize("shift", [(2, 0), (-2, 2)])
+def test_depth_support_holds_with_the_depth_image_two_pixels_off_the_colour(shift: tuple[int, int]) -> None:
+    """An SR300's colour-to-depth misregistration of 1-2 px, with a fit 2 mm off (the silhouette and
+    the depth disagree by that much), does not make the block "another object"."""
+    T = box_pose(0.45, (0.0, 0.0), 0.3, (0.15, 0.05))
+    T_fit = compose(make_T(np.eye(3), [0.0015, -0.0015, 0.0]), T)
+    frame, _ = render_frame(T, seed=9)
+    du, dv = shift
+    depth = np.full_like(frame.depth, np.nan)
+    h, w = depth.shape
+    depth[max(0, dv) : h + min(0, dv), max(0, du) : w + min(0, du)] = frame.depth[
+        max(0, -dv) : h + min(0, -dv), max(0, -du) : w + min(0, -du)
+    ]
+    support, n = register.depth_support(MODEL, T_fit, frame.intrinsics, depth)
+    assert n > 100 and support > 0.9
+    cube = BoxTarget((0.05, 0.05, 0.05), DEFAULT_TARGET.color_rgb)  # while a smaller object still fails
+    T_cube = box_pose(0.45, (0.0, 0.0), 0.3, (0.15, 0.05), size=cube.size)
+    frame_c, _ = render_frame(T_cube, target=cube, seed=9)
+    assert register.depth_support(MODEL, T_cube, frame_c.intrinsics, frame_c.depth)[0] < 0.85
+
 def _table_support(T: np.ndarray) -> register.Support:
     """The table under the block of ``T`` (``box_pose``) as a support plane (n towards the camera, d)."""
     n = T[:3, 2] if T[2, 2] < 0 else -T[:3, 2]  # object +z is the table normal; the camera is at the origin
