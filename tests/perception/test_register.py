@@ -139,7 +139,6 @@ def test_depth_support_rejects_a_block_fitted_to_a_smaller_object() -> None:
     assert s_cube < 0.85
 
 
-
 @pytest.mark.parametrize("shift", [(2, 0), (-2, 2)])
 def test_depth_support_holds_with_the_depth_image_two_pixels_off_the_colour(shift: tuple[int, int]) -> None:
     """An SR300's colour-to-depth misregistration of 1-2 px, with a fit 2 mm off (the silhouette and
@@ -159,6 +158,7 @@ def test_depth_support_holds_with_the_depth_image_two_pixels_off_the_colour(shif
     T_cube = box_pose(0.45, (0.0, 0.0), 0.3, (0.15, 0.05), size=cube.size)
     frame_c, _ = render_frame(T_cube, target=cube, seed=9)
     assert register.depth_support(MODEL, T_cube, frame_c.intrinsics, frame_c.depth)[0] < 0.85
+
 
 def _table_support(T: np.ndarray) -> register.Support:
     """The table under the block of ``T`` (``box_pose``) as a support plane (n towards the camera, d)."""
