@@ -110,6 +110,7 @@ CAMERAS: Registry[type[Device]] = Registry(
         "mujoco": "drivers.mujoco.camera:MujocoCamera",
         "sr300": "drivers.realsense:SR300Camera",
         "basler": "drivers.basler:BaslerCamera",
+        "replay": "drivers.replay:ReplayCamera",
     },
 )
 #: Arm backends (``robot.backend``).

@@ -35,6 +35,8 @@ COMMANDS: dict[str, str] = {
     "config": "servo_app.commands.config_cmd",
     "calibrate": "servo_app.commands.calibrate",
     "bench": "servo_app.commands.bench",
+    "record": "servo_app.commands.record",
+    "replay": "servo_app.commands.replay",
 }
 
 

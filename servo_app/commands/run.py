@@ -26,6 +26,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
@@ -330,6 +331,12 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
     realtime = cfg.run.clock == "realtime"
     process_estimator = None
     try:
+        writer = _record_writer(args, cfg)
+    except OSError as exc:
+        print(f"error: cannot write --record {args.record}: {exc}", file=err)
+        return 2
+    recorder = None
+    try:
         with open_devices(cfg) as devices:
             estimator = None
             if realtime and options.vision_mode == "process" and options.estimator != TRUTH:
@@ -339,6 +346,9 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
             session = ServoSession(
                 cfg, devices, options, estimator=estimator, progress=progress, warn=_warner(err)
             )
+            if writer is not None:
+                recorder = _attach_recorder(session, writer)
+                writer = None  # the recorder closes it
             if cfg.real_robot or args.dry_run:
                 code = _preflight_and_confirm(session, args, out, err, progress_out, input_fn)
                 if code is not None:
@@ -347,6 +357,8 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
             phase.stage, phase.log_dir = "run", None if session.log.dir is None else str(session.log.dir)
             summary = _run(session, realtime)
             phase.stage = "end"
+            if recorder is not None:
+                summary["record"] = _close_recorder(recorder, session)
     except SceneError as exc:
         print(f"error: {exc}", file=err)
         return 2
@@ -359,11 +371,68 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
     finally:
         if process_estimator is not None:
             process_estimator.close()
+        if recorder is not None:
+            recorder.close()  # idempotent: a run that ended early still closes its file
+        if writer is not None:
+            writer.close()
     if args.json:
         print(json.dumps(summary, indent=2), file=out)
     else:
         print(format_summary(summary), file=out)
+        if "record" in summary:
+            r = summary["record"]
+            print(f"  recorded:    {r['file']} ({r['frames']} frames, {r['mb']} MB)", file=out)
     return exit_status(summary, options.target)
+
+
+def _record_writer(args: argparse.Namespace, cfg: AppConfig) -> Any:
+    """The ``--record`` file's writer (None without the option), created before any device opens.
+
+    Raises:
+        OSError: the file cannot be created.
+    """
+    if getattr(args, "record", None) is None:
+        return None
+    from servo_app.commands.record import resolved_config_yaml
+    from servo_app.record.writer import RecordingWriter
+
+    args.record.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "recorded_by": "rgbd-servo run",
+        "camera_backend": cfg.camera.backend,
+        "robot_backend": cfg.robot.backend,
+    }
+    return RecordingWriter(
+        args.record, overwrite=args.force_record, config_yaml=resolved_config_yaml(cfg), metadata=meta
+    )
+
+
+def _attach_recorder(session: ServoSession, writer: Any) -> Any:
+    """A ``RunRecorder`` on ``writer`` following ``session`` (its frames, commands and events)."""
+    from servo_app.record.run_recorder import RunRecorder
+
+    recorder = RunRecorder(
+        writer,
+        session.devices.robot.joint_names,
+        session.estimator_name,
+        session.cfg.servo.smoother.dt,
+    )
+    recorder.attach(session)
+    session.recorder = recorder
+    return recorder
+
+
+def _close_recorder(recorder: Any, session: ServoSession) -> dict[str, Any]:
+    """Close the ``--record`` file; what it holds, for the summary."""
+    recorder.close(session.t_end)
+    path = recorder.writer.path
+    return {
+        "file": str(path),
+        "frames": recorder.writer.frames_written,
+        "dropped": recorder.dropped,
+        "error": recorder.error,
+        "mb": round(path.stat().st_size / 1e6, 3) if path.exists() else 0.0,
+    }
 
 
 def _warner(err):
@@ -483,6 +552,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
     p.add_argument("--log-dir", default=None, help="write the run record here")
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="FILE.mcap",
+        help="record the processed frames, estimates, true poses, joint states, events and the joint "
+        "commands as sent to one MCAP file (rgbd-servo replay reruns it); an existing file is kept "
+        "unless --force-record",
+    )
+    p.add_argument("--force-record", action="store_true", help="replace the --record file if it exists")
     p.add_argument("--no-log", action="store_true", help="do not write a run record")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -410,6 +410,8 @@ class ServoSession:
         self.timing: dict[str, Any] = {}
         self.notes: list[str] = []
         self._truth_cache: dict[int, np.ndarray] = {}
+        #: ``rgbd-servo run --record``: a ``servo_app.record.run_recorder.RunRecorder`` (None: no recording)
+        self.recorder: Any = None
 
     def _open_log(self) -> RunLog:
         """The run log (in memory only without ``write_log``).
@@ -471,6 +473,14 @@ class ServoSession:
                 self._truth_cache[index] = np.array(T)
                 if len(self._truth_cache) > 64:
                     self._truth_cache.pop(min(self._truth_cache))
+
+    def record_frame(self, frame, q: np.ndarray, t_frame: float, result: VisionResult) -> None:
+        """Hand a processed frame, its joints (rad), capture time (s) and result to the recorder, if any.
+
+        Called by the runners' vision step (never the 1 kHz one); the recorder only queues.
+        """
+        if self.recorder is not None:
+            self.recorder.frame(frame, q, t_frame, result, self._truth_cache.get(frame.index))
 
     def _truth_of(self, r: VisionResult) -> np.ndarray | None:
         return self._truth_cache.get(r.index)

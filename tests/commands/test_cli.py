@@ -57,5 +57,6 @@ def test_devices_lists_every_backend(capsys):
 def test_unknown_backend_error_lists_known():
     from drivers import registry
 
-    with pytest.raises(registry.UnknownBackend, match="known camera backends: basler, mock, mujoco, sr300"):
+    known = "known camera backends: basler, mock, mujoco, replay, sr300"
+    with pytest.raises(registry.UnknownBackend, match=known):
         registry.resolve("camera", "kinect")

@@ -27,6 +27,7 @@ from tests.fakes.agv_link import FIRMWARE_WATCHDOG_S, FirmwareOnPty, RecordingLi
 from tests.fakes.basler_images import rgb_images, write_rgb_pngs
 from tests.fakes.libfranka import FakeLibfranka
 from tests.fakes.realsense_scene import FPS, INTR, sr300_scene_frames
+from tests.fakes.recordings import write_mock_recording
 from tests.fakes.ssc32_link import EmulatorOnPty, start_emulator
 
 
@@ -80,6 +81,15 @@ def sr300_scene(tmp_path_factory) -> tuple[Path, list[np.ndarray], list[np.ndarr
     depth, color = sr300_scene_frames()
     path = write_bag(tmp_path_factory.mktemp("rs") / "scene.bag", depth, color, SynthDevice(INTR, fps=FPS))
     return path, depth, color
+
+
+@pytest.fixture(scope="module")
+def replay_recordings(tmp_path_factory) -> dict[str, Path]:
+    """``{"rgbd": path, "mono": path}``: four-frame MCAP recordings of the mock camera (RGB-D, H x W luma)."""
+    folder = tmp_path_factory.mktemp("mcap")
+    write_mock_recording(folder / "rgbd.mcap", 4)
+    write_mock_recording(folder / "mono.mcap", 4, camera={"mono": True, "depth": False})
+    return {"rgbd": folder / "rgbd.mcap", "mono": folder / "mono.mcap"}
 
 
 @pytest.fixture(scope="module")

@@ -26,6 +26,7 @@ _REQUIRED = {
     ("robot", "fr3"): {"ip": "x"},
     ("agv", "agv-serial"): {"port": "x"},
     ("robot", "ssc32"): {"port": "x"},
+    ("camera", "replay"): {"file": "x.mcap"},
 }
 
 #: Values of the wrong type a lax model would convert, per scalar type.

@@ -3,10 +3,10 @@
 Registry entry, params, lifecycle (open / close, unopened use) and a failed
 ``open()`` where a backend has a way to fail without hardware (the mocks have
 none): a camera name already open in the same MuJoCo world, an invalid
-``sim:`` section, a missing ``.bag``, an unknown emulator serial, a refused
-libfranka connection, a serial port that does not exist. The kinds' own
-contracts: ``test_contract_cameras.py``, ``test_contract_robots.py``,
-``test_contract_agvs.py``.
+``sim:`` section, a missing ``.bag`` or ``.mcap`` (or a file that is not MCAP),
+an unknown emulator serial, a refused libfranka connection, a serial port
+that does not exist. The kinds' own contracts: ``test_contract_cameras.py``,
+``test_contract_robots.py``, ``test_contract_agvs.py``.
 
 Rigs (how each backend case is built and driven without hardware): ``tests/fakes/contract_rigs.py``.
 """
@@ -28,6 +28,7 @@ from drivers.mujoco.agv import MujocoAGV
 from drivers.mujoco.camera import MujocoCamera
 from drivers.mujoco.robot import MujocoRobot
 from drivers.realsense import SR300Camera
+from drivers.replay import ReplayCamera
 from drivers.robot import Robot
 from drivers.ssc32 import SSC32Robot
 from drivers.types import DeviceInfo
@@ -131,6 +132,12 @@ def _unknown_basler(request: pytest.FixtureRequest) -> Device:
     return BaslerCamera(BaslerCamera.Params(emulated=1, serial="NOPE"))
 
 
+def _not_mcap(request: pytest.FixtureRequest) -> Device:
+    path = request.getfixturevalue("tmp_path") / "notes.mcap"
+    path.write_text("not a recording\n")
+    return ReplayCamera(ReplayCamera.Params(file=path))
+
+
 FAILED_OPENS: list[Any] = [
     pytest.param(_already_open_mujoco_camera, DriverError, id="camera-mujoco"),
     pytest.param(
@@ -140,6 +147,12 @@ FAILED_OPENS: list[Any] = [
         marks=vendor,
     ),
     pytest.param(_unknown_basler, DeviceNotFound, id="camera-basler", marks=vendor),
+    pytest.param(
+        lambda r: ReplayCamera(ReplayCamera.Params(file=r.getfixturevalue("tmp_path") / "none.mcap")),
+        DeviceNotFound,
+        id="camera-replay",
+    ),
+    pytest.param(_not_mcap, DeviceNotFound, id="camera-replay-not-mcap"),
     pytest.param(
         lambda r: MujocoRobot(None, _bad_world(timestep=1.0)), pydantic.ValidationError, id="robot-mujoco"
     ),

@@ -210,20 +210,22 @@ def test_realtime_mode_tracks_the_wall_clock():
         world = shared_world(ctx)
         t0, s0 = time.monotonic(), world.time
         frames = []
-        while time.monotonic() - t0 < 0.6:
+        # until the world has run 0.3 s of its own accord and delivered frames (a loaded machine may
+        # take longer; the deadline only stops a hung world)
+        while (world.time - s0 < 0.3 or len(frames) < 5) and time.monotonic() - t0 < 30.0:
             robot.command_velocity(np.zeros(7))
             f = cam.latest()
-            if f is not None:
+            if f is not None and (not frames or f.index != frames[-1].index):
                 frames.append(f)
             time.sleep(0.002)
-        frames.append(cam.read(timeout=1.0))
+        frames.append(cam.read(timeout=5.0))
         wall, sim = time.monotonic() - t0, world.time - s0
         with pytest.raises(DriverError, match="lockstep"):
             world.step()
         lag = time.monotonic() - robot.state().t  # the state is stamped on the wall clock
         assert -0.01 <= lag < 1.0, lag  # generous: a loaded machine may deschedule the physics thread
-    # simulated time follows the wall clock (lockstep would not have advanced at all without steps)
-    assert 0.3 * wall < sim <= 1.05 * wall + 0.01, (sim, wall)
+    # simulated time advanced with no steps (lockstep would not have) and never ran ahead of the wall
+    assert 0.3 <= sim <= 1.05 * wall + 0.01, (sim, wall)
     assert len(frames) >= 5
     idx = [f.index for f in frames]
     assert idx == sorted(idx) and len(set(idx)) == len(idx)

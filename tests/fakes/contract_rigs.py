@@ -14,6 +14,9 @@ camera     sr300         librealsense 2.54 playback of a ``.bag`` written throug
                          ``rs.software_device`` (``sr300_scene``)                    [vendor]
 camera     basler        pylon's camera emulator serving PNGs (``basler_rgb_dir``),
                          ``PYLON_CAMEMU`` restored after each test                   [vendor]
+camera     replay        an MCAP recording of the mock camera played in a loop
+                         (``replay_recordings``, four frames)
+camera     replay-mono   the same of the mock camera's ``mono: true, depth: false``
 robot      mock          joint-velocity mock arm (Panda limits, mock clock)
 robot      mujoco        simulated Panda of a lockstep ``SimWorld``
 robot      panda         ``PandaRobot`` over the fake ``panda_py`` (``fake_libfranka``;
@@ -30,7 +33,7 @@ agv        agv-serial    ``SerialAGV`` over a real pty to ``drivers.agv_firmware
 
 A failed ``open()`` is provoked where a backend has a way to fail without
 hardware (the mocks have none): a camera name already open in the same MuJoCo
-world, an invalid ``sim:`` section, a missing ``.bag``, an unknown emulator
+world, an invalid ``sim:`` section, a missing ``.bag`` or ``.mcap``, an unknown emulator
 serial, a refused libfranka connection, a serial port that does not exist.
 
 Time: simulated backends are advanced explicitly (mock clock / ``world.step``),
@@ -64,6 +67,7 @@ from drivers.mujoco.camera import MujocoCamera
 from drivers.mujoco.robot import MujocoRobot
 from drivers.mujoco.world import shared_world
 from drivers.realsense import SR300Camera
+from drivers.replay import ReplayCamera
 from drivers.robot import Robot
 from drivers.ssc32 import SSC32Robot
 from drivers.types import AGVOdometry, Frame, RobotState
@@ -92,6 +96,8 @@ CASES: list[tuple[str, str, str, tuple[pytest.MarkDecorator, ...]]] = [
     ("camera", "mujoco-basler", "mujoco", ()),
     ("camera", "sr300", "sr300", (vendor,)),
     ("camera", "basler", "basler", (vendor,)),
+    ("camera", "replay", "replay", ()),
+    ("camera", "replay-mono", "replay", ()),
     ("robot", "mock", "mock", ()),
     ("robot", "mujoco", "mujoco", ()),
     ("robot", "panda", "panda", ()),
@@ -273,6 +279,17 @@ def _camera_rig(case: str, request: pytest.FixtureRequest) -> CameraRig:
         # the backend exports PYLON_CAMEMU for the process; undo that after the test
         request.getfixturevalue("monkeypatch").delenv("PYLON_CAMEMU", raising=False)
         return CameraRig(case, BaslerCamera.Params(emulated=1, image_dir=folder), BaslerCamera)
+    if case in ("replay", "replay-mono"):
+        files = request.getfixturevalue("replay_recordings")
+        mono = case == "replay-mono"
+        return CameraRig(
+            case,
+            ReplayCamera.Params(file=files["mono" if mono else "rgbd"], loop=True),
+            ReplayCamera,
+            mono=mono,
+            known_invalid=() if mono else ((0, 0),),  # the mock's background: no return
+            colour_only=mono,  # a recording with depth cannot be made colour-only
+        )
     raise AssertionError(case)
 
 

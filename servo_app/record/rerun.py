@@ -1,0 +1,278 @@
+"""Rerun perception on a recording and compare, frame by frame, with what the file recorded.
+
+:func:`rerun_recording` reads a recording (``servo_app.record.reader.iter_bundles``),
+runs one estimator over its frames in order -- the estimator ``rgbd-servo run``
+and ``rgbd-servo perceive`` build, ``servo_app.loop.wiring.build_estimator``,
+kept across frames so tracking works as in a run -- and compares each result
+with the file's:
+
+* the recorded estimate (``/perception/estimate`` and
+  ``/pose/estimate/T_camera_object``, from ``rgbd-servo run --record`` or an
+  earlier ``rgbd-servo replay --out``): found / lost changes and the pose
+  difference (mm, deg) to the nearest symmetry-equivalent recorded pose (a run
+  records its measurement aligned with its target estimate, which may be
+  another equivalent pose of the block than the estimator's own);
+* the recorded ground truth (``/pose/true/T_base_camera`` and
+  ``/pose/true/T_base_object`` of a simulated recording): the error of the new
+  estimate (mm, deg) to the nearest symmetry-equivalent true pose of the block.
+
+All poses are ``T_camera_object`` in the camera optical frame (m). With an
+output writer, the file is copied message by message (images are not
+re-encoded) with the recorded estimates replaced by the new ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from drivers.transforms import invert, pose_error
+from drivers.types import Frame
+from servo_app.record import format as fmt
+from servo_app.record.reader import FrameBundle, ReadState, T_of, iter_bundles
+
+if TYPE_CHECKING:
+    from servo_app.perception.registry import PoseEstimator
+    from servo_app.perception.types import ObjectPose
+    from servo_app.record.writer import RecordingWriter
+
+#: Topics an output file takes from the rerun, not from the input (the estimates).
+REPLACED_TOPICS = frozenset({fmt.TOPIC_ESTIMATE, fmt.POSE_PREFIX + fmt.POSE_ESTIMATE})
+
+#: Change marks of :attr:`FrameComparison.change`.
+UNCHANGED, MOVED, FOUND, LOST, NEW = "=", "~", "+", "-", "?"
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Largest pose difference to a recorded estimate that counts as unchanged (mm, deg)."""
+
+    mm: float = 0.01
+    deg: float = 0.01
+
+
+@dataclass
+class FrameComparison:
+    """One frame's new estimate against the file.
+
+    Attributes:
+        index: the frame's index; ``t``: its ``t_host`` (s, the recording's run clock).
+        found: the new estimate found the block; ``reason``: why not (empty when found).
+        recorded_found: the recorded estimate found it (None: the file has no estimate for it).
+        diff_mm, diff_deg: new vs recorded pose (both found), mm and deg.
+        truth_mm, truth_deg: new pose vs the nearest equivalent true pose (mm, deg), when both exist.
+        change: ``=`` as recorded (within tolerance), ``~`` pose moved beyond it, ``+`` found where
+            the recording had lost it, ``-`` lost where it was found, ``?`` nothing recorded to compare.
+    """
+
+    index: int
+    t: float
+    found: bool
+    reason: str
+    recorded_found: bool | None = None
+    diff_mm: float | None = None
+    diff_deg: float | None = None
+    truth_mm: float | None = None
+    truth_deg: float | None = None
+    change: str = NEW
+
+    def line(self) -> str:
+        """One human-readable line (the ``replay`` command prints it per frame)."""
+        state = "found" if self.found else f"lost ({self.reason or 'not found'})"
+        parts = [f"{self.change} frame {self.index:5d} t={self.t:8.3f} s  {state}"]
+        if self.recorded_found is not None:
+            parts.append(f"recorded {'found' if self.recorded_found else 'lost'}")
+        if self.diff_mm is not None and self.diff_deg is not None:
+            parts.append(f"vs recorded {self.diff_mm:.3f} mm {self.diff_deg:.3f} deg")
+        if self.truth_mm is not None and self.truth_deg is not None:
+            parts.append(f"vs truth {self.truth_mm:.3f} mm {self.truth_deg:.3f} deg")
+        return "; ".join(parts)
+
+
+def _stats(values: Sequence[float]) -> dict[str, float | int] | None:
+    """``{n, median, max}`` of ``values`` (rounded; None when empty)."""
+    if not values:
+        return None
+    a = np.asarray(values, dtype=np.float64)
+    return {"n": int(a.size), "median": round(float(np.median(a)), 4), "max": round(float(a.max()), 4)}
+
+
+@dataclass
+class RerunSummary:
+    """What a rerun found over the whole file (the ``replay`` command prints it as JSON).
+
+    Attributes:
+        frames: frames rerun; ``found``: frames the new estimate found the block in.
+        recorded: frames the file had an estimate for; ``recorded_found``: of those, found.
+        unchanged, moved, found_to_lost, lost_to_found: frames by change (see :class:`FrameComparison`).
+        vs_recorded_mm, vs_recorded_deg, vs_truth_mm, vs_truth_deg: ``{n, median, max}`` (mm, deg).
+        damaged: the damage warning of a cut or damaged file (frames after it are not rerun).
+        complete: the file was closed properly.
+    """
+
+    frames: int = 0
+    found: int = 0
+    recorded: int = 0
+    recorded_found: int = 0
+    unchanged: int = 0
+    moved: int = 0
+    found_to_lost: int = 0
+    lost_to_found: int = 0
+    vs_recorded_mm: dict[str, float | int] | None = None
+    vs_recorded_deg: dict[str, float | int] | None = None
+    vs_truth_mm: dict[str, float | int] | None = None
+    vs_truth_deg: dict[str, float | int] | None = None
+    damaged: str | None = None
+    complete: bool = False
+    per_frame: list[FrameComparison] = field(default_factory=list, repr=False)
+
+    @property
+    def identical(self) -> bool:
+        """Every frame had a recorded estimate and none changed."""
+        return self.frames > 0 and self.recorded == self.frames and self.unchanged == self.frames
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (without the per-frame list)."""
+        out = {k: v for k, v in asdict(self).items() if k != "per_frame"}
+        out["identical"] = self.identical
+        return out
+
+
+def _symmetric_error(
+    T_est: np.ndarray, T_true: np.ndarray, group: Sequence[np.ndarray]
+) -> tuple[float, float]:
+    """(m, rad) from ``T_est`` to the nearest of ``T_true`` turned by each rotation of ``group``."""
+    best = (np.inf, np.inf)
+    for S in group:
+        Ts = np.array(T_true, dtype=np.float64)
+        Ts[:3, :3] = Ts[:3, :3] @ S
+        e = pose_error(T_est, Ts)
+        if e[1] < best[1] or (e[1] == best[1] and e[0] < best[0]):
+            best = e
+    return best
+
+
+def _true_pose(bundle: FrameBundle) -> np.ndarray | None:
+    """The true ``T_camera_object`` (m) recorded with the frame, if any."""
+    direct = bundle.at_frame(fmt.POSE_PREFIX + fmt.POSE_TRUE_CAMERA_OBJECT)
+    if direct is not None:
+        return T_of(direct.body)
+    cam = bundle.at_frame(fmt.POSE_PREFIX + fmt.POSE_TRUE_CAMERA)
+    obj = bundle.at_frame(fmt.POSE_PREFIX + fmt.POSE_TRUE_OBJECT)
+    if cam is None or obj is None:
+        return None
+    return invert(T_of(cam.body)) @ T_of(obj.body)
+
+
+def compare_frame(
+    frame: Frame,
+    pose: ObjectPose,
+    bundle: FrameBundle,
+    group: Sequence[np.ndarray],
+    tol: Tolerance = Tolerance(),
+) -> FrameComparison:
+    """``pose`` (the new estimate on ``frame``) against the estimate and the truth recorded with it."""
+    c = FrameComparison(
+        index=frame.index, t=frame.t_host, found=bool(pose.found), reason=str(pose.quality.reason or "")
+    )
+    T_new = pose.T_camera_object if pose.found else None
+    rec = bundle.at_frame(fmt.TOPIC_ESTIMATE)
+    rec_pose = bundle.at_frame(fmt.POSE_PREFIX + fmt.POSE_ESTIMATE)
+    if rec is not None:
+        c.recorded_found = bool(rec.body.get("found", False))
+    elif rec_pose is not None:
+        c.recorded_found = True
+    if T_new is not None and c.recorded_found and rec_pose is not None:
+        dt, dr = _symmetric_error(T_new, T_of(rec_pose.body), group)
+        c.diff_mm, c.diff_deg = dt * 1e3, float(np.degrees(dr))
+    T_true = _true_pose(bundle)
+    if T_new is not None and T_true is not None:
+        dt, dr = _symmetric_error(T_new, T_true, group)
+        c.truth_mm, c.truth_deg = dt * 1e3, float(np.degrees(dr))
+    if c.recorded_found is None:
+        c.change = NEW
+    elif c.found and not c.recorded_found:
+        c.change = FOUND
+    elif not c.found and c.recorded_found:
+        c.change = LOST
+    elif c.found and (c.diff_mm is None or c.diff_deg is None or c.diff_mm > tol.mm or c.diff_deg > tol.deg):
+        c.change = MOVED
+    else:
+        c.change = UNCHANGED
+    return c
+
+
+def summarise(comparisons: Sequence[FrameComparison], state: ReadState) -> RerunSummary:
+    """The :class:`RerunSummary` of per-frame comparisons and the file's read state."""
+    s = RerunSummary(damaged=state.damaged, complete=state.complete, per_frame=list(comparisons))
+    s.frames = len(comparisons)
+    s.found = sum(c.found for c in comparisons)
+    s.recorded = sum(c.recorded_found is not None for c in comparisons)
+    s.recorded_found = sum(bool(c.recorded_found) for c in comparisons)
+    s.unchanged = sum(c.change == UNCHANGED for c in comparisons)
+    s.moved = sum(c.change == MOVED for c in comparisons)
+    s.found_to_lost = sum(c.change == LOST for c in comparisons)
+    s.lost_to_found = sum(c.change == FOUND for c in comparisons)
+    s.vs_recorded_mm = _stats([c.diff_mm for c in comparisons if c.diff_mm is not None])
+    s.vs_recorded_deg = _stats([c.diff_deg for c in comparisons if c.diff_deg is not None])
+    s.vs_truth_mm = _stats([c.truth_mm for c in comparisons if c.truth_mm is not None])
+    s.vs_truth_deg = _stats([c.truth_deg for c in comparisons if c.truth_deg is not None])
+    return s
+
+
+def rerun_recording(
+    path: str | Path,
+    estimator: PoseEstimator,
+    estimator_name: str,
+    group: Sequence[np.ndarray],
+    *,
+    writer: RecordingWriter | None = None,
+    tol: Tolerance = Tolerance(),
+    max_frames: int | None = None,
+    on_frame: Callable[[FrameComparison], None] | None = None,
+) -> RerunSummary:
+    """Run ``estimator`` over the frames of ``path`` in order and compare with the file.
+
+    Args:
+        path: the recording (a damaged one is rerun up to the damage, one warning).
+        estimator: built once (``build_estimator``) and fed every frame, as in a run.
+        estimator_name: its ``perception.estimator`` name (recorded with each new estimate).
+        group: the block's symmetry rotations (``servo_app.loop.wiring.symmetry_group``) for the
+            error to the truth.
+        writer: when given, every message of the input is copied to it (except the recorded
+            estimates) and the new estimates are written at their frame's ``log_time``.
+        tol: what counts as an unchanged pose.
+        max_frames: stop after this many frames.
+        on_frame: called with each frame's comparison as soon as it is known.
+
+    Raises:
+        FileNotFoundError, servo_app.record.reader.NotARecording: the file is missing or not MCAP.
+    """
+    state = ReadState()
+    comparisons: list[FrameComparison] = []
+    bundles = iter_bundles(path, state, warn=True)
+    try:
+        for bundle in bundles:
+            if max_frames is not None and len(comparisons) >= max_frames:
+                break
+            if writer is not None:
+                for m in bundle.messages:
+                    if m.topic not in REPLACED_TOPICS:
+                        writer.copy_message(m)
+            frame = bundle.frame
+            if frame is None:
+                continue
+            pose = estimator.estimate(frame)
+            c = compare_frame(frame, pose, bundle, group, tol)
+            comparisons.append(c)
+            if writer is not None:
+                writer.write_estimate(frame, estimator_name, pose, log_ns=bundle.log_time)
+            if on_frame is not None:
+                on_frame(c)
+    finally:
+        bundles.close()
+    return summarise(comparisons, state)
