@@ -101,7 +101,7 @@ from servo_app.perception.segment import (
     SegmentParams,
     depth_components,
     occluded_contour,
-    refine_mask,
+    refine_masks,
     segment,
     spatial_extent,
 )
@@ -582,19 +582,25 @@ class RGBDPipeline:
         timings: dict[str, float],
     ) -> _Result:
         t0 = time.perf_counter()
-        mask, (wx, wy) = refine_mask(cand, color, depth, cue, self.seg_params.depth_jump)
-        h, w = mask.shape
+        masks, (wx, wy) = refine_masks(cand, color, depth, cue, self.seg_params.depth_jump)
+        h, w = masks[0].shape
         _add(timings, "refine", t0)
-        return self._pose_from_mask(
-            frame,
-            mask,
-            (roi[0] + wx, roi[1] + wy),
-            color[wy : wy + h, wx : wx + w],
-            depth[wy : wy + h, wx : wx + w],
-            T_track,
-            timings,
-            cue.plane,
-        )
+        results = []
+        for mask in masks:  # the largest piece, then a second one (two objects that nearly touch)
+            r = self._pose_from_mask(
+                frame,
+                mask,
+                (roi[0] + wx, roi[1] + wy),
+                color[wy : wy + h, wx : wx + w],
+                depth[wy : wy + h, wx : wx + w],
+                T_track,
+                timings,
+                cue.plane,
+            )
+            if r.pose is not None:
+                return r
+            results.append(r)
+        return max(results, key=lambda r: r.rank)
 
     def _pose_from_mask(
         self,

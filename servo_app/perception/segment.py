@@ -390,7 +390,21 @@ def refine_mask(
     depth_jump: float = 0.012,
     mixed_std: float = 6.0,
 ) -> tuple[np.ndarray, tuple[int, int]]:
-    """Full-resolution mask of a candidate, over a window of the crop ``color``/``depth``.
+    """The largest piece of ``refine_masks`` (the candidate's mask), and the window's origin (x, y)."""
+    masks, origin = refine_masks(cand, color, depth, cue, depth_jump, mixed_std)
+    return masks[0], origin
+
+
+def refine_masks(
+    cand: Candidate,
+    color: np.ndarray,
+    depth: np.ndarray,
+    cue: TargetCue | None = None,
+    depth_jump: float = 0.012,
+    mixed_std: float = 6.0,
+    min_second: float = 0.1,
+) -> tuple[list[np.ndarray], tuple[int, int]]:
+    """Full-resolution masks of a candidate, over a window of the crop ``color``/``depth``.
 
     Cells well inside (outside) the candidate keep their coarse label; pixels of
     the cells on the candidate's boundary (one cell either side) go to the target
@@ -404,7 +418,10 @@ def refine_mask(
     cue are dropped.
     The largest 4-connected component is kept, then grown by the target-coloured
     pixels connected to it within one cell whose depth is invalid or within the
-    candidate's depth range (+- ``depth_jump``).
+    candidate's depth range (+- ``depth_jump``). The second largest, when it has at
+    least ``min_second`` of the largest's area, is returned after it (grown the same
+    way): two same-coloured objects that nearly touch form one coarse candidate, and
+    the smaller may be the block.
 
     Implementation: every cell of the window gets a code (0 out, 1 in, 2 decided
     per pixel), the codes are up-sampled once, and the per-pixel test is one
@@ -474,11 +491,17 @@ def refine_mask(
             f = pixel_features(col[ys, xs][None], dep[ys, xs][None], cand.scales)[0]
             mask[ys, xs] = _nearest_inside(f, in_means, out_means)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4)
+    pieces = [mask]
     if n > 2:
-        mask = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA])
+        pieces = [lab == order[0]]
+        if stats[order[1], cv2.CC_STAT_AREA] >= min_second * stats[order[0], cv2.CC_STAT_AREA]:
+            pieces.append(lab == order[1])
     if like is not None and len(zc) and n > 1:
-        mask = _grow_pixels(mask, like, c)
-    return mask, (wx0, wy0)
+        pieces = [_grow_pixels(m, like, c) for m in pieces]
+    if len(pieces) > 1 and np.any(pieces[0] & pieces[1]):
+        pieces = pieces[:1]  # grown into one: the largest holds both
+    return pieces, (wx0, wy0)
 
 
 def _nearest_inside(f: np.ndarray, in_means: np.ndarray, out_means: np.ndarray) -> np.ndarray:
