@@ -41,6 +41,10 @@ Sections of the result:
   GC collections, and the CPU time the hypervisor stole meanwhile (goal p99
   deviation <= 0.3 ms). This decides where perception runs on hardware and
   whether the real-time priority is needed.
+* ``view`` -- the live view's logging cost (``run --view``): ``--view-frames`` rendered frames
+  through the config's estimator, each logged to a rerun ``.rrd`` file sink (no viewer):
+  ``view.log_ms.median`` is the CPU ms per frame (goal <= 2 ms), with the whole process's CPU
+  per frame (rerun's own threads too) beside it (:mod:`servo_app.view.cost`). Needs ``rerun-sdk``.
 
 Settings of the static and moving runs ("fast" profile, reported in
 ``settings``): predictive servo update (law at 1 kHz on FK + the target
@@ -135,8 +139,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             "jitter",
             "step",
             "joint_margins",
+            "view",
         ),
     )
+    p.add_argument("--view-frames", type=int, default=60, help="view: frames logged to measure the cost")
     from servo_app.bench.servo_acquisition import add_arguments as add_acquisition_arguments
 
     add_acquisition_arguments(p)
@@ -701,6 +707,10 @@ def run(args: argparse.Namespace) -> dict:
         from servo_app.bench.servo_margins import bench_joint_margins
 
         result["joint_margins"] = bench_joint_margins(cfg, list(_JOINT_LIMITS), args.margin_drives, args.seed)
+    if "view" not in args.skip:
+        from servo_app.view.cost import bench_view
+
+        result["view"] = bench_view(load_config(resolve_config_arg(args.config)), args.view_frames)
     if "jitter" not in args.skip:
         result["jitter"] = bench_jitter(
             cfg,

@@ -52,6 +52,8 @@ from servo_app.loop.session import DEFAULT_OFFSET, TRUTH, RunOptions, ServoSessi
 from servo_app.loop.signals import StopFlag, handle_signals, startup_signals, was_interrupted
 from servo_app.loop.status import CheckLevel, EndReason, VisionStatus
 from servo_app.perception.registry import ESTIMATORS
+from servo_app.view import cli as view_cli
+from servo_app.view.address import ViewError
 
 
 # -- option handling --------------------------------------------------------------------------
@@ -336,7 +338,9 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
         print(f"error: cannot write --record {args.record}: {exc}", file=err)
         return 2
     recorder = None
+    view_sink = view = None
     try:
+        view_sink = view_cli.open_view(args, err if args.json else out)  # before any device opens
         with open_devices(cfg) as devices:
             estimator = None
             if realtime and options.vision_mode == "process" and options.estimator != TRUTH:
@@ -349,6 +353,8 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
             if writer is not None:
                 recorder = _attach_recorder(session, writer)
                 writer = None  # the recorder closes it
+            if view_sink is not None:
+                view = view_cli.attach(session, view_sink, _warner(err))
             if cfg.real_robot or args.dry_run:
                 code = _preflight_and_confirm(session, args, out, err, progress_out, input_fn)
                 if code is not None:
@@ -359,6 +365,11 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
             phase.stage = "end"
             if recorder is not None:
                 summary["record"] = _close_recorder(recorder, session)
+            if view is not None:
+                summary["view"] = view.close().to_dict()
+    except ViewError as exc:  # the viewer did not start or does not answer: nothing has moved
+        print(f"error: {exc}", file=err)
+        return 2
     except SceneError as exc:
         print(f"error: {exc}", file=err)
         return 2
@@ -375,6 +386,10 @@ def _execute(args: argparse.Namespace, out, err, input_fn, phase: _Phase) -> int
             recorder.close()  # idempotent: a run that ended early still closes its file
         if writer is not None:
             writer.close()
+        if view is not None:
+            view.close()  # idempotent
+        elif view_sink is not None:
+            view_sink.close()
     if args.json:
         print(json.dumps(summary, indent=2), file=out)
     else:
@@ -562,6 +577,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "unless --force-record",
     )
     p.add_argument("--force-record", action="store_true", help="replace the --record file if it exists")
+    view_cli.add_arguments(p)
     p.add_argument("--no-log", action="store_true", help="do not write a run record")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

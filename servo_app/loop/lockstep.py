@@ -189,6 +189,7 @@ class _Lockstep:
         res = s.worker.process(frame, q_frame, t_frame)
         dt_wall = time.perf_counter() - w0
         s.record_frame(frame, q_frame, t_frame, res)
+        s.view_frame(frame, q_frame, t_frame, res)
         self.vision_wall += dt_wall
         s.recovery.check()  # a dead perception process: restart it, or end the run
         latency = dt_wall if s.options.latency_from_wall else s.options.vision_latency_s

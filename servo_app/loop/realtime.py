@@ -495,6 +495,7 @@ def run_realtime(
         vision_times.append(time.perf_counter() - w0)
         results.put(("result", res))
         s.record_frame(frame, q, t_frame, res)
+        s.view_frame(frame, q, t_frame, res)
         s.recovery.check()  # a dead perception process: restart it (the arm holds meanwhile) or end
         idle_since[0] = now()
         return True

@@ -412,6 +412,8 @@ class ServoSession:
         self._truth_cache: dict[int, np.ndarray] = {}
         #: ``rgbd-servo run --record``: a ``servo_app.record.run_recorder.RunRecorder`` (None: no recording)
         self.recorder: Any = None
+        #: ``rgbd-servo run --view``: a ``servo_app.view.live.LiveView`` (None: no live view)
+        self.viewer: Any = None
 
     def _open_log(self) -> RunLog:
         """The run log (in memory only without ``write_log``).
@@ -481,6 +483,14 @@ class ServoSession:
         """
         if self.recorder is not None:
             self.recorder.frame(frame, q, t_frame, result, self._truth_cache.get(frame.index))
+
+    def view_frame(self, frame, q: np.ndarray, t_frame: float, result: VisionResult) -> None:
+        """Hand a processed frame, its joints (rad), capture time (s) and result to the live view, if any.
+
+        Called by the runners' vision step (never the 1 kHz one); the view only queues.
+        """
+        if self.viewer is not None:
+            self.viewer.frame(frame, q, t_frame, result, self._truth_cache.get(frame.index))
 
     def _truth_of(self, r: VisionResult) -> np.ndarray | None:
         return self._truth_cache.get(r.index)
