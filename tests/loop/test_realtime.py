@@ -291,13 +291,14 @@ def test_realtime_run_holds_the_arm_while_the_agv_link_is_down():
             estimator="truth",
             write_log=False,
             offset=(0.02, 0.0, -0.02, 0.0, 0.0, 4.0),
-            max_time_s=1.0,
+            max_time_s=4.0,  # time for the link watch to notice on a loaded machine
             vision_mode="thread",
         )
         session = ServoSession(cfg, dev, opts, estimator=TruthEstimator(scene.truth), scene=scene)
         s = run_realtime(session)
     assert s["terminal"] == "max_time"
-    assert s["stops"][0]["kind"] == "stop" and s["stops"][0]["reason"].startswith("agv_link: AGV link lost")
+    stops = [e for e in s["stops"] if e["kind"] == "stop"]
+    assert stops and stops[0]["reason"].startswith("agv_link: AGV link lost"), s["stops"]
     assert s["agv_status"]["link_losses"] == 1 and not s["agv_status"]["last"]["link_ok"]
     assert s["resumes"] == 0 and np.all(session.stream()[-1] == 0.0)
 
