@@ -11,10 +11,11 @@ block is the same case: the contour there separates two raised surfaces.
 So a contour pixel is *raised* when, in the band ``ring_px`` px outside the mask
 (beyond the misregistration and the flying pixels of the depth edge), most of
 the pixels within ``radius`` px of it stand more than ``min_height_m`` above the
-support plane. Those pixels are left out of the silhouette residuals, as the
-outline behind a nearer occluder is (``segment.occluded_contour``); the pose is
-then fixed there by the block's depth (the top face's cloud ends where the face
-does) and by the rest of the outline.
+surface the block rests on (the support plane, or a deck above it: ``floor_m``).
+Those pixels are left out of the silhouette residuals, as the outline behind a
+nearer occluder is (``segment.occluded_contour``); the pose is then fixed there
+by the block's depth (the top face's cloud ends where the face does) and by the
+rest of the outline.
 
 Frames: pixels of the crop (``origin`` its top-left corner in the frame), depth
 and the plane in the camera optical frame (m).
@@ -38,6 +39,7 @@ def raised_contour(
     origin: tuple[int, int] = (0, 0),
     *,
     min_height_m: float = 0.006,
+    floor_m: float = 0.0,
     ring_px: tuple[int, int] = (3, 7),
     radius: int = 6,
     min_fraction: float = 0.5,
@@ -50,7 +52,10 @@ def raised_contour(
         depth: (H, W) depth of the crop (m, NaN or <= 0 invalid).
         K: the frame's intrinsics; ``origin``: the crop's top-left pixel in the frame.
         plane: the support plane near the block (camera frame).
-        min_height_m: an outside pixel higher than this above the plane is raised (m).
+        min_height_m: an outside pixel higher than this above the block's floor is raised (m).
+        floor_m: the height of the block's bottom above ``plane`` (m): 0 on the table, the
+            deck's height when the block stands on an AGV deck or another raised surface
+            that the plane is not (the surface the block rests on is never "raised").
         ring_px: (inner, outer) distance of the outside band from the mask (px).
         radius: half-size of the square around a contour pixel whose band pixels vote (px).
         min_fraction: raised share of the voting band pixels (with depth) that marks the pixel.
@@ -71,7 +76,7 @@ def raised_contour(
     nx, ny, nz = (np.float32(c) for c in plane.n)
     with np.errstate(invalid="ignore"):
         height = z * (nx * u[None, :] + ny * v[:, None] + nz) + np.float32(plane.d)
-        raised = valid & (height > min_height_m)
+        raised = valid & (height > np.float32(floor_m + min_height_m))
     k = (2 * radius + 1, 2 * radius + 1)
     votes = cv2.boxFilter(valid.view(np.uint8), cv2.CV_32F, k, normalize=False)
     up = cv2.boxFilter(raised.view(np.uint8), cv2.CV_32F, k, normalize=False)

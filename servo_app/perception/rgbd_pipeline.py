@@ -768,6 +768,11 @@ class RGBDPipeline:
         if p.registration.refine_iterations > 0 or T_track is not None:
             local = None if plane is None else self._local_support(plane, mask, wdepth, K, (ox, oy))
             if local is not None and p.registration.raised_outline_m > 0:
+                # the block's bottom above the plane at the fitted pose: 0 on the table, the deck's
+                # height on an AGV (whose deck around the block is its support, not "raised")
+                T_f = fit.T_camera_object
+                floor = float(local.height(self.model.target.corners() @ T_f[:3, :3].T + T_f[:3, 3]).min())
+                floor = floor if floor > 0.01 else 0.0  # on the plane itself: the fit's few mm are noise
                 occ |= raised_contour(
                     contour - (ox, oy),
                     mask,
@@ -776,6 +781,7 @@ class RGBDPipeline:
                     local,
                     (ox, oy),
                     min_height_m=p.registration.raised_outline_m,
+                    floor_m=floor,
                 )
             contour = contour[~occ]  # the block's own outline: nothing nearer hides it, the table is outside
             fit, sizes, pts = self._refine(pts, fit, K, contour, T_track, local)

@@ -57,3 +57,13 @@ def test_a_window_origin_moves_the_rays_not_the_answer() -> None:
     full = raised_contour(outer_contour(mask), mask, depth, K, TABLE)
     part = raised_contour(contour, sub_mask, sub_depth, K, TABLE, (80, 60))
     assert part.sum() == full.sum()
+
+
+def test_a_block_on_a_deck_keeps_its_outline_against_the_deck() -> None:
+    """On an AGV deck 8 cm above the table the deck round the block is its floor, not raised."""
+    mask, depth = _scene(right_raised=False)
+    depth[~mask] = 0.42  # the deck, 8 cm above the table plane
+    depth[mask] = 0.38  # the block's top, 4 cm above the deck
+    contour = outer_contour(mask)
+    assert raised_contour(contour, mask, depth, K, TABLE).all()  # from the table: all "raised"
+    assert not raised_contour(contour, mask, depth, K, TABLE, floor_m=0.08).any()
