@@ -51,6 +51,7 @@ class BlockModel:
         normals: (N, 3) outward unit normals.
         face: (N,) face id of every point (see module docstring).
         symmetries: list of 3x3 rotations of the block's symmetry group.
+        corners: (8, 3) the block's corners (m, object frame, ordered as ``BoxTarget.corners``; read-only).
     """
 
     target: BoxTarget
@@ -61,7 +62,9 @@ class BlockModel:
     symmetries: list[np.ndarray] = field(init=False, repr=False)
     face_centroids: np.ndarray = field(init=False, repr=False, compare=False)
     face_counts: np.ndarray = field(init=False, repr=False, compare=False)
+    corners: np.ndarray = field(init=False, repr=False, compare=False)
     _interior: dict[float, np.ndarray] = field(init=False, repr=False, compare=False)
+    _visible_interior: dict[tuple[bytes, float], np.ndarray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.spacing > 0:
@@ -90,6 +93,10 @@ class BlockModel:
         object.__setattr__(self, "face_counts", counts)
         object.__setattr__(self, "face_centroids", sums / np.maximum(counts, 1.0)[:, None])
         object.__setattr__(self, "_interior", {})
+        object.__setattr__(self, "_visible_interior", {})
+        corners = self.target.corners()
+        corners.setflags(write=False)
+        object.__setattr__(self, "corners", corners)
 
     def scaled(self, factor: float) -> BlockModel:
         """The same block ``factor`` times larger (same colour and sample spacing)."""
@@ -153,7 +160,21 @@ class BlockModel:
             self._interior[key] = m
         return m
 
+    def visible_interior_points(
+        self, T_camera_object: np.ndarray, cos_min: float, inset: float
+    ) -> np.ndarray:
+        """``points[visible_mask(T, cos_min) & interior(inset)]`` (object frame, m; cached, read-only)."""
+        vis = self.visible_faces(T_camera_object, cos_min)
+        if not np.any(vis):
+            vis = np.ones(6, dtype=bool)
+        key = (vis.tobytes(), float(inset))
+        pts = self._visible_interior.get(key)
+        if pts is None:
+            pts = self.points[vis[self.face] & self.interior(inset)]
+            pts.setflags(write=False)
+            self._visible_interior[key] = pts
+        return pts
+
     def silhouette_corners(self, T_camera_object: np.ndarray) -> np.ndarray:
         """8x3 block corners in the camera frame (m), for projecting the silhouette."""
-        c = self.target.corners()
-        return c @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+        return self.corners @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]

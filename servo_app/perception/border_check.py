@@ -11,10 +11,12 @@ target's colour, the object continues past the border.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from drivers.types import Intrinsics
 from servo_app.perception.colour_model import chromaticity
+from servo_app.perception.fast_arrays import nonzero_yx
 from servo_app.perception.support_plane import Plane
 
 
@@ -40,10 +42,15 @@ def runs_off_image(
     more than ``plane_tol`` (m) above the plane: a table of nearly the block's colour
     is not an object running off the image.
     """
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
-        return False
     H, W = color.shape[:2]
+    bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask, dtype=np.uint8))
+    if bw == 0:
+        return False
+    x0, y0 = bx + origin[0], by + origin[1]
+    x1, y1 = x0 + bw - 1, y0 + bh - 1
+    if all(not 0 < dist <= near_px for dist in (x0, W - 1 - x1, y0, H - 1 - y1)):
+        return False  # no image edge near: nothing to look at
+    ys, xs = nonzero_yx(mask)
     u, v = xs + origin[0], ys + origin[1]
     gaps: list[tuple[np.ndarray, np.ndarray]] = []
     for far, coord, along, size in ((False, u, v, W), (True, u, v, W), (False, v, u, H), (True, v, u, H)):

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.types import Intrinsics
+from servo_app.perception.fast_arrays import nonzero_yx
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -57,8 +58,8 @@ def backproject(
     ok = np.isfinite(d) & (d > z_range[0]) & (d < z_range[1])
     if mask is not None:
         ok &= mask[::step, ::step]
-    v, u = np.nonzero(ok)
-    z = d[v, u].astype(np.float64)
+    v, u = nonzero_yx(ok)
+    z = d[ok].astype(np.float64)  # row-major, as (v, u)
     u = u.astype(np.float64) * step + offset[0]
     v = v.astype(np.float64) * step + offset[1]
     x = (u - intrinsics.cx) / intrinsics.fx * z

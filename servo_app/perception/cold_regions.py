@@ -32,6 +32,7 @@ from pydantic import Field
 from drivers.types import Intrinsics
 from servo_app.params import Float, Int, StageParams
 from servo_app.perception.colour_model import TargetColour
+from servo_app.perception.fast_arrays import nonzero_yx
 from servo_app.perception.support_plane import Plane, cell_points, fit_support_plane, support_cells
 from servo_app.perception.target_cue import TargetCue
 
@@ -127,7 +128,7 @@ def coarse_depth(depth: np.ndarray, cell: int, depth_range: tuple[float, float])
     with np.errstate(invalid="ignore"):
         valid = (d > depth_range[0]) & (d < depth_range[1])
     vf = cv2.resize(valid.astype(np.float32), (gw, gh), interpolation=cv2.INTER_AREA)
-    z0 = np.where(valid, d, np.float32(0)).astype(np.float32, copy=False)
+    z0 = cv2.copyTo(np.asarray(d, dtype=np.float32), valid.view(np.uint8))  # 0 where invalid
     zs = cv2.resize(z0, (gw, gh), interpolation=cv2.INTER_AREA)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(vf >= 0.5, zs / np.maximum(vf, 1e-6), np.nan).astype(np.float32)
@@ -217,7 +218,7 @@ def find_regions(
             continue
         z_med = float(np.median(zs))
         area = float(cells.sum()) * cell_area * z_med**2
-        ys, xs = np.nonzero(cells)
+        ys, xs = nonzero_yx(cells)
         box = (xs.min() * c, ys.min() * c, (xs.max() + 1) * c, (ys.max() + 1) * c)
         if box[0] <= b or box[1] <= b or box[2] >= gw * c - b or box[3] >= gh * c - b:
             out.at_border = True
@@ -286,7 +287,7 @@ def depth_groups(cells: np.ndarray, z: np.ndarray, step: float) -> tuple[int, np
                 ]
                 take = orphan & src
                 if np.any(take):
-                    ys, xs = np.nonzero(take)
+                    ys, xs = nonzero_yx(take)
                     comp[ys, xs] = comp[ys + dy, xs + dx]
                     orphan &= ~take
     labels = np.zeros((gh, gw), dtype=np.int64)

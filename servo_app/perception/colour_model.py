@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import Field
 
 from servo_app.params import Float, Int, StageParams
+from servo_app.perception.fast_arrays import median
 
 #: Smallest chromaticity std the learned model may reach (sensor noise on a face, rg units).
 MIN_SPREAD = 0.008
@@ -85,18 +86,26 @@ class ColourParams(StageParams):
     )
 
 
-def chromaticity(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+#: (r, g, S) per pixel, as :func:`chromaticity` returns them: float32 arrays of one shape.
+Chroma = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def chromaticity(rgb: np.ndarray) -> Chroma:
     """(r, g, S) per pixel of ``rgb[..., 3]``: chromaticity (float32) and S = R + G + B (black: 1/3, 1/3)."""
     if rgb.ndim == 3 and rgb.dtype == np.uint8:
-        R, G, B = (p.astype(np.float32) for p in cv2.split(np.ascontiguousarray(rgb)))
+        packed = rgb.strides[1:] == (3, 1)  # rows of packed pixels (a window of a frame): split as it is
+        R, G, B = (p.astype(np.float32) for p in cv2.split(rgb if packed else np.ascontiguousarray(rgb)))
     else:
         f = np.asarray(rgb, dtype=np.float32)
         R, G, B = (np.array(f[..., i]) for i in range(3))
     s = R + G + B
     black = s <= 0
-    inv = 1.0 / np.where(black, np.float32(3), s)
+    inv: np.ndarray
     if black.any():
+        inv = 1.0 / np.where(black, np.float32(3), s)
         R[black], G[black] = 1.0, 1.0
+    else:
+        inv = 1.0 / s
     return R * inv, G * inv, s
 
 
@@ -133,27 +142,30 @@ class SceneColour:
         ig = np.minimum(g * f32(n), f32(n - 1)).astype(np.int32)
         return m2, np.take(self._log_ratio, ir * n + ig), s
 
-    def tests(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def tests(self, rgb: np.ndarray, chroma: Chroma | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(gate, distinct) bools over ``rgb[..., 3]`` (0..255, uint8 or float).
 
         ``gate``: within ``max_distance`` of the target colour and at least ``min_level``
         bright; ``distinct``: ``gate`` and ``p(c | target) / p(c | background) >=
         likelihood_ratio`` -- the colour alone tells the pixel from this scene's background.
+        ``chroma``: ``chromaticity(rgb)`` when the caller has it already.
         """
-        r, g, s = chromaticity(rgb)
+        r, g, s = chromaticity(rgb) if chroma is None else chroma
         f32 = np.float32
         dr, dg = r - f32(self.mean[0]), g - f32(self.mean[1])
         a, b, c = (f32(v) for v in (self.inv_cov[0, 0], 2 * self.inv_cov[0, 1], self.inv_cov[1, 1]))
         m2 = (a * dr + b * dg) * dr + c * (dg * dg)
         p = self.params
         gate = (m2 <= p.max_distance**2) & (s >= 3.0 * p.min_level)
-        # the likelihood ratio only where the gate passes (the bins of ``_scores``)
-        idx = np.flatnonzero(gate)
+        # the likelihood ratio (the bins of ``_scores``) of every pixel, kept where the gate passes:
+        # elementwise over the whole array costs less than gathering the gated pixels
         n = self._log_ratio.shape[0]
-        ir = np.minimum(r.ravel()[idx] * f32(n), f32(n - 1)).astype(np.int32)
-        ig = np.minimum(g.ravel()[idx] * f32(n), f32(n - 1)).astype(np.int32)
-        distinct = np.zeros(gate.shape, dtype=bool)
-        distinct.ravel()[idx] = self._distinct_bins[ir * n + ig]
+        ir = np.minimum(r * f32(n), f32(n - 1)).astype(np.int32)
+        ig = np.minimum(g * f32(n), f32(n - 1)).astype(np.int32)
+        ir *= n
+        ir += ig
+        distinct = np.take(self._distinct_bins, ir, mode="wrap")
+        distinct &= gate
         return gate, distinct
 
     def gate(self, rgb: np.ndarray) -> np.ndarray:
@@ -186,33 +198,48 @@ class TargetColour:
         if p.learn_rate <= 0 or len(rgb_pixels) < 20:
             return
         step = max(1, len(rgb_pixels) // LEARN_PIXELS)  # a couple of thousand pixels say as much as all
-        r, g, s = chromaticity(_pixel_column(rgb_pixels[::step]))
+        self._learn_chroma(chromaticity(_pixel_column(rgb_pixels[::step])))
+
+    def _learn_chroma(self, chroma: Chroma) -> None:
+        """``learn`` from the chromaticity of the pixels it uses."""
+        p = self.params
+        r, g, s = chroma
         ok = (s >= 3.0 * p.min_level).ravel()
         if ok.sum() < 20:
             return
-        c = np.stack([r.ravel()[ok], g.ravel()[ok]], axis=1).astype(np.float64)
-        m = np.median(c, axis=0)
+        c = np.stack([r.ravel()[ok], g.ravel()[ok]]).astype(np.float64)  # (2, N): rows r, g
+        m = np.array([median(c[0]), median(c[1])])
         a = p.learn_rate
         mean = (1 - a) * self.mean + a * m
         shift = mean - self.nominal
         norm = float(np.linalg.norm(shift))
         if norm > p.max_learned_shift:
             mean = self.nominal + shift * (p.max_learned_shift / norm)
-        cov = (1 - a) * self.cov + a * np.cov(c.T)
+        d = c - (c.sum(axis=1) / c.shape[1])[:, None]
+        cov = (1 - a) * self.cov + a * ((d @ d.T) / (c.shape[1] - 1))  # the sample covariance
         w, v = np.linalg.eigh(cov)
         w = np.clip(w, MIN_SPREAD**2, p.spread**2)
         self.mean, self.cov = mean, (v * w) @ v.T
         self.n_learned += 1
 
-    def learn_mask(self, rgb: np.ndarray, mask: np.ndarray) -> None:
+    def learn_mask(self, rgb: np.ndarray, mask: np.ndarray, chroma: Chroma | None = None) -> None:
         """``learn`` from the pixels of ``rgb`` (h, w, 3) under the bool ``mask`` (h, w).
 
         Only the pixels ``learn`` would use are gathered: every ``step``-th in row-major
-        order, as ``learn(rgb[mask])`` takes them.
+        order, as ``learn(rgb[mask])`` takes them. ``chroma``: ``chromaticity(rgb)`` when
+        the caller has it already (then ``rgb`` is not read).
         """
-        ys, xs = np.nonzero(mask)
-        step = max(1, len(ys) // LEARN_PIXELS)
-        self.learn(rgb[ys[::step], xs[::step]])
+        idx = np.flatnonzero(mask)
+        step = max(1, len(idx) // LEARN_PIXELS)
+        if chroma is None:
+            self.learn(np.ascontiguousarray(rgb).reshape(-1, 3)[idx[::step]])
+        else:  # what ``learn`` does with those pixels
+            pick = idx[::step]
+            if self.params.learn_rate <= 0 or len(pick) < 20:
+                return
+            pick = pick[:: max(1, len(pick) // LEARN_PIXELS)]
+            r, g, s = (np.ravel(c)[pick] for c in chroma)
+            self._learn_chroma((r, g, s))
 
     def region_distance(self, rgb_pixels: np.ndarray) -> float:
         """rg distance of the median chromaticity of ``rgb_pixels`` (N, 3) to the model's mean (inf: none)."""
@@ -226,11 +253,20 @@ class TargetColour:
         per-pixel gate. Pixels darker than ``min_level`` are ignored; with fewer
         than 10 left every component is inf.
         """
-        r, g, s = chromaticity(_pixel_column(rgb_pixels))
-        ok = (s >= 3.0 * self.params.min_level).ravel()
-        if int(ok.sum()) < 10:
+        return self.chroma_offset(chromaticity(_pixel_column(rgb_pixels)))
+
+    def chroma_offset(self, chroma: Chroma, mask: np.ndarray | None = None) -> ColourOffset:
+        """``region_offset`` of pixels given by their chromaticity (``chromaticity``'s (r, g, S)).
+
+        ``mask`` (bool, the shape of the arrays): only those pixels (``region_offset(rgb[mask])``).
+        """
+        r, g, s = chroma
+        ok = s >= 3.0 * self.params.min_level
+        if mask is not None:
+            ok &= mask
+        if int(np.count_nonzero(ok)) < 10:
             return ColourOffset(math.inf, math.inf, math.inf)
-        o = np.array([np.median(r.ravel()[ok]), np.median(g.ravel()[ok])]) - self.mean
+        o = np.array([median(r[ok]), median(g[ok])]) - self.mean
         u = WHITE - self.mean
         u = u / max(float(np.linalg.norm(u)), 1e-9)
         return ColourOffset(
@@ -252,8 +288,8 @@ class TargetColour:
         if support is not None and int((valid & support).sum()) >= 50:
             sample = valid & support
         n = p.background_bins
-        ir = np.clip((r[sample] * n).astype(np.int64), 0, n - 1)
-        ig = np.clip((g[sample] * n).astype(np.int64), 0, n - 1)
+        ir = np.minimum(np.maximum((r[sample] * n).astype(np.int64), 0), n - 1)  # (np.clip is slower)
+        ig = np.minimum(np.maximum((g[sample] * n).astype(np.int64), 0), n - 1)
         counts = np.bincount(ir * n + ig, minlength=n * n).reshape(n, n).astype(np.float32)
         hist = cv2.GaussianBlur(counts, (5, 5), 1.0)
         total = max(float(hist.sum()), 1.0)
@@ -261,10 +297,10 @@ class TargetColour:
         floor = 0.05 / 0.5  # 5 % of the mass spread over the chromaticity triangle (area 1/2)
         p_bg = hist / (total * area) + floor
         centres = (np.arange(n) + 0.5) / n
-        cr, cg = np.meshgrid(centres, centres, indexing="ij")
-        d = np.stack([cr - self.mean[0], cg - self.mean[1]], axis=-1)
+        dr = (centres - self.mean[0])[:, None]  # bin (i, j): r of bin i, g of bin j
+        dg = (centres - self.mean[1])[None, :]
         inv = np.linalg.inv(self.cov)
-        m2 = np.einsum("...i,ij,...j->...", d, inv, d)
+        m2 = inv[0, 0] * dr * dr + (inv[0, 1] + inv[1, 0]) * dr * dg + inv[1, 1] * dg * dg
         log_pt = -0.5 * m2 - np.log(2 * np.pi * np.sqrt(np.linalg.det(self.cov)))
         log_ratio = (log_pt - np.log(p_bg)).astype(np.float32)
         return SceneColour(self.mean.copy(), self.cov.copy(), log_ratio, p)

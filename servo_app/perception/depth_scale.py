@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from servo_app.perception.fast_arrays import median
 from servo_app.perception.support_plane import Plane
 
 
@@ -72,9 +73,11 @@ def depth_scale_from_height(
         sel = np.abs(heights - h) < tol
         if int(sel.sum()) < min_points:
             return math.nan, math.nan
-        h = float(np.median(heights[sel]))
+        h = median(heights[sel])
     n = int(sel.sum())
-    spread = float(np.std(heights[sel]))
+    kept = heights[sel]
+    dev = kept - np.add.reduce(kept) / n
+    spread = math.sqrt(float(np.add.reduce(dev * dev)) / n)  # np.std, without its overhead
     sigma = math.hypot(1.25 * spread / math.sqrt(n), 0.0001) / edge  # + the plane's own uncertainty
     return h / edge, sigma
 

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from drivers.types import Intrinsics
+from servo_app.perception.fast_arrays import nonzero_yx
 from servo_app.perception.support_plane import Plane
 
 
@@ -62,7 +63,7 @@ def footprint_pieces(
     plane in the camera frame; ``size``: the block's edges (m). Pieces are ordered by
     how closely their top patch's rectangle matches the face (relative edge error).
     """
-    ys, xs = np.nonzero(mask & np.isfinite(depth))
+    ys, xs = nonzero_yx(mask & np.isfinite(depth))
     if len(ys) == 0:
         return []
     z = depth[ys, xs].astype(np.float64)

@@ -24,6 +24,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from servo_app.perception.fast_arrays import nonzero_yx
+
 
 def settle_boundary(
     mask: np.ndarray,
@@ -36,7 +38,7 @@ def settle_boundary(
     if band <= 0 or not np.any(mask):
         return mask
     # only the mask's bounding box, grown by what the filters below reach, can change
-    m8 = np.ascontiguousarray(mask, dtype=np.uint8)
+    m8 = mask.view(np.uint8) if mask.dtype == np.bool_ else np.ascontiguousarray(mask, dtype=np.uint8)
     x, y, w, h = cv2.boundingRect(m8)
     r = window // 2 + band + 2
     x0, y0 = max(0, x - r), max(0, y - r)
@@ -58,16 +60,23 @@ def settle_boundary(
     f32 = cv2.CV_32F  # sums of whole grey levels: exact in float32
     n_in = cv2.boxFilter(inside, f32, size, normalize=False)
     n_out = cv2.boxFilter(outside, f32, size, normalize=False)
-    ys, xs = np.nonzero(edge & (n_in > 0) & (n_out > 0))
+    ys, xs = nonzero_yx(edge & (n_in > 0) & (n_out > 0))
     if len(ys) == 0:
         return mask
     col = color if color.dtype == np.uint8 else np.asarray(color, dtype=np.float32)
-    t = cv2.boxFilter(col * inside[..., None], f32, size, normalize=False)[ys, xs] / n_in[ys, xs, None]
-    b = cv2.boxFilter(col * outside[..., None], f32, size, normalize=False)[ys, xs] / n_out[ys, xs, None]
+    flat = ys * mask.shape[1] + xs  # the filters are read at these pixels only
+
+    def mean_colour(part: np.ndarray, count: np.ndarray) -> np.ndarray:
+        """(N, 3) mean colour of the ``part`` (0/1) pixels around each pixel of ``flat``."""
+        sums = cv2.boxFilter(cv2.copyTo(col, part), f32, size, normalize=False)  # colour where part is 1
+        return sums.reshape(-1, 3)[flat] / count.ravel()[flat][:, None]
+
+    t = mean_colour(inside, n_in)
+    b = mean_colour(outside, n_out)
     d = t - b
     contrast2 = np.einsum("ij,ij->i", d, d)
     alpha = np.einsum("ij,ij->i", col[ys, xs].astype(np.float32) - b, d) / np.maximum(contrast2, 1e-6)
     decided = contrast2 >= min_contrast**2
-    out = np.asarray(mask, dtype=bool).copy()
-    out[ys[decided], xs[decided]] = alpha[decided] >= 0.5
+    out = np.array(mask, dtype=bool, order="C")  # a copy
+    out.ravel()[flat[decided]] = alpha[decided] >= 0.5
     return out

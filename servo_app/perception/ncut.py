@@ -34,6 +34,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 
+from servo_app.perception.fast_arrays import nonzero_yx
+
 
 @dataclass(frozen=True)
 class NcutParams:
@@ -105,7 +107,7 @@ def grid_graph(feat: np.ndarray, node_mask: np.ndarray, params: NcutParams) -> t
     """
     gh, gw = node_mask.shape
     r = params.radius
-    ys, xs = np.nonzero(node_mask)
+    ys, xs = nonzero_yx(node_mask)
     n = len(ys)
     padded = np.full((gh + r, gw + 2 * r), -1, dtype=np.int64)  # neighbours lie below or to the right
     padded[:gh, r : r + gw][node_mask] = np.arange(n)

@@ -65,22 +65,38 @@ def raised_contour(
         return np.zeros(0, dtype=bool)
     m8 = mask.view(np.uint8) if mask.dtype == np.bool_ else (mask > 0).astype(np.uint8)
     inner, outer = ring_px
-    near = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inner + 1, 2 * inner + 1)))
-    far = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * outer + 1, 2 * outer + 1)))
-    band = (far > 0) & (near == 0)
+    # only the band within ``radius`` of the outline is read: work on the mask's box grown by that
+    bx, by, bw, bh = cv2.boundingRect(m8)
+    g = outer + radius + 1
+    x0, y0 = max(0, bx - g), max(0, by - g)
+    x1, y1 = min(mask.shape[1], bx + bw + g), min(mask.shape[0], by + bh + g)
+    m8 = m8[y0:y1, x0:x1]
+    depth = depth[y0:y1, x0:x1]
+    origin = (origin[0] + x0, origin[1] + y0)
+    contour = np.asarray(contour) - (x0, y0)
     z = np.asarray(depth, dtype=np.float32)
     h, w = z.shape
-    valid = band & np.isfinite(z) & (z > 0)
     u = (np.arange(w, dtype=np.float32) + np.float32(origin[0]) - np.float32(K.cx)) / np.float32(K.fx)
     v = (np.arange(h, dtype=np.float32) + np.float32(origin[1]) - np.float32(K.cy)) / np.float32(K.fy)
     nx, ny, nz = (np.float32(c) for c in plane.n)
     with np.errstate(invalid="ignore"):
         height = z * (nx * u[None, :] + ny * v[:, None] + nz) + np.float32(plane.d)
-        raised = valid & (height > np.float32(floor_m + min_height_m))
+        has_depth = np.isfinite(z) & (z > 0)
+        high = has_depth & (height > np.float32(floor_m + min_height_m))
+    if not np.any(high & (m8 == 0)):  # nothing raised outside the mask at all (the band is outside it)
+        return np.zeros(n, dtype=bool)
+    near = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inner + 1, 2 * inner + 1)))
+    far = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * outer + 1, 2 * outer + 1)))
+    band = (far > 0) & (near == 0)
+    valid = band & has_depth
+    raised = band & high
+    if not raised.any():
+        return np.zeros(n, dtype=bool)
     k = (2 * radius + 1, 2 * radius + 1)
     votes = cv2.boxFilter(valid.view(np.uint8), cv2.CV_32F, k, normalize=False)
     up = cv2.boxFilter(raised.view(np.uint8), cv2.CV_32F, k, normalize=False)
-    cu = np.clip(np.round(contour[:, 0]).astype(int), 0, w - 1)
-    cv = np.clip(np.round(contour[:, 1]).astype(int), 0, h - 1)
-    nv, nu = votes[cv, cu], up[cv, cu]
+    cu = np.minimum(np.maximum(np.round(contour[:, 0]).astype(int), 0), w - 1)  # (np.clip is slower)
+    cv = np.minimum(np.maximum(np.round(contour[:, 1]).astype(int), 0), h - 1)
+    at = cv * w + cu
+    nv, nu = votes.ravel()[at], up.ravel()[at]
     return (nv > 0) & (nu > min_fraction * np.maximum(nv, 1.0))

@@ -36,6 +36,7 @@ from drivers.transforms import invert
 from drivers.types import Intrinsics
 from servo_app.perception.block_model import BlockModel
 from servo_app.perception.cloud import open3d, registration, to_o3d, voxel_down, with_normals
+from servo_app.perception.fast_arrays import project, rows_mean
 from servo_app.perception.rgbd_params import RegistrationParams
 
 if TYPE_CHECKING:
@@ -139,7 +140,7 @@ def recentre(T_camera_object: np.ndarray, points: np.ndarray, model: BlockModel)
     """
     c_model = T_camera_object[:3, :3] @ model.visible_centroid(T_camera_object) + T_camera_object[:3, 3]
     T = T_camera_object.copy()
-    T[:3, 3] += np.asarray(points, dtype=np.float64).mean(axis=0) - c_model
+    T[:3, 3] += rows_mean(points) - c_model
     return T
 
 
@@ -253,27 +254,55 @@ def silhouette_mask(
     more than half of it would be (OpenCV's polygon fill also takes every pixel the
     outline touches, half a pixel more all round).
     """
-    c = model.silhouette_corners(T_camera_object)
     m = np.zeros(shape, dtype=bool)
+    patch = _silhouette_patch(model, T_camera_object, K, shape, offset)
+    if patch is not None:
+        sub, x0, y0 = patch
+        m[y0 : y0 + sub.shape[0], x0 : x0 + sub.shape[1]] = sub
+    return m
+
+
+def _silhouette_patch(
+    model: BlockModel, T_camera_object: np.ndarray, K: Intrinsics, shape: tuple[int, int], offset=(0, 0)
+) -> tuple[np.ndarray, int, int] | None:
+    """``silhouette_mask`` on the silhouette's box only: (bool patch, its x0, y0 in the window), or None.
+
+    None when the silhouette is empty in the window (or a corner is behind the camera).
+    """
+    c = model.silhouette_corners(T_camera_object)
     if np.any(c[:, 2] <= 1e-3):
-        return m
-    uv = K.project(c) - np.asarray(offset, dtype=float)
+        return None
+    uv = project(K, c) - np.asarray(offset, dtype=float)
     poly = uv[_hull_order(uv)]
     x0, y0 = (max(0, int(np.floor(v)) - 1) for v in poly.min(axis=0))
     x1 = min(shape[1], int(np.ceil(poly[:, 0].max())) + 2)
     y1 = min(shape[0], int(np.ceil(poly[:, 1].max())) + 2)
     if x1 <= x0 or y1 <= y0:
-        return m
+        return None
     sub = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
     local = np.round((poly - (x0, y0)) * 4).astype(np.int32)
     cv2.fillConvexPoly(sub, local, 1, lineType=cv2.LINE_8, shift=2)  # every pixel the outline touches
     edge = sub & ~cv2.erode(sub, np.ones((3, 3), np.uint8), borderValue=0)
-    ys, xs = np.nonzero(edge)
-    if len(ys):  # keep the outline pixels whose centre is inside
-        centres = np.stack([xs + x0, ys + y0], axis=1).astype(np.float64)
-        sub[ys, xs] = polygon_signed_distance(poly, centres) < 0
-    m[y0:y1, x0:x1] = sub.view(bool)
-    return m
+    flat = np.flatnonzero(edge)
+    if len(flat):  # keep the outline pixels whose centre is inside
+        ys = flat // sub.shape[1]
+        centres = np.stack([flat - ys * sub.shape[1] + x0, ys + y0], axis=1).astype(np.float64)
+        sub.ravel()[flat] = polygon_signed_distance(poly, centres) < 0
+    return sub.view(bool), x0, y0
+
+
+def _overlap(
+    a: tuple[int, int, int, int], b: tuple[int, int, int, int]
+) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+    """Where boxes ``a``, ``b`` (x, y, w, h; one frame) overlap: (slices in a, slices in b), or None."""
+    x0, y0 = max(a[0], b[0]), max(a[1], b[1])
+    x1, y1 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return (
+        (slice(y0 - a[1], y1 - a[1]), slice(x0 - a[0], x1 - a[0])),
+        (slice(y0 - b[1], y1 - b[1]), slice(x0 - b[0], x1 - b[0])),
+    )
 
 
 def silhouette_iou(model: BlockModel, T_camera_object: np.ndarray, *args: Any, **kwargs: Any) -> float:
@@ -305,29 +334,46 @@ def silhouette_scores(
     c = model.silhouette_corners(T_camera_object)
     if np.any(c[:, 2] <= 1e-3):
         return 0.0, 0.0
-    uv = K.project(c)
+    uv = project(K, c)
     ox, oy = offset
     h, w = mask.shape
     lo = np.floor(np.minimum(uv.min(axis=0), [ox, oy])).astype(int)
     hi = np.ceil(np.maximum(uv.max(axis=0), [ox + w, oy + h])).astype(int)
     if np.any(hi - lo > 8 * max(K.width, K.height)):
         return 0.0, 0.0  # absurd silhouette (behind the camera / far off)
-    canvas = silhouette_mask(model, T_camera_object, K, (hi[1] - lo[1], hi[0] - lo[0]), lo)
-    m = np.zeros_like(canvas)
-    m[oy - lo[1] : oy - lo[1] + h, ox - lo[0] : ox - lo[0] + w] = mask
+    # counted on the silhouette's own box, not rasterised over the whole union: |S & M|, |S|,
+    # |M| and the occluded |S & ~M & nearer|, whence IoU = |S & M| / (|S| + |M| - |S & M| - occluded)
+    patch = _silhouette_patch(model, T_camera_object, K, (hi[1] - lo[1], hi[0] - lo[0]), lo)
+    mask = np.asarray(mask, dtype=bool)
+    n_mask = np.count_nonzero(mask)
+    if patch is None:
+        return 0.0, 0.0
+    sil, px, py = patch
+    sil_box = (int(lo[0]) + px, int(lo[1]) + py, sil.shape[1], sil.shape[0])  # image pixels
+    mask_box = (ox, oy, w, h)
+    n_sil = np.count_nonzero(sil)
+    inter = 0
+    both = _overlap(sil_box, mask_box)
+    if both is not None:
+        inter = np.count_nonzero(sil[both[0]] & mask[both[1]])
+    n_occ = 0
     if depth is not None:
         H, W = depth.shape
-        x0, y0 = max(lo[0], 0), max(lo[1], 0)
-        x1, y1 = min(hi[0], W), min(hi[1], H)
+        x0, y0 = max(sil_box[0], 0), max(sil_box[1], 0)  # the silhouette's box inside the image
+        x1, y1 = min(sil_box[0] + sil_box[2], W), min(sil_box[1] + sil_box[3], H)
         if x1 > x0 and y1 > y0:
-            zc = np.full(canvas.shape, np.inf, dtype=np.float32)
-            inner = zc[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]]
-            np.divide(depth[y0:y1, x0:x1], np.float32(depth_unit), out=inner)  # NaN compares False, as inf
-            with np.errstate(invalid="ignore"):
-                occluded = canvas & ~m & (zc < c[:, 2].min() - step)
-            visible = np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1)
-            return mask_iou(canvas & ~occluded, m), float(visible)
-    return mask_iou(canvas, m), float(np.count_nonzero(canvas & m) / max(np.count_nonzero(canvas), 1))
+            z = depth[y0:y1, x0:x1]
+            if depth_unit != 1.0:
+                z = z / np.float32(depth_unit)
+            part = sil[y0 - sil_box[1] : y1 - sil_box[1], x0 - sil_box[0] : x1 - sil_box[0]]
+            with np.errstate(invalid="ignore"):  # NaN: not nearer
+                near = part & (z < c[:, 2].min() - step)
+            n_occ = np.count_nonzero(near)
+            own = _overlap((x0, y0, x1 - x0, y1 - y0), mask_box)
+            if own is not None:  # nearer pixels inside the mask are not occluded
+                n_occ -= np.count_nonzero(near[own[0]] & mask[own[1]])
+    union = n_sil + n_mask - inter - n_occ
+    return (float(inter / union) if union else 0.0), float(inter / max(n_sil, 1))
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -340,8 +386,8 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
 # symmetry
 def rotation_distance(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Geodesic angle (rad) between two rotations."""
-    c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    c = (float(np.trace(R_a.T @ R_b)) - 1.0) / 2.0
+    return math.acos(min(max(c, -1.0), 1.0))
 
 
 def resolve_symmetry(
@@ -428,15 +474,19 @@ def _box_jacobian(p: np.ndarray, half: np.ndarray, with_scale: bool) -> tuple[np
 
 
 _AXES = np.arange(3)[:, None]
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[1, 0, 2] = _LEVI_CIVITA[2, 1, 0] = -1.0
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def _hull_order(uv: np.ndarray) -> np.ndarray:
     """Indices of the convex hull of ``uv`` (N, 2), counter-clockwise in (u, v)."""
     idx = cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()
-    h = uv[idx]
-    nxt = (np.arange(len(h)) + 1) % len(h)
-    area = np.sum(h[:, 0] * h[nxt, 1] - h[nxt, 0] * h[:, 1])
+    h = uv[idx].tolist()  # a handful of vertices: the shoelace sum in Python floats
+    area = 0.0
+    for (u0, v0), (u1, v1) in zip(h, h[1:] + h[:1], strict=True):
+        area += u0 * v1 - u1 * v0
     return idx if area > 0 else idx[::-1]
 
 
@@ -446,15 +496,21 @@ def polygon_signed_distance(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
     ``poly`` is (H, 2) or (P, H, 2); the result is (M,) or (M, P). It is the max
     over the edge lines, exact inside and on the edges' outer side (corners excluded).
     """
-    polys = poly[None] if poly.ndim == 2 else poly
+    if poly.ndim == 2:  # one polygon: the same arithmetic without the polygon axis
+        e = np.concatenate((poly[1:], poly[:1])) - poly
+        n1 = np.empty_like(e)
+        n1[:, 0], n1[:, 1] = e[:, 1], -e[:, 0]
+        n1 /= np.maximum(np.sqrt(n1[:, 0] * n1[:, 0] + n1[:, 1] * n1[:, 1]), 1e-12)[:, None]
+        c1 = n1[:, 0] * poly[:, 0] + n1[:, 1] * poly[:, 1]
+        return (pts @ n1.T - c1).max(axis=1)
+    polys = poly
     nxt = (np.arange(polys.shape[1]) + 1) % polys.shape[1]
     e = polys[:, nxt] - polys
     n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     c = np.sum(n * polys, axis=-1)  # (P, H)
     P, H = c.shape
-    d = (pts @ n.reshape(P * H, 2).T - c.reshape(-1)).reshape(len(pts), P, H).max(axis=2)
-    return d[:, 0] if poly.ndim == 2 else d
+    return (pts @ n.reshape(P * H, 2).T - c.reshape(-1)).reshape(len(pts), P, H).max(axis=2)
 
 
 def _retract(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -467,17 +523,24 @@ def _retract(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 
 def _delta_matrix(delta: np.ndarray) -> np.ndarray:
-    """4x4 ``[R(w), v]`` of delta = (v, w) (Rodrigues)."""
-    w = delta[3:]
-    th = float(np.sqrt(w @ w))
-    Kx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    D = np.eye(4)
+    """4x4 ``[R(w), v]`` of delta = (v, w) (Rodrigues), in Python floats (six numbers: no array overhead)."""
+    vx, vy, vz, wx, wy, wz = (float(c) for c in delta[:6])
+    th = math.sqrt(wx * wx + wy * wy + wz * wz)
     if th < 1e-9:
-        D[:3, :3] += Kx
+        a, b = 1.0, 0.0
     else:
-        D[:3, :3] += np.sin(th) / th * Kx + (1.0 - np.cos(th)) / th**2 * (Kx @ Kx)
-    D[:3, 3] = delta[:3]
-    return D
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th**2
+    # R = I + a [w]x + b [w]x^2, with [w]x^2 = w w^T - |w|^2 I
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    return np.array(
+        [
+            [1.0 + b * (-yy - zz), -a * wz + b * xy, a * wy + b * xz, vx],
+            [a * wz + b * xy, 1.0 + b * (-xx - zz), -a * wx + b * yz, vy],
+            [-a * wy + b * xz, a * wx + b * yz, 1.0 + b * (-xx - yy), vz],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def silhouette_residuals(
@@ -497,40 +560,45 @@ def silhouette_residuals(
     R, t = T[:3, :3], T[:3, 3]
     X = corners @ R.T + t  # (8, 3) camera frame
     iz = 1.0 / X[:, 2]
-    x, y = X[:, 0] * iz, X[:, 1] * iz
-    uv = np.empty((len(X), 2))
-    uv[:, 0] = K.fx * x + K.cx
-    uv[:, 1] = K.fy * y + K.cy
+    xy = X[:, :2] * iz[:, None]  # normalised image coordinates
+    focal = np.array([K.fx, K.fy])
+    uv = xy * focal + (K.cx, K.cy)
     order = _hull_order(uv)
+    nxt = np.concatenate((order[1:], order[:1]))
     poly = uv[order]
-    nxt = np.append(order[1:], order[0])
     e = uv[nxt] - poly  # edge i: hull vertex i -> i + 1
     length = np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-12)
     nrm = e[:, ::-1] / length[:, None]
     nrm[:, 1] *= -1.0  # outward normal (e_v, -e_u) / |e| of the CCW hull
     dist = contour_px @ nrm.T - (nrm * poly).sum(axis=1)  # (M, H)
     k = np.argmax(dist, axis=1)
-    f = dist.max(axis=1)
+    f = dist[np.arange(len(k)), k]  # the max
+    # d (u, v) / d delta of every corner: (8, 2, 6 or 7)
+    n = 7 if with_scale else 6
+    Jc = np.empty((len(X), 2, n))
+    A = Jc[:, :, :3]  # d (u, v) / d X_camera, times R (the v columns)
+    np.multiply((iz[:, None] * focal)[:, :, None], R[:2] - xy[:, :, None] * R[2], out=A)
+    # w columns: d (a . (w x c)) / d w = c x a, by the Levi-Civita symbol (each term +-c_j a_k, in order)
+    Jc[:, :, 3:6] = np.einsum("mjk,ij,irk->irm", _LEVI_CIVITA, corners, A)
+    if with_scale:  # log s: the corners scale about the object origin
+        Jc[:, :, 6] = (A * corners[:, None, :]).sum(axis=2)
+    # per hull edge: its first vertex, direction, normal, length and the (u, v) Jacobians of its
+    # two vertices, gathered at once for the residuals' active edges
+    H = len(order)
+    edges = np.concatenate(
+        (poly, e, nrm, length[:, None], Jc[order].reshape(H, 2 * n), Jc[nxt].reshape(H, 2 * n)), axis=1
+    )[k]
     # d f / d (vertex k), d f / d (vertex k + 1) of f = cross(e, b - P_k) / |e|
-    d = contour_px - poly[k]
-    lk = length[k][:, None]
+    d = contour_px - edges[:, 0:2]
+    e_k, lk = edges[:, 2:4], edges[:, 6:7]
     de = d[:, ::-1].copy()
     de[:, 0] *= -1.0  # d cross(e, d) / d e = (-d_v, d_u)
-    dfde = (de - f[:, None] * e[k] / lk) / lk
-    df0 = -dfde - nrm[k]
-    # d (u, v) / d delta of every corner: (8, 2, 6 or 7)
-    Jc = np.empty((len(X), 2, 7 if with_scale else 6))
-    A = Jc[:, :, :3]  # d (u, v) / d X_camera, times R (the v columns)
-    np.multiply((K.fx * iz)[:, None], R[0] - x[:, None] * R[2], out=A[:, 0])
-    np.multiply((K.fy * iz)[:, None], R[1] - y[:, None] * R[2], out=A[:, 1])
-    c = corners[:, None, :]  # w columns: d (a . (w x c)) / d w = c x a
-    Jc[:, :, 3] = c[..., 1] * A[..., 2] - c[..., 2] * A[..., 1]
-    Jc[:, :, 4] = c[..., 2] * A[..., 0] - c[..., 0] * A[..., 2]
-    Jc[:, :, 5] = c[..., 0] * A[..., 1] - c[..., 1] * A[..., 0]
-    if with_scale:  # log s: the corners scale about the object origin
-        Jc[:, :, 6] = (A * c).sum(axis=2)
-    J0, J1 = Jc[order[k]], Jc[nxt[k]]
-    J = df0[:, :1] * J0[:, 0] + df0[:, 1:] * J0[:, 1] + dfde[:, :1] * J1[:, 0] + dfde[:, 1:] * J1[:, 1]
+    coef = np.empty((len(f), 4))  # (d f / d P_k, d f / d P_k+1) per residual
+    dfde = coef[:, 2:]
+    np.divide(de - f[:, None] * e_k / lk, lk, out=dfde)
+    np.subtract(-dfde, edges[:, 4:6], out=coef[:, :2])
+    # the four terms of each residual's chain rule, summed in order
+    J = np.einsum("mi,mij->mj", coef, edges[:, 7:].reshape(len(f), 4, n))
     return f, J
 
 
@@ -610,7 +678,7 @@ def _gauss_newton(
     T = np.asarray(T_init, dtype=np.float64).copy()
     scale = 1.0
     half = model.half
-    corners = model.target.corners()
+    corners = model.corners
     b = np.asarray(contour_px, dtype=np.float64)
     if len(b) > params.max_boundary:
         b = b[:: int(np.ceil(len(b) / params.max_boundary))]
@@ -621,7 +689,7 @@ def _gauss_newton(
     k_d = params.huber_k / params.sigma_depth
     k_s = params.huber_px / params.sigma_px
     n = 7 if with_scale else 6
-    ridge = 1e-6 / n * np.eye(n)
+    ridge = 1e-6 / n  # times the trace of H, on its diagonal
     H = np.eye(n)
     resting = False
     for _ in range(params.iterations):
@@ -652,17 +720,18 @@ def _gauss_newton(
             Jc, rc = _resting_residuals(T, scale * half, support, params.resting_sigma, with_scale)
             H += Jc.T @ Jc
             grad += Jc.T @ rc
-        H += np.trace(H) * ridge
+        H.flat[:: n + 1] += np.trace(H) * ridge
         try:
             delta = -np.linalg.solve(H, grad)
         except np.linalg.LinAlgError:
             break
-        if not np.all(np.isfinite(delta)):
+        step = delta.tolist()
+        if not all(math.isfinite(v) for v in step):
             break
-        T = T @ _delta_matrix(delta[:6])
+        T = T @ _delta_matrix(delta)
         if with_scale:
-            scale *= float(np.exp(np.clip(delta[6], -0.2, 0.2)))
-        if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:]) < 1e-5:
+            scale *= math.exp(min(max(step[6], -0.2), 0.2))
+        if math.hypot(*step[:3]) < 1e-5 and math.hypot(*step[3:]) < 1e-5:  # (w and log s)
             break
     return T, scale, H
 
@@ -702,11 +771,7 @@ def _resting_residuals(
     n, d = support
     m = T[:3, :3].T @ n
     axis = int(np.argmax(np.abs(m)))
-    others = [a for a in range(3) if a != axis]
-    c = np.zeros((4, 3))
-    c[:, axis] = -np.sign(m[axis]) * half[axis]
-    c[:, others[0]] = half[others[0]] * np.array([1.0, 1.0, -1.0, -1.0])
-    c[:, others[1]] = half[others[1]] * np.array([1.0, -1.0, 1.0, -1.0])
+    c = (-np.sign(m[axis]) * half[axis]) * _BOTTOM_AXIS[axis] + half * _BOTTOM_SIGNS[axis]
     r = (c @ T[:3, :3].T + T[:3, 3]) @ n + d
     J = np.empty((4, 7 if with_scale else 6))
     J[:, :3] = m
@@ -716,15 +781,35 @@ def _resting_residuals(
     return J / sigma, r / sigma
 
 
+def _bottom_patterns() -> tuple[np.ndarray, np.ndarray]:
+    """Per normal axis a: (4, 3) one-hot columns of a, and the (4, 3) sign patterns of the other two axes."""
+    one = np.zeros((3, 4, 3))
+    signs = np.zeros((3, 4, 3))
+    for a in range(3):
+        others = [b for b in range(3) if b != a]
+        one[a, :, a] = 1.0
+        signs[a, :, others[0]] = [1.0, 1.0, -1.0, -1.0]
+        signs[a, :, others[1]] = [1.0, -1.0, 1.0, -1.0]
+    return one, signs
+
+
+_BOTTOM_AXIS, _BOTTOM_SIGNS = _bottom_patterns()
+
+
 def surface_fit(points: np.ndarray, model: BlockModel, T_camera_object: np.ndarray, max_dist: float) -> Fit:
     """Fitness/RMSE of ``points`` against the block surface at a pose (exact box distance, m)."""
     Tinv = invert(T_camera_object)
-    p = np.asarray(points, dtype=np.float64) @ Tinv[:3, :3].T + Tinv[:3, 3]
-    sd, _ = box_sdf(p, model.half)
+    p = Tinv[:3, :3] @ np.asarray(points, dtype=np.float64).T  # (3, N): object frame, contiguous rows
+    p += Tinv[:3, 3][:, None]
+    q = np.abs(p) - model.half[:, None]  # the distance of box_sdf, on rows of coordinates
+    qp = np.maximum(q, 0.0)
+    sd = np.sqrt(qp[0] * qp[0] + qp[1] * qp[1] + qp[2] * qp[2]) + np.minimum(
+        np.maximum(np.maximum(q[0], q[1]), q[2]), 0.0
+    )
     inl = np.abs(sd) < max_dist
-    n = int(inl.sum())
+    n = int(np.count_nonzero(inl))
     rmse = float(np.sqrt(np.mean(sd[inl] ** 2))) if n else float("nan")
-    return Fit(T_camera_object, n / max(len(p), 1), rmse, n, "refine")
+    return Fit(T_camera_object, n / max(p.shape[1], 1), rmse, n, "refine")
 
 
 def outer_contour(mask: np.ndarray, offset: tuple[int, int] = (0, 0)) -> np.ndarray:
@@ -771,43 +856,50 @@ def depth_support(
     ``depth`` reads ``depth_unit`` times the true depth (the depth scale): it is
     divided where it is read.
     """
-    keep = model.visible_mask(T_camera_object, cos_min=0.05) & model.interior(inset)
-    p = model.points[keep] @ T_camera_object[:3, :3].T + T_camera_object[:3, 3]
+    p = model.visible_interior_points(T_camera_object, 0.05, inset) @ T_camera_object[:3, :3].T
+    p += T_camera_object[:3, 3]
     p = p[p[:, 2] > 1e-3]
     if len(p) == 0:
         return 0.0, 0
-    uv = np.round(K.project(p)).astype(np.int64)
+    uv = np.round(project(K, p)).astype(np.int64)
     h, w = depth.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
     uv, p = uv[inside], p[inside]
     # the 5x5 neighbourhood of each sample's pixel: a thin face seen at a grazing angle
     # projects within a pixel of the silhouette edge, and the depth image may sit 1-2 px
     # off the colour one (a 2 mm fit error on a 4 mm side face reads the table otherwise)
-    uu = np.clip(uv[:, None, 0] + _NB_DU[None, :], 0, w - 1)
-    vv = np.clip(uv[:, None, 1] + _NB_DV[None, :], 0, h - 1)
-    zm = depth[vv, uu]
+    # (25, N): neighbour by sample, so the per-sample reductions run across contiguous rows
+    u0, v0 = uv[:, 0], uv[:, 1]
+    if len(uv) and min(u0.min(), v0.min()) >= _NB_R and u0.max() < w - _NB_R and v0.max() < h - _NB_R:
+        flat = (_NB_DV * w + _NB_DU)[:, None] + (v0 * w + u0)[None, :]  # no neighbour off the image
+    else:
+        flat = np.clip(v0[None, :] + _NB_DV[:, None], 0, h - 1) * w + np.clip(
+            u0[None, :] + _NB_DU[:, None], 0, w - 1
+        )
+    zm = np.ravel(depth)[flat]
     if depth_unit != 1.0:
         zm = zm / np.float32(depth_unit)
-    znb = zm - p[:, 2:3]  # (N, 9) measured minus model depth
+    znb = zm - p[:, 2]  # (25, N) measured minus model depth
     valid = ~np.isnan(znb)
-    ok = valid.any(axis=1)
-    znb, valid = znb[ok], valid[ok]
-    near_model = np.where(valid, np.abs(znb), np.inf).min(axis=1) < tol
-    dz = znb[:, _NB_CENTRE].copy()  # the pixel itself, else the median of its valid neighbours
-    centre_nan = ~valid[:, _NB_CENTRE]
+    ok = valid.any(axis=0)
+    if not ok.all():
+        znb, valid, uv = znb[:, ok], valid[:, ok], uv[ok]
+    near_model = np.fmin.reduce(np.abs(znb), axis=0) < tol  # the nearest valid neighbour (NaN skipped)
+    dz = znb[_NB_CENTRE].copy()  # the pixel itself, else the median of its valid neighbours
+    centre_nan = ~valid[_NB_CENTRE]
     if np.any(centre_nan):
-        srt = np.sort(znb[centre_nan], axis=1)  # NaNs last; the median of the valid ones (nanmedian)
-        cnt = valid[centre_nan].sum(axis=1)
+        srt = np.sort(znb[:, centre_nan].T, axis=1)  # NaNs last; the median of the valid ones (nanmedian)
+        cnt = valid[:, centre_nan].sum(axis=0)
         r = np.arange(len(srt))
         dz[centre_nan] = 0.5 * (srt[r, (cnt - 1) // 2] + srt[r, cnt // 2])
     confirmed = np.count_nonzero(near_model)
     # free space where the model says "solid"
-    refuted = ~near_model & (np.where(valid, znb, np.inf).min(axis=1) >= tol)
+    refuted = ~near_model & (np.fmin.reduce(znb, axis=0) >= tol)
     if mask is not None:  # the segmented object itself in front of the model's faces: a bigger object
-        u, v = uv[ok, 0] - offset[0], uv[ok, 1] - offset[1]
+        u, v = uv[:, 0] - offset[0], uv[:, 1] - offset[1]
         inside = (u >= 0) & (u < mask.shape[1]) & (v >= 0) & (v < mask.shape[0])
         own = np.zeros(len(dz), dtype=bool)
-        own[inside] = mask[v[inside], u[inside]]
+        own[inside] = np.ravel(mask)[v[inside] * mask.shape[1] + u[inside]]
         refuted |= ~near_model & (dz <= -tol) & own
     n = int(confirmed + np.count_nonzero(refuted))  # other nearer surfaces (occluders) do not count
     if n == 0:

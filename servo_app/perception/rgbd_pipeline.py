@@ -74,8 +74,9 @@ from servo_app.perception.cold_regions import (
     frame_support,
     grow_box,
 )
-from servo_app.perception.colour_model import TargetColour
+from servo_app.perception.colour_model import Chroma, TargetColour, chromaticity
 from servo_app.perception.depth_scale import DepthScaleMemory, depth_scale_from_height
+from servo_app.perception.fast_arrays import masked_pixels, median, nonzero_yx, project
 from servo_app.perception.footprint_split import footprint_pieces
 from servo_app.perception.mask_edges import settle_boundary
 from servo_app.perception.model_check import RANK_FIT, check_block, fit_acceptable
@@ -161,6 +162,7 @@ class _Result:
     colour_distance: float = math.inf  # rg distance of the mask's median colour to the target's
     unchecked: bool = False  # not registered: the frame's registration budget was spent
     frame_depth_scale: tuple[float, float] = (math.nan, math.nan)  # this frame's own k, sigma_k
+    chroma: Chroma | None = None  # chromaticity of the window of ``mask`` (``colour_model.chromaticity``)
 
 
 def _index(frame: object) -> object:
@@ -317,7 +319,7 @@ class RGBDPipeline:
         for mask in masks:
             if mask.shape != frame.depth.shape:
                 return ObjectPose.not_found(f"bad_mask: mask shape {mask.shape} != image {frame.depth.shape}")
-            ys, xs = np.nonzero(mask)
+            ys, xs = nonzero_yx(mask)
             if len(ys) < p.segmentation.min_mask_area_px:
                 failures.append(_Result(reason=f"empty_mask: {len(ys)} px", mask_area=len(ys)))
                 continue
@@ -401,7 +403,7 @@ class RGBDPipeline:
         c = self.model.silhouette_corners(T)
         if np.any(c[:, 2] <= 0.02):
             return None
-        uv = K.project(c)
+        uv = project(K, c)
         x0, y0 = uv.min(axis=0)
         x1, y1 = uv.max(axis=0)
         return grow_box(
@@ -509,21 +511,29 @@ class RGBDPipeline:
         a square of half-width r is the hull of the corners shifted by (+-r, +-r).
         All True when a corner is behind the camera or the hull misses the ROI.
         """
+        return self._silhouettes(T, K, roi, (grow,))[0]
+
+    def _silhouettes(
+        self, T: np.ndarray, K: Intrinsics, roi: Roi, grow: tuple[bool, ...]
+    ) -> list[np.ndarray]:
+        """``_silhouette`` for each of ``grow``, from one projection of the corners."""
         x0, y0, x1, y1 = roi
         c = self.model.silhouette_corners(T)
         if np.any(c[:, 2] <= 1e-3):
-            return np.ones((y1 - y0, x1 - x0), dtype=bool)
-        uv = K.project(c) - (x0, y0)
-        if grow:
-            size = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
-            r = int(self.params.tracking.focus_margin * size + self.params.tracking.roi_margin_px)
-            uv = (uv[:, None, :] + r * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])).reshape(-1, 2)
-        m = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
-        hull = cv2.convexHull(np.round(uv * 4).astype(np.int32))
-        cv2.fillConvexPoly(m, hull, 1, lineType=cv2.LINE_8, shift=2)
-        if not m.any():
-            return np.ones(m.shape, dtype=bool)
-        return m.view(bool)
+            return [np.ones((y1 - y0, x1 - x0), dtype=bool) for _ in grow]
+        uv0 = project(K, c) - (x0, y0)
+        out = []
+        for g in grow:
+            uv = uv0
+            if g:
+                size = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
+                r = int(self.params.tracking.focus_margin * size + self.params.tracking.roi_margin_px)
+                uv = (uv[:, None, :] + r * np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]])).reshape(-1, 2)
+            m = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+            hull = cv2.convexHull(np.round(uv * 4).astype(np.int32))
+            cv2.fillConvexPoly(m, hull, 1, lineType=cv2.LINE_8, shift=2)
+            out.append(m.view(bool) if m.any() else np.ones(m.shape, dtype=bool))
+        return out
 
     def _track_predicted(
         self, frame: Frame, cue: TargetCue, roi: Roi, T_prev: np.ndarray, timings: dict[str, float]
@@ -535,26 +545,30 @@ class RGBDPipeline:
         x0, y0, x1, y1 = roi
         color = frame.color[y0:y1, x0:x1]
         depth = frame.depth[y0:y1, x0:x1]  # type: ignore[index]
-        depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.nan).astype(np.float32)
+        depth = np.where((depth > p.depth_min_m) & (depth < p.depth_max_m), depth, np.float32(np.nan))
+        depth = depth.astype(np.float32, copy=False)
         z = self.model.silhouette_corners(T_prev)[:, 2]
+        chroma = chromaticity(color)  # for the cue, the mask's colour check and the colour learning
+        silhouette, focus = self._silhouettes(T_prev, K, roi, (False, True))
         mask = predicted_mask(
             cue,
             color,
             depth,
             (x0, y0),
-            self._silhouette(T_prev, K, roi, grow=False),
-            self._silhouette(T_prev, K, roi, grow=True),
+            silhouette,
+            focus,
             (float(z.min()), float(z.max())),
             p.tracking.depth_margin_m,
+            chroma,
         )
         _add(timings, "predict", t0)
         return self._pose_from_mask(
-            frame, mask, (x0, y0), color, depth, T_prev, timings, cue.plane, split=False
+            frame, mask, (x0, y0), color, depth, T_prev, timings, cue.plane, split=False, chroma=chroma
         )
 
     def _no_candidate(self, seg, K: Intrinsics) -> _Result:
         """Why a region gave no candidate: target colour at the image border, else nothing block-like."""
-        ys, xs = np.nonzero(seg.target_cells)
+        ys, xs = nonzero_yx(seg.target_cells)
         if len(ys):
             c = seg.grid.cell
             ox, oy = seg.grid.origin
@@ -614,10 +628,12 @@ class RGBDPipeline:
         plane: Plane | None,
         allow_global: bool = False,
         split: bool = True,
+        chroma: Chroma | None = None,
     ) -> _Result:
         """Everything after segmentation, on a window (``mask``, colour, depth) at ``origin`` (x, y).
 
         ``plane``: the frame's support plane (for the depth scale), None if none was found.
+        ``chroma``: ``chromaticity(wcolor)`` when the caller has it already.
 
         ``allow_global``: try FPFH+RANSAC when the model-aware starts fail validation.
         ``split``: when the mask spans more than one block, split it at depth steps
@@ -629,11 +645,11 @@ class RGBDPipeline:
         h, w = mask.shape
         t0 = time.perf_counter()
         area = int(np.count_nonzero(mask))
-        res = _Result(mask=mask, roi=(ox, oy, ox + w, oy + h), mask_area=area)
+        res = _Result(mask=mask, roi=(ox, oy, ox + w, oy + h), mask_area=area, chroma=chroma)
 
         def piece_pose(piece: np.ndarray) -> _Result:
             return self._pose_from_mask(
-                frame, piece, origin, wcolor, wdepth, T_track, timings, plane, split=False
+                frame, piece, origin, wcolor, wdepth, T_track, timings, plane, split=False, chroma=chroma
             )
 
         def split_retry(whole: np.ndarray, failed: _Result) -> _Result:
@@ -644,7 +660,7 @@ class RGBDPipeline:
             return self._split_and_retry(whole, wdepth, timings, failed, piece_pose, footprints)
 
         res.retry = lambda: self._pose_from_mask(  # the global fallback, if every candidate fails
-            frame, mask, origin, wcolor, wdepth, T_track, timings, plane, allow_global=True
+            frame, mask, origin, wcolor, wdepth, T_track, timings, plane, allow_global=True, chroma=chroma
         )
         if area < p.segmentation.min_mask_area_px:
             res.reason = f"empty_mask: {area} px"
@@ -680,7 +696,7 @@ class RGBDPipeline:
         if len(zs) < p.registration.min_points:
             res.reason, res.rank = f"too_few_points: {len(zs)} depth pixels in the mask", 1
             return res
-        z_med = float(np.median(zs))
+        z_med = median(zs)
         s = sorted(self.target.size)
         px_per_m2 = K.fx * K.fy / z_med**2
         a_min = 0.5 * s[0] * s[1] * px_per_m2
@@ -710,8 +726,12 @@ class RGBDPipeline:
         if len(pts) < p.registration.min_points:
             res.reason, res.rank = f"too_few_points: {len(pts)} cloud points", 4
             return res
-        ext = spatial_extent(pts)
-        if ext > self.seg_params.extent_factor * float(np.linalg.norm(self.target.size)):
+        max_ext = self.seg_params.extent_factor * float(np.linalg.norm(self.target.size))
+        box = np.ascontiguousarray(pts.T)
+        box = box.max(axis=1) - box.min(axis=1)
+        # the trimmed spread along any axis is at most the diagonal of the cloud's box: measured only above it
+        ext = spatial_extent(pts) if not float(np.sqrt(box @ box)) <= max_ext else 0.0
+        if ext > max_ext:
             res.reason, res.rank = f"size_mismatch: segment spans {1000 * ext:.0f} mm", 4
             if split:  # e.g. a similar-coloured object in front of the block: split at depth steps
                 return split_retry(mask, res)
@@ -728,9 +748,10 @@ class RGBDPipeline:
             hyps = face_hypotheses(pts, self.model)[: p.registration.hypotheses]
         t0 = _add(timings, "init", t0)
         best: tuple[float, Fit, float] | None = None
-        src = to_o3d(pts[:: max(1, math.ceil(len(pts) / p.registration.icp_max_points))])
+        icp_pts = pts[:: max(1, math.ceil(len(pts) / p.registration.icp_max_points))]
+        src = to_o3d(icp_pts) if T_track is None else None  # tracking registers by the refinement alone
         for T0 in hyps:
-            if T_track is None:
+            if src is not None:
                 fit = icp(src, self.model, T0, p.registration)
             else:  # tracking: the refinement below registers from the re-centred previous pose
                 best = (1.0, Fit(T0, 0.0, math.nan, 0, "track"), 1.0)  # scored after refining
@@ -750,7 +771,7 @@ class RGBDPipeline:
                 iterations=p.registration.ransac_iterations,
             )
             if T_g is not None:
-                fit = icp(src, self.model, T_g, p.registration)
+                fit = icp(to_o3d(icp_pts) if src is None else src, self.model, T_g, p.registration)
                 fit = Fit(fit.T_camera_object, fit.fitness, fit.rmse, fit.inliers, "ransac+icp")
                 iou = silhouette_iou(self.model, fit.T_camera_object, K, mask, (ox, oy), frame.depth)
                 score = iou * fit.fitness / (1.0 + fit.rmse / p.registration.huber_k_m)
@@ -811,7 +832,10 @@ class RGBDPipeline:
             if verdict.fit_failed and split:  # the mask may hold a similar-coloured neighbour too
                 return split_retry(mask, res)
             return res
-        off = self.colour.region_offset(wcolor[mask])
+        if chroma is None:
+            off = self.colour.region_offset(masked_pixels(wcolor, mask))
+        else:
+            off = self.colour.chroma_offset(chroma, mask)
         res.colour_distance = off.distance
         v = p.validation
         why = (
@@ -965,8 +989,18 @@ class RGBDPipeline:
         Every 4th pixel in u and v: a plane's least-squares fit needs far fewer points than the window has.
         """
         p = self.params
-        ring = ~(cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0)
-        pts = backproject(wdepth, K, ring, (p.depth_min_m, p.depth_max_m), step=4, offset=origin)
+        step, r = 4, 3  # the sampling step; the ring leaves out pixels within r of the mask (7 x 7 dilation)
+        h, w = mask.shape
+        ring = np.zeros(mask.shape, dtype=bool)  # only the pixels ``backproject`` samples are set
+        ring[::step, ::step] = True
+        m8 = mask.view(np.uint8)
+        bx, by, bw, bh = cv2.boundingRect(m8)  # the dilation changes only the mask's box grown by r
+        x0, y0, x1, y1 = max(0, bx - r), max(0, by - r), min(w, bx + bw + r), min(h, by + bh + r)
+        sx, sy = -(-x0 // step) * step, -(-y0 // step) * step  # the first sampled column and row in it
+        if sx < x1 and sy < y1:
+            near = cv2.dilate(m8[y0:y1, x0:x1], np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+            ring[sy:y1:step, sx:x1:step] = near[sy - y0 :: step, sx - x0 :: step] == 0
+        pts = backproject(wdepth, K, ring, (p.depth_min_m, p.depth_max_m), step=step, offset=origin)
         return refit_plane(pts, plane, tol=p.regions.plane_tol_m)
 
     def _model_of_size(self, scale: float) -> BlockModel:
@@ -990,7 +1024,7 @@ class RGBDPipeline:
         c = self.model.silhouette_corners(T)
         if np.any(c[:, 2] <= 1e-3):
             return 0.0
-        uv = K.project(c)
+        uv = project(K, c)
         return float(np.max(uv.max(axis=0) - uv.min(axis=0)))
 
     def _confirmed(self, frame: Frame, r: _Result) -> None:
@@ -1004,7 +1038,7 @@ class RGBDPipeline:
             return
         x0, y0, _, _ = r.roi
         h, w = r.mask.shape
-        self.colour.learn_mask(frame.color[y0 : y0 + h, x0 : x0 + w], r.mask)
+        self.colour.learn_mask(frame.color[y0 : y0 + h, x0 : x0 + w], r.mask, r.chroma)
 
     def _store_debug(self, r: _Result | None, rois: list[Roi], mode: str, shape: tuple[int, int]) -> None:
         if not self.keep_debug:

@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from drivers.types import Intrinsics
+from servo_app.perception.fast_arrays import nonzero_yx
 from servo_app.perception.features import CellGrid, FeatureScales, cell_grid, feature_scales, pixel_features
 from servo_app.perception.ncut import NcutParams, grid_graph, recursive_ncut
 from servo_app.perception.target_cue import TargetCue
@@ -69,7 +70,7 @@ class Candidate:
 
     def bbox_px(self) -> tuple[int, int, int, int]:
         """(x0, y0, x1, y1) pixel box of the candidate cells in the full frame (x1, y1 exclusive)."""
-        ys, xs = np.nonzero(self.cells)
+        ys, xs = nonzero_yx(self.cells)
         c = self.grid.cell
         ox, oy = self.grid.origin
         return ox + xs.min() * c, oy + ys.min() * c, ox + (xs.max() + 1) * c, oy + (ys.max() + 1) * c
@@ -100,16 +101,20 @@ def _cell_points(grid: CellGrid, K: Intrinsics) -> np.ndarray:
 
 def spatial_extent(p: np.ndarray, trim: float = 5.0) -> float:
     """Largest spread (m) of 3D points along their principal axes (``trim``-percentile to 100 - ``trim``)."""
-    p = p[np.isfinite(p).all(axis=1)]
-    if len(p) < 3:
+    q = np.array(np.asarray(p).T, dtype=np.float64, order="C")  # (3, N) copy: contiguous coordinate rows
+    if not np.isfinite(q).all():
+        q = q[:, np.isfinite(q).all(axis=0)]
+    n = q.shape[1]
+    if n < 3:
         return 0.0
-    q = p - p.mean(axis=0)
-    _, vecs = np.linalg.eigh(q.T @ q)  # principal axes (the right singular vectors of q)
-    proj = np.sort(q @ vecs, axis=0)
-    pos = np.array([trim, 100.0 - trim]) / 100.0 * (len(p) - 1)  # np.percentile, linear interpolation
+    q -= (q.sum(axis=1) / n)[:, None]
+    _, vecs = np.linalg.eigh(q @ q.T)  # principal axes (the right singular vectors of q)
+    proj = vecs.T @ q  # (3, N) coordinates along the axes
+    pos = np.array([trim, 100.0 - trim]) / 100.0 * (n - 1)  # np.percentile, linear interpolation
     k = np.floor(pos).astype(np.int64)
-    k1 = np.minimum(k + 1, len(p) - 1)
-    lo, hi = proj[k] + (pos - k)[:, None] * (proj[k1] - proj[k])
+    k1 = np.minimum(k + 1, n - 1)
+    proj.partition(np.unique(np.concatenate([k, k1])), axis=1)  # only these order statistics
+    lo, hi = (proj[:, k] + (pos - k) * (proj[:, k1] - proj[:, k])).T
     return float(np.max(hi - lo))
 
 
@@ -487,7 +492,7 @@ def refine_masks(
         if like is not None:
             mask |= per_px & like
         else:
-            ys, xs = np.nonzero(per_px)
+            ys, xs = nonzero_yx(per_px)
             f = pixel_features(col[ys, xs][None], dep[ys, xs][None], cand.scales)[0]
             mask[ys, xs] = _nearest_inside(f, in_means, out_means)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4)
@@ -580,17 +585,48 @@ def occluded_contour(
     if len(contour) == 0:
         return np.zeros(0, dtype=bool)
     h, w = mask.shape
-    u = np.clip(np.round(contour[:, 0]).astype(int), 0, w - 1)
-    v = np.clip(np.round(contour[:, 1]).astype(int), 0, h - 1)
-    offs = np.arange(-radius, radius + 1)
-    uu = np.clip(u[:, None, None] + offs[None, None, :], 0, w - 1)
-    vv = np.clip(v[:, None, None] + offs[None, :, None], 0, h - 1)
-    z = depth[vv, uu].reshape(len(u), -1)
-    inside = mask[vv, uu].reshape(len(u), -1)
-    z_in = _nan_quantile(np.where(inside, z, np.nan), 0.5)
-    z_out = _nan_quantile(np.where(~inside, z, np.nan), 0.25)
+    u = np.minimum(np.maximum(np.round(contour[:, 0]).astype(int), 0), w - 1)  # (np.clip is slower)
+    v = np.minimum(np.maximum(np.round(contour[:, 1]).astype(int), 0), h - 1)
+    # the (2 radius + 1)^2 square around each pixel (one column per contour pixel); the edge pixels
+    # repeated beyond the border (as clipping the coordinates would), read from padded copies
+    r = radius
+    offs = np.arange(-r, r + 1)
+    wp = w + 2 * r
+    flat = (offs[:, None] * wp + offs[None, :]).reshape(-1, 1) + ((v + r) * wp + (u + r))[None, :]
+    pad = cv2.BORDER_REPLICATE
+    zsrc = depth if depth.dtype in (np.float32, np.float64) else np.asarray(depth, dtype=np.float64)
+    z = cv2.copyMakeBorder(zsrc, r, r, r, r, pad).ravel()[flat]
+    inside = cv2.copyMakeBorder(np.asarray(mask, dtype=np.uint8), r, r, r, r, pad).ravel()[flat].view(bool)
+    # a pixel can be occluded only if its nearest outside depth is nearer than its farthest inside
+    # one minus ``step`` (the quantiles lie between the extremes): the quantiles only for those
     with np.errstate(invalid="ignore"):
-        return z_out < z_in - step  # NaN (no depth on a side): not occluded
+        z_max_in = np.fmax.reduce(np.where(inside, z, np.nan), axis=0)  # NaN: none
+        z_min_out = np.fmin.reduce(np.where(inside, np.nan, z), axis=0)
+        maybe = np.flatnonzero(z_min_out < z_max_in - step)
+    occluded = np.zeros(len(u), dtype=bool)
+    if len(maybe) == 0:
+        return occluded
+    z, inside = z[:, maybe].T, inside[:, maybe].T  # (n, (2 radius + 1)^2)
+    with np.errstate(invalid="ignore"):
+        positive = not np.any(z <= 0)
+    if positive:  # one sort: outside depths negated (first), then inside depths, then NaN
+        key = np.where(inside, z, -z)
+        key.sort(axis=1)
+        finite = np.isfinite(z)
+        n_in = np.count_nonzero(finite & inside, axis=1)
+        n_out = np.count_nonzero(finite, axis=1) - n_in
+        rows = np.arange(len(maybe))
+        last = key.shape[1] - 1
+        k_in = np.minimum(np.maximum(np.floor(0.5 * (n_in - 1)).astype(int), 0), last)
+        k_out = np.minimum(np.maximum(np.floor(0.25 * (n_out - 1)).astype(int), 0), last)
+        z_in = np.where(n_in > 0, key[rows, np.minimum(n_out + k_in, last)], np.nan)
+        z_out = np.where(n_out > 0, -key[rows, np.maximum(n_out - 1 - k_out, 0)], np.nan)
+    else:
+        z_in = _nan_quantile(np.where(inside, z, np.nan), 0.5)
+        z_out = _nan_quantile(np.where(~inside, z, np.nan), 0.25)
+    with np.errstate(invalid="ignore"):
+        occluded[maybe] = z_out < z_in - step  # NaN (no depth on a side): not occluded
+    return occluded
 
 
 def _nan_quantile(x: np.ndarray, q: float) -> np.ndarray:

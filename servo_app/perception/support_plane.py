@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.types import Intrinsics
+from servo_app.perception.fast_arrays import rows_mean
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,7 @@ def reuse_plane(
 
 def _finite_rows(p: np.ndarray) -> np.ndarray:
     """The rows of ``p`` (N, 3) without NaN or inf (``p`` itself when all are finite)."""
-    ok = np.isfinite(p).all(axis=1)
+    ok = np.isfinite(p[:, 0]) & np.isfinite(p[:, 1]) & np.isfinite(p[:, 2])  # (faster than all(axis=1))
     return p if ok.all() else p[ok]
 
 
@@ -101,7 +102,7 @@ def _least_squares_plane(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     matrix (the last right singular vector of the centred points, without their SVD);
     its sign is arbitrary.
     """
-    centre = q.mean(axis=0)
+    centre = rows_mean(q)
     c = q - centre
     _, vecs = np.linalg.eigh(c.T @ c)
     return centre, vecs[:, 0]
@@ -112,9 +113,11 @@ def cell_points(z: np.ndarray, cell: int, K: Intrinsics, origin: tuple[int, int]
     gh, gw = z.shape
     u = origin[0] + (np.arange(gw) + 0.5) * cell - 0.5
     v = origin[1] + (np.arange(gh) + 0.5) * cell - 0.5
-    uu, vv = np.meshgrid(u, v)
-    zz = z.astype(np.float64)
-    return np.stack([(uu - K.cx) / K.fx * zz, (vv - K.cy) / K.fy * zz, zz], axis=-1)
+    out = np.empty((gh, gw, 3))
+    out[..., 2] = z
+    np.multiply(((u - K.cx) / K.fx)[None, :], out[..., 2], out=out[..., 0])
+    np.multiply(((v - K.cy) / K.fy)[:, None], out[..., 2], out=out[..., 1])
+    return out
 
 
 def fit_support_plane(

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.types import Intrinsics
-from servo_app.perception.colour_model import SceneColour
+from servo_app.perception.colour_model import Chroma, SceneColour
 from servo_app.perception.support_plane import Plane
 
 
@@ -50,8 +50,16 @@ class TargetCue:
             return valid & (self.plane.grid_height(z, cell, self.K, origin) > self.plane_tol_m)
 
     def likely(
-        self, rgb: np.ndarray, z: np.ndarray, cell: int = 1, origin: tuple[int, int] = (0, 0)
+        self,
+        rgb: np.ndarray,
+        z: np.ndarray,
+        cell: int = 1,
+        origin: tuple[int, int] = (0, 0),
+        chroma: Chroma | None = None,
     ) -> np.ndarray:
-        """Bool (h, w): target-like cells or pixels; ``rgb`` (h, w, 3) 0..255, ``z`` (h, w) m or NaN."""
-        gate, distinct = self.colour.tests(rgb)
+        """Bool (h, w): target-like cells or pixels; ``rgb`` (h, w, 3) 0..255, ``z`` (h, w) m or NaN.
+
+        ``chroma``: ``chromaticity(rgb)`` when the caller has it already.
+        """
+        gate, distinct = self.colour.tests(rgb, chroma)
         return gate & (distinct | self.above_support(z, cell, origin))

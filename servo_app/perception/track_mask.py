@@ -21,6 +21,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from servo_app.perception.colour_model import Chroma
 from servo_app.perception.target_cue import TargetCue
 
 
@@ -33,6 +34,7 @@ def predicted_mask(
     focus: np.ndarray,
     z_range: tuple[float, float],
     depth_margin_m: float,
+    chroma: Chroma | None = None,
 ) -> np.ndarray:
     """Bool mask (h, w) of the tracked block in the region ``color``/``depth`` at ``origin`` (x, y).
 
@@ -45,15 +47,19 @@ def predicted_mask(
         focus: (h, w) bool, ``silhouette`` grown by the motion allowance.
         z_range: nearest and farthest depth of the block at the previous pose, m.
         depth_margin_m: allowed change of depth since the previous frame, m.
+        chroma: ``chromaticity(color)`` when the caller has it already.
 
     Returns:
         The mask, all False when nothing target-like overlaps the silhouette.
     """
-    like = cue.likely(color, depth, 1, origin) & focus
+    like = np.zeros(focus.shape, dtype=bool)  # the cue is evaluated on the focus's box only
+    fx, fy, fw, fh = cv2.boundingRect(focus.view(np.uint8))
+    box = (slice(fy, fy + fh), slice(fx, fx + fw))
+    part = None if chroma is None else (chroma[0][box], chroma[1][box], chroma[2][box])
+    like[box] = cue.likely(color[box], depth[box], 1, (origin[0] + fx, origin[1] + fy), part) & focus[box]
     with np.errstate(invalid="ignore"):
         far = (depth < z_range[0] - depth_margin_m) | (depth > z_range[1] + depth_margin_m)
-    m = (like & ~far).view(np.uint8)
-    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    m = cv2.morphologyEx((like & ~far).view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, labels = cv2.connectedComponents(m, connectivity=4)
     if n <= 1:
         return np.zeros(m.shape, dtype=bool)
