@@ -73,10 +73,13 @@ perception:
     #   rgbd-servo calibrate compensation --config config/stereo-sim.yaml [--poses 10] [--out FILE] [--yes]
     # It belongs to the head calibration above (T_base_left, head_error): refit it when they change.
     compensation_file: null    # that YAML (key compensation: T, residuals), relative to this file; null = none
-    colour_radius: 14.0        # H-S circle radius of each colour class
+    colour_radius: 10.0        # H-S circle radius of each colour class
+    colour_s_spread: 20.0      # each class stretched along S by this much either side (dark pixels' S scatter)
     min_area_px: 15            # smallest blob (px)
     max_epipolar_px: 4.0       # stereo match tolerance (px)
     silhouette_correction: true    # correct blob centroids by the model silhouette's offset
+    silhouette_fit: outline    # then fit the model outline to the blobs' boundary pixels (sub-pixel); or centroid
+    object_facets: 28          # the sim renders a cylinder as a 28-sided prism (MuJoCo quality.numslices); null = round
 servo:
   law: pid                     # pid | fuzzy (paper 2's two controllers) | pbvs
   # The loop's object is the pre-grasp pose moved along the flange z (down) by 0.1 m, so the

@@ -20,6 +20,13 @@ and ``perception_ms``: CPU time of the stereo perception per pair
 (:class:`~servo_app.perception.stereo_objects.StereoObjectLocator` with the estimator's 5
 classes, and the whole ``endpoint`` estimate) at 320×240 and 640×480, median of ``--repeat``
 pairs rendered at the default start.
+
+With ``--head-error TX TY TZ RX RY RZ`` (m, deg) the estimator believes the head calibration off by
+that much (``perception.endpoint.head_error``); with ``--compensate`` paper 2's compensation is
+fitted once, before the runs, by the automatic marker motion of ``rgbd-servo calibrate
+compensation`` (:func:`~servo_app.endpoint.compensation_motion.fit_in_sim`, through the erroneous
+calibration) and every run uses it. The report then also has ``head_error`` and ``compensation``
+(its residuals before and after, mm, and the pairs fitted).
 """
 
 from __future__ import annotations
@@ -45,7 +52,9 @@ SIZES = ((320, 240), (640, 480))
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=str(CONFIG), help="the stereo sim config (default: stereo-sim.yaml)")
     p.add_argument("--starts", type=int, default=12, help="seeded starts (each with both laws); default 12")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start offsets")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the start offsets (and of the compensation poses)"
+    )
     p.add_argument(
         "--spread",
         type=float,
@@ -57,6 +66,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeat", type=int, default=20, help="pairs timed per image size")
     p.add_argument("--max-time", type=float, default=15.0, help="longest run, s (sim clock)")
     p.add_argument("--quick", action="store_true", help="2 starts, 5 timed pairs (tests)")
+    p.add_argument(
+        "--head-error",
+        type=float,
+        nargs=6,
+        default=None,
+        metavar=("TX", "TY", "TZ", "RX", "RY", "RZ"),
+        help="error of the head calibration the estimator believes: m, m, m, deg, deg, deg "
+        "(perception.endpoint.head_error), e.g. 0.02 0 0 0 2 0",
+    )
+    p.add_argument(
+        "--compensate",
+        action="store_true",
+        help="fit paper 2's compensation once (the marker motion of 'calibrate compensation') and "
+        "run with it",
+    )
+    p.add_argument("--compensation-poses", type=int, default=10, help="poses of that motion (default 10)")
 
 
 def _say(text: str) -> None:
@@ -166,10 +191,41 @@ def perception_ms(cfg: AppConfig, repeat: int) -> dict[str, Any]:
     return out
 
 
+def _compensate(cfg: AppConfig, poses: int, seed: int, folder: Path) -> tuple[AppConfig, dict[str, Any]]:
+    """``cfg`` running with a compensation fitted on its own devices (written to ``folder``), and the
+    fit's summary: RMS residual before and after (mm), the largest after (mm), the pairs."""
+    from servo_app.endpoint.compensation_motion import compensation_document, fit_in_sim, save_compensation
+
+    fit = fit_in_sim(cfg, poses=poses, seed=seed, say=lambda text: _say(f"compensation: {text}"))
+    path = save_compensation(folder / "stereo_compensation.yaml", compensation_document(fit))
+    c = fit.compensation
+    summary = {
+        "rms_before_mm": round(1e3 * c.rms_before_m, 3),
+        "rms_after_mm": round(1e3 * c.rms_after_m, 3),
+        "max_after_mm": round(1e3 * max(fit.after_m), 3),
+        "pairs": c.n,
+    }
+    _say(f"compensation fitted: {summary}")
+    return apply_overrides(cfg, {"perception.endpoint.compensation_file": str(path)}), summary
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="bench-stereo-") as folder:
+        return _run(args, Path(folder))
+
+
+def _run(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
     n = 2 if args.quick else args.starts
     repeat = 5 if args.quick else args.repeat
     cfg = load_config(Path(args.config))
+    head_error = getattr(args, "head_error", None)
+    if head_error is not None:
+        cfg = apply_overrides(cfg, {"perception.endpoint.head_error": [float(v) for v in head_error]})
+    compensation = None
+    if getattr(args, "compensate", False):
+        cfg, compensation = _compensate(cfg, int(getattr(args, "compensation_poses", 10)), args.seed, folder)
     spread = (float(args.spread[0]), float(args.spread[1]))
     candidates = draw_starts(4 * n, args.seed, spread)
     results: dict[str, list[dict[str, Any]]] = {law: [] for law in LAWS}
@@ -197,6 +253,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         starts.append({"object": obj, "offset": list(off)})
     return {
         "config": str(args.config),
+        "head_error": None if head_error is None else [float(v) for v in head_error],
+        "compensation": compensation,
         "starts": starts,
         **{law: _summary(results[law]) for law in LAWS},
         "perception_ms": perception_ms(cfg, repeat),

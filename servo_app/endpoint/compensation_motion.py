@@ -17,8 +17,8 @@
    drives it through the poses with :func:`calibration.motion.move_to` (the hand-eye
    wizard's motion: one jerk-limited velocity sample per control period, a hold, a trim),
    then at each pose checks that the arm holds still and measures the marker over a few
-   frames (:func:`measure_marker`: the endpoint estimator's own silhouette-corrected
-   triangulation, base frame through the head calibration, **uncompensated**). It pairs
+   frames (:func:`measure_marker`: the endpoint estimator's own silhouette-corrected,
+   outline-fitted triangulation, base frame through the head calibration, **uncompensated**). It pairs
    the mean with the marker's FK position ``(FK(q) · T_flange_marker)`` origin (pinocchio,
    ``hand_eye.T_flange_camera``). A pose where the marker is not found, partly hidden (its
    blob smaller than ``MIN_MARKER_AREA_FRACTION`` of the sphere's silhouette) or the arm
@@ -31,6 +31,9 @@
    :meth:`Compensation.to_dict`) after checking it, and reads it back. The file also keeps
    the pairs, their residuals and the head calibration they were measured through
    (``T_base_left``, ``head_error`` applied): the compensation belongs to that calibration.
+
+:func:`fit_in_sim` runs steps 1-3 unattended on a config's devices (a simulated cell: benchmarks
+and tests).
 
 Frames and units: every point is in the robot base frame (``panda_link0``), m; joints in rad.
 """
@@ -56,10 +59,13 @@ from drivers.types import Frame, Intrinsics, RobotLimits, StereoFrame
 from servo_app.control.kinematics import PandaKinematics
 from servo_app.control.workspace import WorkspaceGuard
 from servo_app.endpoint.compensation import MIN_PAIRS, Compensation, fit_compensation
-from servo_app.endpoint.estimator import _SPHERE, EndpointEstimator, load_compensation, silhouette
+from servo_app.endpoint.estimator import EndpointEstimator, EndpointParams, load_compensation
 
 __all__ = [
+    "LAYER_M",
     "MIN_MARKER_AREA_FRACTION",
+    "PATH_CLEARANCE_M",
+    "SIMULATED_ARMS",
     "CompensationFit",
     "HeadView",
     "MarkerMeasurement",
@@ -68,6 +74,7 @@ __all__ = [
     "PosePair",
     "collect_pairs",
     "compensation_document",
+    "fit_in_sim",
     "fit_pairs",
     "measure_marker",
     "path_problem",
@@ -78,6 +85,12 @@ __all__ = [
 
 #: A marker blob smaller than this share of the sphere's model silhouette is partly hidden.
 MIN_MARKER_AREA_FRACTION = 0.85
+#: Default marker layer of the motion: from the objects' tops + the pre-grasp height up by this much (m).
+LAYER_M = 0.15
+#: The marker keeps at least this above the objects' tops during every move (m).
+PATH_CLEARANCE_M = 0.05
+#: Robot backends :func:`fit_in_sim` drives without asking.
+SIMULATED_ARMS = ("mujoco", "mock")
 #: The arm holds still when q moved less than this (rad) over the measured frames and |dq| is below
 #: ``STILL_DQ`` (rad/s): the hand-eye wizard's test.
 STILL_Q = 2e-4
@@ -318,8 +331,9 @@ class MarkerMeasurement:
 
 def measure_marker(estimator: EndpointEstimator, frame: Frame) -> MarkerMeasurement:
     """The marker's centre in ``frame`` exactly as the endpoint estimator measures it -- largest blob
-    in both views, triangulated, silhouette-corrected (a sphere), through ``estimator.T_base_left`` --
-    but without its compensation: ``T_base_left · p_left`` (base frame, m).
+    in both views, triangulated, silhouette-corrected and outline-fitted (a sphere,
+    :meth:`EndpointEstimator.marker_left`), through ``estimator.T_base_left`` -- but without its
+    compensation: ``T_base_left · p_left`` (base frame, m).
 
     Not found: the class is out of a view, the views disagree, or the blob in a view is smaller than
     ``MIN_MARKER_AREA_FRACTION`` of the sphere's silhouette (partly hidden: its centroid is biased).
@@ -333,12 +347,8 @@ def measure_marker(estimator: EndpointEstimator, frame: Frame) -> MarkerMeasurem
     cp = loc.locate(frame.color, frame.right_color).points[name]
     if not cp.found:
         return MarkerMeasurement(None, f"{name}: {cp.reason}", cp.area_px)
-    shape = estimator.params.marker.radius * _SPHERE
-    p_left = estimator._corrected(loc.P_left, loc.P_right, cp.uv_left, cp.uv_right, shape, None)
-    model = (
-        silhouette(loc.P_left, p_left + shape, p_left)[1],
-        silhouette(loc.P_right, p_left + shape, p_left)[1],
-    )
+    p_left = estimator.marker_left(loc, cp)
+    model = estimator.model_areas(loc, estimator.marker_shape(), p_left)
     for view, a, a_model in zip(("left", "right"), cp.area_px, model, strict=True):
         if a < MIN_MARKER_AREA_FRACTION * a_model:
             return MarkerMeasurement(
@@ -592,3 +602,83 @@ def save_compensation(path: str | Path, document: dict[str, Any], *, overwrite: 
     atomic_write_text(path, text)
     load_compensation(path)
     return path
+
+
+# =============================================================================
+# The whole procedure on a config's devices (benchmarks, tests)
+# =============================================================================
+def fit_in_sim(
+    cfg: Any,
+    *,
+    poses: int = 10,
+    seed: int = 0,
+    options: MotionOptions | None = None,
+    say: Callable[[str], None] = lambda text: None,
+) -> CompensationFit:
+    """Plan, drive, measure and fit on the devices of ``cfg`` (an ``AppConfig`` with the endpoint
+    estimator), without asking: what ``rgbd-servo calibrate compensation --yes`` does with its
+    default marker layer (``LAYER_M`` above the objects' tops + the pre-grasp height, moves at least
+    ``PATH_CLEARANCE_M`` above the tops), for a simulated cell whose arm may move unattended.
+
+    The marker is measured through the config's head calibration (``T_base_left`` with
+    ``head_error``) without any compensation the config names. ``ValueError`` for an arm that is not
+    simulated (``SIMULATED_ARMS``: a real one moves only after the operator's confirmation, through
+    the command), when the estimator cannot measure, too few poses are planned, or the fit refuses
+    the pairs.
+    """
+    from servo_app.devices import open_devices
+    from servo_app.loop.wiring import hand_eye
+
+    if cfg.robot.backend not in SIMULATED_ARMS:
+        raise ValueError(
+            f"robot.backend {cfg.robot.backend!r} is not simulated: use 'rgbd-servo calibrate compensation'"
+        )
+
+    raw = cfg.perception.params("endpoint")
+    params = EndpointEstimator.params_for_config(raw, cfg)
+    assert isinstance(params, EndpointParams)
+    params = params.model_copy(
+        update={"object": params.object or params.objects[0].name, "compensation_file": None}
+    )
+    estimator = EndpointEstimator(params, None, np.asarray(cfg.servo.T_cdes_object, dtype=np.float64))
+    if estimator.unusable:
+        raise ValueError(estimator.unusable.removeprefix("error: "))
+    X = hand_eye(cfg)
+    ws = cfg.servo.mapping.workspace
+    top = ws.table_z_m + max(o.height for o in params.objects)
+    z_range = (top + params.pregrasp_height_m, top + params.pregrasp_height_m + LAYER_M)
+    guard = WorkspaceGuard(ws, X, cfg.servo.mapping.v_max)
+    kin = PandaKinematics()
+    opt = options or MotionOptions(speed_factor=0.5)
+    with open_devices(cfg) as devices:
+        robot, camera = devices.robot, devices.camera
+        frame = camera.read(timeout=opt.timeout_s)
+        if not isinstance(frame, StereoFrame):
+            raise ValueError("the camera gives no stereo pairs (camera.params.camera: stereo)")
+        plan = plan_marker_poses(
+            kin,
+            robot.state().q,
+            X,
+            HeadView.of(frame, estimator.T_base_left),
+            params.R_goal(),
+            poses,
+            np.random.default_rng(seed),
+            limits=robot.limits.scaled(opt.speed_factor),
+            guard=guard,
+            z_range=z_range,
+            min_path_z=top + PATH_CLEARANCE_M,
+            marker_radius_m=params.marker.radius,
+        )
+        if len(plan) < MIN_PAIRS:
+            raise ValueError(f"only {len(plan)} safe reachable marker poses; the fit needs {MIN_PAIRS}")
+        pairs = collect_pairs(
+            robot,
+            camera,
+            plan,
+            lambda f: measure_marker(estimator, f),
+            lambda q: (kin.fk(q) @ X)[:3, 3],
+            options=opt,
+            say=say,
+        )
+    assert pairs is not None, "a non-empty plan without confirmation is always driven"
+    return fit_pairs(pairs)

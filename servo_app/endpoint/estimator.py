@@ -26,11 +26,23 @@ distance: the end-point closed loop. Measuring ``n_up`` from the objects removes
 rotation error from the one vector vision does not see, the pre-grasp height.
 
 Blob centroids are not the projections of the objects' centres: an upright cylinder seen
-from above and in front shows its top and front. Each centroid is corrected by the
+from above and in front shows its top and front. Each centroid is first corrected by the
 offset between the model silhouette's area centroid (convex hull of the projected top and
-bottom circles; a sphere's projected outline for the marker) and the projected centre, at
-the current estimate, then re-triangulated (two iterations). Two objects of one colour:
-the larger blob in the left view wins (:class:`~servo_app.perception.stereo_objects.StereoObjectLocator`).
+bottom outlines; the projected limb circle for the marker sphere) and the projected centre,
+at the current estimate, then re-triangulated. The area centroid is quantised by the pixel
+grid (a straight edge such as a cylinder side seen face-on moves it by up to half a pixel
+times its share of the area -- 0.1 px of disparity is ~2 mm along the viewing ray here), so
+with ``silhouette_fit: outline`` (default) the model outline is then fitted to the boundary
+pixels of both blobs (:mod:`servo_app.endpoint.outline`) and the fitted centres
+re-triangulated (twice for an object, once per frame for the marker). The objects' model is
+a round cylinder, or a regular prism of ``object_facets`` sides (one vertex on the base x
+axis): the simulator renders cylinders so, and a round model is up to 0.6 % of the radius off
+such an outline. Where a blob borders a class nearer to the head (the marker in front of an
+object), those pixels are left out of its fit: that boundary is an occluding contour. The
+objects do not move, so each distinct pair of blobs is fitted once -- again when the table
+normal its model stands along has moved by more than ``UP_REFIT_RAD`` (the first frames) --
+and only until ``MAX_FITS`` full views are averaged. Two objects of one colour: the larger
+blob in the left view wins (:class:`~servo_app.perception.stereo_objects.StereoObjectLocator`).
 
 A class out of one view, or hidden (the arm in front of the marker): not found, with the
 reason naming the class and the view (``marker: not in the left view``): the loop holds.
@@ -40,20 +52,35 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, Literal
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 from drivers.transforms import T_from_xyz_rpy, invert, make_T
 from drivers.types import Frame, Intrinsics, StereoFrame
 from servo_app.endpoint.compensation import Compensation
+from servo_app.endpoint.outline import (
+    boundary_band,
+    camera_centre,
+    fit_outline,
+    outline,
+    polygon_area_centroid,
+    project,
+    sphere_limb,
+)
 from servo_app.params import StageParams, expect
 from servo_app.perception.registry import EstimatorContext
 from servo_app.perception.stereo import projection_matrices, triangulate_points
-from servo_app.perception.stereo_objects import StereoObjectLocator, StereoScene, classifier_from_colours
+from servo_app.perception.stereo_objects import (
+    ClassPoint,
+    StereoObjectLocator,
+    StereoScene,
+    classifier_from_colours,
+)
 from servo_app.perception.types import ObjectPose, PoseQuality
 
 #: Desired gripper orientation at the pre-grasp point: flange z down (R_base_flange).
@@ -125,11 +152,30 @@ class EndpointParams(StageParams):
         None,
         description="compensation YAML (key compensation: Compensation.to_dict()); null = none",
     )
-    colour_radius: float = Field(14.0, gt=0.0, le=90.0, description="H-S circle radius of each class")
+    colour_radius: float = Field(10.0, gt=0.0, le=90.0, description="H-S circle radius of each class")
+    colour_s_spread: float = Field(
+        20.0,
+        ge=0.0,
+        le=128.0,
+        description="each class stretched along S by this much either side (the S scatter of dark "
+        "pixels), H-S units",
+    )
     min_area_px: int = Field(15, ge=1, description="smallest blob kept, px")
     max_epipolar_px: float = Field(4.0, gt=0.0, description="largest distance from the epipolar line, px")
     silhouette_correction: bool = Field(
-        True, description="correct blob centroids by the model silhouette's centroid offset"
+        True, description="correct blob centroids by the model silhouette (false: raw centroids)"
+    )
+    silhouette_fit: Literal["centroid", "outline"] = Field(
+        "outline",
+        description="centroid: the silhouette's area-centroid offset only; outline: then fit the "
+        "model outline to the blobs' boundary pixels (sub-pixel)",
+    )
+    object_facets: int | None = Field(
+        None,
+        ge=3,
+        le=1024,
+        description="the objects are regular prisms of this many sides with a vertex on the base x "
+        "axis (the simulator renders a cylinder as a 28-sided prism); null = round cylinders",
     )
 
     @field_validator("T_base_left")
@@ -205,6 +251,7 @@ def _fibonacci_sphere(n: int = 160) -> np.ndarray:
     return np.column_stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)])
 
 
+#: Unit-sphere points (drawing test images, :func:`silhouette`); the estimator uses the exact limb.
 _SPHERE = _fibonacci_sphere()
 
 #: An object's blob smaller than this share of its model silhouette is partly hidden.
@@ -212,18 +259,44 @@ MIN_AREA_FRACTION = 0.85
 #: A static object's frame enters its average only when both its blobs have at least this share
 #: of the largest area seen for it in that view (the arm hides a little of it in the others).
 FULL_AREA_FRACTION = 0.97
-#: Frames kept per object for its average (the oldest are dropped).
-MAX_SAMPLES = 400
+#: Distinct pairs of blobs fitted per object (each once): once this many full views are averaged,
+#: a new one is fitted only when a blob is larger than any seen (a view less hidden).
+MAX_FITS = 12
+#: Views kept per object at most: beyond, the one whose blobs are the smallest share of the largest
+#: seen (the most hidden) is dropped.
+MAX_VIEWS = 3 * MAX_FITS
+#: Points on a round outline (a cylinder's circles, a sphere's limb).
+ROUND_POINTS = 64
+#: Iterations of the area-centroid correction before the outline fit, and without it.
+CENTROID_ITERATIONS = (1, 2)
+#: Outline fits (each followed by a triangulation) per pair of blobs: a static object's (fitted once)
+#: and the marker's (every frame; a second fit moves it by ~1 µm).
+OUTLINE_ITERATIONS = 2
+MARKER_OUTLINE_ITERATIONS = 1
+#: The model areas of an object (the partly-hidden check) are recomputed when its raw point moved
+#: more than this (m).
+AREA_CACHE_M = 0.005
+
+
+def _circle(n: int) -> np.ndarray:
+    t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return np.column_stack([np.cos(t), np.sin(t)])
+
+
+_CIRCLE = _circle(48)
 
 
 def _cylinder(o: EndpointObject) -> np.ndarray:
     """Points on the top and bottom circles of upright cylinder ``o`` about its centre (z = axis, m)."""
-    return np.vstack(
-        [
-            np.column_stack([o.radius * _CIRCLE, np.full(len(_CIRCLE), z)])
-            for z in (-o.height / 2, o.height / 2)
-        ]
-    )
+    return prism_points(o.radius, o.height, None, 48)
+
+
+def prism_points(radius: float, height: float, facets: int | None, n_round: int = ROUND_POINTS) -> np.ndarray:
+    """The vertices of the top and bottom faces of an upright prism about its centre, in its own
+    frame (z = axis, m): a regular ``facets``-gon with a vertex on +x, or ``n_round`` points of
+    the circle (``facets`` None: a round cylinder). Their projected hull is its silhouette."""
+    ring = radius * (_circle(facets) if facets is not None else _circle(n_round))
+    return np.vstack([np.column_stack([ring, np.full(len(ring), z)]) for z in (-height / 2, height / 2)])
 
 
 def _frame_of(axis: np.ndarray) -> np.ndarray:
@@ -235,12 +308,18 @@ def _frame_of(axis: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(axis, x), axis])
 
 
-_CIRCLE = np.column_stack(
-    [
-        np.cos(np.linspace(0, 2 * math.pi, 48, endpoint=False)),
-        np.sin(np.linspace(0, 2 * math.pi, 48, endpoint=False)),
-    ]
-)
+def tilt_to(up: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking the base z axis to the unit vector ``up`` (base frame, 3x3): an
+    upright solid's frame (x stays as close to the base x as the tilt allows)."""
+    z = np.array([0.0, 0.0, 1.0])
+    u = np.asarray(up, np.float64) / np.linalg.norm(up)
+    axis = np.cross(z, u)
+    s, c = float(np.linalg.norm(axis)), float(z @ u)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
 def silhouette(P: np.ndarray, points: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, float]:
@@ -250,18 +329,41 @@ def silhouette(P: np.ndarray, points: np.ndarray, centre: np.ndarray) -> tuple[n
     ``points`` (N, 3) and ``centre`` (3,) in the frame of ``P`` (3x4), m. For a convex solid, the
     hull of its projected boundary points is its silhouette.
     """
-    h = np.hstack([points, np.ones((len(points), 1))]) @ P.T
-    uv = (h[:, :2] / h[:, 2:3]).astype(np.float32)
-    hull = cv2.convexHull(uv)
-    m = cv2.moments(hull)
-    if abs(m["m00"]) < 1e-9:
+    area, c = polygon_area_centroid(outline(P, points))
+    if area < 1e-9:
         return np.zeros(2), 0.0
-    c = P @ np.append(centre, 1.0)
-    return np.array([m["m10"] / m["m00"] - c[0] / c[2], m["m01"] / m["m00"] - c[1] / c[2]]), float(m["m00"])
+    return c - project(P, np.asarray(centre, np.float64)[None])[0], area
+
+
+#: The model's boundary points (N, 3, left frame, m) of a solid centred at ``p`` (left frame, m) as
+#: seen by view 0 (left) or 1 (right).
+ShapeOf = Callable[[np.ndarray, int], np.ndarray]
+
+#: A static object's view is fitted again once the table normal moved more than this (rad) from the
+#: one it was fitted with (its model stands along the normal).
+UP_REFIT_RAD = 5e-4
+#: Fit, re-estimate the normal, refit: at most this many passes per frame.
+UP_PASSES = 4
+
+
+@dataclass
+class _View:
+    """One distinct view of a static object: its blobs, the locator that found them, the table normal
+    (base frame) it was fitted with and the fitted centre (base frame, m)."""
+
+    point: ClassPoint
+    locator: StereoObjectLocator
+    up: np.ndarray
+    centre: np.ndarray
+
+    @property
+    def areas(self) -> tuple[int, int]:
+        return self.point.area_px
 
 
 class EndpointEstimator:
-    """The stereo end-point estimator (module doc). State: the averaged table normal."""
+    """The stereo end-point estimator (module doc). State: the averaged table normal and the objects'
+    fitted centres."""
 
     Params: ClassVar[type[BaseModel]] = EndpointParams
     needs_depth: ClassVar[bool] = False
@@ -286,12 +388,25 @@ class EndpointEstimator:
             self.T_base_left = np.eye(4)
         self.compensation = compensation or Compensation.identity()
         colours = {o.name: o.rgb for o in params.objects} | {params.marker.name: params.marker.rgb}
-        self._classifier = classifier_from_colours(colours, radius=params.colour_radius)
+        self._classifier = classifier_from_colours(
+            colours, radius=params.colour_radius, s_spread=params.colour_s_spread
+        )
         self._locator: StereoObjectLocator | None = None
         self._locator_key: tuple | None = None
+        self._eyes: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.zeros(3))
         self._up_sum = np.zeros(3)
-        # per object, the frames it was seen whole in: corrected centre (base, m), left, right area (px)
-        self._seen: dict[str, list[tuple[np.ndarray, int, int]]] = {}
+        self._objects = {o.name: o for o in params.objects}
+        self._shapes = {
+            o.name: prism_points(o.radius, o.height, params.object_facets) for o in params.objects
+        }
+        self._shape_cache: dict[tuple[str, bytes], np.ndarray] = {}
+        # bumped whenever a kept view is added, dropped or refitted: the table normal is recomputed
+        self._version = 0
+        self._up_memo: tuple[int, np.ndarray] | None = None
+        # per object, the distinct views fitted (and the keys of their blobs)
+        self._seen: dict[str, list[_View]] = {}
+        self._fitted: dict[str, set[tuple]] = {}
+        self._areas: dict[str, tuple[np.ndarray, tuple[float, float]]] = {}
         self.last_scene: StereoScene | None = None
         #: the last estimate's corrected centres and table normal (base frame, m): keys
         #: ``object``, ``marker``, ``up``, ``goal`` (empty before the first estimate)
@@ -326,7 +441,10 @@ class EndpointEstimator:
     def reset(self) -> None:
         """Forget the averaged table normal and the objects seen (the next frame starts them again)."""
         self._up_sum = np.zeros(3)
+        self._version += 1
         self._seen = {}
+        self._fitted = {}
+        self._areas = {}
 
     def _locator_for(self, frame: StereoFrame) -> StereoObjectLocator:
         key = (frame.intrinsics, frame.right_intrinsics, np.asarray(frame.T_left_right).tobytes())
@@ -344,6 +462,8 @@ class EndpointEstimator:
                 detect_width=min(320, frame.intrinsics.width),
             )
             self._locator_key = key
+            self._eyes = (camera_centre(P1), camera_centre(P2))
+            self._areas = {}
         return self._locator
 
     # -- geometry -------------------------------------------------------------------------------
@@ -352,39 +472,145 @@ class EndpointEstimator:
         T = self.T_base_left
         return self.compensation.apply(T[:3, :3] @ p_left + T[:3, 3])
 
-    def _whole(self, loc: StereoObjectLocator, name: str, p_left: np.ndarray, up_left: np.ndarray) -> bool:
-        """Whether both blobs of object ``name`` (centre ``p_left``, left frame, m) have at least
-        ``MIN_AREA_FRACTION`` of the model silhouette's area: not partly hidden (by the arm)."""
-        o = next(o for o in self.params.objects if o.name == name)
-        cp = self.last_scene.points[name] if self.last_scene is not None else None
-        if cp is None or not cp.found:
-            return False
-        pts = p_left + _cylinder(o) @ _frame_of(up_left).T
-        areas = (silhouette(loc.P_left, pts, p_left)[1], silhouette(loc.P_right, pts, p_left)[1])
-        return all(a >= MIN_AREA_FRACTION * m for a, m in zip(cp.area_px, areas, strict=True))
+    def object_shape(self, name: str, up: np.ndarray) -> ShapeOf:
+        """Object ``name``'s boundary points about its centre (left frame, m) standing along ``up``
+        (base frame, after the compensation: :meth:`to_base`): the same in both views."""
+        key = (name, np.asarray(up, np.float64).tobytes())
+        pts = self._shape_cache.get(key)
+        if pts is None:
+            R_base_left = self.compensation.T[:3, :3] @ self.T_base_left[:3, :3]
+            pts = self._shapes[name] @ (R_base_left.T @ tilt_to(up)).T
+            if len(self._shape_cache) > 64:  # the normal settles after the first frames
+                self._shape_cache.clear()
+            self._shape_cache[key] = pts
+        return lambda p, view: p + pts
 
-    def _remember(self, name: str, p: np.ndarray, area_px: tuple[int, int]) -> None:
-        samples = self._seen.setdefault(name, [])
-        samples.append((p, int(area_px[0]), int(area_px[1])))
-        if len(samples) > MAX_SAMPLES:
-            del samples[0]
+    def marker_shape(self) -> ShapeOf:
+        """The marker sphere's limb as seen by each view (left frame, m)."""
+        r = self.params.marker.radius
+        return lambda p, view: sphere_limb(p, r, self._eyes[view], ROUND_POINTS)
+
+    def marker_left(self, loc: StereoObjectLocator, cp: ClassPoint) -> np.ndarray:
+        """The marker's centre (left frame, m) from its two blobs ``cp`` (:meth:`centre_left`)."""
+        return self.centre_left(loc, cp, self.marker_shape(), MARKER_OUTLINE_ITERATIONS)
+
+    def model_areas(
+        self, loc: StereoObjectLocator, shape: ShapeOf, p_left: np.ndarray
+    ) -> tuple[float, float]:
+        """The solid's silhouette areas (left, right view, px²) at ``p_left`` (left frame, m)."""
+        return (
+            polygon_area_centroid(outline(loc.P_left, shape(p_left, 0)))[0],
+            polygon_area_centroid(outline(loc.P_right, shape(p_left, 1)))[0],
+        )
+
+    def _whole(self, loc: StereoObjectLocator, cp: ClassPoint, shape: ShapeOf) -> bool:
+        """Whether both blobs of ``cp`` (an object) have at least ``MIN_AREA_FRACTION`` of the model
+        silhouette's area at its raw point: not partly hidden (by the arm)."""
+        assert cp.p_left is not None
+        cached = self._areas.get(cp.name)
+        if cached is None or np.linalg.norm(cached[0] - cp.p_left) > AREA_CACHE_M:
+            cached = (cp.p_left, self.model_areas(loc, shape, cp.p_left))
+            self._areas[cp.name] = cached
+        return all(a >= MIN_AREA_FRACTION * m for a, m in zip(cp.area_px, cached[1], strict=True))
+
+    def centre_left(
+        self,
+        loc: StereoObjectLocator,
+        cp: ClassPoint,
+        shape: ShapeOf,
+        outline_iterations: int = OUTLINE_ITERATIONS,
+    ) -> np.ndarray:
+        """The solid's centre (left frame, m) from its two blobs ``cp``: triangulated centroids,
+        corrected by the model silhouette and, with ``silhouette_fit: outline``, its outline fitted to
+        the blobs ``outline_iterations`` times (module doc)."""
+        assert cp.uv_left is not None and cp.uv_right is not None, "a found class has both centroids"
+        P = (loc.P_left, loc.P_right)
+        obs = (np.asarray(cp.uv_left, float), np.asarray(cp.uv_right, float))
+        p = triangulate_points(P[0], P[1], obs[0][None], obs[1][None])[0]
+        if not self.params.silhouette_correction:
+            return p
+        blobs = (cp.blob_left, cp.blob_right)
+        fit = self.params.silhouette_fit == "outline" and blobs[0] is not None and blobs[1] is not None
+        for _ in range(CENTROID_ITERATIONS[0] if fit else CENTROID_ITERATIONS[1]):
+            uv = []
+            for v in (0, 1):
+                _, c = polygon_area_centroid(outline(P[v], shape(p, v)))
+                uv.append(obs[v] - (c - project(P[v], p[None])[0]))
+            p = triangulate_points(P[0], P[1], uv[0][None], uv[1][None])[0]
+        if not fit:
+            return p
+        bands = [boundary_band(b.mask, b.x0, b.y0, b.foreign) for b in blobs if b is not None]
+        for _ in range(outline_iterations):
+            uv = []
+            for v in (0, 1):
+                c0 = project(P[v], p[None])[0]
+                uv.append(fit_outline(outline(P[v], shape(p, v)), c0, *bands[v]).centre_uv)
+            p = triangulate_points(P[0], P[1], uv[0][None], uv[1][None])[0]
+        return p
+
+    def _remember(self, loc: StereoObjectLocator, cp: ClassPoint, up: np.ndarray) -> None:
+        """Fit object ``cp``'s view standing along ``up`` (base frame) and keep it for its average,
+        unless this pair of blobs was fitted already, or ``MAX_FITS`` full views are kept and neither
+        blob is larger than any seen."""
+        key = (cp.area_px, cp.uv_left, cp.uv_right)
+        fitted = self._fitted.setdefault(cp.name, set())
+        if key in fitted:
+            return
+        views = self._seen.setdefault(cp.name, [])
+        a_l, a_r = cp.area_px
+        if views:
+            m_l, m_r = max(v.areas[0] for v in views), max(v.areas[1] for v in views)
+            if a_l <= m_l and a_r <= m_r:
+                full_l, full_r = FULL_AREA_FRACTION * m_l, FULL_AREA_FRACTION * m_r
+                if sum(v.areas[0] >= full_l and v.areas[1] >= full_r for v in views) >= MAX_FITS:
+                    return
+        fitted.add(key)
+        centre = self.to_base(self.centre_left(loc, cp, self.object_shape(cp.name, up)))
+        views.append(_View(cp, loc, up, centre))
+        self._version += 1
+        if len(views) > MAX_VIEWS:
+            m_l, m_r = max(v.areas[0] for v in views), max(v.areas[1] for v in views)
+            views.remove(min(views, key=lambda v: min(v.areas[0] / m_l, v.areas[1] / m_r)))
+
+    def _refit(self, up: np.ndarray) -> bool:
+        """Fit again every kept view whose table normal is more than ``UP_REFIT_RAD`` from ``up`` (base
+        frame); whether any was."""
+        refitted = False
+        for name, views in self._seen.items():
+            for v in views:
+                if float(np.arccos(np.clip(v.up @ up, -1.0, 1.0))) > UP_REFIT_RAD:
+                    shape = self.object_shape(name, up)
+                    v.centre = self.to_base(self.centre_left(v.locator, v.point, shape))
+                    v.up = up
+                    refitted = True
+                    self._version += 1
+        return refitted
+
+    def _full(self, name: str) -> list[_View]:
+        """Object ``name``'s views in which both its blobs have at least ``FULL_AREA_FRACTION`` of the
+        largest area seen in that view."""
+        views = self._seen.get(name) or []
+        if not views:
+            return []
+        a_l = max(v.areas[0] for v in views)
+        a_r = max(v.areas[1] for v in views)
+        return [
+            v
+            for v in views
+            if v.areas[0] >= FULL_AREA_FRACTION * a_l and v.areas[1] >= FULL_AREA_FRACTION * a_r
+        ]
 
     def centre(self, name: str) -> np.ndarray | None:
-        """Object ``name``'s centre (base frame, m) averaged over the frames in which both its blobs
+        """Object ``name``'s centre (base frame, m) averaged over the views in which both its blobs
         have at least ``FULL_AREA_FRACTION`` of the largest area seen in that view; None if never seen.
 
         The head and the objects do not move, so a blob smaller than the largest is partly hidden (the
         arm passing in front) even when it passes the model check (``MIN_AREA_FRACTION``).
         """
-        samples = self._seen.get(name)
-        if not samples:
+        full = self._full(name)
+        if not full:
             return None
-        a_l = max(s[1] for s in samples)
-        a_r = max(s[2] for s in samples)
-        full = [
-            s[0] for s in samples if s[1] >= FULL_AREA_FRACTION * a_l and s[2] >= FULL_AREA_FRACTION * a_r
-        ]
-        return np.mean(full, axis=0)
+        return np.mean([v.centre for v in full], axis=0)
 
     def centres(self) -> dict[str, np.ndarray]:
         """Every object seen whole so far: its averaged centre (base frame, m), see :meth:`centre`."""
@@ -400,12 +626,21 @@ class EndpointEstimator:
         z = np.array([0.0, 0.0, 1.0])
         if self.params.up == "calibration":
             return z
-        heights = {o.name: o.height for o in self.params.objects}
+        if self._up_memo is not None and self._up_memo[0] == self._version:
+            return self._up_memo[1]
+        up = self._table_normal()
+        self._up_memo = (self._version, up)
+        return up
+
+    def _table_normal(self) -> np.ndarray:
+        """The normal (base frame) of the table plane through the objects' centres (each at half its
+        height above it), or the last one found when they do not span a plane (base z before any)."""
+        z = np.array([0.0, 0.0, 1.0])
         centres = self.centres()
-        names = [n for n in centres if n in heights]
+        names = [n for n in centres if n in self._objects]
         if len(names) >= 3:
             pts = np.array([centres[n] for n in names])
-            h = np.array([heights[n] / 2 for n in names])
+            h = np.array([self._objects[n].height / 2 for n in names])
             n = z
             for _ in range(2):  # the centres are at h/2 above the table: fit the table plane
                 q = pts - h[:, None] * n
@@ -417,33 +652,6 @@ class EndpointEstimator:
                 self._up_sum = n
         norm = np.linalg.norm(self._up_sum)
         return self._up_sum / norm if norm > 0 else z
-
-    def _corrected(
-        self,
-        P1: np.ndarray,
-        P2: np.ndarray,
-        uv1: tuple[float, float] | None,
-        uv2: tuple[float, float] | None,
-        shape: np.ndarray,
-        up_left: np.ndarray | None,
-    ) -> np.ndarray:
-        """Triangulated centre (left frame, m) with the silhouette centroid bias removed.
-
-        ``shape``: the solid's boundary points about its centre in a frame whose z is ``up_left``
-        (None: a sphere, no axis).
-        """
-        assert uv1 is not None and uv2 is not None, "a found class has both centroids"
-        a, b = np.asarray(uv1, float), np.asarray(uv2, float)
-        p = triangulate_points(P1, P2, a[None], b[None])[0]
-        if not self.params.silhouette_correction:
-            return p
-        R = np.eye(3) if up_left is None else _frame_of(up_left)
-        for _ in range(2):
-            pts = p + shape @ R.T
-            d1 = silhouette(P1, pts, p)[0]
-            d2 = silhouette(P2, pts, p)[0]
-            p = triangulate_points(P1, P2, (a - d1)[None], (b - d2)[None])[0]
-        return p
 
     # -- the estimator --------------------------------------------------------------------------
     def estimate(self, frame: Frame) -> ObjectPose:
@@ -467,20 +675,23 @@ class EndpointEstimator:
                 "not_found: " + "; ".join(missing), frame.t_host, timings_ms=dict(scene.timings_ms)
             )
         t1 = time.perf_counter()
-        R_bl = self.T_base_left[:3, :3]
-        # table normal from the silhouette-corrected centres of the objects seen whole (the head and
-        # the objects do not move: each object's centre is averaged over the frames it was seen
-        # whole in, see centre())
-        up_left = R_bl.T @ self._up()
+        # table normal from the corrected centres of the objects seen whole (the head and the objects
+        # do not move: each object's centre is averaged over the views it was seen whole in, see
+        # centre())
+        up = self._up()
         whole = set()
         for ob in p.objects:
             cp = scene.points[ob.name]
-            if cp.found and cp.p_left is not None and self._whole(loc, ob.name, cp.p_left, up_left):
+            if not cp.found or cp.p_left is None:
+                continue
+            if self._whole(loc, cp, self.object_shape(ob.name, up)):
                 whole.add(ob.name)
-                c = self._corrected(loc.P_left, loc.P_right, cp.uv_left, cp.uv_right, _cylinder(ob), up_left)
-                self._remember(ob.name, self.to_base(c), cp.area_px)
-        up = self._up()
-        up_left = R_bl.T @ up
+                self._remember(loc, cp, up)
+        # the models stand along the normal the centres give: refit until it settles (first frames)
+        for _ in range(UP_PASSES):
+            up = self._up()
+            if not self._refit(up):
+                break
         o = self.target
         po, pm = scene.points[o.name], scene.points[p.marker.name]
         if o.name not in whole:
@@ -492,9 +703,7 @@ class EndpointEstimator:
             )
         p_obj = self.centre(o.name)
         assert p_obj is not None, "a whole object has been remembered"
-        p_mk = self.to_base(
-            self._corrected(loc.P_left, loc.P_right, pm.uv_left, pm.uv_right, p.marker.radius * _SPHERE, None)
-        )
+        p_mk = self.to_base(self.marker_left(loc, pm))
         p_goal = p_obj + (o.height / 2 + p.pregrasp_height_m) * up
         self.last_points = {"object": p_obj, "marker": p_mk, "up": up, "goal": p_goal}
         # the loop's object is the goal pose composed with servo.T_cdes_object, so that the desired

@@ -251,3 +251,12 @@ def test_the_planned_poses_are_spread_in_both_views_within_the_limits_and_their_
     qs = [q0, *(pose.q for pose in plan), q0]
     for a, b in itertools.pairwise(qs):
         assert path_problem(kin, rest_to_rest(a, b, limits), X, guard, 0.13) is None
+
+
+def test_the_unattended_fit_refuses_a_real_arm() -> None:
+    from servo_app.config import load_config
+    from servo_app.endpoint.compensation_motion import fit_in_sim
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "lab.yaml")
+    with pytest.raises(ValueError, match=re.escape("robot.backend 'panda' is not simulated")):
+        fit_in_sim(cfg)
