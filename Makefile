@@ -6,6 +6,8 @@ PY      := $(VENV)/bin/python
 PIP     := $(VENV)/bin/pip
 PYTHON  ?= python3
 APT_PKGS := libusb-1.0-0 libosmesa6 libegl1 libgl1
+# the tests also open the web view in headless Chromium
+test: APT_PKGS += chromium
 SUDO    := $(shell [ "$$(id -u)" = "0" ] || echo sudo)
 export MUJOCO_GL ?= egl
 

@@ -18,11 +18,15 @@
    file when the result passes the quality thresholds (or ``force``).
 
 All interaction goes through a :class:`Console` (``say``/``ask``), so the
-wizard is scriptable: tests pass canned answers.
+wizard is scriptable: tests pass canned answers. A :class:`WizardViewer`
+(``viewer=``; ``servo_app.view.calibration.CalibrationView`` for rerun) is told
+the plan, every capture and the solve as they happen; whatever it raises is
+reported once on the console and the wizard goes on without it.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,12 +49,14 @@ from drivers.types import DeviceInfo, Frame, Intrinsics
 
 __all__ = [
     "CaptureQuality",
+    "CaptureRecord",
     "Console",
     "ScriptedConsole",
     "SessionSolve",
     "StdConsole",
     "WizardOptions",
     "WizardResult",
+    "WizardViewer",
     "judge_detection",
     "run_wizard",
     "solve_session",
@@ -166,6 +172,65 @@ class WizardResult:
 MIN_USABLE_POINTS = 8
 #: Largest per-image PnP reprojection RMS (px) of a usable capture.
 MAX_CAPTURE_REPROJECTION_PX = 1.5
+
+
+@dataclass(frozen=True)
+class CaptureRecord:
+    """One capture as the wizard took it (what a :class:`WizardViewer` is shown).
+
+    Attributes:
+        label: the sample's label in the session folder ("sample_000", "sample_001", ...).
+        pose: which pose it is ("start", "planned 3").
+        frame: the camera frame (RGB or mono image, intrinsics in px).
+        q: joint positions (rad).
+        T_base_flange: FK flange pose in the robot base frame (4x4, m).
+        detection: the board in the image (points in px; ``T_camera_target`` in m, camera optical
+            frame), and ``quality`` its verdict.
+    """
+
+    label: str
+    pose: str
+    frame: Frame
+    q: np.ndarray
+    T_base_flange: np.ndarray
+    detection: Detection
+    quality: CaptureQuality
+
+
+class WizardViewer(Protocol):
+    """A live view of the wizard (``servo_app.view.calibration.CalibrationView`` logs to rerun).
+
+    Called from the wizard's thread, in this order: :meth:`started` once, :meth:`captured` for
+    the start pose, :meth:`planned` once, :meth:`captured` per later capture, :meth:`solved` at
+    the end (when the wizard gets that far). All poses are in the robot base frame (m).
+    """
+
+    def started(
+        self, target: CalibrationTarget, intrinsics: Intrinsics, T_flange_camera_guess: np.ndarray
+    ) -> None: ...
+
+    def planned(self, poses: Sequence[PlannedPose]) -> None: ...
+
+    def captured(self, capture: CaptureRecord) -> None: ...
+
+    def solved(self, solve: SessionSolve | None, error: str | None) -> None: ...
+
+
+class _ViewerHook:
+    """Calls a :class:`WizardViewer`; the first exception is one console line, then the view is dropped."""
+
+    def __init__(self, viewer: WizardViewer | None, console: Console) -> None:
+        self.viewer, self.console = viewer, console
+
+    def __call__(self, method: str, *args: Any) -> None:
+        if self.viewer is None:
+            return
+        try:
+            getattr(self.viewer, method)(*args)
+        except Exception as exc:  # a view must never take the wizard down
+            self.viewer = None
+            with contextlib.suppress(Exception):  # nowhere left to report to
+                self.console.say(f"viewer stopped: {type(exc).__name__}: {exc}; the wizard goes on")
 
 
 def judge_detection(
@@ -372,9 +437,11 @@ class _Wizard:
         session: CalibrationSession,
         options: WizardOptions,
         console: Console,
+        view: _ViewerHook | None = None,
     ) -> None:
         self.camera, self.robot, self.fk, self.kin = camera, robot, fk, kinematics
         self.target, self.session, self.opt, self.con = target, session, options, console
+        self.view = view if view is not None else _ViewerHook(None, console)
         self.intr = camera.intrinsics
         self.n_captured = 0
 
@@ -403,6 +470,10 @@ class _Wizard:
             ("  " if quality.usable else "  REJECTED ")
             + quality.text
             + (f" ({quality.reason})" if quality.reason else "")
+        )
+        self.view(
+            "captured",
+            CaptureRecord(sample.label, label_hint, cap.frame, cap.q, cap.T_base_flange, det, quality),
         )
         return sample, det, quality
 
@@ -491,6 +562,7 @@ def run_wizard(
     console: Console | None = None,
     output: str | Path | None = None,
     confirm_motion: Callable[[str], bool] | None = None,
+    viewer: WizardViewer | None = None,
 ) -> WizardResult:
     """Run the whole calibration (see module doc). ``camera`` and ``robot`` must be open.
 
@@ -500,6 +572,8 @@ def run_wizard(
         output: hand-eye file to write when the result is good (``options.force``: always).
         confirm_motion: asked once before the arm moves by itself (auto mode); return False to
             abort. None = no confirmation (simulation).
+        viewer: shown the plan, every capture and the solve (:class:`WizardViewer`); an exception
+            it raises is one console line and the wizard goes on without it.
     """
     opt = options or WizardOptions()
     con = console or StdConsole()
@@ -536,7 +610,9 @@ def run_wizard(
             "forward model (approximate): prefer a stream without distortion or OpenCV coefficients"
         )
     fk = kinematics.fk
-    wiz = _Wizard(camera, robot, fk, kinematics, tgt, session, opt, con)
+    view = _ViewerHook(viewer, con)
+    view("started", tgt, intr, X_guess)
+    wiz = _Wizard(camera, robot, fk, kinematics, tgt, session, opt, con, view)
 
     det0 = wiz.start_pose()
     if det0 is None or det0.T_camera_target is None:
@@ -565,6 +641,7 @@ def run_wizard(
         avoid=[smp.T_base_flange for smp in earlier],
     )
     con.say(f"planned {len(plan)} poses (asked for {opt.n_poses})")
+    view("planned", plan)
     if len(plan) + wiz.n_captured + before < need:
         result.error = (
             f"only {len(plan)} reachable poses with the board in view "
@@ -616,6 +693,7 @@ def run_wizard(
     except HandEyeError as exc:
         result.error = str(exc)
         con.say(f"calibration FAILED: {exc}")
+        view("solved", None, result.error)
         con.say(
             f"the samples are kept in {session.path}; add poses with --resume, or re-solve with "
             f"'rgbd-servo calibrate solve {session.path}'"
@@ -623,6 +701,7 @@ def run_wizard(
         return result
     result.solve = solved
     con.say(solved.result.summary())
+    view("solved", solved, None)
     if output is not None:
         if solved.result.ok or opt.force:
             result.output = save_hand_eye(output, solved.document)

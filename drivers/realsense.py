@@ -89,6 +89,10 @@ _TO_RS_MODEL: dict[DistortionModel, str] = {
 
 #: Wait slice while replaying a file (s): bounds how late the end of the file is noticed.
 _PLAYBACK_POLL_S = 0.05
+#: Once a playback file has been read to its end, its last framesets can still be in
+#: librealsense's syncer and alignment threads; the file counts as drained only after this
+#: long without a frameset (s). On a loaded machine 50 ms lost the last frames.
+_PLAYBACK_DRAIN_S = 1.0
 
 
 class EndOfStream(errors.FrameTimeout):
@@ -278,6 +282,8 @@ class SR300Camera(DeviceReportedCamera):
         self._pipe: Any = None
         self._align: Any = None
         self._playback: Any = None
+        self._played = 0  # framesets delivered since the playback (re)started
+        self._empty_replays_left = 0  # an empty non-repeating pass may be played once more
         self._device: Any = None
         self._ctx: Any = None
         self._removed = threading.Event()
@@ -300,6 +306,7 @@ class SR300Camera(DeviceReportedCamera):
         rs = self._rs = load_pyrealsense2()
         p = self.params
         self._removed.clear()
+        self._played, self._empty_replays_left = 0, 1
         self._index = _MonotonicIndex()
         self._last_key = None
         self._ctx = rs.context()
@@ -474,6 +481,7 @@ class SR300Camera(DeviceReportedCamera):
                 self._raise_no_frame(timeout)
             frame = self._to_frame(fs)
             if frame is not None:
+                self._played += 1
                 return frame
 
     def _latest(self) -> Frame | None:
@@ -494,10 +502,21 @@ class SR300Camera(DeviceReportedCamera):
         return self._to_frame(newest)
 
     def _restart_if_looping(self) -> bool:
-        """At the end of a playback file with ``playback_repeat``: start it over."""
+        """At the end of a playback file with ``playback_repeat``: start it over.
+
+        Without it, a pass that delivered no frameset at all is played once more: on a loaded
+        machine librealsense occasionally drops every frameset of a short non-real-time playback
+        (seen about once in 12 passes of a 6-frame file at load 5).
+        """
         p = self.params
-        if not (p.playback_repeat and self._ended()):
+        if not self._ended():
             return False
+        if not p.playback_repeat:
+            if self._played > 0 or self._empty_replays_left <= 0:
+                return False
+            self._empty_replays_left -= 1
+            log.warning("sr300: playback of '%s' gave no frames; playing it once more", p.playback_file)
+        self._played = 0
         self._pipe.stop()
         self._device = self._start(self._pyrealsense2(), self._pipe, self._cfg).get_device()
         self._playback = self._device.as_playback()
@@ -507,25 +526,27 @@ class SR300Camera(DeviceReportedCamera):
         """Next frameset, or None after ``remaining`` seconds (or at the end of a playback file).
 
         Playback is waited for in short slices so the end of the file is noticed
-        promptly instead of after the caller's whole timeout.
+        promptly instead of after the caller's whole timeout: once the file has been read
+        to its end, ``_PLAYBACK_DRAIN_S`` without a frameset means drained.
         """
         deadline = time.monotonic() + remaining
+        drained_at: float | None = None  # when the file counts as drained, once it has ended
         try:
             while True:
-                ended = self._ended()
-                if ended:
+                if drained_at is None and self._ended():
+                    drained_at = time.monotonic() + _PLAYBACK_DRAIN_S
+                if drained_at is not None:
                     fs = self._pipe.poll_for_frames()
                     if fs:
                         return fs
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
+                now = time.monotonic()
+                left = deadline - now
+                if left <= 0 or (drained_at is not None and now >= drained_at):
+                    return None  # the caller's timeout, or ended and nothing more came: drained
                 step = min(left, _PLAYBACK_POLL_S) if self._playback is not None else left
                 ok, fs = self._pipe.try_wait_for_frames(max(1, int(step * 1000)))
                 if ok:
                     return fs
-                if ended:  # stopped and one more slice brought nothing: drained
-                    return None
         except RuntimeError as exc:
             raise errors.DeviceDisconnected(f"sr300: librealsense stopped delivering frames: {exc}") from exc
 

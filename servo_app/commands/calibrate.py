@@ -1,7 +1,11 @@
 """``rgbd-servo calibrate``: eye-in-hand hand-eye calibration.
 
-* ``rgbd-servo calibrate [--config CFG] [--manual] [--poses N] [--output FILE] ...``
-  runs the wizard (:mod:`calibration.wizard`) on the config's camera and arm.
+* ``rgbd-servo calibrate [--config CFG] [--manual] [--poses N] [--output FILE] [--view [web] |
+  --view-connect ADDR] ...`` runs the wizard (:mod:`calibration.wizard`) on the config's camera
+  and arm. ``--view`` / ``--view web`` / ``--view-connect ADDR`` show the board detection and the
+  pose coverage in rerun as they happen (:mod:`servo_app.view.calibration`), like ``run --view``:
+  the viewer is started or probed before any device opens (one error line, exit status 2, nothing
+  moves), and a viewer that goes away later is one warning while the wizard goes on.
   Every capture is saved to the session folder (``--session DIR``, default
   ``<run.log_dir>/calibration/<UTC time>``) as it happens; ``--resume`` adds
   poses to an existing session. ``--manual``: the operator moves the arm by
@@ -269,7 +273,7 @@ def _run_wizard(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    console = StdConsole()
+    console: Any = StdConsole()
     options = WizardOptions(
         n_poses=args.poses,
         manual=args.manual,
@@ -293,8 +297,20 @@ def _run_wizard(args: argparse.Namespace) -> int:
         return answer.strip().lower() == "move"
 
     kin = PandaKinematics()
-    ctx = make_context(cfg)
-    robot = cfg.robot.create(ctx)
+    view = _open_wizard_view(args, options.thresholds.min_axis_spread_deg)  # before any device opens
+    if isinstance(view, int):
+        return view
+    if view is not None:
+        from servo_app.view.calibration import TeeConsole
+
+        console = TeeConsole(console, view)  # the wizard's lines in the viewer's log too
+    try:
+        ctx = make_context(cfg)
+        robot = cfg.robot.create(ctx)
+    except BaseException:
+        if view is not None:
+            view.close()
+        raise
     target = CalibrationTarget(spec)
     try:
         with robot:
@@ -324,10 +340,14 @@ def _run_wizard(args: argparse.Namespace) -> int:
                     console=console,
                     output=args.output,
                     confirm_motion=confirm,
+                    viewer=view,
                 )
     except (DriverError, OSError, ValueError) as exc:
         print(f"rgbd-servo calibrate: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if view is not None:
+            view.close()
     if res.solve is None:
         return 2
     if X_true is not None:
@@ -341,6 +361,24 @@ def _run_wizard(args: argparse.Namespace) -> int:
     ):
         print(f"to use it: rgbd-servo calibrate solve {res.session} --output {cfg.hand_eye.file}")
     return 0 if res.ok else 1
+
+
+def _open_wizard_view(args: argparse.Namespace, min_axis_spread_deg: float) -> Any:
+    """The wizard's live view for ``--view`` / ``--view web`` / ``--view-connect`` (a
+    ``servo_app.view.calibration.CalibrationView``), None without them, or the exit status (2)
+    after one error line when the viewer cannot start or nothing answers at the address."""
+    from servo_app.view import cli as view_cli
+    from servo_app.view.address import ViewError
+
+    if not view_cli.requested(args):
+        return None
+    try:
+        sink = view_cli.open_view(args, sys.stdout)
+    except ViewError as exc:
+        return _fail("calibrate", f"{exc}. Nothing moved")
+    from servo_app.view.calibration import CalibrationView
+
+    return CalibrationView(sink, warn=_warn, min_axis_spread_deg=min_axis_spread_deg)
 
 
 def _default_session_dir(log_dir: str | Path) -> Path:
@@ -886,6 +924,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--tilt", type=float, nargs=2, default=(10.0, 35.0), metavar=("MIN", "MAX"), help="tilt range, deg"
     )
     p.add_argument("--yes", action="store_true", help="do not ask before a real arm moves by itself")
+    from servo_app.view import cli as view_cli
+
+    view_cli.add_arguments(p)  # --view [native|web] / --view-connect ADDR: the wizard in rerun
     _add_board_args(p)
     _add_quality_args(p)
     p.set_defaults(func=_run_wizard)

@@ -26,10 +26,24 @@ Last line: a JSON summary (counts of each change, median / max differences,
 ``identical``). ``--out NEW.mcap`` writes a copy of the recording (images not
 re-encoded) whose estimates are the new ones, with this run's config attached.
 
+A librealsense ``.bag`` (a ROS bag from ``rs-record``, RealSense Viewer or
+``drivers.realsense_synth``; recognised by its ``#ROSBAG V2.0`` header) is
+replayed the same way through the SR300 backend's playback (``SR300Camera``
+with ``playback_file``: the ``Camera`` interface, Z16 depth to metres, depth
+aligned to colour), every frame, unpaced. A bag holds neither a configuration
+nor estimates nor ground truth: the config is ``--config`` (default ``lab``, the
+SR300 set-up; its ``camera.params`` depth range, alignment and
+``allow_other_models`` apply when its camera is an ``sr300``), every frame is
+``?`` and its line gives the new pose (``T_camera_object``: t in mm, θu in deg,
+camera optical frame), and the JSON adds the bag's camera and ``lost`` (frames
+without a pose). The frame time is the bag's device timestamp from its first
+frame (s). ``--out NEW.mcap`` writes the bag's frames and the new estimates as
+a recording (depth in mm), which later replays compare with.
+
 A cut or damaged file is rerun up to the damage with one warning on stderr.
 Exit status: 0 rerun (1 with ``--fail-on-change`` when a frame changed or had
-nothing to compare with), 2 unusable input (missing file, not an MCAP file,
-bad config or option).
+nothing to compare with), 2 unusable input (missing file, not an MCAP file or
+a librealsense bag, a bag librealsense cannot play, bad config or option).
 """
 
 from __future__ import annotations
@@ -51,6 +65,23 @@ class ReplayInputError(ValueError):
     """The recording, the config or an option cannot be used (the message names it)."""
 
 
+#: The config a ``.bag`` is replayed with unless ``--config`` is given (a bag records none).
+BAG_CONFIG = "lab"
+
+#: The first bytes of a ROS bag, the format librealsense 2.54 records ``.bag`` files in.
+ROSBAG_MAGIC = b"#ROSBAG V2.0"
+
+
+def is_bag(path: Path) -> bool:
+    """``path`` is (or, by its ``.bag`` suffix, claims to be) a librealsense / ROS bag."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(ROSBAG_MAGIC))
+    except OSError:
+        return path.suffix.lower() == ".bag"
+    return head == ROSBAG_MAGIC or path.suffix.lower() == ".bag"
+
+
 def _override(text: str) -> tuple[str, Any]:
     from servo_app.config import parse_override
 
@@ -68,13 +99,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     p.add_argument(
-        "file", type=Path, metavar="FILE.mcap", help="a recording (rgbd-servo record / run --record)"
+        "file",
+        type=Path,
+        metavar="FILE.mcap|FILE.bag",
+        help="a recording (rgbd-servo record / run --record) or a librealsense .bag",
     )
     p.add_argument(
         "--config",
         default=None,
         metavar="FILE|NAME",
-        help="config file or shipped name; default: the config recorded in the file",
+        help=f"config file or shipped name; default: the config recorded in the file ({BAG_CONFIG} "
+        "for a .bag)",
     )
     p.add_argument(
         "--estimator", default=None, metavar="NAME", help="default: the config's perception.estimator"
@@ -118,22 +153,27 @@ def recorded_config(path: Path, overrides: dict[str, Any]) -> AppConfig:
         raise ReplayInputError(str(exc)) from exc
 
 
-def _config(args: argparse.Namespace) -> tuple[AppConfig, str]:
-    """The config to rerun with and where it came from."""
+def _config(args: argparse.Namespace, default: str | None = None) -> tuple[AppConfig, str]:
+    """The config to rerun with and where it came from (``default``: the config name used without
+    ``--config``; None = the one recorded in the file)."""
     overrides = dict(args.overrides or [])
-    if args.config is None:
+    name = args.config if args.config is not None else default
+    if name is None:
         return recorded_config(args.file, overrides), f"{args.file} (recorded)"
     from servo_app.commands.perceive import InputError, load_run_config
 
     try:
-        cfg, path = load_run_config(args.config, overrides)
+        cfg, path = load_run_config(name, overrides)
     except InputError as exc:
         raise ReplayInputError(str(exc)) from exc
-    return cfg, str(path)
+    return cfg, str(path) if args.config is not None else f"{path} (default for a .bag)"
 
 
-def _writer(args: argparse.Namespace, cfg: AppConfig, estimator: str) -> Any:
-    """The ``--out`` writer: the input's metadata, this run's config and what was rerun."""
+def _writer(
+    args: argparse.Namespace, cfg: AppConfig, estimator: str, meta: dict[str, str] | None = None
+) -> Any:
+    """The ``--out`` writer: the input's metadata (``meta``, default: the recording's), this run's
+    config and what was rerun."""
     from servo_app.commands.record import resolved_config_yaml
     from servo_app.record import format as fmt
     from servo_app.record.reader import read_head
@@ -141,7 +181,9 @@ def _writer(args: argparse.Namespace, cfg: AppConfig, estimator: str) -> Any:
 
     if args.out.resolve() == args.file.resolve():
         raise ReplayInputError(f"--out {args.out} is the recording being replayed; give another file")
-    meta = dict(read_head(args.file).metadata.get(fmt.METADATA_NAME, {}))
+    if meta is None:
+        meta = dict(read_head(args.file).metadata.get(fmt.METADATA_NAME, {}))
+    meta = dict(meta)
     meta |= {
         "replay_of": str(args.file),
         "replay_estimator": estimator,
@@ -167,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``rgbd-servo replay`` (exit status: see the module doc)."""
     import contextlib
 
+    if is_bag(args.file):
+        return run_bag(args)
     from servo_app.loop.wiring import build_estimator, symmetry_group
     from servo_app.perception.registry import ESTIMATORS
     from servo_app.record.reader import RecordingDamaged, check_recording
@@ -175,7 +219,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         check_recording(args.file)
         cfg, source = _config(args)
-        name = args.estimator or cfg.perception.estimator
+        perception: Any = cfg.perception  # its sections are built at run time
+        name = args.estimator or perception.estimator
         if name not in ESTIMATORS.names():
             raise ReplayInputError(f"--estimator {name!r}: expected one of {', '.join(ESTIMATORS.names())}")
         if ESTIMATORS.resolve(name).needs_depth and not _has_depth(args.file):
@@ -211,6 +256,102 @@ def run(args: argparse.Namespace) -> int:
         "overrides": dict(args.overrides or []),
         "out": str(args.out) if args.out is not None else None,
         **summary.to_dict(),
+    }
+    print(json.dumps(doc, default=str))
+    return 1 if args.fail_on_change and not summary.identical else 0
+
+
+# -- a librealsense .bag ----------------------------------------------------------------------------
+def bag_camera_params(cfg: AppConfig, path: Path) -> Any:
+    """``SR300Camera.Params`` that play ``path`` every frame, unpaced, once; the config's own SR300
+    depth range (m), alignment and ``allow_other_models`` when its camera is an ``sr300`` (not its
+    serial, sizes or rate: the file has its own)."""
+    from drivers.realsense import SR300Camera
+
+    keep: dict[str, Any] = {}
+    if cfg.camera.backend == "sr300":
+        own = cfg.camera.validated
+        for key in ("depth_min_m", "depth_max_m", "align_to_color", "allow_other_models"):
+            keep[key] = getattr(own, key)
+    return SR300Camera.Params(playback_file=path, playback_real_time=False, playback_repeat=False, **keep)
+
+
+def run_bag(args: argparse.Namespace) -> int:
+    """``rgbd-servo replay FILE.bag``: rerun perception on a librealsense bag (see the module doc)."""
+    import contextlib
+
+    from drivers.errors import BackendUnavailable, DriverError
+    from drivers.realsense import SR300Camera
+    from servo_app.loop.wiring import build_estimator
+    from servo_app.perception.registry import ESTIMATORS
+    from servo_app.record.reader import RecordingDamaged
+    from servo_app.record.rerun import FrameComparison, rerun_camera
+
+    def fail(message: object) -> int:
+        print(f"rgbd-servo replay: error: {message}", file=sys.stderr)
+        return 2
+
+    path: Path = args.file
+    try:
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such file")
+        with open(path, "rb") as f:
+            if f.read(len(ROSBAG_MAGIC)) != ROSBAG_MAGIC:
+                raise ReplayInputError(
+                    f"{path} is not a librealsense .bag (no {ROSBAG_MAGIC.decode()} header) "
+                    "and not an MCAP recording"
+                )
+        cfg, source = _config(args, default=BAG_CONFIG)
+        perception: Any = cfg.perception  # its sections are built at run time
+        name = args.estimator or perception.estimator
+        if name not in ESTIMATORS.names():
+            raise ReplayInputError(f"--estimator {name!r}: expected one of {', '.join(ESTIMATORS.names())}")
+        estimator = build_estimator(cfg, name)
+        camera = SR300Camera(bag_camera_params(cfg, path))
+    except (ReplayInputError, OSError, ValueError) as exc:
+        return fail(exc)
+    try:
+        camera.open()  # the file's model and stream modes are checked before librealsense starts it
+    except (BackendUnavailable, DriverError, RuntimeError) as exc:  # RuntimeError: librealsense's own
+        return fail(exc)
+    writer = None
+    try:
+        info = camera.info()
+        if args.out is not None:
+            meta = {
+                "camera_backend": "sr300",
+                "camera_model": info.model,
+                "camera_serial": info.serial,
+                "source_bag": str(path),
+            }
+            try:
+                writer = _writer(args, cfg, name, meta)
+            except (ReplayInputError, FileExistsError) as exc:
+                return fail(exc)
+
+        def show(c: FrameComparison) -> None:
+            if not args.quiet:
+                print(c.line(), flush=True)
+
+        with warnings.catch_warnings(record=True) as caught, writer or contextlib.nullcontext():
+            warnings.simplefilter("always", RecordingDamaged)
+            summary = rerun_camera(
+                camera, estimator, name, writer=writer, max_frames=args.max_frames, on_frame=show
+            )
+    finally:
+        camera.close()
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    doc = {
+        "file": str(path),
+        "format": "librealsense bag",
+        "config": source,
+        "estimator": name,
+        "overrides": dict(args.overrides or []),
+        "out": str(args.out) if args.out is not None else None,
+        "camera": {"model": info.model, "serial": info.serial, "firmware": info.firmware},
+        **summary.to_dict(),
+        "lost": summary.frames - summary.found,
     }
     print(json.dumps(doc, default=str))
     return 1 if args.fail_on_change and not summary.identical else 0

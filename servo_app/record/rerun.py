@@ -19,6 +19,12 @@ with the file's:
 All poses are ``T_camera_object`` in the camera optical frame (m). With an
 output writer, the file is copied message by message (images are not
 re-encoded) with the recorded estimates replaced by the new ones.
+
+:func:`rerun_camera` does the same over the frames of a ``Camera`` that plays a
+file to its end -- a librealsense ``.bag`` through the SR300 backend's playback
+(``drivers.realsense.SR300Camera`` with ``playback_file``). A bag holds no
+estimates and no ground truth, so every frame is ``?`` (nothing to compare
+with) and its line gives the new pose instead.
 """
 
 from __future__ import annotations
@@ -30,12 +36,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from drivers.transforms import invert, pose_error
+from drivers import errors
+from drivers.transforms import invert, pose_error, thetau_from_R
 from drivers.types import Frame
 from servo_app.record import format as fmt
 from servo_app.record.reader import FrameBundle, ReadState, T_of, iter_bundles
 
 if TYPE_CHECKING:
+    from drivers.camera import Camera
     from servo_app.perception.registry import PoseEstimator
     from servo_app.perception.types import ObjectPose
     from servo_app.record.writer import RecordingWriter
@@ -67,6 +75,9 @@ class FrameComparison:
         truth_mm, truth_deg: new pose vs the nearest equivalent true pose (mm, deg), when both exist.
         change: ``=`` as recorded (within tolerance), ``~`` pose moved beyond it, ``+`` found where
             the recording had lost it, ``-`` lost where it was found, ``?`` nothing recorded to compare.
+        t_mm, thetau_deg: the new pose ``T_camera_object`` when found: its translation (x, y, z; mm)
+            and rotation θu (x, y, z; deg), in the camera optical frame. The line shows it when there
+            is nothing to compare it with (no recorded estimate, no truth).
     """
 
     index: int
@@ -79,6 +90,8 @@ class FrameComparison:
     truth_mm: float | None = None
     truth_deg: float | None = None
     change: str = NEW
+    t_mm: tuple[float, float, float] | None = None
+    thetau_deg: tuple[float, float, float] | None = None
 
     def line(self) -> str:
         """One human-readable line (the ``replay`` command prints it per frame)."""
@@ -90,7 +103,24 @@ class FrameComparison:
             parts.append(f"vs recorded {self.diff_mm:.3f} mm {self.diff_deg:.3f} deg")
         if self.truth_mm is not None and self.truth_deg is not None:
             parts.append(f"vs truth {self.truth_mm:.3f} mm {self.truth_deg:.3f} deg")
+        elif self.recorded_found is None and self.t_mm is not None and self.thetau_deg is not None:
+            t, r = self.t_mm, self.thetau_deg
+            parts.append(
+                f"pose t=({t[0]:+.2f}, {t[1]:+.2f}, {t[2]:+.2f}) mm "
+                f"thetau=({r[0]:+.3f}, {r[1]:+.3f}, {r[2]:+.3f}) deg"
+            )
         return "; ".join(parts)
+
+
+def _set_pose(c: FrameComparison, T_camera_object: np.ndarray | None) -> None:
+    """Fill ``c.t_mm`` and ``c.thetau_deg`` from a pose (4x4, m; None: not found)."""
+    if T_camera_object is None:
+        return
+    T = np.asarray(T_camera_object, dtype=np.float64)
+    t = T[:3, 3] * 1e3
+    r = np.degrees(thetau_from_R(T[:3, :3]))
+    c.t_mm = (float(t[0]), float(t[1]), float(t[2]))
+    c.thetau_deg = (float(r[0]), float(r[1]), float(r[2]))
 
 
 def _stats(values: Sequence[float]) -> dict[str, float | int] | None:
@@ -180,6 +210,7 @@ def compare_frame(
         index=frame.index, t=frame.t_host, found=bool(pose.found), reason=str(pose.quality.reason or "")
     )
     T_new = pose.T_camera_object if pose.found else None
+    _set_pose(c, T_new)
     rec = bundle.at_frame(fmt.TOPIC_ESTIMATE)
     rec_pose = bundle.at_frame(fmt.POSE_PREFIX + fmt.POSE_ESTIMATE)
     if rec is not None:
@@ -275,4 +306,75 @@ def rerun_recording(
                 on_frame(c)
     finally:
         bundles.close()
+    return summarise(comparisons, state)
+
+
+def camera_frame_comparison(frame: Frame, pose: ObjectPose, t: float) -> FrameComparison:
+    """``pose`` (the new estimate on ``frame``, at ``t`` s into the file) with nothing to compare to."""
+    c = FrameComparison(index=frame.index, t=t, found=bool(pose.found), reason=str(pose.quality.reason or ""))
+    _set_pose(c, pose.T_camera_object if pose.found else None)
+    return c
+
+
+def rerun_camera(
+    camera: Camera,
+    estimator: PoseEstimator,
+    estimator_name: str,
+    *,
+    writer: RecordingWriter | None = None,
+    max_frames: int | None = None,
+    on_frame: Callable[[FrameComparison], None] | None = None,
+    read_timeout_s: float = 5.0,
+) -> RerunSummary:
+    """Run ``estimator`` over every frame ``camera`` gives, in order, until the end of its file.
+
+    For a camera that plays a file without pacing (``SR300Camera`` with ``playback_file``): its
+    ``read`` raises ``drivers.realsense.EndOfStream`` after the last frame. Each frame's time is
+    its device timestamp from the first frame's (s; the host clock when the device gives none).
+
+    Args:
+        camera: open; read from this thread only.
+        estimator: built once (``build_estimator``) and fed every frame, as in a run.
+        estimator_name: its ``perception.estimator`` name (recorded with each new estimate).
+        writer: when given, every frame (at its time from the first) and its new estimate are
+            written to it: an MCAP recording of the file, with estimates to compare later reruns to.
+        max_frames: stop after this many frames.
+        on_frame: called with each frame's comparison as soon as it is known.
+        read_timeout_s: longest wait for one frame (s).
+
+    Returns:
+        The summary: ``complete`` when the file was read to its end; ``damaged`` says why reading
+        stopped before (a frame that did not come, the device stopping), after one warning.
+    """
+    import warnings
+    from dataclasses import replace
+
+    from drivers.realsense import EndOfStream
+    from servo_app.record.reader import RecordingDamaged
+
+    state = ReadState()
+    comparisons: list[FrameComparison] = []
+    t0: tuple[float, float] | None = None
+    while max_frames is None or len(comparisons) < max_frames:
+        try:
+            frame = camera.read(timeout=read_timeout_s)
+        except EndOfStream:
+            state.complete = True
+            break
+        except errors.DriverError as exc:  # FrameTimeout, DeviceDisconnected: stop here, keep what was read
+            state.damaged = f"reading stopped after {len(comparisons)} frames: {exc}"
+            warnings.warn(state.damaged, RecordingDamaged, stacklevel=2)
+            break
+        if t0 is None:
+            t0 = (frame.t_device, frame.t_host)
+        t = frame.t_device - t0[0] if frame.t_device or t0[0] else frame.t_host - t0[1]
+        pose = estimator.estimate(frame)
+        c = camera_frame_comparison(frame, pose, t)
+        comparisons.append(c)
+        if writer is not None:
+            kept = replace(frame, t_host=t)  # the recording's clock: time from the file's first frame
+            writer.write_frame(kept, t_log=t)
+            writer.write_estimate(kept, estimator_name, pose, log_ns=writer.log_time_ns(t))
+        if on_frame is not None:
+            on_frame(c)
     return summarise(comparisons, state)

@@ -1,4 +1,4 @@
-"""The live-view options of ``rgbd-servo run`` and their wiring.
+"""The live-view options of ``rgbd-servo run`` (and of the ``calibrate`` wizard) and their wiring.
 
 ``--view`` (or ``--view native``) starts the native rerun viewer; ``--view web`` serves the
 web viewer on 127.0.0.1 and prints the page's address; ``--view-connect ADDR`` logs to a
