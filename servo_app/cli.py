@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "bench": "servo_app.commands.bench",
     "record": "servo_app.commands.record",
     "replay": "servo_app.commands.replay",
+    "experiment": "servo_app.commands.experiment",
 }
 
 
