@@ -16,6 +16,10 @@ Reported per law (``pid``, ``fuzzy``):
 * ``final_error_mm``: the true marker-to-pre-grasp distance at the end (simulator ground
   truth, mm): median, max.
 
+``law_us``: CPU µs per evaluation of each law's controller -- the fuzzy rule base
+(``Fuzzy.evaluate``: error and rate to feature rate) and a whole ``compute`` (measurement to
+camera twist) of both laws -- median of batches over a decaying error;
+
 and ``perception_ms``: CPU time of the stereo perception per pair
 (:class:`~servo_app.perception.stereo_objects.StereoObjectLocator` with the estimator's 5
 classes, and the whole ``endpoint`` estimate) at 320×240 and 640×480, median of ``--repeat``
@@ -191,6 +195,45 @@ def perception_ms(cfg: AppConfig, repeat: int) -> dict[str, Any]:
     return out
 
 
+def law_us(cfg: AppConfig, n: int = 2000, batches: int = 5) -> dict[str, Any]:
+    """CPU µs per law evaluation: ``fuzzy.evaluate`` (the rule base) and ``compute`` of each law.
+
+    Each batch runs ``n`` evaluations along an error decaying from the default start's offset
+    (m, rad) at the 1 kHz period; the median batch is reported.
+    """
+    from drivers.transforms import R_from_thetau, invert, make_T
+    from servo_app.loop.wiring import build_law
+
+    e0 = np.array([0.05, -0.04, 0.06, 0.2, -0.15, 0.1])
+    out: dict[str, Any] = {}
+    for law_name in LAWS:
+        c = apply_overrides(cfg, {"servo.law": law_name})
+        per_compute: list[float] = []
+        per_eval: list[float] = []
+        for _ in range(batches):
+            law = build_law(c)
+            servo: Any = c.servo  # built from the stage models at import
+            T_cdes_object = servo.T_cdes_object
+            errors = [e0 * np.exp(-k / n * 3.0) for k in range(n)]
+            poses = [invert(make_T(R_from_thetau(e[3:]), e[:3])) @ T_cdes_object for e in errors]
+            t0 = time.process_time()
+            for k, T in enumerate(poses):
+                law.compute(T, k * 1e-3)
+            per_compute.append((time.process_time() - t0) / n * 1e6)
+            evaluate = getattr(law, "evaluate", None)
+            if evaluate is not None:
+                rate = np.zeros(6)
+                t0 = time.process_time()
+                for e in errors:
+                    evaluate(e, rate)
+                per_eval.append((time.process_time() - t0) / n * 1e6)
+        out[law_name] = {"compute_us": round(statistics.median(per_compute), 1)}
+        if per_eval:
+            out[law_name]["evaluate_us"] = round(statistics.median(per_eval), 1)
+    _say(f"law cost: {out}")
+    return out
+
+
 def _compensate(cfg: AppConfig, poses: int, seed: int, folder: Path) -> tuple[AppConfig, dict[str, Any]]:
     """``cfg`` running with a compensation fitted on its own devices (written to ``folder``), and the
     fit's summary: RMS residual before and after (mm), the largest after (mm), the pairs."""
@@ -257,5 +300,6 @@ def _run(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
         "compensation": compensation,
         "starts": starts,
         **{law: _summary(results[law]) for law in LAWS},
+        "law_us": law_us(cfg),
         "perception_ms": perception_ms(cfg, repeat),
     }

@@ -30,6 +30,10 @@ def test_the_quick_stereo_bench_reports_both_laws_and_every_run_converges() -> N
     assert set(result["perception_ms"]) == {"320x240", "640x480"}
     for t in result["perception_ms"].values():
         assert t["classes"] == 5 and t["locate_ms"] > 0.0
+    # the controllers' cost: the fuzzy rule base and a whole compute of each law, CPU us per call
+    assert set(result["law_us"]) == {"pid", "fuzzy"}
+    assert all(v["compute_us"] > 0.0 for v in result["law_us"].values())
+    assert result["law_us"]["fuzzy"]["evaluate_us"] > 0.0
 
 
 def test_the_head_error_case_fits_the_compensation_once_and_runs_every_start_with_it(
