@@ -16,14 +16,16 @@ Per frame (stdout, one line each; ``--quiet`` omits them): a change mark, the
 frame index and time (s), found or lost (with the reason), and against the file:
 the recorded estimate (found/lost and the pose difference, mm and deg) and the
 recorded ground truth (the new pose's error to the nearest symmetry-equivalent
-true pose, mm and deg). Marks: ``=`` as recorded (within ``--tol-mm`` /
+true pose, mm and deg), and the servo law (``servo.law``, rerun at the frame rate
+on the new and on the recorded estimates) as the difference of the camera twists
+it commands (mm/s, deg/s). Marks: ``=`` as recorded (within ``--tol-mm`` /
 ``--tol-deg``), ``~`` the pose moved beyond that, ``+`` found where the
 recording had lost it, ``-`` lost where it was found, ``?`` no recorded
 estimate (a file from ``rgbd-servo record``: compare with the truth, or write
 ``--out`` and replay that with other ``--set`` values).
 
-Last line: a JSON summary (counts of each change, median / max differences,
-``identical``). ``--out NEW.mcap`` writes a copy of the recording (images not
+Last line: a JSON summary (counts of each change, median / max differences of
+the pose and of the law's twist, ``identical``). ``--out NEW.mcap`` writes a copy of the recording (images not
 re-encoded) whose estimates are the new ones, with this run's config attached.
 
 A librealsense ``.bag`` (a ROS bag from ``rs-record``, RealSense Viewer or
@@ -211,10 +213,10 @@ def run(args: argparse.Namespace) -> int:
 
     if is_bag(args.file):
         return run_bag(args)
-    from servo_app.loop.wiring import build_estimator, symmetry_group
+    from servo_app.loop.wiring import build_estimator, build_law, symmetry_group
     from servo_app.perception.registry import ESTIMATORS
     from servo_app.record.reader import RecordingDamaged, check_recording
-    from servo_app.record.rerun import FrameComparison, Tolerance, rerun_recording
+    from servo_app.record.rerun import FrameComparison, LawReplay, Tolerance, rerun_recording
 
     try:
         check_recording(args.file)
@@ -226,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
         if ESTIMATORS.resolve(name).needs_depth and not _has_depth(args.file):
             raise ReplayInputError(f"estimator {name!r} needs depth, but {args.file} has colour frames only")
         estimator = build_estimator(cfg, name)
+        laws = LawReplay(lambda: build_law(cfg))
         writer = _writer(args, cfg, name) if args.out is not None else None
     except (ReplayInputError, FileNotFoundError, ValueError) as exc:  # NotARecording is a ValueError
         print(f"rgbd-servo replay: error: {exc}", file=sys.stderr)
@@ -246,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
             tol=Tolerance(args.tol_mm, args.tol_deg),
             max_frames=args.max_frames,
             on_frame=show,
+            laws=laws,
         )
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)

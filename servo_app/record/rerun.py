@@ -16,6 +16,13 @@ with the file's:
   ``/pose/true/T_base_object`` of a simulated recording): the error of the new
   estimate (mm, deg) to the nearest symmetry-equivalent true pose of the block.
 
+With ``laws`` (:class:`LawReplay`), the config's servo law is also rerun: one
+instance fed the new estimates, one the recorded ones, each at its frame's
+time, and the difference of the camera twists they command is reported
+(mm/s, deg/s, camera frame). This is the law at the frame rate on the
+measurements themselves, not the loop's 1 kHz virtual measurements through the
+target filter: it shows what a perception change does to the command.
+
 All poses are ``T_camera_object`` in the camera optical frame (m). With an
 output writer, the file is copied message by message (images are not
 re-encoded) with the recorded estimates replaced by the new ones.
@@ -44,6 +51,7 @@ from servo_app.record.reader import FrameBundle, ReadState, T_of, iter_bundles
 
 if TYPE_CHECKING:
     from drivers.camera import Camera
+    from servo_app.control.law import PoseServoLaw
     from servo_app.perception.registry import PoseEstimator
     from servo_app.perception.types import ObjectPose
     from servo_app.record.writer import RecordingWriter
@@ -78,6 +86,9 @@ class FrameComparison:
         t_mm, thetau_deg: the new pose ``T_camera_object`` when found: its translation (x, y, z; mm)
             and rotation θu (x, y, z; deg), in the camera optical frame. The line shows it when there
             is nothing to compare it with (no recorded estimate, no truth).
+        twist_diff_mm_s, twist_diff_deg_s: with a :class:`LawReplay`, the norm of the difference
+            between the camera twists the law commands on the new and on the recorded estimate
+            (translation mm/s, rotation deg/s; camera frame), when both are found.
     """
 
     index: int
@@ -92,6 +103,8 @@ class FrameComparison:
     change: str = NEW
     t_mm: tuple[float, float, float] | None = None
     thetau_deg: tuple[float, float, float] | None = None
+    twist_diff_mm_s: float | None = None
+    twist_diff_deg_s: float | None = None
 
     def line(self) -> str:
         """One human-readable line (the ``replay`` command prints it per frame)."""
@@ -101,6 +114,9 @@ class FrameComparison:
             parts.append(f"recorded {'found' if self.recorded_found else 'lost'}")
         if self.diff_mm is not None and self.diff_deg is not None:
             parts.append(f"vs recorded {self.diff_mm:.3f} mm {self.diff_deg:.3f} deg")
+        if self.twist_diff_mm_s is not None and self.twist_diff_deg_s is not None:
+            dv, dw = self.twist_diff_mm_s, self.twist_diff_deg_s
+            parts.append(f"twist vs recorded {dv:.3f} mm/s {dw:.3f} deg/s")
         if self.truth_mm is not None and self.truth_deg is not None:
             parts.append(f"vs truth {self.truth_mm:.3f} mm {self.truth_deg:.3f} deg")
         elif self.recorded_found is None and self.t_mm is not None and self.thetau_deg is not None:
@@ -140,6 +156,8 @@ class RerunSummary:
         recorded: frames the file had an estimate for; ``recorded_found``: of those, found.
         unchanged, moved, found_to_lost, lost_to_found: frames by change (see :class:`FrameComparison`).
         vs_recorded_mm, vs_recorded_deg, vs_truth_mm, vs_truth_deg: ``{n, median, max}`` (mm, deg).
+        twist_vs_recorded_mm_s, twist_vs_recorded_deg_s: ``{n, median, max}`` of the law's twist
+            difference (mm/s, deg/s), with a :class:`LawReplay`.
         damaged: the damage warning of a cut or damaged file (frames after it are not rerun).
         complete: the file was closed properly.
     """
@@ -156,6 +174,8 @@ class RerunSummary:
     vs_recorded_deg: dict[str, float | int] | None = None
     vs_truth_mm: dict[str, float | int] | None = None
     vs_truth_deg: dict[str, float | int] | None = None
+    twist_vs_recorded_mm_s: dict[str, float | int] | None = None
+    twist_vs_recorded_deg_s: dict[str, float | int] | None = None
     damaged: str | None = None
     complete: bool = False
     per_frame: list[FrameComparison] = field(default_factory=list, repr=False)
@@ -198,14 +218,50 @@ def _true_pose(bundle: FrameBundle) -> np.ndarray | None:
     return invert(T_of(cam.body)) @ T_of(obj.body)
 
 
+class LawReplay:
+    """The servo law rerun twice, on the new and on the recorded estimates (see the module doc).
+
+    ``make_law`` builds a fresh law of the config (``servo_app.loop.wiring.build_law``); each
+    instance keeps its own state (integrator, rate filter, smooth start) across the frames it is
+    fed, as in a run. A frame whose estimate is lost is not fed to that instance.
+    """
+
+    def __init__(self, make_law: Callable[[], PoseServoLaw]) -> None:
+        self._new = make_law()
+        self._recorded = make_law()
+
+    @staticmethod
+    def _twist(law: PoseServoLaw, T: np.ndarray | None, t: float) -> np.ndarray | None:
+        """The camera twist (m/s, rad/s; camera frame) ``law`` commands for ``T`` at ``t`` (s)."""
+        if T is None:
+            return None
+        try:
+            return np.asarray(law.compute(T, t).v_c, dtype=np.float64)
+        except ValueError:  # a non-rigid pose, or a frame time that goes backwards: no twist
+            return None
+
+    def difference(
+        self, t: float, T_new: np.ndarray | None, T_recorded: np.ndarray | None
+    ) -> tuple[float, float] | None:
+        """(mm/s, deg/s): the norms of the twist difference new - recorded at ``t`` (s), or None."""
+        v_new = self._twist(self._new, T_new, t)
+        v_rec = self._twist(self._recorded, T_recorded, t)
+        if v_new is None or v_rec is None:
+            return None
+        d = v_new - v_rec
+        return float(np.linalg.norm(d[:3]) * 1e3), float(np.degrees(np.linalg.norm(d[3:])))
+
+
 def compare_frame(
     frame: Frame,
     pose: ObjectPose,
     bundle: FrameBundle,
     group: Sequence[np.ndarray],
     tol: Tolerance = Tolerance(),
+    laws: LawReplay | None = None,
 ) -> FrameComparison:
-    """``pose`` (the new estimate on ``frame``) against the estimate and the truth recorded with it."""
+    """``pose`` (the new estimate on ``frame``) against the estimate and the truth recorded with it
+    (and, with ``laws``, the twist the law commands on each)."""
     c = FrameComparison(
         index=frame.index, t=frame.t_host, found=bool(pose.found), reason=str(pose.quality.reason or "")
     )
@@ -217,9 +273,14 @@ def compare_frame(
         c.recorded_found = bool(rec.body.get("found", False))
     elif rec_pose is not None:
         c.recorded_found = True
-    if T_new is not None and c.recorded_found and rec_pose is not None:
-        dt, dr = _symmetric_error(T_new, T_of(rec_pose.body), group)
+    T_rec = T_of(rec_pose.body) if c.recorded_found and rec_pose is not None else None
+    if T_new is not None and T_rec is not None:
+        dt, dr = _symmetric_error(T_new, T_rec, group)
         c.diff_mm, c.diff_deg = dt * 1e3, float(np.degrees(dr))
+    if laws is not None and c.recorded_found is not None:
+        diff = laws.difference(frame.t_host, T_new, T_rec)
+        if diff is not None:
+            c.twist_diff_mm_s, c.twist_diff_deg_s = diff
     T_true = _true_pose(bundle)
     if T_new is not None and T_true is not None:
         dt, dr = _symmetric_error(T_new, T_true, group)
@@ -252,6 +313,12 @@ def summarise(comparisons: Sequence[FrameComparison], state: ReadState) -> Rerun
     s.vs_recorded_deg = _stats([c.diff_deg for c in comparisons if c.diff_deg is not None])
     s.vs_truth_mm = _stats([c.truth_mm for c in comparisons if c.truth_mm is not None])
     s.vs_truth_deg = _stats([c.truth_deg for c in comparisons if c.truth_deg is not None])
+    s.twist_vs_recorded_mm_s = _stats(
+        [c.twist_diff_mm_s for c in comparisons if c.twist_diff_mm_s is not None]
+    )
+    s.twist_vs_recorded_deg_s = _stats(
+        [c.twist_diff_deg_s for c in comparisons if c.twist_diff_deg_s is not None]
+    )
     return s
 
 
@@ -265,6 +332,7 @@ def rerun_recording(
     tol: Tolerance = Tolerance(),
     max_frames: int | None = None,
     on_frame: Callable[[FrameComparison], None] | None = None,
+    laws: LawReplay | None = None,
 ) -> RerunSummary:
     """Run ``estimator`` over the frames of ``path`` in order and compare with the file.
 
@@ -279,6 +347,7 @@ def rerun_recording(
         tol: what counts as an unchanged pose.
         max_frames: stop after this many frames.
         on_frame: called with each frame's comparison as soon as it is known.
+        laws: rerun the servo law on the new and the recorded estimates (twist difference).
 
     Raises:
         FileNotFoundError, servo_app.record.reader.NotARecording: the file is missing or not MCAP.
@@ -298,7 +367,7 @@ def rerun_recording(
             if frame is None:
                 continue
             pose = estimator.estimate(frame)
-            c = compare_frame(frame, pose, bundle, group, tol)
+            c = compare_frame(frame, pose, bundle, group, tol, laws)
             comparisons.append(c)
             if writer is not None:
                 writer.write_estimate(frame, estimator_name, pose, log_ns=bundle.log_time)

@@ -158,6 +158,7 @@ class RecordingWriter:
             self._file,  # type: ignore[arg-type]  # a write/tell/flush object is all it needs
             chunk_size=self.options.chunk_size,
             compression=compression,
+            enable_data_crcs=True,  # the data section's CRC too: readers can check the whole file
         )
         self._mcap.start(profile="", library="rgbd-servo")
         self._schemas: dict[str, int] = {}

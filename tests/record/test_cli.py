@@ -75,6 +75,10 @@ def test_replay_compares_with_the_recorded_estimates_of_an_earlier_replay(tmp_pa
     assert code == 0 and s is not None and s["identical"] and s["unchanged"] == 4
     assert s["vs_recorded_mm"]["max"] == 0.0 and s["vs_recorded_deg"]["max"] == 0.0
     assert all(line.startswith("= frame") for line in lines)
+    # the servo law, rerun on both: the same poses command the same twist
+    assert s["twist_vs_recorded_mm_s"] == {"n": 4, "median": 0.0, "max": 0.0}
+    assert s["twist_vs_recorded_deg_s"]["max"] == 0.0
+    assert all("twist vs recorded 0.000 mm/s 0.000 deg/s" in line for line in lines)
     # another setting: every frame is lost now, and says so
     code, lines, s, _ = replay(
         capsys, str(first), "--set", "perception.rgbd.depth_max_m=0.2", "--fail-on-change"

@@ -112,8 +112,10 @@ def test_the_mcap_library_reads_the_file_and_its_summary_is_consistent(tmp_path)
                 w.write_frame(f)
                 w.write_pose(fmt.POSE_TRUE_OBJECT, np.eye(4), f.t_host, "base", "object", f.index)
         w.write_event(f.t_host, "done", frames=3)
+    _validate_with_the_mcap_library(path)
     with open(path, "rb") as fh:
-        reader = make_reader(fh, decoder_factories=[DecoderFactory(), JsonDecoderFactory()])
+        decoders = [DecoderFactory(), JsonDecoderFactory()]
+        reader = make_reader(fh, validate_crcs=True, decoder_factories=decoders)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         stats = summary.statistics
@@ -144,6 +146,35 @@ def test_the_mcap_library_reads_the_file_and_its_summary_is_consistent(tmp_path)
         js = [s for s in summary.schemas.values() if s.encoding == "jsonschema"]
         assert {s.name for s in js} >= {"rgbd_servo.FrameInfo", "rgbd_servo.Event"}
         assert all(json.loads(s.data)["type"] == "object" for s in js)
+
+
+def _validate_with_the_mcap_library(path: Path) -> None:
+    """The mcap library's own checks: every record in order, chunk and data-section CRCs validated."""
+    from mcap.records import Chunk, DataEnd, Footer, Header
+    from mcap.stream_reader import StreamReader
+
+    with open(path, "rb") as fh:
+        records = list(StreamReader(fh, validate_crcs=True).records)  # raises on a bad CRC
+    assert isinstance(records[0], Header) and isinstance(records[-1], Footer)
+    with open(path, "rb") as fh:
+        chunks = [r for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.uncompressed_crc != 0 for c in chunks)  # CRCs are written, so checked
+    ends = [r for r in records if isinstance(r, DataEnd)]
+    assert len(ends) == 1 and ends[0].data_section_crc != 0
+
+
+def test_the_mcap_library_rejects_a_flipped_byte_in_a_chunk(tmp_path):
+    """The validation above can fail: one byte changed inside a chunk's records is a CRC error."""
+    from mcap.stream_reader import CRCValidationError
+
+    path = tmp_path / "f.mcap"
+    write_mock_recording(path, 2, options=RecordOptions(chunk_compression="none"))
+    data = bytearray(path.read_bytes())
+    at = data.index(b"rgbd_servo.FrameInfo")  # a schema name inside the first chunk
+    data[at] ^= 0x20
+    path.write_bytes(bytes(data))
+    with pytest.raises(CRCValidationError):
+        _validate_with_the_mcap_library(path)
 
 
 @pytest.fixture(scope="module")

@@ -70,6 +70,8 @@ def test_replay_reruns_a_run_recording_against_its_estimates_and_truth(run_recor
     assert s["frames"] == n and s["recorded"] == n and s["vs_truth_mm"] is not None
     # the run estimated on the camera's own frames, the replay on their jpeg / whole-mm copies
     assert s["vs_recorded_mm"] is not None and s["vs_recorded_mm"]["median"] < 2.0
+    # and the law rerun on the new and the recorded estimates commands nearly the same twist
+    assert s["twist_vs_recorded_mm_s"] is not None and s["twist_vs_recorded_mm_s"]["n"] > 0
 
 
 def test_an_unwritable_record_path_is_refused_before_anything_opens(tmp_path):
