@@ -5,8 +5,11 @@ metres). Composition chains names: ``T_a_c = compose(T_a_b, T_b_c)``.
 Twists are 6-vectors ``[v (m/s), w (rad/s)]`` (linear first, like pinocchio).
 
 Rotations go through ``scipy.spatial.transform.Rotation`` and the SE(3)
-exponential/logarithm through pinocchio (``pin.exp6`` / ``pin.log6``): nothing
-here re-derives trigonometry by hand.
+exponential/logarithm through pinocchio (``pin.exp6`` / ``pin.log6``). The one
+exception is :func:`thetau_from_R`, called at the 1 kHz control rate: for a proper
+rotation it evaluates scipy's own algorithm (Markley's quaternion, then the rotation
+vector) on Python floats, bit-identical to ``Rotation.from_matrix(R).as_rotvec()`` at a
+fortieth of the cost, and hands anything else to scipy.
 
 Euler angles follow paper 000, eqs. 16-17: ``R = Rz(gamma) @ Ry(beta) @ Rx(alpha)``
 with (alpha, beta, gamma) = (atan2(r32, r33), asin(-r31), atan2(r21, r11)), i.e.
@@ -16,6 +19,7 @@ sequence with angles (alpha, beta, gamma).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,6 +28,13 @@ from scipy.spatial.transform import Rotation
 ArrayLike = np.ndarray | Sequence[float]
 
 _EULER_SEQ = "xyz"  # extrinsic x, then y, then z == R = Rz(gamma) Ry(beta) Rx(alpha)
+
+#: Read-only 3x3 identity for the checks (``np.eye`` allocates a new one on every call).
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+#: Last row of a homogeneous transform.
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_LAST_ROW.setflags(write=False)
 
 
 def make_T(R: ArrayLike, t: ArrayLike) -> np.ndarray:
@@ -54,10 +65,21 @@ def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid transform: ``invert(T_a_b) == T_b_a``."""
     T = np.asarray(T, dtype=np.float64)
     R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
+    out = np.empty((4, 4))
     out[:3, :3] = R.T
     out[:3, 3] = -R.T @ t
+    out[3] = _LAST_ROW
     return out
+
+
+def vector_norm(v: ArrayLike) -> float:
+    """Euclidean norm of a float vector (any units), equal bit for bit to ``float(np.linalg.norm(v))``.
+
+    The same operations as numpy's (``sqrt(x·x)`` of the flattened float64 array) without the
+    dispatch of ``np.linalg.norm``, which costs several times the arithmetic on a 3- or 6-vector.
+    """
+    x = np.asarray(v, dtype=np.float64).ravel(order="K")
+    return math.sqrt(float(x.dot(x)))
 
 
 def compose(*Ts: np.ndarray) -> np.ndarray:
@@ -89,18 +111,26 @@ def validate_T(T: object, name: str = "T", tol: float = 1e-6) -> np.ndarray:
     arr = np.asarray(T, dtype=np.float64)
     if arr.shape != (4, 4):
         raise ValueError(f"{name} must be a 4x4 matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf")
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+    # np.allclose(arr[3], [0, 0, 0, 1], atol=tol) (its rtol 1e-5 applies to the 1), on floats
+    a, b, c, d = arr[3].tolist()
+    if not (abs(a) <= tol and abs(b) <= tol and abs(c) <= tol and abs(d - 1.0) <= tol + 1e-5):
         raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {arr[3].tolist()}")
     R = arr[:3, :3]
-    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    err = float(np.abs(R.T @ R - _I3).max())
     if err > tol:
         raise ValueError(f"{name} rotation is not orthonormal (max |R^T R - I| = {err:.2e} > {tol:.0e})")
-    det = float(np.linalg.det(R))
+    det = _det3(R.tolist())  # R is orthonormal here: det is +-1 and only its sign matters
     if det < 0:
         raise ValueError(f"{name} rotation has det {det:+.3f}: a reflection, not a rotation")
     return arr
+
+
+def _det3(r: list[list[float]]) -> float:
+    """Determinant of a 3x3 matrix given as nested lists (cofactor expansion along the first row)."""
+    (a, b, c), (d, e, f), (g, h, i) = r
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def orthonormalize(R: np.ndarray) -> np.ndarray:
@@ -127,8 +157,77 @@ def R_from_quat_xyzw(q: ArrayLike) -> np.ndarray:
 
 
 def thetau_from_R(R: np.ndarray) -> np.ndarray:
-    """Axis-angle vector θu (rad), |θu| = θ in [0, π]."""
-    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
+    """Axis-angle vector θu (rad), |θu| = θ in [0, π].
+
+    Equal, bit for bit, to ``Rotation.from_matrix(R).as_rotvec()``: a proper rotation
+    (``R Rᵀ = I`` within scipy's own tolerance, det > 0) goes through :func:`_thetau_rotation`,
+    anything else (not orthogonal: scipy projects it onto SO(3) first; a reflection: scipy
+    raises ``ValueError``; a stack of matrices) through scipy.
+    """
+    M = np.asarray(R, dtype=np.float64)
+    if M.shape == (3, 3):
+        r = M.tolist()
+        if _is_rotation(r):
+            return _thetau_rotation(r)
+    return Rotation.from_matrix(M).as_rotvec()
+
+
+def _is_rotation(r: list[list[float]]) -> bool:
+    """scipy's test that ``Rotation.from_matrix`` may use a 3x3 matrix (nested lists) as it is.
+
+    ``np.isclose(R Rᵀ, I, atol=1e-12)`` element-wise (rtol 1e-5 of the ones on the diagonal)
+    and det > 0; False for NaN or inf entries.
+    """
+    r0, r1, r2 = r
+    g00, g11, g22 = _dot3(r0, r0), _dot3(r1, r1), _dot3(r2, r2)
+    g01, g02, g12 = _dot3(r0, r1), _dot3(r0, r2), _dot3(r1, r2)
+    diag, off = 1e-12 + 1e-5, 1e-12
+    return (
+        abs(g00 - 1.0) <= diag
+        and abs(g11 - 1.0) <= diag
+        and abs(g22 - 1.0) <= diag
+        and abs(g01) <= off
+        and abs(g02) <= off
+        and abs(g12) <= off
+        and _det3(r) > 0.0
+    )
+
+
+def _dot3(a: list[float], b: list[float]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _thetau_rotation(r: list[list[float]]) -> np.ndarray:
+    """θu (rad) of a proper rotation matrix given as nested lists: scipy's algorithm on floats.
+
+    Quaternion by Markley's method (the largest of the trace and the diagonal picks the
+    formula, so there is no cancellation near θ = 0 or θ = π), normalised, with w >= 0; then
+    θ = 2 atan2(‖xyz‖, w) and θu = (θ / sin(θ/2)) xyz, with the Taylor series of
+    θ / sin(θ/2) for θ <= 1e-3 rad. The same operations in the same order as scipy's
+    ``from_matrix`` / ``as_rotvec``, hence the same rounding.
+    """
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+    tr = r00 + r11 + r22
+    # np.argmax over (r00, r11, r22, trace): the first maximum wins
+    if r00 >= r11 and r00 >= r22 and r00 >= tr:
+        x, y, z, w = 1.0 - tr + 2.0 * r00, r10 + r01, r20 + r02, r21 - r12
+    elif r11 >= r22 and r11 >= tr:
+        x, y, z, w = r01 + r10, 1.0 - tr + 2.0 * r11, r21 + r12, r02 - r20
+    elif r22 >= tr:
+        x, y, z, w = r02 + r20, r12 + r21, 1.0 - tr + 2.0 * r22, r10 - r01
+    else:
+        x, y, z, w = r21 - r12, r02 - r20, r10 - r01, 1.0 + tr
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+    else:
+        scale = angle / math.sin(angle / 2.0)
+    return np.array([scale * x, scale * y, scale * z])
 
 
 def R_from_thetau(tu: ArrayLike) -> np.ndarray:
@@ -216,9 +315,9 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """(translation distance m, rotation angle rad) between two poses of one frame."""
     T_a = np.asarray(T_a, dtype=np.float64)
     T_b = np.asarray(T_b, dtype=np.float64)
-    dt = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    dt = vector_norm(T_a[:3, 3] - T_b[:3, 3])
     dR = T_a[:3, :3].T @ T_b[:3, :3]
-    return dt, float(np.linalg.norm(thetau_from_R(dR)))
+    return dt, vector_norm(thetau_from_R(dR))
 
 
 def interpolate(T_0: np.ndarray, T_1: np.ndarray, s: float) -> np.ndarray:

@@ -62,6 +62,100 @@ def test_thetau_round_trip(T):
     assert np.allclose(tf.R_from_thetau(tu), T[:3, :3], atol=1e-10)
 
 
+def _rotations_near_0_and_pi(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    """Rotations about random axes by angles from 1e-12 rad to π - 1e-12 rad, and exactly 0 and π."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for _ in range(n):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        for angle in (
+            0.0,
+            10 ** rng.uniform(-12, -1),
+            1e-3,
+            np.pi - 10 ** rng.uniform(-12, -1),
+            np.pi,
+        ):
+            out.append(Rotation.from_rotvec(angle * u).as_matrix())
+    return out
+
+
+def test_thetau_equals_scipy_bit_for_bit():
+    """The float path of thetau_from_R is scipy's from_matrix(R).as_rotvec(), to the last bit:
+    random rotations, angles near 0 and π, half turns about the axes, products of rotations."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(7)
+    Rs = list(Rotation.random(2000, random_state=3).as_matrix())
+    Rs += _rotations_near_0_and_pi(rng, 400)
+    Rs += [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]), np.eye(3)]
+    Rs += [np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])]  # half turn about (1, 1, 0)
+    A, B = Rotation.random(300, random_state=4).as_matrix(), Rotation.random(300, random_state=5).as_matrix()
+    Rs += [a.T @ b @ a for a, b in zip(A, B, strict=True)]  # rounded products, as the servo loop makes
+    Rs += [(1.0 + 4e-6 * rng.uniform(-1, 1)) * a for a in A[:50]]  # within scipy's tolerance: used as is
+    for R in Rs:
+        expected = Rotation.from_matrix(R).as_rotvec()
+        got = tf.thetau_from_R(R)
+        assert got.shape == (3,) and got.dtype == np.float64
+        assert np.array_equal(got, expected), (R, got, expected)
+        assert np.linalg.norm(got) <= np.pi + 1e-12
+
+
+def test_thetau_near_0_and_pi_is_accurate():
+    """θ and the axis are recovered to ~1e-15 near 0 and to ~1e-8 (the conditioning) near π."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        small = 10 ** rng.uniform(-12, -3)
+        np.testing.assert_allclose(
+            tf.thetau_from_R(Rotation.from_rotvec(small * u).as_matrix()), small * u, rtol=1e-9
+        )
+        big = np.pi - 10 ** rng.uniform(-8, -2)
+        tu = tf.thetau_from_R(Rotation.from_rotvec(big * u).as_matrix())
+        np.testing.assert_allclose(np.linalg.norm(tu), big, atol=1e-9)
+        assert abs(abs(float(tu @ u)) / np.linalg.norm(tu) - 1.0) < 1e-9
+    assert np.array_equal(tf.thetau_from_R(np.eye(3)), np.zeros(3))
+    tu = tf.thetau_from_R(np.diag([1.0, -1.0, -1.0]))  # half turn about x
+    np.testing.assert_allclose(np.abs(tu), [np.pi, 0.0, 0.0], atol=1e-15)
+
+
+def test_thetau_of_a_non_rotation_goes_through_scipy():
+    """Not orthogonal: scipy's projection onto SO(3) first; a reflection: ValueError; a stack: (N, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    R = tf.R_from_euler_paper(0.1, 0.2, 0.3) + 1e-4
+    assert np.array_equal(tf.thetau_from_R(R), Rotation.from_matrix(R).as_rotvec())
+    with pytest.raises(ValueError, match="determinant"):
+        tf.thetau_from_R(np.diag([-1.0, 1.0, 1.0]))
+    with pytest.raises(ValueError), np.errstate(invalid="ignore"):
+        tf.thetau_from_R(np.full((3, 3), np.nan))
+    stack = Rotation.random(4, random_state=0).as_matrix()
+    assert np.array_equal(tf.thetau_from_R(stack), Rotation.from_matrix(stack).as_rotvec())
+    assert np.array_equal(tf.thetau_from_R(np.eye(3).tolist()), np.zeros(3))
+
+
+def test_vector_norm_equals_numpy_bit_for_bit():
+    rng = np.random.default_rng(5)
+    for n in (3, 6, 7):
+        for _ in range(500):
+            v = rng.normal(size=n) * 10 ** rng.uniform(-12, 3)
+            assert tf.vector_norm(v) == float(np.linalg.norm(v))
+    T = rng.normal(size=(4, 4))
+    assert tf.vector_norm(T[:3, 3]) == float(np.linalg.norm(T[:3, 3]))  # a strided column
+    assert tf.vector_norm([3, 4]) == 5.0 and tf.vector_norm(np.zeros(3)) == 0.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(poses())
+def test_invert_matches_numpy(T):
+    np.testing.assert_allclose(tf.invert(T), np.linalg.inv(T), atol=1e-12)
+    assert np.array_equal(tf.invert(T)[3], [0.0, 0.0, 0.0, 1.0])
+
+
 @settings(max_examples=60, deadline=None)
 @given(poses())
 def test_log_exp_round_trip(T):
@@ -145,6 +239,18 @@ def test_validate_T_errors(T, fragment):
     with pytest.raises(ValueError, match=fragment):
         tf.validate_T(T, "T_flange_camera")
     assert not tf.is_rigid(T)
+
+
+def test_validate_T_last_row_tolerance_is_allclose():
+    """The last-row check keeps np.allclose's semantics: atol on the zeros, atol + 1e-5 on the one."""
+    T = np.eye(4)
+    T[3, 3] = 1.0 + 5e-6
+    assert tf.is_rigid(T)
+    T[3, 3] = 1.0 + 2e-5
+    assert not tf.is_rigid(T)
+    T = np.eye(4)
+    T[3, 0] = 5e-7
+    assert tf.is_rigid(T) and not tf.is_rigid(T, tol=1e-7)
 
 
 def test_orthonormalize_and_bad_quaternion():
