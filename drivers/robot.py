@@ -177,11 +177,11 @@ class Robot(Device):
         err = self.error()
         if err is not None:
             raise RobotError(f"{type(self).__name__} is in error state ({err}); call recover()")
-        if not np.all(np.isfinite(dq)):
+        if not np.isfinite(dq).all():
             self._set_error(NON_FINITE)
             raise LimitViolation(f"non-finite joint velocity command {dq}")
         over = np.abs(dq) > self.limits.dq_max * (1 + 1e-9)
-        if np.any(over):
+        if over.any():
             j = int(np.argmax(over))
             self._set_error(VELOCITY_LIMIT)
             raise LimitViolation(

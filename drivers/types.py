@@ -210,7 +210,7 @@ def joint_vector(x: object, n: int, name: str = "q") -> np.ndarray:
     v = np.asarray(x, dtype=np.float64)
     if v.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
-    if not np.all(np.isfinite(v)):
+    if not np.isfinite(v).all():
         raise ValueError(f"{name} must be finite, got {v}")
     return v
 

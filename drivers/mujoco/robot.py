@@ -198,7 +198,7 @@ class MujocoRobot(SimWorldDevice, FixedIdentity, Robot):
         Enters the error state ``error`` and raises ``LimitViolation(message(j))``
         for the first bad joint ``j``; does nothing when no joint is bad.
         """
-        if np.any(bad):
+        if bad.any():
             j = int(np.argmax(bad))
             self._set_error(error)
             raise LimitViolation(message(j))

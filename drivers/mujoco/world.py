@@ -125,6 +125,42 @@ class _Ids:
             raise ValueError(f"unknown camera '{name}'; known: {', '.join(self.cameras)}") from None
 
 
+Index = slice | np.ndarray
+
+
+def _as_slice(ix: np.ndarray) -> Index:
+    """``ix`` as the equivalent slice when its indices are consecutive and ascending (cheaper than
+    fancy indexing on every physics step), else ``ix`` itself."""
+    if len(ix) and np.array_equal(ix, np.arange(ix[0], ix[0] + len(ix))):
+        return slice(int(ix[0]), int(ix[0]) + len(ix))
+    return ix
+
+
+@dataclass(frozen=True)
+class _StepIds:
+    """The indices the physics step uses (``_Ids``), as slices where they are contiguous."""
+
+    arm_qpos: Index
+    arm_dof: Index
+    arm_pos_act: Index
+    arm_vel_act: Index
+    arm_ff_act: Index
+    agv_act: Index
+    agv_theta_qpos: int
+
+    @staticmethod
+    def of(ids: _Ids) -> _StepIds:
+        return _StepIds(
+            arm_qpos=_as_slice(ids.arm_qpos),
+            arm_dof=_as_slice(ids.arm_dof),
+            arm_pos_act=_as_slice(ids.arm_pos_act),
+            arm_vel_act=_as_slice(ids.arm_vel_act),
+            arm_ff_act=_as_slice(ids.arm_ff_act),
+            agv_act=_as_slice(ids.agv_act),
+            agv_theta_qpos=int(ids.agv_qpos[2]),
+        )
+
+
 @dataclass
 class CameraStream:
     """Capture state of one opened camera (internal to ``SimWorld``)."""
@@ -166,6 +202,8 @@ class SimWorld:
         self.model = compile_world(p, np.random.default_rng([p.seed, 0]))
         self.data = self.mj.MjData(self.model)
         self.ids = self._lookup_ids()
+        self._step_ids = _StepIds.of(self.ids)
+        self._has_pos_act = len(self.ids.arm_pos_act) > 0
         self.dt = float(self.model.opt.timestep)
         self.truth = Truth(self)
         self._streams: dict[str, CameraStream] = {}
@@ -266,8 +304,8 @@ class SimWorld:
         self.step(round(seconds / self.dt))
 
     def _apply_controls(self) -> None:
-        d, ids = self.data, self.ids
-        if len(ids.arm_pos_act):
+        d, ids = self.data, self._step_ids
+        if self._has_pos_act:
             d.ctrl[ids.arm_pos_act] = self._q_ref
         d.ctrl[ids.arm_vel_act] = self._dq_cmd
         if self.params.arm.feedforward:
@@ -278,7 +316,7 @@ class SimWorld:
             tau = self._tau_full[ids.arm_dof] + d.qfrc_bias[ids.arm_dof] - d.qfrc_gravcomp[ids.arm_dof]
             d.ctrl[ids.arm_ff_act] = tau
         v, w = self._agv_vel
-        th = float(d.qpos[ids.agv_qpos[2]])
+        th = float(d.qpos[ids.agv_theta_qpos])
         d.ctrl[ids.agv_act] = (v * math.cos(th), v * math.sin(th), w)
 
     def _step_once(self) -> None:
@@ -409,7 +447,7 @@ class SimWorld:
     def arm_tracking_error(self) -> float:
         """Largest ``|q_ref - q|`` (rad): how far the arm lags its integrated command."""
         with self.lock:
-            return float(np.max(np.abs(self._q_ref - self.data.qpos[self.ids.arm_qpos])))
+            return float(np.abs(self._q_ref - self.data.qpos[self._step_ids.arm_qpos]).max())
 
     def arm_hold(self) -> None:
         """Stop at once where the arm is (reflex): zero velocity, reference = measured q."""

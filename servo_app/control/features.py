@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.transforms import invert, thetau_from_R
+from drivers.transforms import invert, thetau_from_R, vector_norm
 
 
 def skew(w: np.ndarray) -> np.ndarray:
@@ -63,12 +63,12 @@ class PoseFeatures:
     @property
     def translation_error(self) -> float:
         """``‖c*t_c‖`` in metres."""
-        return float(np.linalg.norm(self.t))
+        return vector_norm(self.t)
 
     @property
     def rotation_error(self) -> float:
         """θ in radians."""
-        return float(np.linalg.norm(self.thetau))
+        return vector_norm(self.thetau)
 
 
 def pose_features(T_cdes_object: np.ndarray, T_camera_object: np.ndarray) -> PoseFeatures:
@@ -79,7 +79,7 @@ def pose_features(T_cdes_object: np.ndarray, T_camera_object: np.ndarray) -> Pos
 
 def L_thetau(thetau: np.ndarray) -> np.ndarray:
     """3x3 interaction matrix of θu w.r.t. the angular velocity in the current frame."""
-    theta = float(np.linalg.norm(thetau))
+    theta = vector_norm(thetau)
     if theta < 1e-12:
         return np.eye(3)
     ux = skew(np.asarray(thetau) / theta)

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import Field
 
-from drivers.transforms import adjoint, invert, validate_T
+from drivers.transforms import adjoint, invert, validate_T, vector_norm
 from drivers.types import PANDA_CARTESIAN_LIMITS, PANDA_LIMITS, RobotLimits
 from servo_app.control.kinematics import PandaKinematics, manipulability
 from servo_app.control.workspace import WorkspaceGuard, WorkspaceParams
@@ -71,13 +71,35 @@ def braking_speed(d: np.ndarray, a_max: np.ndarray, j_max: np.ndarray) -> np.nda
     and jerk up to ``j_max`` (rad/s³), per joint; it travels ``v·sqrt(v/J)`` when
     ``v <= A²/J`` (triangular deceleration) and ``v/2·(v/A + A/J)`` otherwise. ``d <= 0`` gives 0.
     """
-    d = np.maximum(np.asarray(d, dtype=np.float64), 0.0)
-    A = np.asarray(a_max, dtype=np.float64)
-    J = np.asarray(j_max, dtype=np.float64)
-    short = d <= A**3 / J**2
-    v_short = np.cbrt(d * d * J)
-    v_long = np.sqrt(A**4 / (4 * J * J) + 2 * A * d) - A * A / (2 * J)
-    return np.where(short, v_short, v_long)
+    return BrakingSpeed(a_max, j_max)(d)
+
+
+class BrakingSpeed:
+    """:func:`braking_speed` for fixed limits, with the limits' constant terms computed once.
+
+    Args:
+        a_max: deceleration limit per joint (rad/s²).
+        j_max: jerk limit per joint (rad/s³).
+    """
+
+    def __init__(self, a_max: np.ndarray, j_max: np.ndarray) -> None:
+        A = np.asarray(a_max, dtype=np.float64)
+        J = np.asarray(j_max, dtype=np.float64)
+        self.J = J
+        self.d_short = A**3 / J**2  # (rad) longest stop with a triangular deceleration
+        self.v0_sq = A**4 / (4 * J * J)  # (rad²/s²)
+        self.two_A = 2 * A  # (rad/s²)
+        self.v_off = A * A / (2 * J)  # (rad/s)
+
+    def __call__(self, d: np.ndarray) -> np.ndarray:
+        """Largest speed (rad/s) per joint from which the stop covers at most ``d`` (rad); 0 for ``d <= 0``.
+
+        ``d`` has the limits' shape, or a stack of such rows (one call for several distances).
+        """
+        d = np.maximum(np.asarray(d, dtype=np.float64), 0.0)
+        v_short = np.cbrt(d * d * self.J)
+        v_long = np.sqrt(self.v0_sq + self.two_A * d) - self.v_off
+        return np.where(d <= self.d_short, v_short, v_long)
 
 
 class JointMappingParams(StageParams):
@@ -167,7 +189,7 @@ class JointCommand:
 
 def cap_twist(v_c: np.ndarray, v_max: float, omega_max: float) -> tuple[np.ndarray, float]:
     """Scale a twist ``[v; ω]`` so that ``‖v‖ <= v_max`` and ``‖ω‖ <= omega_max``; (twist, factor)."""
-    nv, nw = float(np.linalg.norm(v_c[:3])), float(np.linalg.norm(v_c[3:]))
+    nv, nw = vector_norm(v_c[:3]), vector_norm(v_c[3:])
     k = min(1.0, v_max / nv if nv > 0 else 1.0, omega_max / nw if nw > 0 else 1.0)
     return v_c * k, k
 
@@ -204,6 +226,7 @@ class JointMapper:
         self.kin = kinematics
         self.params = params or JointMappingParams()
         self.T_flange_camera = validate_T(T_flange_camera, "T_flange_camera").copy()
+        self._T_camera_flange = invert(self.T_flange_camera)  # for check_goal, every servo update
         self.Ad_flange_camera = adjoint(self.T_flange_camera)
         if limits.n != kinematics.nq:
             raise ValueError(f"limits are for {limits.n} joints, the model has {kinematics.nq}")
@@ -215,6 +238,7 @@ class JointMapper:
         self.dq_max = np.asarray(limits.dq_max, dtype=float)
         self.brake_accel = BRAKING_SHARE * np.asarray(limits.ddq_max, dtype=float)
         self.brake_jerk = BRAKING_SHARE * np.asarray(limits.dddq_max, dtype=float)
+        self._braking = BrakingSpeed(self.brake_accel, self.brake_jerk)
         ws = self.params.workspace
         self.workspace = WorkspaceGuard(ws, self.T_flange_camera, self.params.v_max) if ws.enabled else None
 
@@ -227,7 +251,7 @@ class JointMapper:
         """
         if self.workspace is None:
             return
-        T_goal = np.asarray(T_base_camera_goal, dtype=np.float64) @ invert(self.T_flange_camera)
+        T_goal = np.asarray(T_base_camera_goal, dtype=np.float64) @ self._T_camera_flange
         problem = self.workspace.goal_problem(T_goal)
         if problem is not None:
             raise problem
@@ -244,15 +268,9 @@ class JointMapper:
         0 once past it; away from it: ``dq_max``.
         """
         h = self.params.limit_horizon_s
-        d_hi = np.maximum(0.0, self.q_hi - q)
-        d_lo = np.maximum(0.0, q - self.q_lo)
-        upper = np.minimum(
-            self.dq_max, np.minimum(d_hi / h, braking_speed(d_hi, self.brake_accel, self.brake_jerk))
-        )
-        lower = -np.minimum(
-            self.dq_max, np.minimum(d_lo / h, braking_speed(d_lo, self.brake_accel, self.brake_jerk))
-        )
-        return lower, upper
+        d = np.maximum(0.0, np.stack((self.q_hi - q, q - self.q_lo)))  # rows: to the upper, the lower bound
+        v = np.minimum(self.dq_max, np.minimum(d / h, self._braking(d)))
+        return -v[1], v[0]
 
     def map(self, v_camera: np.ndarray, q: np.ndarray) -> JointCommand:
         """Joint velocities realising the camera twist ``v_camera`` ([v; ω], camera frame) at ``q``.
@@ -261,7 +279,7 @@ class JointMapper:
             ValueError: wrong shapes or non-finite inputs.
         """
         v_camera = np.asarray(v_camera, dtype=np.float64)
-        if v_camera.shape != (6,) or not np.all(np.isfinite(v_camera)):
+        if v_camera.shape != (6,) or not np.isfinite(v_camera).all():
             raise ValueError(f"camera twist must be 6 finite values, got {v_camera}")
         q = np.asarray(q, dtype=np.float64)
         p = self.params
@@ -281,7 +299,7 @@ class JointMapper:
         mu = self.damping_for(w)
         dq = dls(J, V, mu)
 
-        peak = float(np.max(np.abs(dq) / self.dq_max))
+        peak = float((np.abs(dq) / self.dq_max).max())
         k_vel = 1.0 if peak <= 1.0 else 1.0 / peak
         if k_vel < 1.0:
             dq, V = dq * k_vel, V * k_vel
@@ -292,7 +310,7 @@ class JointMapper:
         clamped: list[int] = []
         for _ in range(q.size):
             excess = np.maximum(dq - upper, lower - dq) * free
-            if np.all(excess <= 1e-12):
+            if (excess <= 1e-12).all():
                 break
             j = int(np.argmax(excess))
             dq_fixed[j] = np.clip(dq[j], lower[j], upper[j])
@@ -306,7 +324,7 @@ class JointMapper:
             mu_f = max(mu, self.damping_for(manipulability(Jf)))
             dq = dq_fixed.copy()
             dq[free] = dls(Jf, V_rest, mu_f)
-        dq = np.clip(dq, lower, upper)
+        dq = np.minimum(np.maximum(dq, lower), upper)  # np.clip(dq, lower, upper) without its overhead
         k_ws = 1.0 if guard is None else guard.scale(G_ws, b_ws, J @ dq)
         if k_ws < 1.0:
             dq = dq * k_ws  # towards 0: stays within [lower, upper], which contains 0
@@ -316,7 +334,7 @@ class JointMapper:
             damping=mu,
             velocity_scale=k_vel,
             clamped_joints=tuple(sorted(clamped)),
-            twist_residual=float(np.linalg.norm(J @ dq - V)),
+            twist_residual=vector_norm(J @ dq - V),
             workspace=ws_limited,
             workspace_scale=k_ws,
         )

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from drivers.transforms import vector_norm
 from servo_app.control.features import PoseFeatures
 from servo_app.control.gain import Gain
 from servo_app.control.law import LawParams, PoseServoLaw
@@ -37,7 +38,7 @@ class PBVS(PoseServoLaw):
     params: PBVSParams
 
     def _control(self, f: PoseFeatures, dt: float) -> tuple[np.ndarray, float]:
-        lam = self.params.gain(float(np.linalg.norm(f.e)))
+        lam = self.params.gain(vector_norm(f.e))
         v = np.empty(6)
         v[:3] = -lam * (f.T_cdes_c[:3, :3].T @ f.t)  # -λ Rᵀ c*t_c
         v[3:] = -lam * f.thetau  # -λ L_θu⁻¹ θu = -λ θu

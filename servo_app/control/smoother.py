@@ -302,7 +302,7 @@ class JointSmoother:
             ValueError: wrong shape or non-finite values (the previous target is kept).
         """
         x = self._vec(dq_target, "dq_target")
-        peak = float(np.max(np.abs(x) / self.v_target_max))
+        peak = float((np.abs(x) / self.v_target_max).max())
         k = 1.0 if peak <= 1.0 else 1.0 / peak
         self.target_scale = k
         self._target = (x * k).tolist()
@@ -371,7 +371,7 @@ class JointSmoother:
         v = np.array(out.new_velocity)
         a = np.array(out.new_acceleration)
         reach = a * np.abs(a) / self._two_j  # signed velocity still gained while |a| ramps to 0
-        return bool(np.all(np.abs(v + reach) <= self._V) and np.all(np.abs(v) <= self._V))
+        return bool((np.abs(v + reach) <= self._V).all() and (np.abs(v) <= self._V).all())
 
     def _step_unsynchronized(self, target: list[float]) -> ruckig.Result:
         inp = self._inp

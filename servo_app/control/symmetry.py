@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.transforms import invert, thetau_from_R
+from drivers.transforms import invert, thetau_from_R, vector_norm
 
 #: Default weight (m per rad) of the rotation in the pose distance: 1 rad ~ 10 cm.
 DEFAULT_ROTATION_WEIGHT = 0.1
@@ -72,7 +72,7 @@ def pose_distance(
 ) -> float:
     """Scalar distance ``‖Δt‖ + w·Δθ`` (m) between two poses of one frame."""
     dT = invert(T_a) @ np.asarray(T_b, dtype=np.float64)
-    return float(np.linalg.norm(dT[:3, 3]) + rotation_weight * np.linalg.norm(thetau_from_R(dT[:3, :3])))
+    return vector_norm(dT[:3, 3]) + rotation_weight * vector_norm(thetau_from_R(dT[:3, :3]))
 
 
 @dataclass(frozen=True)
@@ -145,8 +145,9 @@ def align_to_reference(
     """
     R_ref_T = np.asarray(T_camera_object_ref)[:3, :3].T
     R = np.asarray(T_camera_object)[:3, :3]
-    # trace(R_refᵀ R S) is maximal for the smallest relative rotation.
-    scores = [float(np.trace(R_ref_T @ R @ S)) for S in group]
+    # trace(R_refᵀ R S) is maximal for the smallest relative rotation (R_refᵀ R once for all S).
+    R_rel = R_ref_T @ R
+    scores = [float((R_rel @ S).trace()) for S in group]
     best = int(np.argmax(scores))
     if scores[0] >= scores[best] - 1e-9:
         best = 0

@@ -48,12 +48,15 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, StrictStr, field_validator, model_validator
 
+from drivers.transforms import vector_norm
 from servo_app.params import Bool, Float, StageParams
 
 #: Franka's data-sheet reach of the Panda (m): the flange origin stays within this of the shoulder.
 PANDA_REACH_M = 0.855
 #: Centre of the reach sphere in the base frame (m): the joint-2 axis, 0.333 m above the base origin.
 PANDA_SHOULDER = (0.0, 0.0, 0.333)
+_SHOULDER = np.array(PANDA_SHOULDER)
+_SHOULDER.setflags(write=False)
 
 #: Velocity slack (m/s) before a realised twist counts as moving towards a boundary (numerical noise).
 _SPEED_TOL = 1e-6
@@ -283,7 +286,7 @@ class WorkspaceGuard:
         """Largest α in [0, 1] with ``G @ (α V) >= -b`` (to a numerical slack); 0 always is, as b >= 0."""
         rate = G @ V
         bad = rate < -(b + _SPEED_TOL)
-        if not np.any(bad):
+        if not bad.any():
             return 1.0
         return float(np.clip(np.min(b[bad] / -rate[bad]), 0.0, 1.0))
 
@@ -318,7 +321,7 @@ class WorkspaceGuard:
     def reach_needed(self, T_base_flange_goal: np.ndarray) -> float:
         """Distance (m) from the shoulder to the desired flange origin."""
         p = np.asarray(T_base_flange_goal, dtype=np.float64)[:3, 3]
-        return float(np.linalg.norm(p - np.asarray(PANDA_SHOULDER)))
+        return vector_norm(p - _SHOULDER)
 
     def goal_problem(self, T_base_flange_goal: np.ndarray) -> UnreachableGoal | None:
         """Why a desired flange pose (4x4, base frame, m) cannot be servoed to, or None."""

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from drivers.transforms import make_T
 from drivers.types import PANDA_LIMITS, PANDA_Q_READY
 from servo_app.control import PandaKinematics, check_stream
-from servo_app.control.joint_mapping import braking_speed
+from servo_app.control.joint_mapping import BrakingSpeed, JointMapper, braking_speed
 from servo_app.loop.wiring import build_mapper, build_smoother
 from tests.fakes.configs import mock_config
 
@@ -102,3 +102,24 @@ def test_braking_speed_is_the_inverse_of_the_stop_distance():
     stop = np.where(v <= A**2 / J, v * np.sqrt(v / J), v / 2 * (v / A + A / J))
     np.testing.assert_allclose(braking_speed(stop, A, J), v, rtol=1e-9)
     assert np.all(braking_speed(np.array([-1.0, 0.0, 0, 0]), A, J) == 0.0)
+
+
+def test_braking_speed_of_stacked_distances_is_row_by_row():
+    """``BrakingSpeed`` (the limits' constants computed once) on a (2, n) stack of distances gives
+    each row's :func:`braking_speed`, bit for bit; the mapper's bounds use it for both directions."""
+    A, J = np.array([3.75, 7.5, 1.0]), np.array([1875.0, 3750.0, 10.0])
+    d = np.array([[-0.1, 1e-6, 0.2], [0.0, 0.05, 1e-3]])
+    both = BrakingSpeed(A, J)(d)
+    for row in range(2):
+        assert np.array_equal(both[row], braking_speed(d[row], A, J))
+    mapper = JointMapper(PandaKinematics(), np.eye(4), limits=PANDA_LIMITS)
+    q = PANDA_Q_READY.copy()
+    q[3] = PANDA_LIMITS.q_max[3] - 0.06  # 1 cm of margin left towards the upper bound
+    lower, upper = mapper.bounds(q)
+    h = mapper.params.limit_horizon_s
+    d_hi, d_lo = np.maximum(0.0, mapper.q_hi - q), np.maximum(0.0, q - mapper.q_lo)
+    b_hi = braking_speed(d_hi, mapper.brake_accel, mapper.brake_jerk)
+    b_lo = braking_speed(d_lo, mapper.brake_accel, mapper.brake_jerk)
+    assert np.array_equal(upper, np.minimum(mapper.dq_max, np.minimum(d_hi / h, b_hi)))
+    assert np.array_equal(lower, -np.minimum(mapper.dq_max, np.minimum(d_lo / h, b_lo)))
+    assert 0.0 < upper[3] < mapper.dq_max[3]

@@ -245,3 +245,23 @@ def test_gl_failure_surfaces_as_backend_unavailable(monkeypatch):
     with pytest.raises(BackendUnavailable, match="libosmesa6"):
         cam.open()
     assert not cam.is_open
+
+
+def test_step_indices_select_what_the_model_indices_select(world):
+    """The physics step's slices (``_StepIds``) address the same qpos / dof / actuator entries as ``ids``."""
+    from drivers.mujoco.world import _as_slice
+
+    assert _as_slice(np.array([3, 4, 5])) == slice(3, 6)
+    assert isinstance(_as_slice(np.array([3, 5, 6])), np.ndarray)
+    assert isinstance(_as_slice(np.zeros(0, int)), np.ndarray)
+    ids, step = world.ids, world._step_ids
+    d = world.data
+    for name, vec in (
+        ("arm_qpos", d.qpos),
+        ("arm_dof", d.qvel),
+        ("arm_vel_act", d.ctrl),
+        ("arm_ff_act", d.ctrl),
+    ):
+        np.testing.assert_array_equal(vec[getattr(step, name)], vec[getattr(ids, name)], err_msg=name)
+    np.testing.assert_array_equal(np.arange(d.ctrl.size)[step.agv_act], ids.agv_act)
+    assert step.agv_theta_qpos == ids.agv_qpos[2]
