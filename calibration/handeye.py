@@ -64,7 +64,14 @@ from calibration.handeye_inputs import (
     rms,
     stack_poses,
 )
-from calibration.handeye_joint import JointEstimate, JointProblem, fit_joint, jackknife_joint, loo_poses
+from calibration.handeye_joint import (
+    JointEstimate,
+    JointProblem,
+    fit_joint,
+    jackknife_joint,
+    loo_poses,
+    solve_joint,
+)
 from calibration.handeye_reprojection import Refinement, refine_reprojection, reprojection_per_pose
 from calibration.handeye_screen import Dropped, gross_outliers, merge_duplicates
 from calibration.handeye_uncertainty import (
@@ -177,6 +184,8 @@ class HandEyeResult:
     refined: bool
     std_translation_mm: float = float("nan")
     std_rotation_deg: float = float("nan")
+    focal_translation_mm: float = 0.0  # the part of the 1 sigma from the focal lengths' sigma
+    focal_rotation_deg: float = 0.0
     warnings: tuple[str, ...] = ()
     problems: tuple[str, ...] = ()
     thresholds: Thresholds = field(default_factory=Thresholds)
@@ -213,6 +222,9 @@ class HandEyeResult:
             "reprojection_max_px": round(self.reprojection_max_px, 4),
             "std_translation_mm": round(self.std_translation_mm, 4),
             "std_rotation_deg": round(self.std_rotation_deg, 5),
+            "focal_translation_mm": round(self.focal_translation_mm, 4),
+            "focal_rotation_deg": round(self.focal_rotation_deg, 5),
+            "focal_sigma": self.noise_configured.focal_sigma,
             "consistency_limit_mm": round(self.consistency_limit_mm, 4),
             "consistency_limit_deg": round(self.consistency_limit_deg, 5),
             "robot_sigma_mm": round(self.noise.robot_translation_m * 1e3, 4),
@@ -238,7 +250,9 @@ class HandEyeResult:
             f"max {c.max_mm:.3f} mm / {c.max_deg:.4f} deg "
             f"(limit {self.consistency_limit_mm:.2f} mm / {self.consistency_limit_deg:.3f} deg "
             f"from the noise model and {self.n_poses} poses)",
-            f"1-sigma of X (leave-one-out jackknife): {self.std_translation_mm:.3f} mm / "
+            f"1-sigma of X (leave-one-out jackknife, with {self.focal_translation_mm:.2f} mm / "
+            f"{self.focal_rotation_deg:.3f} deg from a {100 * self.noise_configured.focal_sigma:g} % focal "
+            f"length sigma): {self.std_translation_mm:.3f} mm / "
             f"{self.std_rotation_deg:.4f} deg; leave-one-out prediction {self.loo_error_mm:.2f} mm "
             f"({self.linear_method} alone {self.loo_linear_mm:.2f} mm)",
         ]
@@ -497,6 +511,7 @@ def _solve(
             "the linear solution is used"
         )
     est: JointEstimate | None = None
+    focal_t = focal_r = 0.0  # the focal lengths' share of the 1 sigma (mm, deg)
     flagged: set[int] = set()
     if do_joint:
         assert intrinsics is not None
@@ -568,6 +583,9 @@ def _solve(
                 f"the joint estimate predicts left-out poses worse ({loo_joint:.2f} mm) than {best.name} "
                 f"({loo_lin:.2f} mm): {best.name} is used"
             )
+        # ... plus the effect of the focal lengths' own uncertainty (a bias no leave-one-out shows)
+        focal_t, focal_r = focal_effect(work, intrinsics, est, nm.focal_sigma)
+        std_t, std_r = math.hypot(std_t, focal_t), math.hypot(std_r, focal_r)
         moved_m, moved_rad = pose_error(X_lin, est.T_flange_camera)
         if moved_m > 0.02 or moved_rad > math.radians(2.0):
             warnings.append(
@@ -623,6 +641,8 @@ def _solve(
         refined=est is not None,
         std_translation_mm=std_t,
         std_rotation_deg=std_r,
+        focal_translation_mm=focal_t,
+        focal_rotation_deg=focal_r,
         warnings=tuple(warnings),
         thresholds=th,
         noise=noise_used,
@@ -634,6 +654,25 @@ def _solve(
         dropped=tuple(str(d) for d in dropped),
     )
     return replace(result, problems=tuple(_quality_problems(result)))
+
+
+def focal_effect(
+    samples: Sequence[HandEyeSample], intrinsics: Intrinsics, est: JointEstimate, focal_sigma: float
+) -> tuple[float, float]:
+    """How far ``X`` moves when fx and fy are ``1 + focal_sigma`` times larger: (mm, deg).
+
+    One joint solve from ``est`` with the scaled intrinsics and ``est``'s noise model (no
+    re-weighting); (0, 0) when ``focal_sigma`` is 0 or the solve fails.
+    """
+    if focal_sigma <= 0.0:
+        return 0.0, 0.0
+    k = 1.0 + focal_sigma
+    scaled = replace(intrinsics, fx=intrinsics.fx * k, fy=intrinsics.fy * k)
+    moved = solve_joint(JointProblem(samples, scaled), est.T_flange_camera, est.T_base_target, est.noise)
+    if not moved.success:
+        return 0.0, 0.0
+    d = tangent(est.T_flange_camera, moved.T_flange_camera)
+    return float(np.linalg.norm(d[3:]) * 1e3), float(np.degrees(np.linalg.norm(d[:3])))
 
 
 def _trace_std(cov: np.ndarray) -> float:
@@ -668,13 +707,17 @@ def _quality_problems(r: HandEyeResult) -> list[str]:
             f"{math.degrees(cfg.robot_rotation_rad):.3f} deg: check the robot's kinematics and that it "
             "stood still, or set --robot-sigma-mm/--robot-sigma-deg"
         )
-    if not r.std_translation_mm <= th.max_std_mm:
+    # more poses shrink the statistical part of the 1 sigma only, not the focal lengths' share
+    std_mm = math.sqrt(max(r.std_translation_mm**2 - r.focal_translation_mm**2, 0.0))
+    std_deg = math.sqrt(max(r.std_rotation_deg**2 - r.focal_rotation_deg**2, 0.0))
+    if not std_mm <= th.max_std_mm:
         out.append(
-            f"X is uncertain by {r.std_translation_mm:.2f} mm (1 sigma, > {th.max_std_mm:g} mm): add poses"
+            f"X is uncertain by {std_mm:.2f} mm (1 sigma from the poses, > {th.max_std_mm:g} mm): add poses"
         )
-    if not r.std_rotation_deg <= th.max_std_deg:
+    if not std_deg <= th.max_std_deg:
         out.append(
-            f"X is uncertain by {r.std_rotation_deg:.3f} deg (1 sigma, > {th.max_std_deg:g} deg): add poses"
+            f"X is uncertain by {std_deg:.3f} deg (1 sigma from the poses, > {th.max_std_deg:g} deg): "
+            "add poses"
         )
     if r.n_poses < th.min_poses:
         out.append(f"only {r.n_poses} poses after excluding outliers (< {th.min_poses})")

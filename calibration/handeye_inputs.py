@@ -61,6 +61,9 @@ class HandEyeSample:
 #: kinematics as a flange pose, about 0.5 mm and 0.1 deg (absolute accuracy, not repeatability).
 PANDA_ROBOT_SIGMA_MM = 0.5
 PANDA_ROBOT_SIGMA_DEG = 0.1
+#: Default relative 1 sigma of the camera's focal lengths (fx, fy): how well factory or board
+#: intrinsics know them, about 0.3 %. Its effect on X is added to the reported uncertainty.
+FOCAL_SIGMA = 0.003
 
 
 @dataclass(frozen=True)
@@ -70,12 +73,16 @@ class NoiseModel:
     ``robot_translation_m`` / ``robot_rotation_rad``: error of each FK flange pose
     ``T_base_flange`` (m, rad; default: the Panda's, :data:`PANDA_ROBOT_SIGMA_MM` /
     :data:`PANDA_ROBOT_SIGMA_DEG`); ``pixel_sigma``: detected image points (px; None = from
-    each image's own PnP fit).
+    each image's own PnP fit); ``focal_sigma``: relative 1 sigma of the intrinsics' focal
+    lengths (:data:`FOCAL_SIGMA`; 0 = exact). A focal error is a bias the leave-one-out
+    spread cannot see, so its effect on ``X`` (a re-solve with fx, fy scaled by
+    ``1 + focal_sigma``) is added to the reported 1 sigma.
     """
 
     robot_translation_m: float = PANDA_ROBOT_SIGMA_MM * 1e-3
     robot_rotation_rad: float = PANDA_ROBOT_SIGMA_DEG * 3.141592653589793 / 180.0
     pixel_sigma: float | None = None
+    focal_sigma: float = FOCAL_SIGMA
 
     def __post_init__(self) -> None:
         if not (self.robot_translation_m > 0 and self.robot_rotation_rad > 0):
@@ -85,11 +92,15 @@ class NoiseModel:
             )
         if self.pixel_sigma is not None and not self.pixel_sigma > 0:
             raise ValueError(f"pixel_sigma must be > 0 px, got {self.pixel_sigma}")
+        if not 0.0 <= self.focal_sigma < 0.1:
+            raise ValueError(f"focal_sigma must be in [0, 0.1) (fraction of fx, fy), got {self.focal_sigma}")
 
     @classmethod
-    def from_mm_deg(cls, mm: float, deg: float, pixel_sigma: float | None = None) -> NoiseModel:
-        """The model from a robot sigma in mm and deg."""
-        return cls(mm * 1e-3, deg * 3.141592653589793 / 180.0, pixel_sigma)
+    def from_mm_deg(
+        cls, mm: float, deg: float, pixel_sigma: float | None = None, focal_sigma: float = FOCAL_SIGMA
+    ) -> NoiseModel:
+        """The model from a robot sigma in mm and deg (and a relative focal-length sigma)."""
+        return cls(mm * 1e-3, deg * 3.141592653589793 / 180.0, pixel_sigma, focal_sigma)
 
 
 @dataclass(frozen=True)

@@ -158,3 +158,27 @@ def test_reported_one_sigma_covers_the_true_error() -> None:
         hits_r.append(er <= r.std_rotation_deg)
     print(f"1-sigma coverage: translation {np.mean(hits_t):.2f}, rotation {np.mean(hits_r):.2f}")
     assert np.mean(hits_t) >= 0.5 and np.mean(hits_r) >= 0.5
+
+
+def test_the_focal_length_sigma_is_part_of_the_reported_uncertainty() -> None:
+    """A focal-length error biases X by more than the leave-one-out spread shows: its share is added."""
+    from dataclasses import replace
+
+    from calibration.handeye_inputs import NoiseModel
+
+    ds, samples = _noisy(21)
+    off = replace(ds.intrinsics, fx=ds.intrinsics.fx * 1.005, fy=ds.intrinsics.fy * 1.005)  # 0.5 % off
+    exact = solve_hand_eye(samples, intrinsics=off, noise=NoiseModel.from_mm_deg(0.5, 0.05, focal_sigma=0.0))
+    r = solve_hand_eye(samples, intrinsics=off, noise=NoiseModel.from_mm_deg(0.5, 0.05, focal_sigma=0.003))
+    assert exact.focal_translation_mm == 0.0 and exact.focal_rotation_deg == 0.0
+    assert r.focal_translation_mm > 0.0
+    # the 1 sigma grows by the focal share (root sum of squares), the solution itself does not move
+    assert r.std_translation_mm == pytest.approx(math.hypot(exact.std_translation_mm, r.focal_translation_mm))
+    assert np.allclose(r.T_flange_camera, exact.T_flange_camera)
+    # the bias of a 0.5 % focal error is within 2 sigma with it, not without it
+    t_err, _ = _err(r.T_flange_camera, ds.T_flange_camera)
+    assert t_err <= 2.0 * r.std_translation_mm, (t_err, r.std_translation_mm)
+    # the "add poses" gate looks at the part more poses can shrink, so it is the same for both
+    assert [p for p in r.problems if "add poses" in p] == [p for p in exact.problems if "add poses" in p]
+    with pytest.raises(ValueError, match="focal_sigma"):
+        NoiseModel.from_mm_deg(0.5, 0.05, focal_sigma=0.2)
