@@ -11,8 +11,10 @@ parameter model (the config's ``servo.*`` sections are these models):
   (:class:`WorkspaceGuard`, :class:`WorkspaceParams`);
 * :class:`JointSmoother` (:class:`SmootherParams`): joint-velocity target -> jerk-limited
   1 kHz stream (:func:`check_stream` verifies one);
-* :class:`~servo_app.control.target_filter.ConstantVelocityFilter`: the target's motion
-  in the base frame (feed-forward);
+* :func:`~servo_app.control.target_filter.make_filter`: the target's motion in the base frame
+  (feed-forward): :class:`~servo_app.control.target_filter.ManeuveringTargetFilter` (constant
+  velocity and constant acceleration, interacting) or
+  :class:`~servo_app.control.target_filter.ConstantVelocityFilter`;
 * :class:`SafetyParams`, :class:`ConvergenceParams`: when the loop holds, stops or is done;
 * :func:`time_optimal`: the time-optimal bound used by the servo benchmark.
 """

@@ -10,17 +10,35 @@ median depth) -- and hands over to the pose law once the full pose is there.
 frame: the blob centroid ``(u, v)`` back-projected at the range ``Z``,
 ``p_base = T_base_camera(q_frame) · Z·K⁻¹[u, v, 1]``, where ``Z`` is the blob's median
 depth plus half the block's smallest edge, or, without depth, the range at which the
-block's largest face would cover the blob's area, ``Z = sqrt(fx·fy·S / area)``. At each
+block's largest face would cover the blob's area, ``Z = sqrt(fx·fy·S / area)`` -- an upper
+bound while the border cuts the blob, so the phase then never approaches the block along
+its optical axis (it centres it, or backs away), however far it seems. At each
 servo update the point is expressed in the camera frame *now* (``p = T_base_camera(q)⁻¹
 p_base``: no staircase, no latency) and driven to ``p* = (0, 0, Z*)``, the block centre
 of the desired view::
 
-    v = λ · (p − p*)               translation: centre the block and set its range
-    ω = λ_ω · (e_z × p / ‖p‖)       rotation: turn the optical axis towards the block
+    v = λ · (p − p*)                              translation: centre the block and set its range
+    ω = λ_ω · (e_z × p / ‖p‖) + λ_a · (e_z × a)    rotation: turn the optical axis towards the block,
+                                                   and towards the desired view's axis
 
-each multiplied by the smooth start factor ``1 − exp(−t/τ)`` and capped at ``v_max`` /
-``omega_max`` (direction kept). The twist goes through the same joint mapping, workspace
-guard, joint margins and jerk-limited smoother as the pose law's.
+where ``a = R_base_cameraᵀ a_base`` is ``view_axis`` (the optical axis of the desired view in the
+base frame: straight down for a block resting level with its top face towards the desired camera)
+in the current camera frame. With only the first rotation term the phase settles wherever the
+optical axis happens to point at the block -- up to the start's tilt (45 deg) from the desired
+view, an oblique view of the block's side faces that the pose estimator may not fit. With the
+second the camera circles the block (the translation keeps it centred at ``Z*``) until it looks
+along ``view_axis``: the equilibrium of both terms is the desired view up to a turn about the
+optical axis. The second term fades in (over ``view_ramp_s``) only once the blob is clear of the
+image border at a range of at least ``min_range_m``: from a start next to the block the camera
+first backs away and brings it into view, then circles it. The twist is multiplied by the
+smooth start factor ``1 − exp(−t/τ)`` and capped at ``v_max`` / ``omega_max`` (direction
+kept), and goes through the same joint mapping, workspace guard, joint margins and
+jerk-limited smoother as the pose law's.
+
+The block does not jump: a blob whose viewing ray passes farther than ``blob_gate_m`` from the
+block's point (base frame, when that point's range was measured) is another object of the
+block's colour that came into view -- a pink cube on the table -- and is ignored, for at most
+``blob_gate_frames`` frames in a row (then it is taken: the block was moved).
 
 The hand-over waits until the image phase has done its job: a checked full pose on
 ``handover_frames`` consecutive frames with the blob clear of the border, its centroid
@@ -51,7 +69,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from drivers.transforms import invert
 from servo_app.params import Bool, Float, Int, StageParams
@@ -72,6 +90,25 @@ class AcquisitionParams(StageParams):
     )
     v_max: Float = Field(0.15, gt=0, le=1.0, description="cap of the image phase's linear speed, m/s")
     omega_max: Float = Field(0.5, gt=0, le=2.0, description="cap of the image phase's angular speed, rad/s")
+    view_axis: tuple[Float, Float, Float] | None = Field(
+        (0.0, 0.0, -1.0),
+        description="optical axis of the desired view in the robot base frame (unitless, normalised "
+        "here): the image phase turns the camera towards it at view_gain while keeping the block "
+        "centred, so it hands over from the view the pose estimator is best at; the default, straight "
+        "down, is the default servo.T_cdes_object's view of a block resting on a level table; null = "
+        "only turn towards the block",
+    )
+    view_gain: Float = Field(
+        1.0, ge=0, le=20, description="λ_a turning the optical axis towards view_axis, 1/s (0 = none)"
+    )
+    view_ramp_s: Float = Field(
+        0.5,
+        gt=0,
+        le=10,
+        description="the view_axis term fades in over this once the blob is clear of the image border "
+        "at a range of at least min_range_m (first the block comes into view and the camera away from "
+        "it, then it circles the block), and out again over this when it is not, s",
+    )
     smooth_start_s: Float = Field(
         0.1, ge=0, le=10, description="start ramp τ of the image phase: twist × (1 − exp(−t/τ)), s"
     )
@@ -123,6 +160,21 @@ class AcquisitionParams(StageParams):
     confirm_frames: Int = Field(
         90, ge=1, le=100000, description="at most this many consecutive confirming frames without a pose"
     )
+    blob_gate_m: Float = Field(
+        0.1,
+        ge=0,
+        le=2,
+        description="a colour blob whose viewing ray passes farther than this from the block's point "
+        "(base frame; kept while that point's range is measured, not an area's upper bound) is another "
+        "object of its colour and is ignored, m; 0 = off",
+    )
+    blob_gate_frames: Int = Field(
+        15,
+        ge=0,
+        le=1000,
+        description="after this many consecutive ignored blobs the next one is taken (the block was "
+        "moved, or the point was wrong)",
+    )
     max_chroma_distance: Float = Field(
         0.04, gt=0, le=0.3, description="colour blob: rg-chromaticity distance from the target colour"
     )
@@ -130,6 +182,16 @@ class AcquisitionParams(StageParams):
     border_px: Int = Field(
         6, ge=0, le=100, description="a blob within this of the image edge is cut by the border, px"
     )
+
+    @field_validator("view_axis")
+    @classmethod
+    def _unit_axis(cls, axis: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        if axis is None:
+            return None
+        n = math.sqrt(sum(x * x for x in axis))
+        if n < 1e-6:
+            raise ValueError(f"got view_axis {list(axis)}; expected a non-zero direction (or null)")
+        return (axis[0] / n, axis[1] / n, axis[2] / n)
 
 
 class AcquisitionPhase(str, Enum):
@@ -192,6 +254,12 @@ class ImageAcquisition:
         self.t_image0: float | None = None  # start of the image law (smooth start), s
         self.handed_over = False
         self.in_view = False  # the newest blob was clear of the image border
+        self.view_clear = False  # ... and at least min_range_m away: the view_axis term may act
+        self.range_overestimated = False  # the newest point's range is an upper bound (cut, no depth)
+        self._ignored = 0  # consecutive blobs ignored by the gate
+        self.n_ignored = 0  # blobs ignored by the gate, in all
+        self.view_weight = 0.0  # share of the view_axis term, ramped towards view_clear (0..1)
+        self._t_view: float | None = None  # time of the last ramp step (s)
         self._ready = 0
         self._blob_only = 0
         self._last_image_twist = np.zeros(6)
@@ -204,6 +272,7 @@ class ImageAcquisition:
     def restart(self) -> None:
         """After a stop: the image law starts again with its smooth start (the point is kept)."""
         self.t_image0 = None
+        self._t_view = None
 
     # -- observations -------------------------------------------------------------------------
     def point_from_blob(
@@ -219,6 +288,20 @@ class ImageAcquisition:
         T = np.asarray(T_base_camera, dtype=np.float64)
         return T[:3, :3] @ p_cam + T[:3, 3], z
 
+    def _off_ray(self, blob: BlobObservation, camera: CameraModel, T_base_camera: np.ndarray) -> float:
+        """Distance (m) of the block's point from the viewing ray of ``blob``'s centroid (inf when the
+        point is behind the camera); 0 without a point whose range was measured."""
+        if self.p_base is None or self.range_overestimated:
+            return 0.0
+        T = np.asarray(T_base_camera, dtype=np.float64)
+        ray = T[:3, :3] @ np.array([(blob.u - camera.cx) / camera.fx, (blob.v - camera.cy) / camera.fy, 1.0])
+        ray /= np.linalg.norm(ray)
+        d = self.p_base - T[:3, 3]
+        along = float(d @ ray)
+        if along <= 0.0:
+            return math.inf
+        return float(np.linalg.norm(d - along * ray))
+
     def observe(
         self,
         t: float,
@@ -228,7 +311,9 @@ class ImageAcquisition:
         pose_ok: bool,
     ) -> list[tuple[str, str]]:
         """Take one frame captured at ``t`` (s) into account; returns the phase changes as
-        ``(kind, detail)``: kind ``"acquiring"`` (image phase), ``"handover"`` or ``"acquired"`` (law).
+        ``(kind, detail)``: kind ``"acquiring"`` (image phase), ``"handover"`` or ``"acquired"`` (law),
+        and ``"note"`` when the blob gate starts ignoring blobs or takes one after ignoring them.
+        An ignored blob (another object of the block's colour) counts as no blob.
 
         Args:
             blob: the frame's colour blob, or None.
@@ -240,10 +325,33 @@ class ImageAcquisition:
         notes: list[tuple[str, str]] = []
         z = math.nan
         if blob is not None and camera is not None and T_base_camera is not None:
+            off = self._off_ray(blob, camera, T_base_camera)
+            if off > p.blob_gate_m > 0:
+                self._ignored += 1
+                self.n_ignored += 1
+                if self._ignored <= p.blob_gate_frames:
+                    if self._ignored == 1:
+                        notes.append(
+                            (
+                                "note",
+                                f"colour blob ignored: its ray passes {1e3 * off:.0f} mm from the block "
+                                f"(more than {1e3 * p.blob_gate_m:.0f} mm): another object of its colour",
+                            )
+                        )
+                    blob = None
+                else:
+                    notes.append(("note", f"colour blob taken after {self._ignored - 1} ignored ones"))
+        if blob is not None and camera is not None and T_base_camera is not None:
+            self._ignored = 0
             self.p_base, z = self.point_from_blob(blob, camera, T_base_camera)
             self.t_point = t
+            # without depth the range comes from the blob's area: too far when the border cuts it
+            self.range_overestimated = blob.touches_border and not (
+                math.isfinite(blob.depth_m) and blob.depth_m > 0
+            )
         in_view = blob is not None and not blob.touches_border
         self.in_view = in_view
+        self.view_clear = in_view and math.isfinite(z) and z >= p.min_range_m
         safe = math.isfinite(z) and z >= p.min_range_m and abs(z - self.target_depth_m) <= p.range_tol_m
         centred = blob is not None and camera is not None and self._centred(blob, camera)
         ready = pose_ok and in_view and safe and centred
@@ -305,6 +413,13 @@ class ImageAcquisition:
             return False
         return not (math.isfinite(blob.depth_m) and abs(blob.depth_m + self.half_depth_m - z) > p.range_tol_m)
 
+    def trusts_range(self, z: float) -> bool:
+        """Whether a full pose with the block centre at range ``z`` (m, camera frame) is trusted before
+        the hand-over, to end the run on an unreachable goal: in front of the camera and no farther
+        than the desired view's range plus ``range_tol_m`` (a pose from farther away -- a planar
+        camera's PnP at 1 m flips between solutions -- waits until the image phase has come closer)."""
+        return 0.0 < z <= self.target_depth_m + self.params.range_tol_m
+
     def _centred(self, blob: BlobObservation, camera: CameraModel) -> bool:
         """The blob centroid is within ``centre_fraction`` of the image half-size of the principal point."""
         f = self.params.centre_fraction
@@ -326,6 +441,14 @@ class ImageAcquisition:
         return f"blob of {blob.area_px} px at ({blob.u:.0f}, {blob.v:.0f}) {where}, {rng}, {pose}"
 
     # -- the twist ----------------------------------------------------------------------------
+    def _ramp_view(self, t: float) -> None:
+        """Move :attr:`view_weight` towards 1 while :attr:`view_clear`, else towards 0, at
+        ``1 / view_ramp_s`` per second of ``t`` (s): the twist stays continuous."""
+        step = 0.0 if self._t_view is None else max(0.0, float(t) - self._t_view) / self.params.view_ramp_s
+        self._t_view = float(t)
+        target = 1.0 if self.view_clear else 0.0
+        self.view_weight += max(-step, min(step, target - self.view_weight))
+
     def law_weight(self, t: float) -> float:
         """Share ``s`` of the pose law in the commanded twist at ``t`` (s): 0 image, 1 law."""
         if self.phase is AcquisitionPhase.LAW:
@@ -353,8 +476,15 @@ class ImageAcquisition:
         T_c_b = invert(np.asarray(T_base_camera, dtype=np.float64))
         pc = T_c_b[:3, :3] @ self.p_base + T_c_b[:3, 3]
         v = p.gain * (pc - np.array([0.0, 0.0, self.target_depth_m]))
+        if self.range_overestimated and v[2] > 0.0:
+            v[2] = 0.0  # the block may be nearer than it looks: centre it, back off, never approach
         n = float(np.linalg.norm(pc))
-        w = np.zeros(3) if n < 1e-9 else p.rotation_gain * np.cross([0.0, 0.0, 1.0], pc / n)
+        e_z = np.array([0.0, 0.0, 1.0])
+        w = np.zeros(3) if n < 1e-9 else p.rotation_gain * np.cross(e_z, pc / n)
+        if p.view_axis is not None and p.view_gain > 0:
+            self._ramp_view(t)
+            a = T_c_b[:3, :3] @ np.asarray(p.view_axis, dtype=np.float64)  # the view axis, camera frame
+            w = w + self.view_weight * p.view_gain * np.cross(e_z, a)
         tau = p.smooth_start_s
         k = 1.0 if tau == 0 else 1.0 - math.exp(-max(0.0, t - self.t_image0) / tau)
         nv, nw = float(np.linalg.norm(v)), float(np.linalg.norm(w))

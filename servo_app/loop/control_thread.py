@@ -23,7 +23,9 @@ stream stays within the limits on every sample); the core keeps the reasons:
   (static target: the estimate's error, averaged over ``window_frames`` frames,
   stayed within ``enter_fraction`` of ``servo.convergence``'s tolerances for
   ``settle_frames`` frames, on poses that passed the estimator's model check and
-  while the pose law alone drives the camera; :class:`~servo_app.control.supervision.ConvergenceMonitor`),
+  while the pose law alone drives the camera; a frame whose pose the target filter's gate
+  rejected (``OUTLIER``: the estimate is unchanged) neither counts nor resets it;
+  :class:`~servo_app.control.supervision.ConvergenceMonitor`),
   ``MAX_TIME``, ``SIGNAL`` (Ctrl-C / SIGTERM), ``INTERNAL_ERROR``, ``CAMERA_LOST``
   (the ``CAMERA`` hold lasted ``camera_loss_s`` since the last frame),
   ``PERCEPTION_FAILED``, ``LOG_WRITE_ERROR``; the run ends once at rest.
@@ -34,11 +36,13 @@ Acquisition. With an image-based acquisition stage
 (:mod:`servo_app.control.acquisition`, owned by the servo update) every result's
 colour blob is handed to it; a ``PARTIAL`` result (a blob, no pose) in its image
 phase is a measurement like a fused one for the holds (no ``LOST``, the stale clock
-restarts), and each change of phase is an event (``acquiring``, ``handover``,
-``acquired``). After the hand-over a ``PARTIAL`` result counts as lost unless its blob
-confirms the target estimate (:meth:`~servo_app.control.acquisition.ImageAcquisition.confirms`:
-centroid near the estimate's projection, for at most ``confirm_frames`` frames): the
-law then goes on with the estimate; convergence always needs checked poses.
+restarts), and so is a pose the vision side rejected (``JUMP``, ``REACQUIRING``) while the
+image phase drives on the blob: no ``JUMP`` hold there. Each change of phase is an event
+(``acquiring``, ``handover``, ``acquired``). After the hand-over a ``PARTIAL`` result counts
+as lost unless its blob confirms the target estimate
+(:meth:`~servo_app.control.acquisition.ImageAcquisition.confirms`: centroid near the
+estimate's projection, for at most ``confirm_frames`` frames): the law then goes on with
+the estimate; convergence always needs checked poses.
 
 Other threads (vision, supervision) never call the core directly: they *post*
 requests (:meth:`ControlCore.post_stop`, ``post_hold``, ``post_clear``,
@@ -301,15 +305,22 @@ class ControlCore:
             and self.estimate is not None
             and acq.confirms(r.blob, r.camera, r.T_base_camera, self.estimate.at(r.t_frame))
         )
-        self.partial_used = r.status is VisionStatus.PARTIAL and (image or confirmed)
+        # the image phase drives on the blob alone: a pose it rejected (a jump, its re-acquisition)
+        # is no reason to hold there, the blob still is the observation it acts on
+        rejected_pose = r.status in (VisionStatus.JUMP, VisionStatus.REACQUIRING)
+        blob_drives = image and r.blob is not None and (r.status is VisionStatus.PARTIAL or rejected_pose)
+        self.partial_used = blob_drives or (r.status is VisionStatus.PARTIAL and confirmed)
         if self.partial_used:
             # a partial observation the image phase acts on, or that confirms the estimate the law
             # follows after the hand-over: the target is not lost (convergence still needs a pose)
             self.counters.partial += 1
+            if r.status is VisionStatus.JUMP:
+                self.counters.jumps += 1
             self._lost_streak = 0
             self.monitor.reset()
             self.t_measurement = r.t_frame
             self._clear(Hold.LOST)
+            self._clear(Hold.JUMP)
             if t - r.t_frame <= self.latency.stale_limit_s:
                 self._clear(Hold.STALE)
             self._maybe_resume(t)
@@ -336,6 +347,10 @@ class ControlCore:
                     self.last_v_c_capped = r.v_c_capped
             self._convergence(r)
             self._maybe_resume(t)
+            return
+        if r.status is VisionStatus.OUTLIER:
+            # inside the jump limits, only beyond the filter's gate (planar PnP's other solution):
+            # the estimate is unchanged; the frame neither counts towards convergence nor resets it
             return
         self.monitor.reset()
         if r.status in (VisionStatus.LOST, VisionStatus.ERROR, VisionStatus.PARTIAL):

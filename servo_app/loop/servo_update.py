@@ -9,10 +9,12 @@ camera pose *now* is known exactly from the joint positions. So at every
 servo update (each control tick, or every ``servo_every`` ticks)::
 
     T_base_camera(t)   = FK(q(t)) · T_flange_camera
-    T_base_object(t)   = target estimate extrapolated to t (filter, constant velocity)
+    T_base_object(t)   = target estimate extrapolated to t (filter: velocity, and acceleration
+                         over at most its horizon)
     T_camera_object(t) = T_base_camera(t)⁻¹ · T_base_object(t)       "virtual measurement"
     v_c                = law(T_camera_object(t), t)                   PBVS / PID, unchanged
-                         + feed-forward twist of the moving target    (tracking mode)
+                         + feed-forward twist of the moving target    (tracking mode; the estimate's
+                                                                      twist at t)
     v_c                <- approach cap (optional, see ApproachCap)
     T_base_cdes        = T_base_camera(t) · T_cdes_c⁻¹                JointMapper.check_goal: reach, workspace
     v_c                <- (1 − s)·v_image + s·v_c                     acquisition (optional, see below)
@@ -21,8 +23,9 @@ servo update (each control tick, or every ``servo_every`` ticks)::
 With an image-based acquisition stage (:mod:`servo_app.control.acquisition`) the twist
 comes from it until the full pose is there: ``v_image`` drives the block's centre (from
 its colour blob, base frame) into the desired view, the law's share ``s`` rises from 0
-to 1 over the hand-over, and the goal check starts with the law. Both twists go through
-the same mapping, workspace guard, joint margins and smoother.
+to 1 over the hand-over, and the goal check starts with the law -- or earlier, on a pose of
+the whole block from no farther than the desired view (``ImageAcquisition.trusts_range``). Both
+twists go through the same mapping, workspace guard, joint margins and smoother.
 
 The PBVS error is then continuous in time (no 33 ms staircase, no latency in
 the loop), which is what allows a high gain without the overshoot a delayed,
@@ -194,9 +197,12 @@ class ServoUpdate:
             else:
                 v_c, ff, cmd, T_camera_object = v_image, np.zeros(6), None, None
                 if estimate is not None and acq.in_view:
-                    # a pose of the whole block already: the goal must be reachable from the start
-                    # (a pose fitted to a block cut by the border may be wrong: it ends nothing)
-                    self._check_goal_of(T_base_camera, estimate.at(t))
+                    T_base_object = estimate.at(t)
+                    if acq.trusts_range((invert(T_base_camera) @ T_base_object)[2, 3]):
+                        # a pose of the whole block already: the goal must be reachable from the start
+                        # (a pose fitted to a block cut by the border, or seen from farther than the
+                        # desired view, may be wrong: it ends nothing; the law checks again)
+                        self._check_goal_of(T_base_camera, T_base_object)
         joint = self.mapper.map(v_c, q)
         out = ServoOutput(joint.dq, v_c, ff, cmd, joint, T_camera_object, phase, s)
         self.last = out
@@ -225,8 +231,10 @@ class ServoUpdate:
         # the desired camera pose c* in the base frame must be reachable and inside the workspace
         self.mapper.check_goal(T_base_camera @ invert(cmd.features.T_cdes_c))
         ff = np.zeros(6)
-        if self.feed_forward and (np.any(estimate.v) or np.any(estimate.omega)):
-            ff = camera_twist_following(T_base_camera, T_base_object, estimate.v, estimate.omega)
+        if self.feed_forward:
+            v, omega = estimate.twist_at(t)  # with the estimated acceleration, if any
+            if np.any(v) or np.any(omega):
+                ff = camera_twist_following(T_base_camera, T_base_object, v, omega)
         v_c = cmd.v_c
         k = self.approach.factor(v_c, cmd.translation_error, cmd.rotation_error)
         return v_c * k + ff, ff, cmd, T_camera_object

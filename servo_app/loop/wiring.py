@@ -9,7 +9,8 @@ spans sections (the hand-eye transform, the arm's limits scaled by
 * :func:`build_law` -> the law of ``servo.law`` (``LAWS``);
 * :func:`build_mapper` -> :class:`JointMapper` (``servo.mapping``, the smoother's scaled limits);
 * :func:`build_smoother` -> :class:`JointSmoother` (``servo.smoother``);
-* :func:`build_filter` -> the target estimate (Kalman feed-forward, or feedback only).
+* :func:`build_filter` -> the target estimate (feed-forward: the IMM of constant velocity and
+  constant acceleration, or the constant-velocity Kalman filter; or feedback only).
 """
 
 from __future__ import annotations
@@ -19,12 +20,7 @@ import numpy as np
 from drivers.types import PANDA_LIMITS, RobotLimits
 from servo_app.config import AppConfig
 from servo_app.control import JointMapper, JointSmoother, PandaKinematics, PoseServoLaw, box_symmetry_group
-from servo_app.control.target_filter import (
-    ConstantVelocityFilter,
-    FilterParams,
-    LastMeasurement,
-    TargetFilter,
-)
+from servo_app.control.target_filter import FilterParams, LastMeasurement, TargetFilter, make_filter
 from servo_app.perception.registry import ESTIMATORS, PoseEstimator
 
 
@@ -110,26 +106,41 @@ def build_mapper(
     return JointMapper(kin, X, cfg.servo.smoother.limits(limits), cfg.servo.mapping)
 
 
-def default_filter_params(estimator: str, has_depth: bool = True) -> FilterParams:
-    """Noise model of the target filter for an estimator on a camera with or without depth.
+#: Estimators whose measurement noise is the default noise model's (``FilterParams()``, measured on
+#: the RGB-D pipeline): the target filter is the IMM there. Elsewhere the noise is larger than that
+#: model says -- the ``hsv`` circle's orientation moves by 1-2 deg from frame to frame on a static
+#: block -- and the IMM's constant-acceleration model, whose predicted spread is the wider, then
+#: wins every likelihood: the estimate follows the noise with a spurious twist (0.07 rad/s at
+#: declared convergence in the mock, 1.3 deg true error), so those keep the constant-velocity model.
+IMM_ESTIMATORS = frozenset({"rgbd"})
 
-    RGB-D (measured in the sim at the desired pose): ~0.15 mm and ~0.1 deg per axis.
+
+def default_filter_params(estimator: str, has_depth: bool = True) -> FilterParams:
+    """Motion and noise model of the target filter for an estimator on a camera with or without depth.
+
+    RGB-D (measured in the sim at the desired pose): ~0.15 mm and ~0.1 deg per axis: the IMM
+    (constant velocity + constant acceleration; ``IMM_ESTIMATORS``).
     Planar PnP near the top-down desired pose alternates between two solutions
-    ~10 mm / 2 deg apart (a single visible face): larger noise and an outlier gate.
-    That is what any estimator gives that does not use depth here (``uses_depth``
-    false, or a colour-only camera: ``hsv`` then falls back to PnP).
+    ~10 mm / 2 deg apart (a single visible face): larger noise, an outlier gate, and the
+    constant-velocity model only -- the IMM's acceleration model would take the flips for
+    manoeuvres and the feed-forward would chase them. That is what any estimator gives that
+    does not use depth here (``uses_depth`` false, or a colour-only camera: ``hsv`` then falls
+    back to PnP). Other estimators with depth: the default noise model with constant velocity.
     """
     if not (has_depth and ESTIMATORS.resolve(estimator).uses_depth):
-        return FilterParams(position_sigma=1e-3, rotation_sigma=5e-3, gate_sigma=4.0, max_rejections=1)
-    return FilterParams()
+        return FilterParams(
+            model="cv", position_sigma=1e-3, rotation_sigma=5e-3, gate_sigma=4.0, max_rejections=1
+        )
+    return FilterParams(model="imm" if estimator in IMM_ESTIMATORS else "cv")
 
 
 def build_filter(
     cfg: AppConfig, params: FilterParams | None = None, feed_forward: bool | None = None
 ) -> TargetFilter:
-    """Kalman filter with velocity feed-forward (``servo.feed_forward``) or feedback-only hold."""
+    """The filter ``params.model`` names, with velocity feed-forward (``servo.feed_forward``), or the
+    feedback-only hold (:func:`~servo_app.control.target_filter.make_filter`)."""
     ff = cfg.servo.feed_forward if feed_forward is None else feed_forward
     group = symmetry_group(cfg)
     if params is None:
         params = default_filter_params(cfg.perception.estimator)
-    return ConstantVelocityFilter(params, group) if ff else LastMeasurement(group)
+    return make_filter(params, group) if ff else LastMeasurement(group)

@@ -71,7 +71,7 @@ def test_smooth_start_makes_the_first_twist_zero():
 
 
 def test_phases_image_then_handover_only_in_view_centred_at_range_then_law():
-    acq = stage(handover_frames=2, blend_s=0.4)
+    acq = stage(handover_frames=2, blend_s=0.4, blob_gate_m=0.0)  # these blobs jump about the image
     kinds = [k for k, _ in acq.observe(0.0, blob(u=630, border=True, depth=0.15), CAM, np.eye(4), False)]
     assert kinds == ["acquiring"] and acq.phase is AcquisitionPhase.IMAGE
     # a pose while the block is still cut by the border, off-centre or at the wrong range: no hand-over
@@ -176,3 +176,125 @@ def test_a_blob_confirms_the_estimate_only_after_the_handover_near_its_projectio
     for k in range(3):  # at most confirm_frames frames without a pose
         acq.observe(0.1 + 0.03 * k, blob(depth=0.28), CAM, np.eye(4), False)
     assert not acq.confirms(blob(depth=0.28), CAM, np.eye(4), T_obj)
+
+
+# -- the view axis: the image phase ends at the desired view, not wherever it first saw the block ----------
+def _down(tilt_deg: float = 0.0) -> np.ndarray:
+    """A camera pose (4x4, base frame) looking straight down (optical axis -z), tilted by ``tilt_deg``
+    about its own x axis, 0.3 m above the origin."""
+    from drivers.transforms import R_from_thetau
+
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0]) @ R_from_thetau([math.radians(tilt_deg), 0.0, 0.0])
+    T[:3, 3] = [0.0, 0.0, Z_DES]
+    return T
+
+
+def _drive(acq: ImageAcquisition, T: np.ndarray, seconds: float, dt: float = 0.01) -> np.ndarray:
+    """Move a free-flying camera with the image phase's twist (camera frame) for ``seconds``."""
+    from drivers.transforms import exp6
+
+    for k in range(int(seconds / dt)):
+        T = T @ exp6(acq.twist(T, k * dt) * dt)
+    return T
+
+
+def test_the_image_phase_turns_the_optical_axis_towards_the_view_axis_around_the_block():
+    # the block centred at the desired range, but seen 30 deg off the vertical: without the view axis
+    # nothing moves (the old equilibrium: an oblique view); with it the camera circles the block to
+    # look straight down at it, the block staying centred at Z*
+    T_tilted = _down(30.0)
+    for view_axis in (None, (0.0, 0.0, -1.0)):
+        acq = stage(smooth_start_s=0.0, view_axis=view_axis, view_ramp_s=0.5)
+        acq.observe(0.0, blob(depth=Z_DES - 0.02), CAM, T_tilted, pose_ok=False)
+        p_block = acq.p_base
+        assert acq.view_clear
+        assert np.allclose(acq.twist(T_tilted, 0.0), 0.0, atol=1e-12)  # the view term fades in from 0
+        w1 = acq.twist(T_tilted, 1.0)
+        if view_axis is None:
+            assert np.allclose(w1, 0.0, atol=1e-12)
+            continue
+        assert abs(w1[3]) > 0.3 and np.allclose(w1[:3], 0.0, atol=1e-12)  # turns about the camera x axis
+        assert acq.view_weight == 1.0
+        T = _drive(acq, T_tilted, 8.0)
+        assert math.degrees(math.acos(min(1.0, -T[2, 2]))) < 0.5  # the optical axis is the view axis
+        p_cam = np.linalg.solve(T, np.append(p_block, 1.0))[:3]
+        np.testing.assert_allclose(p_cam, [0.0, 0.0, Z_DES], atol=2e-3)  # and the block centred at Z*
+        assert np.linalg.norm(acq.twist(T, 9.0)) < 1e-2
+
+
+def test_the_view_term_waits_for_the_whole_block_at_a_safe_range_and_ramps_continuously():
+    T = _down(30.0)
+    acq = stage(smooth_start_s=0.0, view_ramp_s=0.5, min_range_m=0.22)
+    acq.observe(0.0, blob(depth=0.15, border=True), CAM, T, pose_ok=False)  # cut by the border, too near
+    assert not acq.view_clear
+    acq.twist(T, 0.0)
+    acq.twist(T, 1.0)
+    assert acq.view_weight == 0.0  # only the centring and backing-off terms act
+    acq.observe(1.0, blob(depth=0.15), CAM, T, pose_ok=False)  # in view, still too near
+    assert not acq.view_clear
+    acq.twist(T, 1.1)
+    assert acq.view_weight == 0.0
+    acq.observe(1.1, blob(depth=Z_DES - 0.02), CAM, T, pose_ok=False)
+    weights = []
+    for k in range(11):
+        acq.twist(T, 1.1 + 0.05 * k)
+        weights.append(acq.view_weight)
+    np.testing.assert_allclose(weights, np.linspace(0.0, 1.0, 11), atol=1e-9)  # 0 -> 1 over 0.5 s
+    acq.observe(1.7, blob(depth=Z_DES - 0.02, border=True), CAM, T, pose_ok=False)  # out of view again
+    acq.twist(T, 1.8)
+    assert acq.view_weight == pytest.approx(0.6)  # 0.2 s since the last step: fades out at the same rate
+
+
+def test_view_axis_is_normalised_and_must_be_a_direction():
+    assert AcquisitionParams(view_axis=(0.0, 0.0, -2.0)).view_axis == (0.0, 0.0, -1.0)
+    assert AcquisitionParams(view_axis=None).view_axis is None
+    with pytest.raises(ValidationError, match="non-zero"):
+        AcquisitionParams(view_axis=(0.0, 0.0, 0.0))
+    with pytest.raises(ValidationError):
+        AcquisitionParams(view_gain=-1.0)
+
+
+def test_a_pose_before_the_handover_is_trusted_to_end_the_run_only_from_near_the_desired_range():
+    acq = stage(range_tol_m=0.06)
+    assert acq.trusts_range(0.2) and acq.trusts_range(Z_DES + 0.06)
+    assert not acq.trusts_range(Z_DES + 0.07) and not acq.trusts_range(0.97) and not acq.trusts_range(-0.1)
+
+
+def test_a_blob_cut_by_the_border_without_depth_is_never_approached():
+    # the area of a cut blob is only part of the face: its area range is too far, so moving in on it
+    # could drive the camera into a block that is in fact near; it is centred, never approached
+    far_cut = blob(u=630.0, area=500, border=True)  # area range sqrt(600*600*0.004/500) = 1.7 m
+    acq = stage(smooth_start_s=0.0, view_axis=None)
+    acq.observe(0.0, far_cut, CAM, np.eye(4), pose_ok=False)
+    assert acq.range_overestimated
+    v = acq.twist(np.eye(4), 0.1)
+    assert v[2] == 0.0 and v[0] > 0  # no approach along the optical axis; centring goes on
+    acq.observe(0.1, blob(u=630.0, area=500, border=True, depth=1.7), CAM, np.eye(4), pose_ok=False)
+    assert not acq.range_overestimated and acq.twist(np.eye(4), 0.2)[2] > 0  # a measured range is
+    acq.observe(0.2, blob(area=500), CAM, np.eye(4), pose_ok=False)  # the whole blob: its area is
+    assert not acq.range_overestimated and acq.twist(np.eye(4), 0.3)[2] > 0
+    near_cut = blob(u=630.0, area=60000, border=True)  # area range 0.19 m < Z*: backing off is allowed
+    acq.observe(0.3, near_cut, CAM, np.eye(4), pose_ok=False)
+    assert acq.twist(np.eye(4), 0.4)[2] < 0
+
+
+def test_a_blob_of_another_object_of_the_blocks_colour_is_ignored_for_a_while():
+    acq = stage(smooth_start_s=0.0, blob_gate_m=0.1, blob_gate_frames=3)
+    acq.observe(0.0, blob(depth=0.28), CAM, np.eye(4), pose_ok=False)  # the block, 0.3 m ahead
+    p_block = acq.p_base.copy()
+    other = blob(u=620.0, depth=0.28)  # a pink cube 0.15 m to the side came into view
+    kinds = [[k for k, _ in acq.observe(0.03 * (k + 1), other, CAM, np.eye(4), False)] for k in range(3)]
+    assert kinds == [["note"], [], []] and acq.n_ignored == 3
+    assert np.allclose(acq.p_base, p_block) and not acq.in_view  # the image phase keeps the block's point
+    kinds = [k for k, _ in acq.observe(0.12, other, CAM, np.eye(4), False)]
+    assert kinds == ["note"] and not np.allclose(acq.p_base, p_block)  # then the blob is taken
+    # a blob near the block's ray (the block a little off, a cut blob's centroid) is the block
+    acq = stage(blob_gate_m=0.1)
+    acq.observe(0.0, blob(depth=0.28), CAM, np.eye(4), pose_ok=False)
+    acq.observe(0.03, blob(u=400.0, depth=0.28), CAM, np.eye(4), pose_ok=False)  # 40 mm off
+    assert acq.n_ignored == 0 and acq.p_base[0] > 0.03
+    off = stage(blob_gate_m=0.0)  # the gate off
+    off.observe(0.0, blob(depth=0.28), CAM, np.eye(4), pose_ok=False)
+    off.observe(0.03, other, CAM, np.eye(4), pose_ok=False)
+    assert off.n_ignored == 0

@@ -72,3 +72,48 @@ def test_a_start_with_no_part_of_the_block_in_view_is_refused_with_the_reason(of
         with pytest.raises(SceneError, match=reason):
             ServoSession(cfg, dev, RunOptions(write_log=False, offset=offset))
         assert np.allclose(dev.robot.state().q, q0)  # refused before the arm was placed
+
+
+#: 30 deg about the block centre from the desired view: the block centred at the desired range, seen
+#: obliquely (the image phase's old equilibrium: nothing left for it to do).
+OBLIQUE = (0.0, 0.15, 0.0402, 30.0, 0.0, 0.0)
+
+
+class _TopDownOnly:
+    """The simulator's true pose, but only from within ``max_tilt_deg`` of a top-down view: an
+    estimator that cannot fit the block from an oblique view of its side faces (a poor fit)."""
+
+    def __init__(self, inner, truth, max_tilt_deg: float = 12.0) -> None:
+        self.inner, self.truth, self.max_tilt = inner, truth, np.radians(max_tilt_deg)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def estimate(self, frame):
+        from servo_app.perception.types import ObjectPose
+
+        T = self.truth(frame)
+        if T is not None and np.arccos(min(1.0, abs(float(T[2, 2])))) > self.max_tilt:
+            return ObjectPose.not_found("poor_fit: oblique view (test estimator)")
+        return self.inner.estimate(frame)
+
+
+@pytest.mark.parametrize("view_axis", [(0.0, 0.0, -1.0), None])
+def test_an_oblique_start_is_circled_to_the_view_where_the_estimator_fits(view_axis):
+    from servo_app.config import apply_overrides
+
+    cfg = apply_overrides(sim_config(width=320, height=240), {"servo.acquisition.view_axis": view_axis})
+    opts = RunOptions(write_log=False, offset=OBLIQUE, max_time_s=8.0, estimator="truth")
+    with open_devices(cfg) as dev:
+        session = ServoSession(cfg, dev, opts)
+        session.worker.estimator = _TopDownOnly(session.estimator, session.scene.truth)
+        summary = run_lockstep(session)
+    acq = summary["acquisition"]
+    assert acq["image_phase"]
+    if view_axis is None:  # the old image phase: centred at range, it stays at the oblique view
+        assert not acq["handed_over"] and not summary["converged"]
+        return
+    assert acq["handed_over"] and summary["converged"], summary["terminal"]
+    assert summary["true_error_at_convergence"]["within_tolerance"]
+    stream = session.stream()
+    assert check_stream(stream, session.smoother.limits, session.smoother.dt, q0=session.q_start) == []

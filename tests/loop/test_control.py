@@ -126,6 +126,72 @@ def test_convergence_needs_settle_frames_and_ends_the_run():
     assert c.done
 
 
+def test_a_filter_outlier_neither_counts_towards_convergence_nor_resets_it():
+    c = core(ConvergenceParams(settle_frames=2, window_frames=3, enter_fraction=1.0))
+    small = (1e-4, 0, 0, 0, 0, 1e-3)
+    for k in range(3):
+        c.apply(result(k * 0.033, e=small, dq=np.zeros(7)), k * 0.033)
+    assert c.converged_at is None  # the window is full: 1 of 2 settle frames
+    c.apply(result(0.1, "outlier"), 0.1)  # planar PnP's other solution, rejected by the gate
+    assert c.converged_at is None and not c.holds
+    c.apply(result(0.133, e=small, dq=np.zeros(7)), 0.133)
+    assert c.converged_at == pytest.approx(0.066)  # the streak went on across the outlier
+    c = core(ConvergenceParams(settle_frames=2, window_frames=3, enter_fraction=1.0))
+    for k in range(3):
+        c.apply(result(k * 0.033, e=small, dq=np.zeros(7)), k * 0.033)
+    c.apply(result(0.1, "lost"), 0.1)  # a frame without a pose still resets it
+    c.apply(result(0.133, e=small, dq=np.zeros(7)), 0.133)
+    assert c.converged_at is None
+
+
+def _acquiring_core():
+    """A core whose servo update has an image-based acquisition stage (only ``acquisition`` and
+    ``ready`` are used here: no servo update is computed)."""
+    from types import SimpleNamespace
+
+    from servo_app.control.acquisition import AcquisitionParams, CameraModel, ImageAcquisition
+    from servo_app.perception.types import BlobObservation
+
+    acq = ImageAcquisition(AcquisitionParams(handover_frames=1, blend_s=0.0), (0.08, 0.05, 0.04), 0.3)
+    servo = SimpleNamespace(acquisition=acq, ready=lambda estimate: False)
+    sm = JointSmoother(PANDA_LIMITS, DT, 0.5, q0=PANDA_Q_READY)
+    c = ControlCore(sm, servo, safety=SafetyParams(lost_frames=2, stale_frame_s=5.0))  # type: ignore[arg-type]
+    cam = CameraModel(600.0, 600.0, 320.0, 240.0)
+    T_b_c = np.eye(4)
+
+    def with_blob(r: VisionResult, centred: bool) -> VisionResult:
+        from dataclasses import replace
+
+        u = 320.0 if centred else 600.0
+        blob = BlobObservation(u, 240.0, 8000, (0, 0, 10, 10), not centred, 0.28, 640, 480)
+        return replace(r, blob=blob, camera=cam, T_base_camera=T_b_c)
+
+    return c, acq, with_blob
+
+
+def test_a_rejected_pose_does_not_hold_the_image_phase_that_drives_on_the_blob():
+    from servo_app.control.acquisition import AcquisitionPhase
+
+    c, acq, with_blob = _acquiring_core()
+    c.apply(with_blob(result(0.0, "partial"), centred=False), 0.0)
+    assert acq.phase is AcquisitionPhase.IMAGE and c.partial_used
+    for k, status in enumerate(("jump", "reacquiring", "jump")):
+        t = 0.033 * (k + 1)
+        c.apply(with_blob(result(t, status), centred=False), t)
+        assert not c.holds and c.partial_used, (status, c.holds)
+    assert c.counters.jumps == 2
+    # without a blob (nothing for the image phase to act on) a jump holds as before
+    c.apply(result(0.2, "jump"), 0.2)
+    assert "jump" in c.holds
+    # after the hand-over the law acts on the pose: a jump holds
+    c, acq, with_blob = _acquiring_core()
+    c.apply(with_blob(result(0.0, "ok", e=(1e-4, 0, 0, 0, 0, 0)), centred=True), 0.0)
+    acq.advance(0.0)
+    assert acq.phase is AcquisitionPhase.LAW
+    c.apply(with_blob(result(0.033, "jump"), centred=True), 0.033)
+    assert "jump" in c.holds and not c.partial_used
+
+
 def test_terminal_stop_wins_and_robot_error_is_immediate():
     c = core()
     c.apply(result(0.0, dq=np.full(7, 0.3)), 0.0)

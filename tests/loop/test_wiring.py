@@ -12,7 +12,12 @@ from pydantic import BaseModel, ValidationError
 from drivers.types import PANDA_LIMITS
 from servo_app.config import ConfigError, parse_config
 from servo_app.control import LAWS, PBVS, PID, Gain, PandaKinematics
-from servo_app.control.target_filter import ConstantVelocityFilter, LastMeasurement
+from servo_app.control.target_filter import (
+    ConstantVelocityFilter,
+    FilterParams,
+    LastMeasurement,
+    ManeuveringTargetFilter,
+)
 from servo_app.loop import wiring
 from servo_app.perception.registry import ESTIMATORS
 from tests.fakes.configs import MOCK_HAND_EYE, mock_config_data, with_updates
@@ -169,7 +174,9 @@ def test_mapper_caps_and_the_smoothers_scaled_velocity_limits() -> None:
 
 
 def test_filter_choice() -> None:
-    assert isinstance(wiring.build_filter(cfg_with()), ConstantVelocityFilter)
+    assert isinstance(wiring.build_filter(cfg_with()), ManeuveringTargetFilter)
+    cv = wiring.build_filter(cfg_with(), FilterParams(model="cv"))
+    assert isinstance(cv, ConstantVelocityFilter)
     assert isinstance(wiring.build_filter(cfg_with(**{"servo.feed_forward": False})), LastMeasurement)
     assert isinstance(wiring.build_filter(cfg_with(), feed_forward=False), LastMeasurement)
 
@@ -178,8 +185,14 @@ def test_filter_noise_model_follows_the_camera_and_the_estimators_use_of_depth()
     planar = wiring.default_filter_params("planar")
     assert wiring.default_filter_params("hsv", has_depth=False) == planar
     assert wiring.default_filter_params("rgbd", has_depth=False) == planar
-    assert wiring.default_filter_params("hsv", has_depth=True) == wiring.default_filter_params("rgbd")
+    # hsv with depth: the RGB-D noise model, but its noisier orientation keeps the constant-velocity model
+    hsv = wiring.default_filter_params("hsv", has_depth=True)
+    rgbd = wiring.default_filter_params("rgbd")
+    assert hsv.model == "cv" and hsv == rgbd.model_copy(update={"model": "cv"})
+    assert wiring.default_filter_params("traditional").model == "cv"
     assert wiring.default_filter_params("rgbd").position_sigma < planar.position_sigma
+    # PnP's flips between two solutions are no manoeuvres: the planar filter has no acceleration model
+    assert planar.model == "cv" and wiring.default_filter_params("rgbd").model == "imm"
 
 
 def test_an_unknown_estimator_is_a_clear_error() -> None:
