@@ -221,6 +221,8 @@ class TargetFilter(abc.ABC):
 
     #: True when :meth:`predict` extrapolates with an estimated twist (velocity feed-forward).
     feed_forward: ClassVar[bool]
+    #: Time of the last fused measurement (s); set by every subclass.
+    _t: float
 
     def __init__(self, symmetry_group: Sequence[np.ndarray] | None = None) -> None:
         self.symmetry_group = tuple(np.asarray(S, dtype=float) for S in (symmetry_group or [np.eye(3)]))
@@ -233,6 +235,23 @@ class TargetFilter(abc.ABC):
         if not self.initialized or len(self.symmetry_group) < 2:
             return np.asarray(T_base_object, dtype=np.float64)
         return align_to_reference(T_base_object, self.predict(t).T_base_object, self.symmetry_group)[0]
+
+    def _begin_update(self, T_base_object: np.ndarray, t: float) -> tuple[np.ndarray, float] | bool:
+        """The common start of a Kalman update: the measurement aligned to the estimate and the time
+        since the last one (s), or the update's result when it ends here -- True: the first
+        measurement (the filter starts from it), False: older than the last one (``"old"``).
+        """
+        T = validate_T(T_base_object, "T_base_object")
+        t = float(t)
+        if not self.initialized:
+            self.reset(T, t)
+            self.last_outcome = FilterOutcome.FUSED
+            return True
+        dt = t - self._t
+        if dt < 0.0:
+            self.last_outcome = FilterOutcome.OLD
+            return False
+        return self.align(T, t), dt
 
     @abc.abstractmethod
     def reset(self, T_base_object: np.ndarray | None = None, t: float = 0.0) -> None:
@@ -324,17 +343,11 @@ class ConstantVelocityFilter(TargetFilter):
         (``"outlier"``: innovation norm above ``gate_sigma`` times its predicted std;
         after ``max_rejections`` consecutive outliers the next one is fused anyway).
         """
-        T = validate_T(T_base_object, "T_base_object")
+        start = self._begin_update(T_base_object, t)
+        if isinstance(start, bool):
+            return start
+        T, dt = start
         t = float(t)
-        if not self.initialized:
-            self.reset(T, t)
-            self.last_outcome = FilterOutcome.FUSED
-            return True
-        dt = t - self._t
-        if dt < 0.0:
-            self.last_outcome = FilterOutcome.OLD
-            return False
-        T = self.align(T, t)
         # predict
         p = self._p + self._v * dt
         R = pin.exp3(self._w * dt) @ self._R
@@ -564,17 +577,11 @@ class ManeuveringTargetFilter(TargetFilter):
     def update(self, T_base_object: np.ndarray, t: float) -> bool:
         """Fuse a measurement taken at time ``t`` (s); False when not fused (as
         :meth:`ConstantVelocityFilter.update`: ``"old"``, or ``"outlier"`` beyond the gate)."""
-        T = validate_T(T_base_object, "T_base_object")
+        start = self._begin_update(T_base_object, t)
+        if isinstance(start, bool):
+            return start
+        T, dt = start
         t = float(t)
-        if not self.initialized:
-            self.reset(T, t)
-            self.last_outcome = FilterOutcome.FUSED
-            return True
-        dt = t - self._t
-        if dt < 0.0:
-            self.last_outcome = FilterOutcome.OLD
-            return False
-        T = self.align(T, t)
         pos, d_pos = self._pos.propose(T[:3, 3], dt)
         rot, d_rot = self._rot.propose(pin.log3(T[:3, :3] @ self._R_ref.T), dt)
         gate = self.params.gate_sigma

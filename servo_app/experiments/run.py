@@ -181,16 +181,7 @@ def record(
     final_true = summary.get("final_true_error")
     loss = summary.get("target_loss") or {}
     out: dict[str, Any] = {
-        "case": case.name,
-        "pipeline": case.pipeline,
-        "law": case.law,
-        "target": case.target,
-        "start": case.start,
-        "offset": list(case.offset),
-        "figures": list(case.figures),
-        "max_time_s": case.max_time_s,
-        "expect_converged": case.expect_converged,
-        "expectation": case.expectation,
+        **case_fields(case),
         "convergence": conv,
         "converged": conv["converged"],
         "iterations": len(rows),
@@ -222,9 +213,9 @@ def record(
     return out
 
 
-def failed_record(case: Case, error: str) -> dict[str, Any]:
-    """The record of a case whose run raised (``error``: one line)."""
-    conv = metrics.convergence({})
+def case_fields(case: Case) -> dict[str, Any]:
+    """What a record says of its case: name, pipeline, law, target, start (index and offset: m,
+    deg), figures, time limit (s) and the expectation."""
     return {
         "case": case.name,
         "pipeline": case.pipeline,
@@ -236,6 +227,14 @@ def failed_record(case: Case, error: str) -> dict[str, Any]:
         "max_time_s": case.max_time_s,
         "expect_converged": case.expect_converged,
         "expectation": case.expectation,
+    }
+
+
+def failed_record(case: Case, error: str) -> dict[str, Any]:
+    """The record of a case whose run raised (``error``: one line)."""
+    conv = metrics.convergence({})
+    return {
+        **case_fields(case),
         "convergence": conv,
         "converged": False,
         "iterations": 0,
