@@ -9,6 +9,7 @@ import pytest
 
 from drivers import registry
 from drivers.errors import DriverError, FrameTimeout, LimitViolation, RobotError
+from drivers.mujoco import world as world_module
 from drivers.mujoco.agv import MujocoAGV
 from drivers.mujoco.camera import MujocoCamera
 from drivers.mujoco.robot import MujocoRobot
@@ -224,8 +225,9 @@ def test_realtime_mode_tracks_the_wall_clock():
             world.step()
         lag = time.monotonic() - robot.state().t  # the state is stamped on the wall clock
         assert -0.01 <= lag < 1.0, lag  # generous: a loaded machine may deschedule the physics thread
-    # simulated time advanced with no steps (lockstep would not have) and never ran ahead of the wall
-    assert 0.3 <= sim <= 1.05 * wall + 0.01, (sim, wall)
+    # simulated time advanced with no steps (lockstep would not have) and never ran ahead of the wall:
+    # a world that lagged when the window opened catches up at most its allowed backlog inside it
+    assert 0.3 <= sim <= 1.05 * wall + world_module._REALTIME_MAX_LAG + 0.01, (sim, wall)
     assert len(frames) >= 5
     idx = [f.index for f in frames]
     assert idx == sorted(idx) and len(set(idx)) == len(idx)
