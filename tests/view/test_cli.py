@@ -122,9 +122,10 @@ def grpc_server():
         stderr=subprocess.DEVNULL,
     )
     try:
-        deadline = time.monotonic() + 20
+        # until it answers (a loaded machine may take long; pytest-timeout ends a server that never
+        # listens), or it exited
         while probe("127.0.0.1", port, 0.2) is not None:
-            assert proc.poll() is None and time.monotonic() < deadline, "rerun --serve-grpc did not start"
+            assert proc.poll() is None, "rerun --serve-grpc exited before it listened"
             time.sleep(0.05)
         yield port, proc
     finally:
