@@ -24,10 +24,20 @@ if TYPE_CHECKING:
 
 @functools.cache
 def open3d() -> ModuleType:
-    """The ``open3d`` module, imported once on first use, with its logging reduced to errors."""
+    """The ``open3d`` module, imported once on first use: logging reduced to errors, one CPU thread.
+
+    One thread makes open3d's results a function of its inputs alone. Its parallel
+    reductions (oneTBB, which ``OMP_NUM_THREADS`` does not limit), e.g. the normal
+    equations of ``registration_icp``, add the per-thread partial sums in an order
+    that depends on how the work was shared among the threads, i.e. on the machine's
+    load at that moment: the same ICP then differs in the last bits from call to
+    call, and a near-tie later in the pipeline can turn that into a different pose.
+    The limit is process-wide (``open3d.utility.set_max_threads``, open3d >= 0.20).
+    """
     import open3d as module
 
     module.utility.set_verbosity_level(module.utility.VerbosityLevel.Error)
+    module.utility.set_max_threads(1)
     return module
 
 

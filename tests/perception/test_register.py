@@ -11,7 +11,7 @@ from drivers.transforms import R_from_thetau, compose, make_T, pose_error
 from drivers.types import DEFAULT_TARGET, BoxTarget
 from servo_app.perception import register
 from servo_app.perception.block_model import BlockModel, box_symmetries
-from servo_app.perception.cloud import backproject, voxel_down
+from servo_app.perception.cloud import backproject, open3d, voxel_down
 from servo_app.perception.rgbd_params import RegistrationParams
 from tests.fakes.perception_synth import box_pose, render_frame
 
@@ -102,6 +102,22 @@ def test_face_hypotheses_then_huber_icp_then_refinement_recover_the_pose(tilt) -
     )
     et, er = _sym_err(T_r, T)
     assert et < 0.001 and er < np.radians(0.7)
+
+
+def test_open3d_is_limited_to_one_thread() -> None:
+    # open3d's parallel (oneTBB) sums depend on how the threads shared the work: one thread, one order
+    assert open3d().utility.get_max_threads() == 1
+
+
+def test_huber_icp_on_the_same_inputs_gives_the_same_pose_to_the_last_bit() -> None:
+    # with several threads the normal equations' partial sums are added in a load-dependent order:
+    # of 50 runs on two cores a few differ in the last bits (1e-16), which later steps can amplify
+    T = box_pose(0.42, (0.01, -0.02), 0.7, (0.4, -0.3))
+    frame, mask = render_frame(T, seed=4)
+    pts = _cloud(frame, mask, voxel=0.002)
+    T0 = register.face_hypotheses(pts, MODEL)[0]
+    poses = [register.icp(pts, MODEL, T0, RegistrationParams()).T_camera_object for _ in range(50)]
+    assert {P.tobytes() for P in poses} == {poses[0].tobytes()}
 
 
 def test_refinement_fixes_the_in_plane_offset_that_depth_alone_cannot() -> None:

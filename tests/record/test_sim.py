@@ -81,12 +81,6 @@ def test_depth_comes_back_within_half_a_millimetre_and_the_truth_is_recorded(sim
     assert len(rec.poses[fmt.POSE_TRUE_OBJECT]) == N_FRAMES
 
 
-@pytest.mark.xfail(
-    reason="known defect: two fresh RGB-D estimators in one process can differ by up to 4 mm on the same "
-    "cold frame of the AGV scene: last-bit rounding differences (1e-16, which instance shows them changes "
-    "from process to process) tip a near-tie in the cold pipeline; the recording itself replays identically",
-    strict=False,
-)
 def test_the_estimator_on_the_recorded_frames_gives_the_same_result_every_time(
     sim_recording, tmp_path, capsys
 ):
