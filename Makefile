@@ -46,7 +46,7 @@ test: setup lint
 
 # Quality gates, run first by `make test` (so in CI): lint, formatting, types of the checked packages.
 LINT_DIRS  := drivers servo_app calibration tests
-TYPED      := calibration/sample_file.py calibration/board_grids.py calibration/board_file.py calibration/board_views.py calibration/intrinsics_calib.py calibration/stereo_calib.py calibration/stereo_file.py calibration/eye_to_hand.py calibration/handeye_joint.py calibration/handeye_screen.py calibration/handeye_uncertainty.py calibration/kinematic_error.py calibration/handeye_inputs.py drivers servo_app/control servo_app/params.py servo_app/threads.py servo_app/__init__.py \
+TYPED      := calibration/sample_file.py calibration/board_grids.py calibration/board_file.py calibration/board_views.py calibration/intrinsics_calib.py calibration/stereo_calib.py calibration/stereo_file.py calibration/eye_to_hand.py calibration/sim_board.py calibration/handeye_joint.py calibration/handeye_screen.py calibration/handeye_uncertainty.py calibration/kinematic_error.py calibration/handeye_inputs.py drivers servo_app/control servo_app/params.py servo_app/threads.py servo_app/__init__.py \
               servo_app/perception/registry.py servo_app/perception/types.py servo_app/loop/status.py \
               servo_app/perception/colour_model.py servo_app/perception/support_plane.py \
               servo_app/perception/target_cue.py servo_app/perception/cold_regions.py \

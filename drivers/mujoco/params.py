@@ -18,6 +18,7 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from drivers.device import BackendParams
 from drivers.mujoco.cameras import BaslerModel, SR300Model, StereoModel
+from drivers.mujoco.flange_board import FlangeBoardParams
 from drivers.mujoco.stereo_task import StereoTaskParams
 from drivers.transforms import T_from_xyz_rpy, validate_T
 from drivers.types import DEFAULT_TARGET, PANDA_LIMITS, PANDA_Q_READY
@@ -243,6 +244,9 @@ class WorldParams(BackendParams):
     lighting: LightingParams = Field(default_factory=LightingParams, description="lights")
     stereo_task: StereoTaskParams = Field(
         default_factory=StereoTaskParams, description="paper 2's coloured cylinders and gripper marker"
+    )
+    flange_board: FlangeBoardParams = Field(
+        default_factory=FlangeBoardParams, description="a printed board on the flange (eye-to-hand)"
     )
 
     @field_validator("T_flange_camera", mode="before")

@@ -16,6 +16,8 @@ Layout (base frame = ``panda_link0`` = world; z up; table top at z = 0):
 * eye-in-hand cameras "sr300" and "basler" on ``panda_link8`` at
   ``T_flange_camera`` (plus a housing, behind the lens, visual only); stereo
   cameras "stereo_left" / "stereo_right" on a fixed head;
+* a printed calibration board on ``panda_link8`` when ``flange_board.image`` is
+  given (``drivers.mujoco.flange_board``; eye-to-hand calibration);
 * lights: directional key + fill (shadows only if asked) and a headlight.
 
 Rendering is kept cheap: no skybox/textures, low specular, no reflectance,
@@ -30,6 +32,7 @@ import mujoco
 import numpy as np
 
 from drivers.mujoco.cameras import CAMERA_NAMES, apply_intrinsics, mujoco_cam_pose, quat_wxyz_from_R
+from drivers.mujoco.flange_board import add_flange_board
 from drivers.mujoco.panda_mjcf import COLLIDE_ARM, COLLIDE_SCENE, add_arm_actuators, panda_spec
 from drivers.mujoco.params import WorldParams
 from drivers.mujoco.stereo_task import add_stereo_task
@@ -335,6 +338,7 @@ def build_spec(p: WorldParams, rng: np.random.Generator) -> mujoco.MjSpec:
     matte.reflectance = 0.0
     for g in spec.geoms:
         g.material = "matte"
+    add_flange_board(spec, p.flange_board)  # after: it has its own material
     return spec
 
 
