@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calibration.handeye import HandEyeResult, solve_hand_eye
+from calibration.handeye import DEFAULT_METHODS, HandEyeResult, solve_hand_eye
 from calibration.handeye_inputs import HandEyeSample, NoiseModel, Thresholds
 from calibration.poses import PlannedPose, _board_visible, _near, describe_move, orbit_poses
 from calibration.target import CalibrationTarget
@@ -82,6 +82,7 @@ def solve_eye_to_hand(
     samples: Sequence[HandEyeSample],
     *,
     intrinsics: Intrinsics | None = None,
+    methods: Sequence[str] = DEFAULT_METHODS,
     thresholds: Thresholds | None = None,
     noise: NoiseModel | None = None,
     refine: bool = True,
@@ -97,7 +98,13 @@ def solve_eye_to_hand(
     th = replace(thresholds or Thresholds(), max_hand_eye_translation_m=max_camera_distance_m)
     swapped = [replace(s, T_base_flange=invert(s.T_base_flange)) for s in samples]
     result = solve_hand_eye(
-        swapped, intrinsics=intrinsics, thresholds=th, noise=noise, refine=refine, drop_outliers=drop_outliers
+        swapped,
+        intrinsics=intrinsics,
+        methods=methods,
+        thresholds=th,
+        noise=noise,
+        refine=refine,
+        drop_outliers=drop_outliers,
     )
     return EyeToHandResult(result)
 

@@ -12,7 +12,7 @@ Frames: ``T_base_flange`` (4x4, m) of ``panda_link8`` in ``panda_link0``; joints
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -23,7 +23,7 @@ __all__ = ["PerturbedKinematics", "perturbed_kinematics"]
 
 @dataclass
 class PerturbedKinematics:
-    """FK of a Panda with other kinematic parameters: ``fk(q) = FK_model(q + joint_offsets)``.
+    """FK (and IK) of a Panda with other kinematic parameters: ``fk(q) = FK_model(q + joint_offsets)``.
 
     ``model_kinematics``: a ``PandaKinematics`` built on the perturbed pinocchio model;
     ``joint_offsets``: joint zero offsets (rad, 7).
@@ -35,6 +35,25 @@ class PerturbedKinematics:
     def fk(self, q: np.ndarray) -> np.ndarray:
         """``T_base_flange`` (4x4, m) of the perturbed arm at joint positions ``q`` (rad)."""
         return self.model_kinematics.fk(np.asarray(q, dtype=np.float64) + self.joint_offsets)
+
+    def ik(
+        self,
+        T_base_flange: np.ndarray,
+        q_seed: np.ndarray,
+        *,
+        q_min: np.ndarray | None = None,
+        q_max: np.ndarray | None = None,
+        **options: Any,
+    ) -> Any:
+        """IK of this arm (``PandaKinematics.ik`` of the perturbed model, joints shifted by the zero
+        offsets): joints (rad) whose :meth:`fk` reaches ``T_base_flange`` (4x4, m), within
+        ``[q_min, q_max]`` (rad; default the model's limits)."""
+        off = self.joint_offsets
+        kin = self.model_kinematics
+        lo = (kin.q_min if q_min is None else np.asarray(q_min, dtype=np.float64)) + off
+        hi = (kin.q_max if q_max is None else np.asarray(q_max, dtype=np.float64)) + off
+        sol = kin.ik(T_base_flange, np.asarray(q_seed, dtype=np.float64) + off, q_min=lo, q_max=hi, **options)
+        return replace(sol, q=sol.q - off)
 
 
 def perturbed_kinematics(

@@ -29,14 +29,25 @@ Hand-eye file (YAML, read by ``servo_app.config`` through ``hand_eye.file``)::
 
 :func:`check_hand_eye_file` validates one (used by the servo pre-flight).
 
+Eye-to-hand file (a camera fixed in the world, the board on the flange; format
+``rgbd-servo/eye-to-hand``): the same keys, but ``T_base_camera`` (the fixed camera's
+optical frame in the robot base frame, 4x4, m; translation up to 3 m) instead of
+``T_flange_camera``, ``T_flange_target`` (the board on the flange) instead of
+``T_base_target``, and ``setup: eye-to-hand``; ``residuals.std_translation_mm`` /
+``std_rotation_deg`` are the 1-sigma of ``T_base_camera``, ``consistency_*`` the spread
+of ``T_flange_target`` over the poses. :func:`load_hand_eye` refuses one (the servo
+needs ``T_flange_camera``); ``check_hand_eye_file(..., setup=None)`` checks either.
+
 Session folder (written by the wizard, one file per event, each written
 atomically -- temp file, fsync, rename, fsync of the folder -- so a crash or
 power cut loses at most the sample being written)::
 
-    DIR/session.yaml              target, intrinsics, devices, initial guess, config
+    DIR/session.yaml              setup (eye-in-hand | eye-to-hand), target, intrinsics, devices,
+                                  initial guess, config
     DIR/samples/sample_000.png    the image as captured (RGB or mono, lossless)
     DIR/samples/sample_000.yaml   q (rad), T_base_flange (m), times, detection summary
-    DIR/hand_eye.yaml             result of the last solve (previous ones kept as .bak-*)
+    DIR/hand_eye.yaml             result of the last solve (previous ones kept as .bak-*);
+                                  DIR/eye_to_hand.yaml for an eye-to-hand session
     DIR/report.txt                human summary of the last solve
 
 A sample counts once its YAML exists (written after its image); an image
@@ -60,6 +71,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
+from calibration.eye_to_hand import MAX_CAMERA_DISTANCE_M, EyeToHandResult
 from calibration.handeye import HandEyeResult
 from calibration.handeye_inputs import Thresholds
 from calibration.sample_file import SampleFileError, read_sample, read_yaml_mapping
@@ -69,6 +81,7 @@ from drivers.transforms import validate_T
 from drivers.types import DeviceInfo, Intrinsics
 
 __all__ = [
+    "EYE_TO_HAND_FORMAT",
     "FILE_FORMAT",
     "SESSION_FORMAT",
     "CalibrationSession",
@@ -80,6 +93,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "check_hand_eye_file",
+    "eye_to_hand_document",
     "hand_eye_document",
     "intrinsics_from_dict",
     "intrinsics_to_dict",
@@ -88,6 +102,7 @@ __all__ = [
 ]
 
 FILE_FORMAT = "rgbd-servo/hand-eye"
+EYE_TO_HAND_FORMAT = "rgbd-servo/eye-to-hand"
 SESSION_FORMAT = "rgbd-servo/hand-eye-session"
 VERSION = 1
 #: Largest plausible camera offset from the flange (m); same rule as ``servo_app.config``.
@@ -105,6 +120,12 @@ FALLBACK_LIMITS: dict[str, float] = {"max_consistency_mm": 5.0, "max_consistency
 OPTIONAL_RESIDUALS: dict[str, str] = {
     "std_translation_mm": "max_std_mm",
     "std_rotation_deg": "max_std_deg",
+}
+#: The focal lengths' share of each 1-sigma (recorded beside it): more poses do not shrink it, so
+#: the limit holds the rest, as the solver's verdict does.
+FOCAL_SHARE: dict[str, str] = {
+    "std_translation_mm": "focal_translation_mm",
+    "std_rotation_deg": "focal_rotation_deg",
 }
 
 
@@ -321,6 +342,33 @@ def hand_eye_document(
     return {k: v for k, v in doc.items() if v is not None}
 
 
+#: Keys of the swapped (eye-in-hand) solve renamed in an eye-to-hand document.
+_EYE_TO_HAND_KEYS = {"T_flange_camera": "T_base_camera", "T_base_target": "T_flange_target"}
+
+
+def eye_to_hand_document(result: EyeToHandResult, **kwargs: Any) -> dict[str, Any]:
+    """The YAML document of an eye-to-hand result (keys of :func:`hand_eye_document`, renamed: see
+    the module doc); ``kwargs`` as for :func:`hand_eye_document`."""
+    doc = hand_eye_document(result.hand_eye, **kwargs)
+    out: dict[str, Any] = {}
+    for key, value in doc.items():
+        if key == "format":
+            out[key], out["setup"] = EYE_TO_HAND_FORMAT, "eye-to-hand"
+            continue
+        if key == "warnings":
+            value = [_rename(w) for w in value]
+        elif key == "verdict":
+            value = _rename(value)
+        out[_EYE_TO_HAND_KEYS.get(key, key)] = value
+    return out
+
+
+def _rename(text: str) -> str:
+    for a, b in _EYE_TO_HAND_KEYS.items():
+        text = text.replace(a, b)
+    return text
+
+
 _HEADER = (
     "# rgbd-servo hand-eye calibration (eye-in-hand): T_flange_camera is the pose of the camera\n"
     "# optical frame in the Panda flange frame (panda_link8), 4x4, metres. Written by\n"
@@ -328,13 +376,26 @@ _HEADER = (
 )
 
 
+_EYE_TO_HAND_HEADER = (
+    "# rgbd-servo eye-to-hand calibration: T_base_camera is the pose of the FIXED camera's optical\n"
+    "# frame in the robot base frame (panda_link0), 4x4, metres; T_flange_target is the board on the\n"
+    "# flange (panda_link8). A point p_camera seen by that camera is T_base_camera @ p_camera in the\n"
+    "# base frame. Written by 'rgbd-servo calibrate --eye-to-hand'; not a hand_eye.file (that needs\n"
+    "# the T_flange_camera of a camera on the flange).\n"
+)
+
+
 def save_hand_eye(path: str | Path, document: Mapping[str, Any], *, backup: bool = True) -> Path:
-    """Write a hand-eye document atomically; an existing file is kept as ``<name>.bak-<time>``."""
+    """Write a hand-eye document atomically; an existing file is kept as ``<name>.bak-<time>``.
+
+    An eye-to-hand document (:func:`eye_to_hand_document`) is written with its own header; both
+    are checked first (:class:`HandEyeFileError`)."""
     path = Path(path)
     problems = _document_problems(document, require_calibrated=False, thresholds=None)
     if problems:
         raise HandEyeFileError(path, problems)
-    text = _to_yaml(_plain(document), _HEADER)
+    header = _EYE_TO_HAND_HEADER if document.get("format") == EYE_TO_HAND_FORMAT else _HEADER
+    text = _to_yaml(_plain(document), header)
     if backup:
         _backup(path)
     return atomic_write_text(path, text)
@@ -387,14 +448,16 @@ def _document_problems(
     doc: Mapping[str, Any], *, require_calibrated: bool, thresholds: Thresholds | None
 ) -> list[str]:
     problems: list[str] = []
-    if "T_flange_camera" not in doc:
-        return [
-            f"required key T_flange_camera is missing (keys present: {', '.join(map(str, doc)) or 'none'})"
-        ]
-    _, errs = _matrix_problems(doc["T_flange_camera"], "T_flange_camera", MAX_TRANSLATION_M)
+    eye_to_hand = doc.get("format") == EYE_TO_HAND_FORMAT
+    key, limit = (
+        ("T_base_camera", MAX_CAMERA_DISTANCE_M) if eye_to_hand else ("T_flange_camera", MAX_TRANSLATION_M)
+    )
+    if key not in doc:
+        return [f"required key {key} is missing (keys present: {', '.join(map(str, doc)) or 'none'})"]
+    _, errs = _matrix_problems(doc[key], key, limit)
     problems += errs
-    if "format" in doc and doc["format"] != FILE_FORMAT:
-        problems.append(f"format: got {doc['format']!r}; expected {FILE_FORMAT!r}")
+    if "format" in doc and doc["format"] not in (FILE_FORMAT, EYE_TO_HAND_FORMAT):
+        problems.append(f"format: got {doc['format']!r}; expected {FILE_FORMAT!r} or {EYE_TO_HAND_FORMAT!r}")
     if "version" in doc and doc["version"] != VERSION:
         problems.append(f"version: got {doc['version']!r}; this software reads version {VERSION}")
     if "intrinsics" in doc:
@@ -451,11 +514,18 @@ def _document_problems(
             or value < 0
         ):
             problems.append(f"residuals.{key}: got {value!r}; expected a number >= 0")
-        elif value > limit:
+        elif (part := _from_poses(value, res.get(FOCAL_SHARE.get(key, "")))) > limit:
+            share = f" ({part:.4g} from the poses, the focal share left out)" if part != value else ""
             problems.append(
-                f"residuals.{key}: {value:g} exceeds {limit:g}: the calibration is not accurate enough"
+                f"residuals.{key}: {value:g}{share} exceeds {limit:g}: the calibration is not accurate enough"
             )
     return problems
+
+
+def _from_poses(value: float, focal: Any) -> float:
+    """A 1-sigma without its recorded focal-length share (in quadrature); ``value`` when none is."""
+    ok = isinstance(focal, (int, float)) and not isinstance(focal, bool) and math.isfinite(focal)
+    return math.sqrt(max(value**2 - float(focal) ** 2, 0.0)) if ok else value
 
 
 def load_hand_eye(path: str | Path, *, require_calibrated: bool = False) -> HandEyeCalibration:
@@ -463,7 +533,9 @@ def load_hand_eye(path: str | Path, *, require_calibrated: bool = False) -> Hand
     path = Path(path)
     doc, problems = _read_document(path)
     if doc is not None:
-        problems = _document_problems(doc, require_calibrated=require_calibrated, thresholds=None)
+        problems = _setup_problems(doc, "eye-in-hand") or _document_problems(
+            doc, require_calibrated=require_calibrated, thresholds=None
+        )
     if problems or doc is None:
         raise HandEyeFileError(path, problems)
     T = np.asarray(doc["T_flange_camera"], dtype=np.float64)
@@ -471,9 +543,23 @@ def load_hand_eye(path: str | Path, *, require_calibrated: bool = False) -> Hand
     return HandEyeCalibration(T, meta, path)
 
 
+def _setup_problems(doc: Mapping[str, Any], setup: str | None) -> list[str]:
+    """Why ``doc`` is not a calibration of ``setup`` (None = either kind; [] when it is)."""
+    kind = "eye-to-hand" if doc.get("format") == EYE_TO_HAND_FORMAT else "eye-in-hand"
+    if setup is None or setup == kind:
+        return []
+    if kind == "eye-to-hand":
+        return [
+            "holds an eye-to-hand calibration (T_base_camera of a fixed camera), not the eye-in-hand "
+            "T_flange_camera of a camera on the flange"
+        ]
+    return ["holds an eye-in-hand calibration (T_flange_camera), not an eye-to-hand T_base_camera"]
+
+
 def check_hand_eye_file(
     path: str | Path,
     *,
+    setup: str | None = "eye-in-hand",
     require_calibrated: bool = True,
     thresholds: Thresholds | None = None,
     intrinsics: Intrinsics | None = None,
@@ -482,10 +568,11 @@ def check_hand_eye_file(
 ) -> list[str]:
     """Problems that make a hand-eye file unfit for servoing (empty list = usable).
 
-    Checks: readable YAML mapping; ``T_flange_camera`` a rigid 4x4 with a
-    translation under 0.5 m; and, with ``require_calibrated``, that it is a
-    real calibration (``calibrated: true``, method, date, ``n_poses`` >= the
-    minimum) whose residuals are within ``thresholds`` (the project defaults,
+    Checks: readable YAML mapping; a calibration of ``setup`` (``eye-in-hand``: what the servo
+    needs; ``eye-to-hand``; None: either); ``T_flange_camera`` a rigid 4x4 with a
+    translation under 0.5 m (eye-to-hand: ``T_base_camera``, under 3 m); and, with
+    ``require_calibrated``, that it is a real calibration (``calibrated: true``, method,
+    date, ``n_poses`` >= the minimum) whose residuals are within ``thresholds`` (the project defaults,
     not the file's own). With ``intrinsics``/``camera_serial`` of the camera
     about to be used, it must also match the camera the calibration was made
     with (same resolution, focal lengths and principal point within
@@ -494,6 +581,9 @@ def check_hand_eye_file(
     path = Path(path)
     doc, problems = _read_document(path)
     if doc is None:
+        return problems
+    problems = _setup_problems(doc, setup)
+    if problems:
         return problems
     problems = _document_problems(doc, require_calibrated=require_calibrated, thresholds=thresholds)
     if intrinsics is not None:
@@ -588,6 +678,7 @@ class CalibrationSession:
     SAMPLES = "samples"
     META = "session.yaml"
     RESULT = "hand_eye.yaml"
+    RESULT_EYE_TO_HAND = "eye_to_hand.yaml"
     REPORT = "report.txt"
 
     def __init__(self, path: Path, meta: dict[str, Any]) -> None:
@@ -811,6 +902,8 @@ class CalibrationSession:
         return atomic_write_text(self.path / self.REPORT, report if report.endswith("\n") else report + "\n")
 
     def write_result(self, document: Mapping[str, Any], report: str) -> Path:
-        """Save the solve's hand-eye file and report in the session (older ones kept as .bak-*)."""
+        """Save the solve's calibration file (``hand_eye.yaml``, or ``eye_to_hand.yaml`` for an
+        eye-to-hand document) and report in the session (older ones kept as .bak-*)."""
         self.write_report(report)
-        return save_hand_eye(self.path / self.RESULT, document)
+        name = self.RESULT_EYE_TO_HAND if document.get("format") == EYE_TO_HAND_FORMAT else self.RESULT
+        return save_hand_eye(self.path / name, document)

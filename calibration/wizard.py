@@ -1,11 +1,19 @@
 """The hand-eye calibration wizard (``rgbd-servo calibrate``) and session re-solving.
 
-:func:`run_wizard` with an open camera (on the flange) and arm:
+Two setups (``WizardOptions.setup``, recorded in the session as ``setup``): **eye-in-hand**
+(the camera on the flange, the board fixed: ``T_flange_camera``) and **eye-to-hand** (the
+camera fixed in the world, the board on the flange: ``T_base_camera`` and ``T_flange_target``,
+:mod:`calibration.eye_to_hand`). The flow is the same; eye-to-hand plans with
+``plan_eye_to_hand_poses`` (the board turned in front of the fixed camera) from a guess of the
+board mount, solves with ``solve_eye_to_hand`` and writes ``eye_to_hand.yaml``.
+
+:func:`run_wizard` with an open camera and arm:
 
 1. captures the start pose: the board must be in view (whole board, ~0.3-0.5 m);
 2. proposes ``n_poses`` well-spread poses around it (camera tilted 10-35 deg
    about different axes around the board centre, rolled, IK-checked, board
-   predicted in view with the initial hand-eye guess; :mod:`calibration.poses`);
+   predicted in view with the initial hand-eye guess; :mod:`calibration.poses`;
+   eye-to-hand: the board turned as much in front of the fixed camera);
 3. for each: **auto** -- drives the arm there (``calibration.motion.move_to``,
    rate-limited, through the ``Robot`` interface; mock and MuJoCo arms, or a
    real arm after an explicit confirmation) -- or **manual** -- tells the
@@ -14,32 +22,40 @@
    detects the board and shows the quality; bad captures can be retaken (manual);
 4. solves from the session folder exactly like ``rgbd-servo calibrate solve DIR``
    (:func:`solve_session`): checks, four OpenCV methods, consistency, refinement,
-   outliers; writes ``DIR/hand_eye.yaml`` and ``DIR/report.txt``, and the output
+   outliers; writes ``DIR/hand_eye.yaml`` (eye-to-hand: ``DIR/eye_to_hand.yaml``) and
+   ``DIR/report.txt``, and the output
    file when the result passes the quality thresholds (or ``force``).
 
 All interaction goes through a :class:`Console` (``say``/``ask``), so the
 wizard is scriptable: tests pass canned answers. A :class:`WizardViewer`
 (``viewer=``; ``servo_app.view.calibration.CalibrationView`` for rerun) is told
 the plan, every capture and the solve as they happen; whatever it raises is
-reported once on the console and the wizard goes on without it.
+reported once on the console and the wizard goes on without it (eye-in-hand only).
 """
 
 from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, get_args
 
 import cv2
 import numpy as np
 
+from calibration.eye_to_hand import EyeToHandResult, plan_eye_to_hand_poses, solve_eye_to_hand
 from calibration.handeye import DEFAULT_METHODS, HandEyeResult, solve_hand_eye
 from calibration.handeye_inputs import HandEyeError, HandEyeInputError, HandEyeSample, NoiseModel, Thresholds
 from calibration.motion import move_to
 from calibration.poses import PlannedPose, plan_poses
-from calibration.storage import CalibrationSession, SessionSample, hand_eye_document, save_hand_eye
+from calibration.storage import (
+    CalibrationSession,
+    SessionSample,
+    eye_to_hand_document,
+    hand_eye_document,
+    save_hand_eye,
+)
 from calibration.target import CalibrationTarget, Detection, TargetSpec
 from drivers.camera import Camera
 from drivers.errors import DriverError
@@ -48,6 +64,7 @@ from drivers.transforms import validate_T
 from drivers.types import DeviceInfo, Frame, Intrinsics
 
 __all__ = [
+    "SETUPS",
     "CaptureQuality",
     "CaptureRecord",
     "Console",
@@ -59,8 +76,13 @@ __all__ = [
     "WizardViewer",
     "judge_detection",
     "run_wizard",
+    "session_setup",
     "solve_session",
 ]
+
+#: The calibration setups: camera on the flange (board fixed), camera fixed (board on the flange).
+Setup = Literal["eye-in-hand", "eye-to-hand"]
+SETUPS: tuple[str, ...] = get_args(Setup)
 
 
 # =============================================================================
@@ -116,6 +138,7 @@ class WizardOptions:
     """Wizard settings (angles in degrees, times in seconds)."""
 
     n_poses: int = 15
+    setup: Setup = "eye-in-hand"  # recorded in session.yaml; solve_session reads it back
     manual: bool = False
     min_tilt_deg: float = 10.0
     max_tilt_deg: float = 35.0
@@ -143,7 +166,12 @@ class CaptureQuality:
 
 @dataclass(frozen=True)
 class SessionSolve:
-    """Result of solving a session folder."""
+    """Result of solving a session folder.
+
+    ``result``: the solver's result. Eye-to-hand (``setup``): that of the swapped problem (its
+    ``T_flange_camera`` is ``T_base_camera``, its ``T_base_target`` is ``T_flange_target``;
+    residuals, sigma and verdict apply unchanged), named properly by ``eye_to_hand``.
+    """
 
     result: HandEyeResult
     document: dict[str, Any]
@@ -151,6 +179,12 @@ class SessionSolve:
     skipped: tuple[tuple[str, str], ...]  # (sample label, why)
     session: CalibrationSession
     result_path: Path | None
+    setup: Setup = "eye-in-hand"
+    eye_to_hand: EyeToHandResult | None = None
+
+    def summary(self) -> str:
+        """The solver's summary with the setup's frame names."""
+        return self.eye_to_hand.summary() if self.eye_to_hand is not None else self.result.summary()
 
 
 @dataclass
@@ -280,8 +314,12 @@ def solve_session(
     target: TargetSpec | None = None,
     intrinsics: Intrinsics | None = None,
     warn: Callable[[str], None] | None = None,
+    setup: str | None = None,
 ) -> SessionSolve:
     """Detect the board in every saved image of a session and solve the hand-eye calibration.
+
+    ``setup`` (``eye-in-hand`` | ``eye-to-hand``) overrides the one the session recorded
+    (:func:`session_setup`; a session without one is eye-in-hand).
 
     ``fk`` recomputes ``T_base_flange`` from the recorded joints (e.g. with a
     corrected robot model) instead of using the recorded poses. ``target`` /
@@ -296,6 +334,7 @@ def solve_session(
     """
     say = warn if warn is not None else (lambda _text: None)
     session = CalibrationSession.open(path, target=target, intrinsics=intrinsics)
+    chosen = session_setup(session) if setup is None else _checked_setup(setup, "setup")
     tgt = CalibrationTarget(session.target)
     intr = session.intrinsics
     samples: list[HandEyeSample] = []
@@ -339,7 +378,8 @@ def solve_session(
                 "hand-eye inputs rejected before solving:",
                 [f"no usable sample ({len(skipped)} skipped, listed above)"],
             )
-        result = solve_hand_eye(
+        solver = solve_eye_to_hand if chosen == "eye-to-hand" else solve_hand_eye
+        solved = solver(
             samples,
             intrinsics=intr,
             methods=methods,
@@ -355,22 +395,37 @@ def solve_session(
             )
             session.write_report(report)
         raise
-    doc = hand_eye_document(
-        result,
-        intrinsics=intr,
-        camera=_device(session.meta.get("camera")),
-        robot=_device(session.meta.get("robot")),
-        target=session.target,
-        session=session.path,
-    )
-    result_path = None
+    about = {
+        "intrinsics": intr,
+        "camera": _device(session.meta.get("camera")),
+        "robot": _device(session.meta.get("robot")),
+        "target": session.target,
+        "session": session.path,
+    }
+    if isinstance(solved, EyeToHandResult):
+        result, e2h, doc = solved.hand_eye, solved, eye_to_hand_document(solved, **about)
+    else:
+        result, e2h, doc = solved, None, hand_eye_document(solved, **about)
+    out = SessionSolve(result, doc, tuple(used), tuple(skipped), session, None, chosen, e2h)
     if write:
         notes = "".join(f"\nwarning: {w}" for w in scan.warnings)
-        report = (
-            f"session {session.path}\n{len(used)} usable samples\n{result.summary()}{skipped_text}{notes}\n"
-        )
-        result_path = session.write_result(doc, report)
-    return SessionSolve(result, doc, tuple(used), tuple(skipped), session, result_path)
+        report = f"session {session.path}\n{len(used)} usable samples\n{out.summary()}{skipped_text}{notes}\n"
+        out = replace(out, result_path=session.write_result(doc, report))
+    return out
+
+
+def _checked_setup(value: object, where: str) -> Setup:
+    if value not in SETUPS:
+        raise ValueError(f"{where}: got {value!r}; expected one of {', '.join(SETUPS)}")
+    return value  # type: ignore[return-value]
+
+
+def session_setup(session: CalibrationSession) -> Setup:
+    """The setup a session recorded (``setup`` in session.yaml; eye-in-hand when absent).
+    ``ValueError`` naming the file for an unknown value."""
+    return _checked_setup(
+        session.meta.get("setup", "eye-in-hand"), f"{session.path / CalibrationSession.META}: setup"
+    )
 
 
 def board_hint(session: CalibrationSession, target: CalibrationTarget) -> str:
@@ -479,16 +534,14 @@ class _Wizard:
 
     def start_pose(self) -> Detection | None:
         """Capture the start pose (manual: let the operator aim first)."""
+        aim = (
+            "Turn the board on the flange to face the fixed camera (whole board in view)"
+            if self.opt.setup == "eye-to-hand"
+            else "Aim the camera at the board (whole board in view, 0.3-0.5 m)"
+        )
         while True:
             if self.opt.manual:
-                answer = (
-                    self.con.ask(
-                        "Aim the camera at the board (whole board in view, 0.3-0.5 m), then press Enter "
-                        "(q = quit): "
-                    )
-                    .strip()
-                    .lower()
-                )
+                answer = self.con.ask(f"{aim}, then press Enter (q = quit): ").strip().lower()
                 if answer == "q":
                     return None
             got = self.capture_and_save("start")
@@ -556,7 +609,8 @@ def run_wizard(
     session_dir: str | Path,
     *,
     kinematics: Any,
-    T_flange_camera_guess: np.ndarray,
+    T_flange_camera_guess: np.ndarray | None = None,
+    T_flange_target_guess: np.ndarray | None = None,
     target: TargetSpec | None = None,
     options: WizardOptions | None = None,
     console: Console | None = None,
@@ -568,8 +622,11 @@ def run_wizard(
 
     Args:
         kinematics: ``PandaKinematics`` (FK of the flange ``T_base_flange(q)`` and IK for planning).
-        T_flange_camera_guess: rough hand-eye (e.g. the CAD mount) used only to plan poses.
-        output: hand-eye file to write when the result is good (``options.force``: always).
+        T_flange_camera_guess: rough hand-eye (e.g. the CAD mount, 4x4 m) used only to plan poses;
+            required for ``options.setup`` eye-in-hand.
+        T_flange_target_guess: rough pose of the board on the flange (4x4, m) used only to plan
+            poses; required for eye-to-hand (the camera is placed from it and the start view).
+        output: calibration file to write when the result is good (``options.force``: always).
         confirm_motion: asked once before the arm moves by itself (auto mode); return False to
             abort. None = no confirmation (simulation).
         viewer: shown the plan, every capture and the solve (:class:`WizardViewer`); an exception
@@ -579,20 +636,30 @@ def run_wizard(
     con = console or StdConsole()
     spec = target or TargetSpec()
     tgt = CalibrationTarget(spec)
-    X_guess = validate_T(T_flange_camera_guess, "T_flange_camera_guess")
+    setup = _checked_setup(opt.setup, "WizardOptions.setup")
+    guess_name = "T_flange_target_guess" if setup == "eye-to-hand" else "T_flange_camera_guess"
+    given = T_flange_target_guess if setup == "eye-to-hand" else T_flange_camera_guess
+    if given is None:
+        raise ValueError(f"{setup} calibration needs {guess_name} (a rough 4x4 pose, m) to plan poses")
+    X_guess = validate_T(given, guess_name)
     session = CalibrationSession.create(
         session_dir,
         target=spec,
         intrinsics=camera.intrinsics,
         camera=camera.info(),
         robot=robot.info(),
-        extra={"mode": "manual" if opt.manual else "auto", "T_flange_camera_guess": X_guess, **opt.extra},
+        extra={"setup": setup, "mode": "manual" if opt.manual else "auto", guess_name: X_guess, **opt.extra},
         resume=opt.resume,
     )
     earlier = session.samples()
     before = len(earlier)
     con.say(f"session {session.path} ({before} earlier samples)" if before else f"session {session.path}")
     result = WizardResult(session.path, 0)
+    recorded = session_setup(session)
+    if recorded != setup:
+        result.error = f"cannot resume {session.path} as {setup}: it is an {recorded} session; nothing moved"
+        con.say(result.error)
+        return result
     need = opt.thresholds.min_poses
     if opt.n_poses + 1 + before < need:  # + the start pose
         result.error = (
@@ -610,13 +677,19 @@ def run_wizard(
             "forward model (approximate): prefer a stream without distortion or OpenCV coefficients"
         )
     fk = kinematics.fk
+    if viewer is not None and setup == "eye-to-hand":
+        con.say("the live view shows eye-in-hand calibrations only: going on without it")
+        viewer = None
     view = _ViewerHook(viewer, con)
     view("started", tgt, intr, X_guess)
     wiz = _Wizard(camera, robot, fk, kinematics, tgt, session, opt, con, view)
 
     det0 = wiz.start_pose()
     if det0 is None or det0.T_camera_target is None:
-        result.error = "the board is not visible from the start pose: aim the camera at the board and retry"
+        aim = (
+            "turn the board to the fixed camera" if setup == "eye-to-hand" else "aim the camera at the board"
+        )
+        result.error = f"the board is not visible from the start pose: {aim} and retry"
         con.say(result.error)
         result.n_captured = wiz.n_captured
         return result
@@ -624,7 +697,8 @@ def run_wizard(
     lim = robot.limits
     # A resumed session gets new poses: another random stream, and none near a recorded pose.
     rng = np.random.default_rng([opt.seed, before]) if before else np.random.default_rng(opt.seed)
-    plan = plan_poses(
+    planner = plan_eye_to_hand_poses if setup == "eye-to-hand" else plan_poses
+    plan = planner(
         kinematics,
         q0,
         X_guess,
@@ -700,7 +774,7 @@ def run_wizard(
         )
         return result
     result.solve = solved
-    con.say(solved.result.summary())
+    con.say(solved.summary())
     view("solved", solved, None)
     if output is not None:
         if solved.result.ok or opt.force:

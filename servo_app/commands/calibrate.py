@@ -1,4 +1,4 @@
-"""``rgbd-servo calibrate``: eye-in-hand hand-eye calibration.
+"""``rgbd-servo calibrate``: hand-eye calibration, eye-in-hand or eye-to-hand.
 
 * ``rgbd-servo calibrate [--config CFG] [--manual] [--poses N] [--output FILE] [--view [web] |
   --view-connect ADDR] ...`` runs the wizard (:mod:`calibration.wizard`) on the config's camera
@@ -17,10 +17,16 @@
   ``--synthetic``): the config's hand-eye transform is then the ground truth,
   the wizard starts from a deliberately wrong guess, and the error of the
   result against the truth is printed.
-* ``rgbd-servo calibrate solve DIR [--output FILE] [--board FILE] [--intrinsics FILE]``
-  re-solves a saved session; a damaged or missing sample file is skipped with one
-  line on stderr naming it.
-* ``rgbd-servo calibrate check FILE`` validates a hand-eye file (what the servo
+* ``rgbd-servo calibrate --eye-to-hand [--target-guess X Y Z R P Y] ...``: the same wizard for a
+  camera fixed in the world with the board on the flange (:mod:`calibration.eye_to_hand`):
+  it writes ``T_base_camera`` and ``T_flange_target`` (``eye_to_hand.yaml`` in the session).
+  On the simulator (``camera.backend: mujoco`` with a fixed camera, ``stereo_left`` /
+  ``stereo_right``, e.g. ``--config eye-to-hand-sim``) the ``--board`` pattern is put on the
+  flange (``sim.flange_board``) and the error against the sim's truth is printed.
+* ``rgbd-servo calibrate solve DIR [--output FILE] [--board FILE] [--intrinsics FILE]
+  [--eye-to-hand | --eye-in-hand]`` re-solves a saved session as the setup it recorded (or the
+  one given); a damaged or missing sample file is skipped with one line on stderr naming it.
+* ``rgbd-servo calibrate check FILE`` validates a hand-eye or eye-to-hand file (what the servo
   pre-flight checks); exit status 0 when usable, 1 otherwise.
 * ``rgbd-servo calibrate board OUT.png [--board KIND|FILE] [--dpi 300]`` writes the
   printable board and its board YAML file.
@@ -49,6 +55,7 @@ import datetime as dt
 import json
 import shlex
 import sys
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -241,21 +248,29 @@ def _run_wizard(args: argparse.Namespace) -> int:
         return 2
     real_robot = cfg.real_robot
     cam_cls: Any = cfg.camera.backend_class()
-    synthetic = args.synthetic or not cam_cls.capabilities(cfg.camera.validated).images_any_scene
+    images_board = cam_cls.capabilities(cfg.camera.validated).images_any_scene
+    eye_to_hand = args.eye_to_hand
+    if eye_to_hand:
+        refused = _eye_to_hand_refusal(args, cfg, images_board)
+        if refused:
+            return _fail("calibrate", f"--eye-to-hand: {refused}. Nothing moved")
+    synthetic = not eye_to_hand and (args.synthetic or not images_board)
     if synthetic and real_robot:
         print(
             "rgbd-servo calibrate: --synthetic needs a mock or simulated arm, not a real one", file=sys.stderr
         )
         return 2
-    X_config = cfg.hand_eye_T()
-    if X_config is None:
-        X_config = T_from_xyz_rpy((0.0, 0.0, 0.05), (0.0, 0.0, 0.0))
-        print("no hand_eye in the config: planning with a guess of 5 cm along the flange z axis")
-    if synthetic:
-        X_true = X_config
-        X_guess = compose(X_true, T_from_xyz_rpy(*SYNTHETIC_GUESS_ERROR))
-    else:
-        X_true, X_guess = None, X_config
+    X_true = X_guess = None
+    if not eye_to_hand:
+        X_config = cfg.hand_eye_T()
+        if X_config is None:
+            X_config = T_from_xyz_rpy((0.0, 0.0, 0.05), (0.0, 0.0, 0.0))
+            print("no hand_eye in the config: planning with a guess of 5 cm along the flange z axis")
+        if synthetic:
+            X_true = X_config
+            X_guess = compose(X_true, T_from_xyz_rpy(*SYNTHETIC_GUESS_ERROR))
+        else:
+            X_guess = X_config
     session_dir = Path(args.session) if args.session else _default_session_dir(cfg.run.log_dir)
     if args.resume and not (session_dir / CalibrationSession.META).exists():
         print(f"rgbd-servo calibrate: --resume: {session_dir} holds no session", file=sys.stderr)
@@ -276,6 +291,7 @@ def _run_wizard(args: argparse.Namespace) -> int:
     console: Any = StdConsole()
     options = WizardOptions(
         n_poses=args.poses,
+        setup="eye-to-hand" if eye_to_hand else "eye-in-hand",
         manual=args.manual,
         min_tilt_deg=args.tilt[0],
         max_tilt_deg=args.tilt[1],
@@ -304,14 +320,19 @@ def _run_wizard(args: argparse.Namespace) -> int:
         from servo_app.view.calibration import TeeConsole
 
         console = TeeConsole(console, view)  # the wizard's lines in the viewer's log too
+    scratch = tempfile.TemporaryDirectory(prefix="rgbd-servo-board-")  # the sim board's image
     try:
         ctx = make_context(cfg)
+        target = CalibrationTarget(spec)
+        Y_true = Y_guess = None
+        if eye_to_hand:
+            Y_true, Y_guess = _eye_to_hand_guess(args, cfg, ctx, target, scratch.name)
         robot = cfg.robot.create(ctx)
     except BaseException:
+        scratch.cleanup()
         if view is not None:
             view.close()
         raise
-    target = CalibrationTarget(spec)
     try:
         with robot:
             if synthetic:
@@ -335,6 +356,7 @@ def _run_wizard(args: argparse.Namespace) -> int:
                     session_dir,
                     kinematics=kin,
                     T_flange_camera_guess=X_guess,
+                    T_flange_target_guess=Y_guess,
                     target=spec,
                     options=options,
                     console=console,
@@ -342,10 +364,12 @@ def _run_wizard(args: argparse.Namespace) -> int:
                     confirm_motion=confirm,
                     viewer=view,
                 )
+                T_base_camera_true = _sim_fixed_camera_truth(camera) if eye_to_hand else None
     except (DriverError, OSError, ValueError) as exc:
         print(f"rgbd-servo calibrate: {exc}", file=sys.stderr)
         return 2
     finally:
+        scratch.cleanup()
         if view is not None:
             view.close()
     if res.solve is None:
@@ -353,14 +377,100 @@ def _run_wizard(args: argparse.Namespace) -> int:
     if X_true is not None:
         e_t, e_r = pose_error(X_true, res.solve.result.T_flange_camera)
         print(f"synthetic ground truth: error {e_t * 1e3:.3f} mm / {np.degrees(e_r):.4f} deg")
+    e2h = res.solve.eye_to_hand
+    if e2h is not None and T_base_camera_true is not None and Y_true is not None:
+        e_t, e_r = pose_error(T_base_camera_true, e2h.T_base_camera)
+        f_t, f_r = pose_error(Y_true, e2h.T_flange_target)
+        r = e2h.hand_eye.residuals()
+        print(
+            f"sim ground truth: T_base_camera error {e_t * 1e3:.3f} mm / {np.degrees(e_r):.4f} deg "
+            f"(reported 1 sigma {r['std_translation_mm']:.3f} mm / {r['std_rotation_deg']:.4f} deg); "
+            f"T_flange_target error {f_t * 1e3:.3f} mm / {np.degrees(f_r):.4f} deg"
+        )
     if (
-        res.output is None
+        not eye_to_hand
+        and res.output is None
         and args.output is None
         and cfg.hand_eye is not None
         and cfg.hand_eye.file is not None
     ):
         print(f"to use it: rgbd-servo calibrate solve {res.session} --output {cfg.hand_eye.file}")
     return 0 if res.ok else 1
+
+
+#: The simulator's fixed cameras (the stereo head's two sides): the cameras eye-to-hand can use there.
+SIM_FIXED_CAMERAS = ("stereo_left", "stereo_right")
+
+
+def _eye_to_hand_refusal(args: argparse.Namespace, cfg: Any, images_board: bool) -> str:
+    """Why ``--eye-to-hand`` cannot run with these options and config ("" when it can)."""
+    from servo_app.view import cli as view_cli
+
+    if args.synthetic:
+        return "--synthetic renders a board seen by a camera on the flange (eye-in-hand only)"
+    if view_cli.requested(args):
+        return "the live view (--view) shows eye-in-hand calibrations only"
+    if cfg.camera.backend == "mujoco":
+        name = getattr(cfg.camera.validated, "camera", None)
+        if name not in SIM_FIXED_CAMERAS:
+            return (
+                f"camera.params.camera is {name!r}, not a fixed camera: the simulator's fixed cameras are "
+                f"{' and '.join(SIM_FIXED_CAMERAS)} (e.g. --config eye-to-hand-sim)"
+            )
+        return ""
+    if not images_board:
+        return (
+            f"the {cfg.camera.backend} camera cannot see a printed board: use a real fixed camera or the "
+            "simulator's (--config eye-to-hand-sim)"
+        )
+    if args.target_guess is None:
+        return "give --target-guess X Y Z ROLL PITCH YAW: where the board sits on the flange (m, deg)"
+    return ""
+
+
+def _eye_to_hand_guess(
+    args: argparse.Namespace, cfg: Any, ctx: Any, target: Any, folder: str
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """(true ``T_flange_target`` or None, the planning guess of it), both 4x4 m.
+
+    On the simulator the ``--board`` pattern is put on the flange (``sim.flange_board``, image
+    written to ``folder``): its mount is the truth, and without ``--target-guess`` the wizard
+    plans from the truth moved by a deliberate error (``SYNTHETIC_GUESS_ERROR``).
+    """
+    from drivers.transforms import T_from_xyz_rpy, compose
+
+    guess = None
+    if args.target_guess is not None:
+        x, y, z, *rpy = args.target_guess
+        guess = T_from_xyz_rpy((x, y, z), tuple(np.radians(rpy)))
+    if cfg.camera.backend != "mujoco":
+        assert guess is not None, "checked by _eye_to_hand_refusal"
+        return None, guess
+    from calibration.sim_board import with_flange_board
+    from drivers.mujoco.world import PARAMS_KEY
+
+    world, Y_true = with_flange_board(cfg.sim_params or _world_params(), target, folder)
+    ctx.set(PARAMS_KEY, world)
+    print(
+        f"simulator: the board ({target.spec.describe()}) is on the flange at "
+        "sim.flange_board.T_flange_board; ground truth = the sim's fixed camera pose and that mount"
+    )
+    return Y_true, guess if guess is not None else compose(Y_true, T_from_xyz_rpy(*SYNTHETIC_GUESS_ERROR))
+
+
+def _world_params() -> Any:
+    from drivers.mujoco.params import WorldParams
+
+    return WorldParams()
+
+
+def _sim_fixed_camera_truth(camera: Any) -> np.ndarray | None:
+    """True ``T_base_camera`` (4x4, m) of a simulated fixed camera (None for other cameras)."""
+    world = getattr(camera, "world", None)
+    name = getattr(getattr(camera, "params", None), "camera", None)
+    if world is None or name not in SIM_FIXED_CAMERAS:
+        return None
+    return np.asarray(world.truth.T_base_camera(name), dtype=np.float64)
 
 
 def _open_wizard_view(args: argparse.Namespace, min_axis_spread_deg: float) -> Any:
@@ -402,6 +512,7 @@ def _run_solve(args: argparse.Namespace) -> int:
             target=_board_file(args.board),
             intrinsics=_intrinsics_file(args.intrinsics),
             warn=_warn,
+            setup=args.setup,
         )
     except HandEyeError as exc:
         print(f"calibration FAILED: {exc}", file=sys.stderr)
@@ -416,12 +527,26 @@ def _run_solve(args: argparse.Namespace) -> int:
         except (HandEyeFileError, OSError) as exc:
             return _fail("calibrate solve", exc)
     if args.json:
+        res = r.residuals()
+        poses: dict[str, Any] = (
+            {
+                "T_base_camera": r.T_flange_camera.tolist(),
+                "T_flange_target": r.T_base_target.tolist(),
+                "sigma_T_base_camera": {
+                    "translation_mm": res.get("std_translation_mm"),
+                    "rotation_deg": res.get("std_rotation_deg"),
+                },
+            }
+            if solved.setup == "eye-to-hand"
+            else {"T_flange_camera": r.T_flange_camera.tolist()}
+        )
         out = {
             "ok": r.ok,
-            "T_flange_camera": r.T_flange_camera.tolist(),
+            "setup": solved.setup,
+            **poses,
             "method": r.method,
             "n_poses": r.n_poses,
-            "residuals": r.residuals(),
+            "residuals": res,
             "problems": list(r.problems),
             "warnings": list(r.warnings),
             "skipped": [list(s) for s in solved.skipped],
@@ -430,7 +555,7 @@ def _run_solve(args: argparse.Namespace) -> int:
         }
         print(json.dumps(out, indent=2))
     else:
-        print(r.summary())
+        print(solved.summary())
         if solved.skipped:
             print(f"{len(solved.skipped)} sample(s) skipped (listed above and in the session's report.txt)")
         print(f"session result: {solved.result_path}")
@@ -445,7 +570,7 @@ def _run_check(args: argparse.Namespace) -> int:
     from calibration.storage import check_hand_eye_file
 
     problems = check_hand_eye_file(
-        args.file, require_calibrated=not args.allow_nominal, thresholds=_thresholds(args)
+        args.file, setup=None, require_calibrated=not args.allow_nominal, thresholds=_thresholds(args)
     )
     if args.json:
         print(json.dumps({"file": str(args.file), "ok": not problems, "problems": problems}, indent=2))
@@ -906,8 +1031,10 @@ def _run_compensation(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
-        help="hand-eye calibration wizard (camera on the flange); also: solve check board intrinsics stereo",
-        description="Eye-in-hand hand-eye calibration. Without a sub-command: run the wizard.",
+        help="hand-eye calibration wizard (camera on the flange, or fixed: --eye-to-hand); "
+        "also: solve check board intrinsics stereo",
+        description="Hand-eye calibration: eye-in-hand (camera on the flange) or --eye-to-hand (camera "
+        "fixed in the world, board on the flange). Without a sub-command: run the wizard.",
     )
     p.add_argument("--config", default="mock", help="run config file or shipped name (default: mock)")
     p.add_argument("--session", help="session folder (default <run.log_dir>/calibration/<UTC time>)")
@@ -915,6 +1042,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--poses", type=int, default=15, help="poses to propose (default 15)")
     p.add_argument(
         "--manual", action="store_true", help="move the arm by hand (guiding mode); Enter captures"
+    )
+    p.add_argument(
+        "--eye-to-hand",
+        action="store_true",
+        help="the camera is fixed in the world and the board is on the flange: solve T_base_camera",
+    )
+    p.add_argument(
+        "--target-guess",
+        type=float,
+        nargs=6,
+        metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
+        help="--eye-to-hand: rough pose of the board (its first corner) on the flange, m and deg "
+        "(R = Rz Ry Rx); used only to plan poses (simulator default: its mount with a deliberate error)",
     )
     _add_output_args(p)
     p.add_argument("--synthetic", action="store_true", help="synthetic board camera on a mock/simulated arm")
@@ -942,8 +1082,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--json", action="store_true", help="print JSON")
     s.add_argument("--board", type=Path, help="board YAML file replacing the session's recorded board")
     s.add_argument("--intrinsics", type=Path, help="intrinsics file replacing the session's recorded ones")
+    sg = s.add_mutually_exclusive_group()
+    sg.add_argument(
+        "--eye-to-hand",
+        dest="setup",
+        action="store_const",
+        const="eye-to-hand",
+        help="solve as eye-to-hand (fixed camera): T_base_camera (default: the setup the session recorded)",
+    )
+    sg.add_argument(
+        "--eye-in-hand",
+        dest="setup",
+        action="store_const",
+        const="eye-in-hand",
+        help="solve as eye-in-hand (camera on the flange): T_flange_camera",
+    )
     _add_quality_args(s)
-    s.set_defaults(func=_run_solve)
+    s.set_defaults(func=_run_solve, setup=None)
 
     c = ss.add_parser("check", help="validate a hand-eye file (servo pre-flight)")
     c.add_argument("file", type=Path, help="hand-eye YAML file")
