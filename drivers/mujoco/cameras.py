@@ -13,6 +13,8 @@ Models (numbers documented on each class):
   pixels, 659x494) with a configurable lens, default 6 mm -> fx = fy = 810.8
   px; principal point at the image centre; colour or mono; no depth. It is
   mounted at the same ``T_flange_camera`` as the SR300 (one physical mount).
+  Each pixel integrates over its area as the CCD does (``pixel_samples``,
+  default 4: multisample anti-aliasing).
 * ``stereo_left`` / ``stereo_right``: a fixed binocular head (paper 2) of two
   rectified 640x480 planar cameras, fx = fy = 700 px, baseline 6.35 cm along
   the left camera's +x axis, looking from ``position`` at ``look_at``.
@@ -70,6 +72,14 @@ class BaslerModel(BackendParams):
     mono: bool = Field(False, description="deliver HxW uint8 mono instead of RGB")
     fps: float = Field(30.0, gt=0, description="frame rate (Hz)")
     color_noise: ColorNoiseParams = Field(default_factory=ColorNoiseParams, description="colour noise model")
+    pixel_samples: int = Field(
+        4,
+        ge=0,
+        le=16,
+        description="multisample anti-aliasing samples per pixel: a pixel cut by an edge mixes the colours "
+        "on both sides, as a CCD pixel integrates the light over its area, so the edge's sub-pixel "
+        "position shows in the image; 0 = one sample at the pixel centre (every edge on whole pixels)",
+    )
 
     def intrinsics(self) -> Intrinsics:
         f = self.focal_length / self.pixel_size

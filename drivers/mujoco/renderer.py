@@ -3,8 +3,9 @@
 An EGL/OSMesa context is current on one thread only, so every render of a
 world runs on its ``RenderThread`` (in lockstep mode the caller simply waits
 for the result). ``SceneRenderer`` lives on that thread: one GL context, one
-``MjrContext`` whose offscreen buffer grows to the largest requested image,
-one ``MjvScene``. A single ``mjr_render`` pass yields both colour and depth.
+``MjrContext`` whose offscreen buffer grows to the largest requested image
+(and one more per multisample count a camera asks for), one ``MjvScene``. A
+single ``mjr_render`` pass yields both colour and depth.
 
 Depth: MuJoCo 4 uses a reversed-Z depth buffer; the metric z-depth along the
 optical axis is ``z = n f / (raw (f - n) + n)`` with the near/far planes
@@ -34,10 +35,10 @@ class SceneRenderer:
         self.model = model
         w, h = int(model.vis.global_.offwidth), int(model.vis.global_.offheight)
         self._ctx = gl.create_context(w, h)
-        self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr)
-        self._mjr.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
-        self._buf_size = (self._mjr.offWidth, self._mjr.offHeight)
+        self._samples = int(model.vis.quality.offsamples)
+        self._mjr = self._make_context(self._samples)
+        #: further MjrContexts by multisample count, made on first use (``render(samples=...)``)
+        self._others: dict[int, mujoco.MjrContext] = {}
         self.scene = mujoco.MjvScene(model, maxgeom=max(256, 2 * model.ngeom))
         self.option = mujoco.MjvOption()
         flags = self.scene.flags
@@ -52,12 +53,36 @@ class SceneRenderer:
         self.znear = float(model.vis.map.znear) * extent
         self.zfar = float(model.vis.map.zfar) * extent
 
-    def _ensure_size(self, width: int, height: int) -> None:
-        bw, bh = self._buf_size
+    def _make_context(self, samples: int) -> mujoco.MjrContext:
+        """An ``MjrContext`` whose offscreen buffer has ``samples`` multisamples (the model's own
+        ``offsamples`` is set for the call and restored)."""
+        q = self.model.vis.quality
+        saved, q.offsamples = int(q.offsamples), int(samples)
+        try:
+            mjr = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+        finally:
+            q.offsamples = saved
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, mjr)
+        mjr.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        return mjr
+
+    def _context(self, samples: int | None) -> mujoco.MjrContext:
+        """The context rendering with ``samples`` multisamples (None: the model's), made current."""
+        if samples is None or samples == self._samples:
+            mjr = self._mjr
+        else:
+            mjr = self._others.get(samples)
+            if mjr is None:
+                mjr = self._others[samples] = self._make_context(samples)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, mjr)
+        return mjr
+
+    def _ensure_size(self, mjr: mujoco.MjrContext, width: int, height: int) -> None:
+        """Grow ``mjr``'s offscreen buffer to hold ``width`` x ``height`` (px); ``mjr`` stays current."""
+        bw, bh = int(mjr.offWidth), int(mjr.offHeight)
         if width > bw or height > bh:
-            mujoco.mjr_resizeOffscreen(max(width, bw), max(height, bh), self._mjr)
-            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr)
-            self._buf_size = (self._mjr.offWidth, self._mjr.offHeight)
+            mujoco.mjr_resizeOffscreen(max(width, bw), max(height, bh), mjr)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, mjr)
 
     def render(
         self,
@@ -68,18 +93,25 @@ class SceneRenderer:
         *,
         rgb: bool = True,
         depth: bool = False,
+        samples: int | None = None,
     ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(HxWx3 uint8 RGB or None, HxW float32 metric z-depth in m or None) of camera ``cam_id``."""
-        self._ensure_size(width, height)
+        """(HxWx3 uint8 RGB or None, HxW float32 metric z-depth in m or None) of camera ``cam_id``.
+
+        ``samples``: multisample anti-aliasing samples per pixel (None: the model's ``offsamples``).
+        """
+        mjr = self._context(samples)
+        self._ensure_size(mjr, width, height)
         self._cam.fixedcamid = cam_id
         mujoco.mjv_updateScene(
             self.model, data, self.option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
         )
         rect = mujoco.MjrRect(0, 0, width, height)
-        mujoco.mjr_render(rect, self.scene, self._mjr)
+        mujoco.mjr_render(rect, self.scene, mjr)
         out_rgb = np.empty((height, width, 3), dtype=np.uint8) if rgb else None
         raw = np.empty((height, width), dtype=np.float32) if depth else None
-        mujoco.mjr_readPixels(out_rgb, raw, rect, self._mjr)
+        mujoco.mjr_readPixels(out_rgb, raw, rect, mjr)
+        if mjr is not self._mjr:
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr)
         z = None
         if raw is not None:
             n, f = np.float32(self.znear), np.float32(self.zfar)
@@ -96,7 +128,7 @@ class SceneRenderer:
         """HxW int32 geom id per pixel (-1 = background) of camera ``cam_id``."""
         flags = self.scene.flags
         saved = flags.copy()
-        self._ensure_size(width, height)
+        self._ensure_size(self._mjr, width, height)
         self._cam.fixedcamid = cam_id
         mujoco.mjv_updateScene(
             self.model, data, self.option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
@@ -119,6 +151,9 @@ class SceneRenderer:
         return lut[np.clip(segid, 0, len(lut) - 1)]
 
     def close(self) -> None:
+        for other in self._others.values():
+            other.free()
+        self._others.clear()
         if self._mjr is not None:
             self._mjr.free()
             self._mjr = None

@@ -183,6 +183,8 @@ class CameraStream:
     cond: threading.Condition = field(default_factory=threading.Condition)
     truths: OrderedDict[int, FrameTruth] = field(default_factory=OrderedDict)
     snapshot: Any = None
+    #: Multisample anti-aliasing samples per pixel of the render (0 = the pixel centre only).
+    pixel_samples: int = 0
 
     @property
     def has_depth(self) -> bool:
@@ -566,6 +568,7 @@ class SimWorld:
         intr = camera_intrinsics(p, name)
         if width is not None or height is not None:
             intr = intr.scaled(width or intr.width, height or intr.height)
+        samples = self._pixel_samples(name)
         if name == "sr300":
             fps, depth_noise, color_noise, mono = p.sr300.fps, p.sr300.depth_noise, p.sr300.color_noise, False
         elif name == "basler":
@@ -594,6 +597,7 @@ class SimWorld:
                 bank=NormalBank(rng),
                 next_index=math.ceil(self.time * fps - _EPS),
                 snapshot=self.mj.MjData(self.model),
+                pixel_samples=samples,
             )
             self._streams[name] = stream
             return stream
@@ -650,7 +654,9 @@ class SimWorld:
         """
         try:
             intr = s.intrinsics
-            rgb, z = r.render(data, s.cam_id, intr.width, intr.height, rgb=True, depth=s.has_depth)
+            rgb, z = r.render(
+                data, s.cam_id, intr.width, intr.height, rgb=True, depth=s.has_depth, samples=s.pixel_samples
+            )
             assert rgb is not None, "render(rgb=True) returns a colour image"
             color = apply_color_noise(rgb, s.color_noise, s.rng, s.bank)
             if s.mono:
@@ -734,9 +740,19 @@ class SimWorld:
             intr,
             base,
             lambda r, snap: r.render(
-                snap, cam_id, intr.width, intr.height, rgb=True, depth=camera == "sr300"
+                snap,
+                cam_id,
+                intr.width,
+                intr.height,
+                rgb=True,
+                depth=camera == "sr300",
+                samples=self._pixel_samples(camera),
             ),
         )
+
+    def _pixel_samples(self, camera: str) -> int:
+        """Multisample anti-aliasing samples per pixel of ``camera`` (``sim.basler.pixel_samples``)."""
+        return self.params.basler.pixel_samples if camera == "basler" else 0
 
     def _render_intrinsics(self, camera: str) -> tuple[int, Intrinsics, Intrinsics]:
         """(MuJoCo camera id, native intrinsics, intrinsics its model has now) of ``camera``.

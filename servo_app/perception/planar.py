@@ -42,6 +42,7 @@ from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
 from servo_app.params import Bool, Float, Int, StageParams
 from servo_app.perception.components import largest_component, outer_contour, touches_border
 from servo_app.perception.hsv import HSClassifier, segment_target, segment_target_with_reason
+from servo_app.perception.subpixel_edges import Line, intersect_sides, refine_sides
 from servo_app.perception.types import ObjectPose, PoseQuality
 from servo_app.perception.wireframe import (
     FACE_CORNERS,
@@ -90,6 +91,14 @@ class PlanarParams(StageParams):
     )
     edge_offset_px: Float = Field(
         0.5, description="shift fitted sides outwards: mask pixel centres lie ~0.5 px inside the true edge"
+    )
+    subpixel_edges: Bool = Field(
+        True,
+        description="move each fitted side onto the colour image's sub-pixel edge (the area under the "
+        "target share across it; servo_app.perception.subpixel_edges)",
+    )
+    subpixel_half_width_px: Float = Field(
+        3.0, gt=0.5, le=10, description="half length of the profiles across each side, px"
     )
     max_reproj_px: Float = Field(3.0, gt=0, description="PnP is 'not found' above this corner RMS error")
     tie_px: Float = Field(0.35, ge=0, description="hypotheses within this RMS of the best count as ties")
@@ -224,9 +233,6 @@ def _fit_side(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return c, vt[0]
 
 
-Line = tuple[np.ndarray, np.ndarray]  # (point, unit direction), pixels
-
-
 def outline_corners(blob: np.ndarray, params: PlanarParams = DEFAULT_PLANAR_PARAMS) -> np.ndarray:
     """Sub-pixel corners (Kx2 px, contour order, K in 4..6) of the blob's convex outline, or 0x2.
 
@@ -286,19 +292,7 @@ def outline_corners_and_sides(
         if normal @ (p - centre) < 0:
             normal = -normal
         lines.append((p + params.edge_offset_px * normal, d))
-    corners = raw.copy()
-    for i in range(len(idx)):  # corner i joins side i-1 and side i
-        a, b = lines[i - 1], lines[i]
-        if a is None or b is None:
-            continue
-        (p1, d1), (p2, d2) = a, b
-        cross = d1[0] * d2[1] - d1[1] * d2[0]
-        if abs(cross) < np.sin(np.radians(5.0)):
-            continue
-        s = ((p2 - p1)[0] * d2[1] - (p2 - p1)[1] * d2[0]) / cross
-        x = p1 + s * d1
-        if np.linalg.norm(x - raw[i]) < 4.0:
-            corners[i] = x
+    corners = intersect_sides(lines, raw)
     return corners, lines
 
 
@@ -556,6 +550,9 @@ def estimate_planar_pnp(
             return ObjectPose.not_found(reason, frame.t_host, mask_area=area, timings_ms=timings)
         t1 = time.perf_counter()
         corners, sides = outline_corners_and_sides(blob, params)
+        if params.subpixel_edges and len(corners) >= 4:
+            sides = refine_sides(frame.color, corners, sides, half_width_px=params.subpixel_half_width_px)
+            corners = intersect_sides(sides, corners)
         timings["outline"] = elapsed_ms(t1)
         if len(corners) < 4:
             return ObjectPose.not_found(

@@ -265,3 +265,35 @@ def test_step_indices_select_what_the_model_indices_select(world):
         np.testing.assert_array_equal(vec[getattr(step, name)], vec[getattr(ids, name)], err_msg=name)
     np.testing.assert_array_equal(np.arange(d.ctrl.size)[step.agv_act], ids.agv_act)
     assert step.agv_theta_qpos == ids.agv_qpos[2]
+
+
+def _mixed_edge_share(world: SimWorld) -> float:
+    """Share of the Basler's silhouette pixels whose colour is a mix of the block's and the table's."""
+    world.set_arm_q(PANDA_Q_READY)
+    _place_block_in_view(world, "basler", 0.45, rpy=(0.0, 0.0, 0.3))  # top face only, turned 17 deg
+    rgb, _ = world.render_now("basler")
+    assert rgb is not None
+    mask = world.truth.target_mask("basler").astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    inner = cv2.erode(mask, kernel, iterations=3).astype(bool)
+    ring = cv2.dilate(mask, kernel, iterations=3).astype(bool) & ~cv2.dilate(mask, kernel).astype(bool)
+    edge = (cv2.dilate(mask, kernel) - cv2.erode(mask, kernel)).astype(bool)
+    c = rgb.astype(np.float64)
+    c_in, c_out = np.median(c[inner], axis=0), np.median(c[ring], axis=0)
+    d = c_in - c_out
+    share = (c[edge] - c_out) @ d / (d @ d)
+    return float(np.mean((share > 0.15) & (share < 0.85)))
+
+
+def test_basler_pixels_integrate_over_their_area_and_point_samples_do_not():
+    """Multisampling (``sim.basler.pixel_samples``) mixes the colours of a pixel cut by an edge, as a
+    CCD pixel does; one sample at the centre gives every pixel one side's colour."""
+    area = SimWorld(WorldParams(noise=False, distractors={"enabled": False}))
+    point = SimWorld(WorldParams(noise=False, distractors={"enabled": False}, basler={"pixel_samples": 0}))
+    try:
+        assert area.params.basler.pixel_samples == 4  # the default
+        mixed_area, mixed_point = _mixed_edge_share(area), _mixed_edge_share(point)
+    finally:
+        area.close()
+        point.close()
+    assert mixed_area > 0.15 and mixed_point < 0.02, (mixed_area, mixed_point)
