@@ -6,8 +6,9 @@ frame), kept when at least part of the block is in the image
 (:func:`servo_app.loop.scene.block_view`) and the start is reachable: the block is
 then often cut by the image border, nearer than the SR300's range, or both. Each is a
 lockstep MuJoCo run with the config's own law and gains, per camera: ``rgbd`` (the
-SR300-like camera, ``perception.estimator`` of the config) and ``planar`` (the
-Basler-like camera, the ``planar`` estimator). Reported per camera: how many converged,
+SR300-like camera, ``perception.estimator`` of the config), ``planar`` (the
+Basler-like camera, the ``planar`` estimator) and ``planar_level`` (the same with
+``target.rests_level``, the level-support prior). Reported per camera: how many converged,
 how many went through the image phase and handed over, the true error of the frame
 that declared convergence (median, p95, max; mm and deg), the share within the
 tolerance, and the largest step of the commanded camera twist between frames during
@@ -39,9 +40,16 @@ HELDOUT_SEED = 1000
 T_RANGE = (0.12, 0.25)
 DEG_RANGE = (15.0, 45.0)
 #: Camera name in the sim -> config overrides.
+#: ``planar_level``: the planar camera with the level-support prior (``target.rests_level``), right
+#: here because the sim's table and AGV deck are level; what a lab whose support is level gets.
 CAMERAS: dict[str, dict[str, Any]] = {
     "rgbd": {},
     "planar": {"camera.params.camera": "basler", "perception.estimator": "planar"},
+    "planar_level": {
+        "camera.params.camera": "basler",
+        "perception.estimator": "planar",
+        "target.rests_level": True,
+    },
 }
 VEL = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
 
@@ -108,7 +116,9 @@ def bench_acquisition(base: AppConfig, args: argparse.Namespace, out_dir: Path, 
     }
     for camera in args.acquisition_cameras:
         cfg = apply_overrides(base, CAMERAS[camera]) if CAMERAS[camera] else base
-        intr: Intrinsics = camera_intrinsics(cfg.sim_params, "basler" if camera == "planar" else "sr300")
+        intr: Intrinsics = camera_intrinsics(
+            cfg.sim_params, CAMERAS[camera].get("camera.params.camera", "sr300")
+        )
         rng = np.random.default_rng(seed)
         runs: list[dict[str, Any]] = []
         refused: list[dict[str, Any]] = []
