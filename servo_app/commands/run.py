@@ -241,6 +241,12 @@ def format_summary(s: dict[str, Any]) -> str:
     stream = s["stream"]
     n, bad = stream["samples"], stream["limit_violations"]
     lines.append(f"  command stream: {n} samples at 1 kHz, {bad} limit violations")
+    timing = s.get("timing") or {}
+    if timing.get("realtime_factor") is not None:
+        lines.append(
+            f"  speed:       {timing['sim_s']:.3f} s simulated in {timing['wall_s']:.3f} s of wall time "
+            f"({timing['realtime_factor']:.2f}x real time)"
+        )
     restarts = (s.get("perception_process") or {}).get("restarts", 0)
     if restarts:
         lines.append(f"  perception process restarted {restarts} time(s)")

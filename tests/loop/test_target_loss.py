@@ -101,3 +101,15 @@ def test_a_run_reports_its_joint_limit_distance():
     jl = s["joint_limits"]
     assert jl["margin_held"] and jl["min_rad"] >= jl["margin_rad"]
     assert len(jl["per_joint_rad"]) == 7 and min(jl["per_joint_rad"]) == jl["min_rad"]
+
+
+def test_the_summary_reports_the_real_time_factor_of_the_run() -> None:
+    _, s = run_mock(max_time_s=0.5, **MOVING)
+    timing = s["timing"]
+    assert timing["sim_s"] > 0 and timing["wall_s"] > 0
+    assert timing["realtime_factor"] == pytest.approx(timing["sim_s"] / timing["wall_s"], rel=1e-2)
+    line = next(ln for ln in format_summary(s).splitlines() if ln.strip().startswith("speed:"))
+    assert (
+        f"{timing['sim_s']:.3f} s simulated" in line
+        and f"({timing['realtime_factor']:.2f}x real time)" in line
+    )
