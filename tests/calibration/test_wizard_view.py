@@ -8,8 +8,6 @@ a running viewer. No timing is asserted.
 from __future__ import annotations
 
 import argparse
-import subprocess
-import time
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +24,7 @@ pytest.importorskip("rerun")
 
 from servo_app.view import calibration as cv  # needs rerun
 from servo_app.view import sinks
-from tests.view.helpers import read_entities
+from tests.view.helpers import grpc_proxy, read_entities
 
 OPTIONS = WizardOptions(n_poses=8, seed=3, **FAST)
 
@@ -230,22 +228,9 @@ def test_a_view_address_where_nothing_answers_fails_before_anything_moves(
 
 @pytest.fixture
 def grpc_server() -> Any:
-    """A headless rerun gRPC proxy on 127.0.0.1 (a stand-in for a running viewer); ended after the test."""
-    port = free_port()
-    proc = subprocess.Popen(
-        [sinks.viewer_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 20
-        while probe("127.0.0.1", port, 0.2) is not None:
-            assert proc.poll() is None and time.monotonic() < deadline, "rerun --serve-grpc did not start"
-            time.sleep(0.05)
+    """A headless rerun gRPC proxy (``tests.view.helpers.grpc_proxy``): its port."""
+    with grpc_proxy() as (port, _):
         yield port
-    finally:
-        proc.terminate()
-        proc.wait(5)
 
 
 def test_calibrate_view_connect_shows_the_wizard_in_a_running_viewer(

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import subprocess
+import time
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +17,30 @@ from servo_app.loop.session import RunOptions, ServoSession
 from tests.fakes.configs import mock_config_data, sim_config, with_updates
 
 FAST = {"servo.pbvs.gain": 6.0, "servo.mapping.v_max": 0.5, "servo.mapping.omega_max": 1.0}
+
+
+@contextlib.contextmanager
+def grpc_proxy() -> Iterator[tuple[int, subprocess.Popen]]:
+    """A headless rerun gRPC proxy on 127.0.0.1 (a stand-in for a running viewer): (port, process),
+    ended on exit. Waits until it listens or exits -- no wall-clock bound: a loaded machine may take
+    long, and pytest-timeout ends a proxy that never listens."""
+    from servo_app.view.address import free_port, probe
+    from servo_app.view.sinks import viewer_binary
+
+    port = free_port()
+    proc = subprocess.Popen(
+        [viewer_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        while probe("127.0.0.1", port, 0.2) is not None:
+            assert proc.poll() is None, "rerun --serve-grpc exited before it listened"
+            time.sleep(0.05)
+        yield port, proc
+    finally:
+        proc.terminate()
+        proc.wait(5)
 
 
 def run_with_view(view_factory: Any, *, sim: bool = False, **options: Any) -> tuple[Any, dict[str, Any]]:

@@ -2,9 +2,9 @@
 
 The page (``ViewSink.web_url``) is opened after the run: the web server buffers what was logged,
 so a late page gets the whole run. The test keeps the server up for the browser and ends it
-itself. Screenshots are taken until the layout shows the camera image and the plots (or a
-deadline passes: software WebGL on a loaded machine takes tens of seconds to draw); the last one
-is saved next to the test's temporary files.
+itself. Screenshots are taken until the layout shows the camera image and the plots, at most
+``MAX_SHOTS`` of them (software WebGL on a loaded machine takes tens of seconds to draw); the last
+one is saved next to the test's temporary files.
 
 Needs the Debian package ``chromium``; skipped without the ``chromium`` binary.
 """
@@ -24,10 +24,11 @@ from tests.view.helpers import run_with_view
 
 CHROMIUM = shutil.which("chromium")
 
-#: Time the test gives itself, run and browser together (s, wall clock), below pytest-timeout's
-#: 300 s: software WebGL on a loaded machine takes tens of seconds per frame while the viewer
-#: loads. Not a performance bound: a page that draws sooner ends the wait at once.
-BUDGET_S = 250.0
+#: Screenshots taken, 2 s apart, until the page shows the image panel and a plot: software WebGL
+#: on a loaded machine takes tens of seconds per frame while the viewer loads. A count, not a time
+#: bound: a page that draws sooner ends the wait at once, and pytest-timeout ends a browser that
+#: hangs.
+MAX_SHOTS = 60
 
 
 @pytest.mark.slow
@@ -49,7 +50,6 @@ def test_the_web_view_draws_the_camera_image_and_the_plots_in_chromium(tmp_path:
         served.append(sink)
         return LiveView(sink)
 
-    end = time.monotonic() + BUDGET_S
     try:
         stats, summary = run_with_view(web_view, sim=True)
         assert stats.error is None and stats.frames > 5 and stats.dropped == 0, stats
@@ -60,14 +60,14 @@ def test_the_web_view_draws_the_camera_image_and_the_plots_in_chromium(tmp_path:
         image, verdict, late = None, None, ""
         with HeadlessChromium(CHROMIUM, tmp_path / "profile", tmp_path / "chromium.log") as browser:
             browser.open(stats.web_url)
-            while True:
+            for _ in range(MAX_SHOTS):
                 try:
-                    image = browser.screenshot(timeout_s=max(end - time.monotonic(), 1.0))
-                except BrowserError as exc:  # out of time inside a screenshot: judge the last one
+                    image = browser.screenshot()
+                except BrowserError as exc:  # no answer to a screenshot: judge the last one
                     late = f"; then {exc}"
                     break
                 verdict = judge_layout(image)
-                if verdict.ok or time.monotonic() > end:
+                if verdict.ok:
                     break
                 time.sleep(2.0)
         assert image is not None and verdict is not None, f"no screenshot{late}"

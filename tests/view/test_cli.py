@@ -6,7 +6,6 @@ import argparse
 import io
 import json
 import os
-import subprocess
 import time
 
 import pytest
@@ -15,6 +14,7 @@ import yaml
 from servo_app.commands import run as run_cmd
 from servo_app.view.address import ViewerAddress, free_port, parse_viewer_url, probe
 from tests.fakes.configs import mock_config_data
+from tests.view.helpers import grpc_proxy
 
 
 def parser() -> argparse.ArgumentParser:
@@ -105,32 +105,12 @@ def test_a_native_viewer_that_cannot_start_fails_before_any_device_opens(mock_cf
     assert err.startswith("error: the rerun viewer did not start") and "DISPLAY" in err
 
 
-def _rerun_binary() -> str:
-    pytest.importorskip("rerun")
-    from servo_app.view.sinks import viewer_binary
-
-    return viewer_binary()
-
-
 @pytest.fixture
 def grpc_server():
-    """A headless rerun gRPC proxy on 127.0.0.1 (a stand-in for a running viewer); ended after the test."""
-    port = free_port()
-    proc = subprocess.Popen(
-        [_rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        # until it answers (a loaded machine may take long; pytest-timeout ends a server that never
-        # listens), or it exited
-        while probe("127.0.0.1", port, 0.2) is not None:
-            assert proc.poll() is None, "rerun --serve-grpc exited before it listened"
-            time.sleep(0.05)
-        yield port, proc
-    finally:
-        proc.terminate()
-        proc.wait(5)
+    """A headless rerun gRPC proxy (``tests.view.helpers.grpc_proxy``): (port, process)."""
+    pytest.importorskip("rerun")
+    with grpc_proxy() as server:
+        yield server
 
 
 def test_view_connect_streams_a_run_to_a_running_viewer(mock_cfg, grpc_server):
