@@ -52,7 +52,7 @@ TYPED      := calibration/sample_file.py calibration/board_grids.py calibration/
               servo_app/perception/target_cue.py servo_app/perception/cold_regions.py \
               servo_app/perception/mask_edges.py servo_app/perception/depth_scale.py \
               servo_app/perception/model_check.py servo_app/perception/track_mask.py servo_app/perception/symmetry_choice.py \
-              servo_app/perception/footprint_split.py servo_app/perception/raised_outline.py servo_app/perception/border_check.py servo_app/perception/stereo_objects.py servo_app/endpoint servo_app/perception/colour_blob.py servo_app/perception/subpixel_edges.py servo_app/bench/stereo.py servo_app/record servo_app/view servo_app/experiments servo_app/commands/experiment.py
+              servo_app/perception/footprint_split.py servo_app/perception/raised_outline.py servo_app/perception/border_check.py servo_app/perception/stereo_objects.py servo_app/endpoint servo_app/perception/colour_blob.py servo_app/perception/subpixel_edges.py servo_app/bench/machine.py servo_app/bench/stereo.py servo_app/record servo_app/view servo_app/experiments servo_app/commands/experiment.py
 lint: venv
 	$(VENV)/bin/ruff check $(LINT_DIRS)
 	$(VENV)/bin/ruff format --check $(LINT_DIRS)

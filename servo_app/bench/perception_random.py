@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from servo_app.bench.machine import cpu_model, load_average, usable_cores
 from servo_app.threads import THREAD_VARS
 
 if TYPE_CHECKING:
@@ -323,30 +324,13 @@ def estimator_report(records: list[Record], families: tuple[str, ...]) -> dict[s
 # -----------------------------------------------------------------------------------------
 # machine and dumps
 def machine_info() -> dict[str, Any]:
-    """CPU model (``/proc/cpuinfo``), core counts, load average and thread settings of this process."""
-    model = None
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - non-Linux
-        affinity = None
+    """CPU model (``/proc/cpuinfo``), core counts and thread settings of this process."""
     return {
-        "cpu_model": model,
+        "cpu_model": cpu_model(),
         "cores": os.cpu_count(),
-        "cores_available": affinity,
+        "cores_available": usable_cores(),
         "threads_env": {v: os.environ.get(v) for v in THREAD_VARS},
     }
-
-
-def _load() -> list[float] | None:
-    return [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None
 
 
 def dump_frame(directory: Path, name: str, rf: RandomFrame, pose: ObjectPose, record: Record) -> None:
@@ -420,7 +404,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
     estimators = {n: build_estimator(cfg, n) for n in names}
     plan, notes = plan_sequences(split, frames, length)
     machine = machine_info()
-    machine["load_average_before"] = _load()
+    machine["load_average_before"] = load_average()
     records: dict[str, list[Record]] = {n: [] for n in names}
     dumped: Counter[str | tuple[str, str]] = Counter()
     dump_dir = Path(args.dump) if args.dump else None
@@ -464,7 +448,7 @@ def _bench(args: argparse.Namespace) -> dict[str, Any]:
                     dumped[(name, rf.family)] += 1
                     tag = f"{name}_{rf.family}_s{rf.seed}_k{rf.step}_{rec.outcome}"
                     dump_frame(dump_dir, tag, rf, pose, rec)
-    machine["load_average_after"] = _load()
+    machine["load_average_after"] = load_average()
     machine["pinned_core"] = pinned
     n_frames = sum(len(v) for v in records.values()) // max(len(records), 1)
     start, stop = SPLITS[split]

@@ -425,21 +425,15 @@ def machine() -> dict[str, Any]:
     """CPU model, cores (online, and usable by this process), python and platform, load average."""
     import platform
 
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    from servo_app.bench.machine import cpu_model, load_average, usable_cores
+
+    model = cpu_model() or platform.processor() or platform.machine()
+    usable = usable_cores()
     return {
         "cpu_model": model,
         "cores": os.cpu_count(),
         "cores_usable": usable,
         "python": platform.python_version(),
         "platform": platform.platform(),
-        "load_average": [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None,
+        "load_average": load_average(),
     }
