@@ -41,13 +41,12 @@ MIN_CONTRAST = 12.0
 def _share_profiles(
     image: np.ndarray, points: np.ndarray, normal: np.ndarray, offsets: np.ndarray
 ) -> np.ndarray:
-    """Target share (N x M, in [0, 1]) at ``points`` (N x 2 px) + ``offsets`` (M, px) x ``normal``;
-    rows without contrast are NaN."""
+    """Target share (N x M, in [0, 1]) of the float32 ``image`` at ``points`` (N x 2 px) +
+    ``offsets`` (M, px) x ``normal``; rows without contrast are NaN."""
     xy = points[:, None, :] + offsets[None, :, None] * normal[None, None, :]
     map_x = np.ascontiguousarray(xy[..., 0], dtype=np.float32)
     map_y = np.ascontiguousarray(xy[..., 1], dtype=np.float32)
-    img = image.astype(np.float32) if image.dtype != np.float32 else image
-    c = cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    c = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if c.ndim == 2:
         c = c[..., None]
     c_in, c_out = c[:, 0, :], c[:, -1, :]
@@ -107,6 +106,7 @@ def refine_sides(
         return out
     centre = corners.mean(0)
     offsets = np.arange(-half_width_px, half_width_px + 1e-9, 0.5)
+    img = np.asarray(image, dtype=np.float32)  # once per frame: remap interpolates without rounding
     for i, side in enumerate(sides):
         if side is None:
             continue
@@ -126,7 +126,7 @@ def refine_sides(
         if len(ts) < min_points:
             continue
         base = p[None, :] + ts[:, None] * d[None, :]
-        share = _share_profiles(image, base, normal, offsets)
+        share = _share_profiles(img, base, normal, offsets)
         ok = np.all(np.isfinite(share), axis=1)
         if ok.sum() < min_points:
             continue
