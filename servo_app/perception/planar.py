@@ -42,7 +42,7 @@ from drivers.types import DEFAULT_TARGET, BoxTarget, Frame
 from servo_app.params import Bool, Float, Int, StageParams
 from servo_app.perception.components import largest_component, outer_contour, touches_border
 from servo_app.perception.hsv import HSClassifier, segment_target, segment_target_with_reason
-from servo_app.perception.subpixel_edges import Line, intersect_sides, refine_sides
+from servo_app.perception.subpixel_edges import Line, fit_line, intersect_sides, refine_sides
 from servo_app.perception.types import ObjectPose, PoseQuality
 from servo_app.perception.wireframe import (
     FACE_CORNERS,
@@ -224,15 +224,6 @@ def _angles_deg(poly: np.ndarray) -> np.ndarray:
     return np.degrees(np.abs(np.arctan2(cross, dot)))
 
 
-def _fit_side(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Total-least-squares line (point, unit direction) through Nx2 points."""
-    if len(pts) < 3:
-        return None
-    c = pts.mean(0)
-    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
-    return c, vt[0]
-
-
 def outline_corners(blob: np.ndarray, params: PlanarParams = DEFAULT_PLANAR_PARAMS) -> np.ndarray:
     """Sub-pixel corners (Kx2 px, contour order, K in 4..6) of the blob's convex outline, or 0x2.
 
@@ -283,7 +274,7 @@ def outline_corners_and_sides(
         span = (i1 - i0) % n_c
         trim = max(2, int(0.12 * span))
         sel = (i0 + np.arange(trim, span - trim + 1)) % n_c
-        fit = _fit_side(contour[sel].astype(np.float64))
+        fit = fit_line(contour[sel].astype(np.float64))
         if fit is None:
             lines.append(None)
             continue

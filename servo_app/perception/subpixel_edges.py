@@ -30,7 +30,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["Line", "intersect_sides", "refine_sides"]
+__all__ = ["Line", "fit_line", "intersect_sides", "refine_sides"]
 
 Line = tuple[np.ndarray, np.ndarray]  # (point, unit direction), pixels
 
@@ -65,7 +65,10 @@ def _edge_offsets(share: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return offsets[0] + area
 
 
-def _fit_line(pts: np.ndarray) -> Line:
+def fit_line(pts: np.ndarray) -> Line | None:
+    """Total-least-squares line (point, unit direction) through N x 2 points (px); None for < 3."""
+    if len(pts) < 3:
+        return None
     c = pts.mean(0)
     _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
     return c, vt[0]
@@ -132,12 +135,16 @@ def refine_sides(
             continue
         o = _edge_offsets(share[ok], offsets)
         pts = base[ok] + o[:, None] * normal[None, :]
-        c, u = _fit_line(pts)
+        first = fit_line(pts)
+        if first is None:
+            continue
+        c, u = first
         n = np.array([-u[1], u[0]])
         keep = np.abs((pts - c) @ n) <= outlier_px
-        if keep.sum() < min_points:
+        line = fit_line(pts[keep]) if keep.sum() >= min_points else None
+        if line is None:
             continue
-        c, u = _fit_line(pts[keep])
+        c, u = line
         if u @ d < 0:
             u = -u
         mid = p + 0.5 * (t0 + t1) * d
