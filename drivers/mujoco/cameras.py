@@ -78,7 +78,18 @@ class BaslerModel(BackendParams):
         le=16,
         description="multisample anti-aliasing samples per pixel: a pixel cut by an edge mixes the colours "
         "on both sides, as a CCD pixel integrates the light over its area, so the edge's sub-pixel "
-        "position shows in the image; 0 = one sample at the pixel centre (every edge on whole pixels)",
+        "position shows in the image; 0 = one sample at the pixel centre (every edge on whole pixels). "
+        "The GL driver may grant fewer (Mesa's llvmpipe: at most 4); ``supersampling`` adds more",
+    )
+    supersampling: int = Field(
+        2,
+        ge=1,
+        le=4,
+        description="render the colour at k times the resolution and give each pixel the mean of its "
+        "k x k sub-pixels: k² x pixel_samples samples per pixel. With 4 samples alone an edge "
+        "nearly parallel to a pixel row falls on quarter-pixel steps along its whole length, a "
+        "coherent error a CCD does not have; k = 2 makes it sixteenth-pixel steps. Costs about k² "
+        "x the render",
     )
 
     def intrinsics(self) -> Intrinsics:

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -94,11 +95,23 @@ class SceneRenderer:
         rgb: bool = True,
         depth: bool = False,
         samples: int | None = None,
+        supersample: int = 1,
     ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(HxWx3 uint8 RGB or None, HxW float32 metric z-depth in m or None) of camera ``cam_id``.
 
-        ``samples``: multisample anti-aliasing samples per pixel (None: the model's ``offsamples``).
+        ``samples``: multisample anti-aliasing samples per pixel (None: the model's ``offsamples``;
+        the GL driver may grant fewer, Mesa's llvmpipe at most 4).
+        ``supersample``: k > 1 renders the colour at k·width x k·height and gives each pixel the
+        mean of its k x k sub-pixels (each multisampled), so a pixel cut by an edge takes k²·samples
+        samples of it; the camera's sensor size, not the viewport, sets the frustum, so the
+        geometry is that of the ``width`` x ``height`` image. Colour only (``depth`` must be False).
         """
+        if supersample > 1:
+            if depth:
+                raise ValueError("supersampling renders colour only, not depth")
+            big, _ = self.render(data, cam_id, supersample * width, supersample * height, samples=samples)
+            assert big is not None
+            return cv2.resize(big, (width, height), interpolation=cv2.INTER_AREA), None
         mjr = self._context(samples)
         self._ensure_size(mjr, width, height)
         self._cam.fixedcamid = cam_id

@@ -185,6 +185,8 @@ class CameraStream:
     snapshot: Any = None
     #: Multisample anti-aliasing samples per pixel of the render (0 = the pixel centre only).
     pixel_samples: int = 0
+    #: Colour rendered at k times the resolution, each pixel the mean of its k x k sub-pixels.
+    supersample: int = 1
 
     @property
     def has_depth(self) -> bool:
@@ -568,7 +570,7 @@ class SimWorld:
         intr = camera_intrinsics(p, name)
         if width is not None or height is not None:
             intr = intr.scaled(width or intr.width, height or intr.height)
-        samples = self._pixel_samples(name)
+        samples, supersample = self._pixel_samples(name)
         if name == "sr300":
             fps, depth_noise, color_noise, mono = p.sr300.fps, p.sr300.depth_noise, p.sr300.color_noise, False
         elif name == "basler":
@@ -598,6 +600,7 @@ class SimWorld:
                 next_index=math.ceil(self.time * fps - _EPS),
                 snapshot=self.mj.MjData(self.model),
                 pixel_samples=samples,
+                supersample=supersample,
             )
             self._streams[name] = stream
             return stream
@@ -655,7 +658,14 @@ class SimWorld:
         try:
             intr = s.intrinsics
             rgb, z = r.render(
-                data, s.cam_id, intr.width, intr.height, rgb=True, depth=s.has_depth, samples=s.pixel_samples
+                data,
+                s.cam_id,
+                intr.width,
+                intr.height,
+                rgb=True,
+                depth=s.has_depth,
+                samples=s.pixel_samples,
+                supersample=s.supersample,
             )
             assert rgb is not None, "render(rgb=True) returns a colour image"
             color = apply_color_noise(rgb, s.color_noise, s.rng, s.bank)
@@ -735,6 +745,7 @@ class SimWorld:
         """(RGB, exact depth or None) of ``camera`` now, without noise (benchmarks, debugging)."""
         cam_id, native, base = self._render_intrinsics(camera)
         intr = native.scaled(width or native.width, height or native.height)
+        samples, supersample = self._pixel_samples(camera)
         return self._render_snapshot(
             cam_id,
             intr,
@@ -746,13 +757,16 @@ class SimWorld:
                 intr.height,
                 rgb=True,
                 depth=camera == "sr300",
-                samples=self._pixel_samples(camera),
+                samples=samples,
+                supersample=supersample,
             ),
         )
 
-    def _pixel_samples(self, camera: str) -> int:
-        """Multisample anti-aliasing samples per pixel of ``camera`` (``sim.basler.pixel_samples``)."""
-        return self.params.basler.pixel_samples if camera == "basler" else 0
+    def _pixel_samples(self, camera: str) -> tuple[int, int]:
+        """(multisample anti-aliasing samples per pixel, supersampling factor) of ``camera``
+        (``sim.basler.pixel_samples``, ``sim.basler.supersampling``; the others: (0, 1))."""
+        b = self.params.basler
+        return (b.pixel_samples, b.supersampling) if camera == "basler" else (0, 1)
 
     def _render_intrinsics(self, camera: str) -> tuple[int, Intrinsics, Intrinsics]:
         """(MuJoCo camera id, native intrinsics, intrinsics its model has now) of ``camera``.

@@ -289,7 +289,11 @@ def test_basler_pixels_integrate_over_their_area_and_point_samples_do_not():
     """Multisampling (``sim.basler.pixel_samples``) mixes the colours of a pixel cut by an edge, as a
     CCD pixel does; one sample at the centre gives every pixel one side's colour."""
     area = SimWorld(WorldParams(noise=False, distractors={"enabled": False}))
-    point = SimWorld(WorldParams(noise=False, distractors={"enabled": False}, basler={"pixel_samples": 0}))
+    point = SimWorld(
+        WorldParams(
+            noise=False, distractors={"enabled": False}, basler={"pixel_samples": 0, "supersampling": 1}
+        )
+    )
     try:
         assert area.params.basler.pixel_samples == 4  # the default
         mixed_area, mixed_point = _mixed_edge_share(area), _mixed_edge_share(point)
@@ -297,3 +301,58 @@ def test_basler_pixels_integrate_over_their_area_and_point_samples_do_not():
         area.close()
         point.close()
     assert mixed_area > 0.15 and mixed_point < 0.02, (mixed_area, mixed_point)
+
+
+def _edge_shares(world: SimWorld) -> tuple[np.ndarray, tuple[float, float]]:
+    """(the block-colour share of the Basler's mixed silhouette pixels, the share-weighted centroid
+    of the block in px) with the block's sides nearly parallel to the pixel rows (turned 0.6 deg)."""
+    world.set_arm_q(PANDA_Q_READY)
+    _place_block_in_view(world, "basler", 0.45, rpy=(0.0, 0.0, 0.01))
+    rgb, _ = world.render_now("basler")
+    assert rgb is not None
+    mask = world.truth.target_mask("basler").astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    inner = cv2.erode(mask, kernel, iterations=3).astype(bool)
+    ring = cv2.dilate(mask, kernel, iterations=3).astype(bool) & ~cv2.dilate(mask, kernel).astype(bool)
+    edge = (cv2.dilate(mask, kernel) - cv2.erode(mask, kernel)).astype(bool)
+    c = rgb.astype(np.float64)
+    c_in, c_out = np.median(c[inner], axis=0), np.median(c[ring], axis=0)
+    d = c_in - c_out
+    share = np.clip((c - c_out) @ d / (d @ d), 0.0, 1.0)
+    window = cv2.dilate(mask, kernel, iterations=2).astype(bool)
+    vs, us = np.nonzero(window)
+    w = share[window]
+    s = share[edge]
+    return s[(s > 0.03) & (s < 0.97)], (float(us @ w / w.sum()), float(vs @ w / w.sum()))
+
+
+def test_basler_supersampling_keeps_the_geometry_and_takes_edges_off_the_quarter_pixel_grid():
+    """4 samples alone put a near-axis-aligned edge on quarter-pixel steps along its whole length;
+    ``sim.basler.supersampling`` 2 renders 2x2 sub-pixels of 4 samples each, the same image geometry."""
+    worlds = {
+        k: SimWorld(WorldParams(noise=False, distractors={"enabled": False}, basler={"supersampling": k}))
+        for k in (1, 2)
+    }
+    try:
+        assert worlds[2].params.basler.supersampling == 2 == WorldParams().basler.supersampling  # the default
+        (mixed1, c1), (mixed2, c2) = _edge_shares(worlds[1]), _edge_shares(worlds[2])
+    finally:
+        for w in worlds.values():
+            w.close()
+    assert np.hypot(c1[0] - c2[0], c1[1] - c2[1]) < 0.02, (c1, c2)
+
+    def on_quarters(s: np.ndarray) -> float:
+        return float(np.mean(np.abs(4 * s - np.round(4 * s)) < 0.12))
+
+    assert mixed1.size > 100 and mixed2.size > 100
+    assert on_quarters(mixed1) > 0.95 and on_quarters(mixed2) < 0.6, (
+        on_quarters(mixed1),
+        on_quarters(mixed2),
+    )
+
+
+def test_supersampling_renders_colour_only():
+    from drivers.mujoco.renderer import SceneRenderer
+
+    with pytest.raises(ValueError, match="colour only"):
+        SceneRenderer.render(None, None, 0, 4, 4, depth=True, supersample=2)  # type: ignore[arg-type]
