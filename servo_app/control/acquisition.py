@@ -175,6 +175,28 @@ class AcquisitionParams(StageParams):
         description="after this many consecutive ignored blobs the next one is taken (the block was "
         "moved, or the point was wrong)",
     )
+    other_object_frames: Int = Field(
+        5,
+        ge=0,
+        le=1000,
+        description="a colour blob clear of the image border that the pose estimator judged another "
+        "object (size_mismatch, inconsistent_scale, below_table) on this many consecutive frames is "
+        "excluded, and the image phase looks for the block among the other blobs; 0 = never",
+    )
+    exclude_radius_m: Float = Field(
+        0.04,
+        gt=0,
+        le=1,
+        description="an excluded blob also excludes every blob within this of it (base frame: the "
+        "points' distance with depth, else the viewing rays' closest approach), m",
+    )
+    recall_frames: Int = Field(
+        90,
+        ge=0,
+        le=100000,
+        description="after an exclusion left no blob in view, the image phase heads for the newest other "
+        "blob it had seen for at most this many frames without a blob (then the target is lost); 0 = never",
+    )
     max_chroma_distance: Float = Field(
         0.04, gt=0, le=0.3, description="colour blob: rg-chromaticity distance from the target colour"
     )
@@ -262,12 +284,40 @@ class ImageAcquisition:
         self._t_view: float | None = None  # time of the last ramp step (s)
         self._ready = 0
         self._blob_only = 0
+        self._recall_left = 0  # frames the image phase may still head for a recalled blob without one
         self._last_image_twist = np.zeros(6)
+
+    @property
+    def recalling(self) -> bool:
+        """The image phase heads for a recalled blob (an excluded blob left none in view)."""
+        return self._recall_left > 0 and self.p_base is not None
 
     @property
     def law_weight_active(self) -> bool:
         """The pose law contributes to the twist (``HANDOVER`` or ``LAW``)."""
         return self.phase in (AcquisitionPhase.HANDOVER, AcquisitionPhase.LAW)
+
+    def forget_point(
+        self,
+        recalled: BlobObservation | None = None,
+        camera: CameraModel | None = None,
+        T_base_camera: np.ndarray | None = None,
+    ) -> None:
+        """The blob the point came from was another object: drop the point (no gate against the next
+        blob). With ``recalled`` (another blob as it was seen with ``camera`` at ``T_base_camera``,
+        4x4 m) the point becomes that blob's, and the image phase heads for it; else it waits for the
+        block's blob."""
+        self.p_base = None
+        self.t_point = None
+        self._ignored = 0
+        self._ready = 0
+        self.range_overestimated = False
+        if recalled is not None and camera is not None and T_base_camera is not None:
+            self._recall_left = self.params.recall_frames
+            self.p_base, _ = self.point_from_blob(recalled, camera, T_base_camera)
+            self.range_overestimated = recalled.touches_border and not (
+                math.isfinite(recalled.depth_m) and recalled.depth_m > 0
+            )
 
     def restart(self) -> None:
         """After a stop: the image law starts again with its smooth start (the point is kept)."""
@@ -324,6 +374,10 @@ class ImageAcquisition:
         p = self.params
         notes: list[tuple[str, str]] = []
         z = math.nan
+        if blob is None:
+            self._recall_left = max(0, self._recall_left - 1)
+        else:
+            self._recall_left = 0
         if blob is not None and camera is not None and T_base_camera is not None:
             off = self._off_ray(blob, camera, T_base_camera)
             if off > p.blob_gate_m > 0:

@@ -62,7 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from servo_app.control import ConvergenceParams, JointSmoother, SafetyParams, SmootherMode, UnreachableGoal
-from servo_app.control.acquisition import AcquisitionPhase, ImageAcquisition
+from servo_app.control.acquisition import AcquisitionPhase, CameraModel, ImageAcquisition
 from servo_app.control.latency import LatencyGovernor, LatencyParams
 from servo_app.control.supervision import ConvergenceMonitor
 from servo_app.control.target_filter import TargetEstimate
@@ -155,6 +155,12 @@ class ControlCore:
         self.partial_used = False  # the last result was a colour blob the acquisition acted on
         self._restart = False
         self._per_frame_target: np.ndarray | None = None
+        #: called with the reason and the object's estimated centre (base frame, m) when the image phase
+        #: finds the goal of a blob's pose unreachable while other blobs were seen (the session sets it
+        #: to ``VisionWorker.request_exclusion``)
+        self.exclude_blob: Callable[[str, np.ndarray], None] | None = None
+        self._other_blobs = 0  # other blobs the newest vision result saw or remembered
+        self._exclusion_pending = False  # asked the vision side to exclude a blob, not done yet
 
     # -- state ----------------------------------------------------------------------------
     @property
@@ -294,8 +300,20 @@ class ControlCore:
         self.counters.results += 1
         if r.symmetry_note:
             self._event(t, EventKind.NOTE, r.symmetry_note)
+        if r.note:
+            self._event(t, EventKind.NOTE, r.note)
+        self._other_blobs = r.other_blobs
+        if r.blob_excluded:
+            self._exclusion_pending = False
         acq = self.acquisition
         if acq is not None:
+            if r.blob_excluded:
+                if (seen := r.recalled) is not None:
+                    i = seen.intrinsics
+                    cam = CameraModel(float(i.fx), float(i.fy), float(i.cx), float(i.cy))
+                    acq.forget_point(seen.blob, cam, seen.T_base_camera)
+                else:
+                    acq.forget_point()
             pose_ok = r.fused and r.pose_checked
             self._acquisition_events(acq.observe(r.t_frame, r.blob, r.camera, r.T_base_camera, pose_ok), t)
         image = acq is not None and acq.phase is AcquisitionPhase.IMAGE
@@ -308,7 +326,10 @@ class ControlCore:
         # the image phase drives on the blob alone: a pose it rejected (a jump, its re-acquisition)
         # is no reason to hold there, the blob still is the observation it acts on
         rejected_pose = r.status in (VisionStatus.JUMP, VisionStatus.REACQUIRING)
-        blob_drives = image and r.blob is not None and (r.status is VisionStatus.PARTIAL or rejected_pose)
+        blob_drives = image and (
+            (r.blob is not None and (r.status is VisionStatus.PARTIAL or rejected_pose))
+            or (acq is not None and acq.recalling and r.blob is None and r.status is VisionStatus.LOST)
+        )
         self.partial_used = blob_drives or (r.status is VisionStatus.PARTIAL and confirmed)
         if self.partial_used:
             # a partial observation the image phase acts on, or that confirms the estimate the law
@@ -428,6 +449,34 @@ class ControlCore:
         self.last_dq = dq
         return dq
 
+    def _exclude_unreachable(self, t: float, exc: UnreachableGoal) -> bool:
+        """In the image phase, with other blobs seen: a pose whose desired camera pose is outside the
+        workspace (under the table: not the view of a block resting on it) is of another object, fitted
+        as the block: have the vision side exclude it, drop its estimate and go on; True when it did
+        (else the run ends). A goal out of the arm's reach always ends the run."""
+        acq = self.acquisition
+        if acq is None or acq.phase is not AcquisitionPhase.IMAGE or self.exclude_blob is None:
+            return False
+        if exc.kind != "outside_workspace":  # a block beyond the arm's reach is a block: say so, stop
+            return False
+        if self._exclusion_pending:  # the request is on its way: hold on until the estimate is dropped
+            self.estimate = None
+            return True
+        if self._other_blobs <= 0:
+            return False
+        if self.estimate is None:
+            return False
+        self.exclude_blob(f"{exc.kind}: {exc}", self.estimate.at(t)[:3, 3])
+        self._exclusion_pending = True
+        self.estimate = None
+        acq.forget_point()
+        self._event(
+            t,
+            EventKind.NOTE,
+            f"the blob's pose gives an unreachable goal ({exc}); other blobs were seen: excluding it",
+        )
+        return True
+
     def _update_target(self, q: np.ndarray, t: float) -> None:
         if self.servo is None:
             if self._per_frame_target is not None:
@@ -447,6 +496,8 @@ class ControlCore:
         try:
             out = self.servo.update(q, t, self.estimate)
         except UnreachableGoal as exc:  # the goal is out of reach or outside the workspace: say so, stop
+            if self._exclude_unreachable(t, exc):
+                return
             self.request_stop(EndReason(exc.kind), t, str(exc))
             return
         except Exception as exc:  # never let a numerical problem escape the 1 kHz loop

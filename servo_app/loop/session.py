@@ -366,6 +366,9 @@ class ServoSession:
                     max_chroma_distance=a.max_chroma_distance,
                     min_area_px=a.min_area_px,
                     border_px=a.border_px,
+                    exclude_radius_m=a.exclude_radius_m,
+                    face_area_m2=float(np.prod(np.sort(np.asarray(cfg.target.size_m))[1:])),
+                    min_face_area_m2=float(np.prod(np.sort(np.asarray(cfg.target.size_m))[:2])),
                 ),
             )
         self.worker = VisionWorker(
@@ -380,6 +383,8 @@ class ServoSession:
             level_max_tilt_rad=math.radians(cfg.target.level_max_tilt_deg)
             if cfg.target.rests_level
             else None,
+            table_z_m=ws.table_z_m if (ws := s.mapping.workspace).enabled else None,
+            other_object_frames=s.acquisition.other_object_frames if blob_finder is not None else 0,
             **law_args,
         )
         stop_on_converge = o.stop_on_converge if o.stop_on_converge is not None else o.target == "static"
@@ -395,6 +400,8 @@ class ServoSession:
             camera_loss_s=self.camera_loss_s,
             latency=s.latency,
         )
+        if blob_finder is not None:
+            self.core.exclude_blob = self.worker.request_exclusion
         self.agv_watch = (
             None if devices.agv is None else AgvWatch(devices.agv, self.core, o.agv_status_period_s)
         )

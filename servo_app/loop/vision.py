@@ -27,6 +27,18 @@ in whatever thread or process the runner chose, and returns an immutable
   and joint mapping: the joint-velocity target is computed from this frame's
   pose and held by the control side until the next frame.
 
+A found pose that puts the block's centre more than ``BELOW_TABLE_M`` below the table top
+(``table_z_m``, base frame) is not the block -- another object of its colour that the
+estimator fitted at the wrong range (a planar camera takes a smaller pink object for the
+block farther away), or a wrong calibration -- and is reported ``LOST`` with a
+``below_table`` reason, never fused.
+
+With a blob finder, a blob clear of the image border that the estimator judged another
+object (``size_mismatch``, ``inconsistent_scale``, ``below_table``: :data:`OTHER_OBJECT_REASONS`)
+on ``other_object_frames`` consecutive frames is excluded
+(:meth:`~servo_app.perception.colour_blob.ColourBlobFinder.exclude`), and the finder looks
+for the block's blob among the others; the result says so in its ``note``.
+
 The status of a result is a :class:`~servo_app.loop.status.VisionStatus` (its
 members document what each means).
 """
@@ -48,9 +60,22 @@ from servo_app.control.supervision import SafetyParams, passed_model_check
 from servo_app.control.symmetry import align_to_reference, choose_desired
 from servo_app.control.target_filter import FilterOutcome, TargetEstimate, TargetFilter
 from servo_app.loop.status import VisionStatus
-from servo_app.perception.colour_blob import ColourBlobFinder
+from servo_app.perception.colour_blob import ColourBlobFinder, SeenBlob
 from servo_app.perception.registry import PoseEstimator
 from servo_app.perception.types import BlobObservation, ObjectPose, PoseQuality
+
+#: A found pose whose block centre is more than this below the table top is not the block (m): a
+#: block resting on the table has its centre half its thinnest edge above it.
+BELOW_TABLE_M = 0.02
+#: Estimator reasons that say the region it judged is another object, not the block (or the
+#: calibration is off): the kinds the blob exclusion acts on.
+OTHER_OBJECT_REASONS = ("size_mismatch", "inconsistent_scale", "below_table")
+
+
+def other_object_reason(reason: str) -> bool:
+    """Whether an estimator or worker ``reason`` says the region judged is another object."""
+    core = reason.removeprefix("partial: colour blob only (")
+    return core.startswith(OTHER_OBJECT_REASONS)
 
 
 class Acquisition(str, Enum):
@@ -89,6 +114,12 @@ class VisionResult:
             blob finder (image-based acquisition) and found one; else None.
         T_base_camera: camera pose at the frame (4x4, m), when the worker has a blob finder.
         camera: the frame's pinhole intrinsics (px), when the worker has a blob finder.
+        note: something the run log should show once (a colour blob excluded as another object).
+        blob_excluded: this frame excluded a colour blob as another object (``blob`` is then the
+            finder's next choice, or None).
+        recalled: with ``blob_excluded`` and no other blob in view: the newest other blob the
+            finder had seen (where to look for the block), or None.
+        other_blobs: blobs besides ``blob`` in view (not excluded) or remembered by the finder.
     """
 
     index: int
@@ -110,6 +141,10 @@ class VisionResult:
     blob: BlobObservation | None = None
     T_base_camera: np.ndarray | None = None
     camera: CameraModel | None = None
+    note: str = ""
+    blob_excluded: bool = False
+    recalled: SeenBlob | None = None
+    other_blobs: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", VisionStatus(self.status))  # "ok" -> VisionStatus.OK
@@ -168,6 +203,10 @@ class VisionWorker:
         level_max_tilt_rad: given -> the block rests level (``target.rests_level``): each
             measured ``T_base_object`` within this tilt of level has its tilt removed
             (``servo_app.control.level_support``) before the filter sees it.
+        table_z_m: given -> a pose with the block centre more than ``BELOW_TABLE_M`` below this
+            (base frame, m) is ``LOST`` (``below_table``).
+        other_object_frames: with a blob finder, exclude a blob judged another object on this many
+            consecutive frames (0 = never).
     """
 
     def __init__(
@@ -184,8 +223,14 @@ class VisionWorker:
         mapper: JointMapper | None = None,
         blob_finder: ColourBlobFinder | None = None,
         level_max_tilt_rad: float | None = None,
+        table_z_m: float | None = None,
+        other_object_frames: int = 0,
     ) -> None:
         self.estimator = estimator
+        self.table_z_m = table_z_m
+        self.other_object_frames = int(other_object_frames)
+        self._other_streak = 0
+        self._exclusion_request: tuple[str, np.ndarray] | None = None
         self.level_max_tilt_rad = level_max_tilt_rad
         self.blob_finder = blob_finder
         self.kin = kin
@@ -213,6 +258,7 @@ class VisionWorker:
         self.estimator.reset()
         if self.blob_finder is not None:
             self.blob_finder.reset()
+        self._other_streak = 0
         self.filter.reset()
         if self.law is not None:
             self.law.reset()
@@ -228,8 +274,8 @@ class VisionWorker:
             return r
         t0 = time.perf_counter()
         try:
-            blob = self.blob_finder.find(frame)
             T_b_c = self.kin.fk(np.asarray(q_frame, dtype=np.float64)) @ self.X
+            r, blob, notes, excluded, recalled = self._blob_and_exclusions(frame, r, T_b_c, self.blob_finder)
             i = frame.intrinsics
             cam = CameraModel(float(i.fx), float(i.fy), float(i.cx), float(i.cy))
         except Exception:  # a partial observation is optional: never let it take the loop down
@@ -244,8 +290,88 @@ class VisionWorker:
             blob=blob,
             T_base_camera=T_b_c,
             camera=cam,
+            note="; ".join(notes),
+            blob_excluded=excluded,
+            recalled=recalled,
+            other_blobs=self.blob_finder.n_others,
             processing_s=r.processing_s + time.perf_counter() - t0,
         )
+
+    def _blob_and_exclusions(
+        self, frame: Frame, r: VisionResult, T_b_c: np.ndarray, finder: ColourBlobFinder
+    ) -> tuple[VisionResult, BlobObservation | None, list[str], bool, SeenBlob | None]:
+        """The frame's blob after this frame's exclusions (a requested one, or a blob the estimator
+        judged another object on ``other_object_frames`` frames), and ``r`` without a pose of an
+        excluded object: (result, blob, notes for the log, whether anything was excluded, the other
+        blob recalled when none is left in view)."""
+        i = frame.intrinsics
+        blob = finder.find(frame, T_b_c)
+        notes: list[str] = []
+        why = ""
+        excluded = False
+        request, self._exclusion_request = self._exclusion_request, None
+        if request is not None:
+            reason, point = request
+            finder.exclude_point(point)
+            excluded = True
+            self._forget_target()
+            r = replace(r, status=VisionStatus.LOST, reason=f"excluded_object: {reason}", estimate=None)
+            notes.append(
+                f"the object at {np.round(point, 3).tolist()} m excluded: the goal of its pose is unreachable"
+            )
+            if blob is not None and finder.excludes_blob(blob, i, T_b_c):
+                why = "it is that object"
+            else:
+                notes.append("its blob was not in view")
+                blob = finder.find(frame, T_b_c)  # the blob chosen before may be on its line of sight
+        elif blob is not None and self._other_object(blob, r):
+            why = f"the estimator judged it another object on {self.other_object_frames} frames ({r.reason})"
+        recalled = None
+        if why:
+            assert blob is not None
+            finder.exclude(blob, i, T_b_c)
+            excluded = True
+            notes.append(
+                f"colour blob at ({blob.u:.0f}, {blob.v:.0f}) excluded: {why}; looking for the block's blob"
+            )
+            blob = finder.find(frame, T_b_c)
+            if blob is None and (recalled := finder.recall()) is not None:
+                b = recalled.blob
+                notes.append(f"none in view, heading for the one last seen at ({b.u:.0f}, {b.v:.0f})")
+        if r.T_base_object is not None and finder.excludes(r.T_base_object[:3, 3], T_b_c[:3, 3]):
+            # a pose of an excluded object (the estimator fits its own region): never fused
+            self._forget_target()
+            reason = "excluded_object: the pose is of an excluded colour blob"
+            r = replace(r, status=VisionStatus.LOST, reason=reason, estimate=None)
+        return r, blob, notes, excluded, recalled
+
+    def _forget_target(self) -> None:
+        """Drop the target estimate and the estimator's tracking (the pose was of an excluded object)."""
+        self.estimator.reset()
+        self.filter.reset()
+        self.state = Acquisition.INIT
+        self._candidate = None
+        self._T_cdes_chosen = None
+
+    def request_exclusion(self, reason: str, point: np.ndarray) -> None:
+        """Exclude the object whose estimated centre is ``point`` (base frame, m) from the next frame on,
+        with the blob that shows it (thread-safe: one assignment): the control side found the goal of
+        its pose unreachable while other blobs were seen. The target estimate is dropped with it."""
+        self._exclusion_request = (reason, np.asarray(point, dtype=np.float64).copy())
+
+    def _other_object(self, blob: BlobObservation, r: VisionResult) -> bool:
+        """Count frames whose blob, clear of the border, the estimator judged another object; True
+        (and the count restarts) when there were ``other_object_frames`` in a row."""
+        if self.other_object_frames <= 0:
+            return False
+        if r.status is not VisionStatus.LOST or blob.touches_border or not other_object_reason(r.reason):
+            self._other_streak = 0
+            return False
+        self._other_streak += 1
+        if self._other_streak < self.other_object_frames:
+            return False
+        self._other_streak = 0
+        return True
 
     def _process(self, frame: Frame, q_frame: np.ndarray, t_frame: float) -> VisionResult:
         t0 = time.perf_counter()
@@ -278,6 +404,19 @@ class VisionWorker:
                 T_c_o = invert(T_b_c) @ T_b_o
         except ValueError as exc:
             return self._lost(index, t_frame, f"error: {exc}", t0, VisionStatus.ERROR, timings)
+        if self.table_z_m is not None and pose.base_offset is None:
+            z = float((T_b_c @ T_c_o)[2, 3])
+            if z < self.table_z_m - BELOW_TABLE_M:
+                return self._lost(
+                    index,
+                    t_frame,
+                    f"below_table: the block's centre would be {1e3 * (self.table_z_m - z):.0f} mm below "
+                    f"the table top (z {self.table_z_m:g} m): another object of its colour, or a wrong "
+                    "calibration",
+                    t0,
+                    VisionStatus.LOST,
+                    timings,
+                )
         return self._measured(index, t_frame, T_c_o, T_b_c, t0, timings, pose.quality)
 
     # -- helpers --------------------------------------------------------------------------

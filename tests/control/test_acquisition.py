@@ -298,3 +298,25 @@ def test_a_blob_of_another_object_of_the_blocks_colour_is_ignored_for_a_while():
     off.observe(0.0, blob(depth=0.28), CAM, np.eye(4), pose_ok=False)
     off.observe(0.03, other, CAM, np.eye(4), pose_ok=False)
     assert off.n_ignored == 0
+
+
+def test_after_an_exclusion_the_image_phase_heads_for_the_recalled_blob_for_recall_frames():
+    acq = stage(recall_frames=3, smooth_start_s=0.0, view_axis=None)
+    acq.observe(0.0, blob(u=600.0, depth=0.28), CAM, np.eye(4), pose_ok=False)  # another object, right
+    assert acq.phase is AcquisitionPhase.IMAGE
+    # it was excluded; the block was last seen on the left, cut by the border, without depth
+    seen = blob(u=20.0, area=2000, border=True)
+    acq.forget_point(seen, CAM, np.eye(4))
+    assert acq.recalling and acq.range_overestimated
+    p_expected, _ = acq.point_from_blob(seen, CAM, np.eye(4))
+    np.testing.assert_allclose(acq.p_base, p_expected)
+    v = acq.twist(np.eye(4), 1.0)
+    assert v[0] < 0 and v[2] <= 0.0  # towards the left, never closer on an area's upper-bound range
+    for k in range(3):  # frames without a blob use up the recall
+        assert acq.recalling
+        acq.observe(0.1 + k / 30, None, CAM, np.eye(4), pose_ok=False)
+    assert not acq.recalling
+    # without a recalled blob the point is dropped: no twist until a blob is seen
+    acq.forget_point()
+    assert acq.p_base is None and not acq.recalling
+    np.testing.assert_array_equal(acq.twist(np.eye(4), 2.0), np.zeros(6))

@@ -487,3 +487,64 @@ def test_gc_watch_freezes_for_the_run_and_times_collections():
     with GcWatch(freeze=False) as w2:
         assert gc.get_freeze_count() == 0
     assert len(gc.callbacks) == n_before and w2.summary()["frozen_objects"] == 0
+
+
+def _image_phase_core_with_unreachable_goal(kind: str = "outside_workspace"):
+    """A core in the image phase with a fused estimate whose goal the servo update finds outside
+    the workspace (the pose of another object of the block's colour)."""
+    from types import SimpleNamespace
+
+    from servo_app.control import UnreachableGoal
+    from servo_app.control.acquisition import AcquisitionParams, ImageAcquisition
+
+    acq = ImageAcquisition(AcquisitionParams(handover_frames=3, blend_s=0.0), (0.08, 0.05, 0.04), 0.3)
+
+    def update(q, t, estimate):
+        raise UnreachableGoal(kind, f"{kind}: scripted")  # type: ignore[arg-type]
+
+    servo = SimpleNamespace(
+        acquisition=acq, ready=lambda estimate: estimate is not None, update=update, reset=lambda: None
+    )
+    sm = JointSmoother(PANDA_LIMITS, DT, 0.5, q0=PANDA_Q_READY)
+    c = ControlCore(sm, servo, safety=SafetyParams(lost_frames=2, stale_frame_s=5.0))  # type: ignore[arg-type]
+    requests: list = []
+    c.exclude_blob = lambda reason, point: requests.append((reason, point))
+    return c, acq, requests
+
+
+def test_an_unreachable_goal_in_the_image_phase_excludes_the_blob_when_others_were_seen():
+    from dataclasses import replace
+
+    from servo_app.control.acquisition import AcquisitionPhase, CameraModel
+    from servo_app.perception.types import BlobObservation
+
+    blob = BlobObservation(600.0, 240.0, 8000, (560, 200, 639, 280), True, 0.28, 640, 480)
+    cam = CameraModel(600.0, 600.0, 320.0, 240.0)
+    for others, ends in ((2, False), (0, True)):
+        c, acq, requests = _image_phase_core_with_unreachable_goal()
+        r = replace(
+            result(0.0, "reacquired"), blob=blob, camera=cam, T_base_camera=np.eye(4), other_blobs=others
+        )
+        c.apply(r, 0.0)
+        assert acq.phase is AcquisitionPhase.IMAGE and c.estimate is not None
+        c.tick(PANDA_Q_READY, 0.001)
+        if ends:  # the only blob: the run ends as before, saying why
+            assert c.end is EndReason.OUTSIDE_WORKSPACE and requests == []
+            continue
+        assert c.end is None and c.estimate is None and acq.p_base is None
+        assert len(requests) == 1 and requests[0][0].startswith("outside_workspace")
+        np.testing.assert_allclose(requests[0][1], np.zeros(3))  # the estimate's centre, base frame
+        assert any("unreachable goal" in e.detail for e in c.events)
+        # until the vision side confirms the exclusion, a new estimate of it is dropped, not re-requested
+        c.apply(r, 0.033)
+        c.tick(PANDA_Q_READY, 0.034)
+        assert c.end is None and len(requests) == 1
+        c.apply(replace(result(0.066, "partial"), blob_excluded=True, other_blobs=1), 0.066)
+        assert not c._exclusion_pending
+    # a goal beyond the arm's reach is a block too far, not another object: the run ends, others or not
+    c, acq, requests = _image_phase_core_with_unreachable_goal("out_of_reach")
+    c.apply(
+        replace(result(0.0, "reacquired"), blob=blob, camera=cam, T_base_camera=np.eye(4), other_blobs=2), 0.0
+    )
+    c.tick(PANDA_Q_READY, 0.001)
+    assert c.end is EndReason.OUT_OF_REACH and requests == []

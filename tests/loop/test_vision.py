@@ -175,3 +175,100 @@ def test_a_level_resting_block_has_its_measured_tilt_removed():
     assert pose_error(plain.T_base_object, T_b_level)[1] > 0.006
     levelled = worker([T_c_o], level_max_tilt_rad=np.radians(5.0)).process(Frame(0), PANDA_Q_READY, 0.0)
     np.testing.assert_allclose(levelled.T_base_object, T_b_level, atol=1e-9)
+
+
+class ReasonEstimator(ListEstimator):
+    """Like ListEstimator; a string is a not-found reason."""
+
+    def estimate(self, frame):
+        p = self.poses[min(frame.index, len(self.poses) - 1)]
+        if isinstance(p, str):
+            return ObjectPose.not_found(p)
+        return super().estimate(frame)
+
+
+def test_a_pose_below_the_table_is_not_the_block():
+    kin = PandaKinematics()
+    T_c_o = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 0.35])
+    z = (kin.fk(PANDA_Q_READY) @ X @ T_c_o)[2, 3]
+    low = worker([T_c_o], table_z_m=z + 0.021).process(Frame(0), PANDA_Q_READY, 0.0)
+    assert low.status == "lost" and low.reason.startswith("below_table:") and low.estimate is None
+    # within BELOW_TABLE_M of the table top (a block resting on it): a pose
+    ok = worker([T_c_o], table_z_m=z + 0.019).process(Frame(0), PANDA_Q_READY, 0.0)
+    assert ok.status == "reacquired"
+
+
+def _pink_frame(index: int, squares):
+    from drivers.types import Frame as RealFrame
+    from drivers.types import Intrinsics
+
+    color = np.full((480, 640, 3), 120, np.uint8)
+    for u0, v0, u1, v1 in squares:
+        color[v0:v1, u0:u1] = (255, 140, 210)
+    intr = Intrinsics(600.0, 600.0, 319.5, 239.5, 640, 480)
+    return RealFrame(color, np.full((480, 640), 0.3, np.float32), intr, index, index / 30)
+
+
+def _blob_worker(estimator, **kw):
+    from servo_app.perception.colour_blob import BlobSettings, ColourBlobFinder
+
+    finder = ColourBlobFinder((255, 140, 210), BlobSettings())
+    return VisionWorker(
+        estimator,
+        PandaKinematics(),
+        X,
+        ConstantVelocityFilter(),
+        T_CDES_O,
+        GROUP,
+        blob_finder=finder,
+        **kw,
+    )
+
+
+BIG, SMALL = (100, 200, 200, 280), (420, 200, 500, 260)
+
+
+def test_a_blob_the_estimator_keeps_calling_another_object_is_excluded():
+    w = _blob_worker(
+        ReasonEstimator(["size_mismatch: an object 1.16 x the block's size"]), other_object_frames=3
+    )
+    results = [w.process(_pink_frame(i, [BIG, SMALL]), PANDA_Q_READY, i / 30) for i in range(4)]
+    assert [r.blob.area_px for r in results] == [8000, 8000, 4800, 4800]
+    assert [r.blob_excluded for r in results] == [False, False, True, False]
+    assert "excluded: the estimator judged it another object on 3 frames" in results[2].note
+    # a reason that does not say "another object" never excludes
+    w = _blob_worker(ReasonEstimator(["partial_mask: silhouette IoU 0.8"]), other_object_frames=3)
+    results = [w.process(_pink_frame(i, [BIG, SMALL]), PANDA_Q_READY, i / 30) for i in range(5)]
+    assert {r.blob.area_px for r in results} == {8000} and not any(r.blob_excluded for r in results)
+
+
+def test_an_excluded_blob_with_none_left_in_view_recalls_the_other_one_seen():
+    w = _blob_worker(
+        ReasonEstimator(["size_mismatch: an object 1.16 x the block's size"]), other_object_frames=2
+    )
+    first = w.process(_pink_frame(0, [BIG, SMALL]), PANDA_Q_READY, 0.0)
+    assert first.other_blobs == 1
+    r = w.process(_pink_frame(1, [BIG]), PANDA_Q_READY, 1 / 30)  # SMALL left the view
+    assert r.blob_excluded and r.blob is None
+    assert r.recalled is not None and r.recalled.blob.area_px == 4800
+    assert "none in view, heading for the one last seen" in r.note
+
+
+def test_a_requested_exclusion_drops_the_estimate_and_the_blob_on_that_line_of_sight():
+    kin = PandaKinematics()
+    T_c_o = make_T(np.diag([1.0, -1.0, -1.0]), [-0.11, -0.0, 0.5])
+    w = _blob_worker(ListEstimator([T_c_o] * 4))
+    r0 = w.process(_pink_frame(0, [BIG, SMALL]), PANDA_Q_READY, 0.0)
+    assert r0.fused and r0.blob.area_px == 8000
+    # the control side found the goal of the estimate unreachable: the estimate's centre is on BIG's
+    # line of sight (u = 149.5 px at 0.5 m), farther than BIG's depth says
+    T_b_c = kin.fk(PANDA_Q_READY) @ X
+    p = (T_b_c @ np.array([(149.5 - 319.5) / 600 * 0.5, (239.5 - 239.5) / 600 * 0.5, 0.5, 1.0]))[:3]
+    w.request_exclusion("outside_workspace: scripted", p)
+    r1 = w.process(_pink_frame(1, [BIG, SMALL]), PANDA_Q_READY, 1 / 30)
+    assert r1.blob_excluded and r1.blob.area_px == 4800
+    assert r1.status == "partial" and "excluded_object" in r1.reason and "excluded" in r1.note
+    assert w.state is Acquisition.INIT
+    # later poses of that object (the estimator fits it again) are not fused
+    r2 = w.process(_pink_frame(2, [BIG, SMALL]), PANDA_Q_READY, 2 / 30)
+    assert not r2.fused and "excluded_object" in r2.reason
