@@ -315,9 +315,7 @@ class ImageAcquisition:
         if recalled is not None and camera is not None and T_base_camera is not None:
             self._recall_left = self.params.recall_frames
             self.p_base, _ = self.point_from_blob(recalled, camera, T_base_camera)
-            self.range_overestimated = recalled.touches_border and not (
-                math.isfinite(recalled.depth_m) and recalled.depth_m > 0
-            )
+            self.range_overestimated = self.range_is_upper_bound(recalled)
 
     def restart(self) -> None:
         """After a stop: the image law starts again with its smooth start (the point is kept)."""
@@ -337,6 +335,12 @@ class ImageAcquisition:
         p_cam = z * ray
         T = np.asarray(T_base_camera, dtype=np.float64)
         return T[:3, :3] @ p_cam + T[:3, 3], z
+
+    @staticmethod
+    def range_is_upper_bound(blob: BlobObservation) -> bool:
+        """Whether :meth:`point_from_blob`'s range of ``blob`` is only an upper bound: without depth it
+        comes from the blob's area, too far when the image border cuts the blob."""
+        return blob.touches_border and not (math.isfinite(blob.depth_m) and blob.depth_m > 0)
 
     def _off_ray(self, blob: BlobObservation, camera: CameraModel, T_base_camera: np.ndarray) -> float:
         """Distance (m) of the block's point from the viewing ray of ``blob``'s centroid (inf when the
@@ -399,10 +403,7 @@ class ImageAcquisition:
             self._ignored = 0
             self.p_base, z = self.point_from_blob(blob, camera, T_base_camera)
             self.t_point = t
-            # without depth the range comes from the blob's area: too far when the border cuts it
-            self.range_overestimated = blob.touches_border and not (
-                math.isfinite(blob.depth_m) and blob.depth_m > 0
-            )
+            self.range_overestimated = self.range_is_upper_bound(blob)
         in_view = blob is not None and not blob.touches_border
         self.in_view = in_view
         self.view_clear = in_view and math.isfinite(z) and z >= p.min_range_m
