@@ -45,6 +45,7 @@ members document what each means).
 
 from __future__ import annotations
 
+import queue
 import time
 from dataclasses import dataclass, field, replace
 from enum import Enum
@@ -230,7 +231,8 @@ class VisionWorker:
         self.table_z_m = table_z_m
         self.other_object_frames = int(other_object_frames)
         self._other_streak = 0
-        self._exclusion_request: tuple[str, np.ndarray] | None = None
+        #: exclusions asked by the control thread, taken by the next frame (thread-safe queue)
+        self._exclusion_requests: queue.SimpleQueue[tuple[str, np.ndarray]] = queue.SimpleQueue()
         self.level_max_tilt_rad = level_max_tilt_rad
         self.blob_finder = blob_finder
         self.kin = kin
@@ -309,7 +311,10 @@ class VisionWorker:
         notes: list[str] = []
         why = ""
         excluded = False
-        request, self._exclusion_request = self._exclusion_request, None
+        try:
+            request: tuple[str, np.ndarray] | None = self._exclusion_requests.get_nowait()
+        except queue.Empty:
+            request = None
         if request is not None:
             reason, point = request
             finder.exclude_point(point)
@@ -355,9 +360,10 @@ class VisionWorker:
 
     def request_exclusion(self, reason: str, point: np.ndarray) -> None:
         """Exclude the object whose estimated centre is ``point`` (base frame, m) from the next frame on,
-        with the blob that shows it (thread-safe: one assignment): the control side found the goal of
-        its pose unreachable while other blobs were seen. The target estimate is dropped with it."""
-        self._exclusion_request = (reason, np.asarray(point, dtype=np.float64).copy())
+        with the blob that shows it: the control side found the goal of its pose unreachable while
+        other blobs were seen. The target estimate is dropped with it. Thread-safe (a queue the vision
+        side reads once per frame)."""
+        self._exclusion_requests.put((reason, np.asarray(point, dtype=np.float64).copy()))
 
     def _other_object(self, blob: BlobObservation, r: VisionResult) -> bool:
         """Count frames whose blob, clear of the border, the estimator judged another object; True
