@@ -72,6 +72,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from drivers.transforms import invert
+from drivers.types import Intrinsics
 from servo_app.params import Bool, Float, Int, StageParams
 from servo_app.perception.types import BlobObservation
 
@@ -236,6 +237,12 @@ class CameraModel:
     fy: float
     cx: float
     cy: float
+
+    @classmethod
+    def from_intrinsics(cls, intrinsics: Intrinsics) -> CameraModel:
+        """The pinhole part of a stream's :class:`~drivers.types.Intrinsics`."""
+        i = intrinsics
+        return cls(float(i.fx), float(i.fy), float(i.cx), float(i.cy))
 
 
 def smoothstep(x: float) -> float:

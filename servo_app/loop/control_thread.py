@@ -309,9 +309,9 @@ class ControlCore:
         if acq is not None:
             if r.blob_excluded:
                 if (seen := r.recalled) is not None:
-                    i = seen.intrinsics
-                    cam = CameraModel(float(i.fx), float(i.fy), float(i.cx), float(i.cy))
-                    acq.forget_point(seen.blob, cam, seen.T_base_camera)
+                    acq.forget_point(
+                        seen.blob, CameraModel.from_intrinsics(seen.intrinsics), seen.T_base_camera
+                    )
                 else:
                     acq.forget_point()
             pose_ok = r.fused and r.pose_checked

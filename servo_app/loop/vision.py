@@ -278,8 +278,7 @@ class VisionWorker:
         try:
             T_b_c = self.kin.fk(np.asarray(q_frame, dtype=np.float64)) @ self.X
             r, blob, notes, excluded, recalled = self._blob_and_exclusions(frame, r, T_b_c, self.blob_finder)
-            i = frame.intrinsics
-            cam = CameraModel(float(i.fx), float(i.fy), float(i.cx), float(i.cy))
+            cam = CameraModel.from_intrinsics(frame.intrinsics)
         except Exception:  # a partial observation is optional: never let it take the loop down
             return r
         status, reason = r.status, r.reason

@@ -259,26 +259,26 @@ class ColourBlobFinder:
         inner_cells = max(min_cells, math.ceil(inner_px / (k * k)))
         b = st.border_px
 
+        def bbox_of(i: int) -> tuple[int, int, int, int]:
+            """Bounding box of component ``i`` in full-image px (inclusive)."""
+            x, y, w, h = (int(v) for v in stats[i, :4])
+            return (x * k, y * k, min(w_img - 1, (x + w) * k - 1), min(h_img - 1, (y + h) * k - 1))
+
+        def cut(bbox: tuple[int, int, int, int]) -> bool:
+            """The box comes within ``border_px`` of the image edge."""
+            return bbox[0] <= b or bbox[1] <= b or bbox[2] >= w_img - 1 - b or bbox[3] >= h_img - 1 - b
+
         def big_enough(i: int) -> bool:
-            x, y, w, h, area = (int(v) for v in stats[i])
-            if area < min_cells:
-                return False
-            cut = (
-                x * k <= b
-                or y * k <= b
-                or (x + w) * k - 1 >= w_img - 1 - b
-                or (y + h) * k - 1 >= h_img - 1 - b
-            )
-            return cut or area >= inner_cells
+            area = int(stats[i, cv2.CC_STAT_AREA])
+            return area >= min_cells and (area >= inner_cells or cut(bbox_of(i)))
 
         candidates = [i for i in range(1, n) if big_enough(i)]
         if not candidates:
             return None
 
         def observation(i: int) -> BlobObservation:
-            x, y, w, h, area = (int(v) for v in stats[i])
-            bbox = (x * k, y * k, min(w_img - 1, (x + w) * k - 1), min(h_img - 1, (y + h) * k - 1))
-            touches = bbox[0] <= b or bbox[1] <= b or bbox[2] >= w_img - 1 - b or bbox[3] >= h_img - 1 - b
+            area = int(stats[i, cv2.CC_STAT_AREA])
+            bbox = bbox_of(i)
             depth = float("nan")
             if frame.depth is not None:
                 z = frame.depth[::k, ::k][labels == i]
@@ -286,7 +286,7 @@ class ColourBlobFinder:
                 if z.size >= max(3, area // 4):  # most of the blob has depth
                     depth = float(np.median(z))
             u, v = float(centroids[i][0] * k), float(centroids[i][1] * k)
-            return BlobObservation(u, v, area * k * k, bbox, bool(touches), depth, w_img, h_img)
+            return BlobObservation(u, v, area * k * k, bbox, cut(bbox), depth, w_img, h_img)
 
         seen: dict[int, BlobObservation] = {}
         places: dict[int, BlobPlace] = {}

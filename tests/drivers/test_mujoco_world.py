@@ -267,10 +267,12 @@ def test_step_indices_select_what_the_model_indices_select(world):
     assert step.agv_theta_qpos == ids.agv_qpos[2]
 
 
-def _mixed_edge_share(world: SimWorld) -> float:
-    """Share of the Basler's silhouette pixels whose colour is a mix of the block's and the table's."""
+def _basler_block_shares(world: SimWorld, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Basler's view of the block turned ``yaw`` (rad, top face only): (HxW share of the block's
+    colour in each pixel's mix of the block's and the table's, 0..1; the silhouette's edge pixels;
+    a window two pixels around the silhouette)."""
     world.set_arm_q(PANDA_Q_READY)
-    _place_block_in_view(world, "basler", 0.45, rpy=(0.0, 0.0, 0.3))  # top face only, turned 17 deg
+    _place_block_in_view(world, "basler", 0.45, rpy=(0.0, 0.0, yaw))
     rgb, _ = world.render_now("basler")
     assert rgb is not None
     mask = world.truth.target_mask("basler").astype(np.uint8)
@@ -281,8 +283,14 @@ def _mixed_edge_share(world: SimWorld) -> float:
     c = rgb.astype(np.float64)
     c_in, c_out = np.median(c[inner], axis=0), np.median(c[ring], axis=0)
     d = c_in - c_out
-    share = (c[edge] - c_out) @ d / (d @ d)
-    return float(np.mean((share > 0.15) & (share < 0.85)))
+    share = np.clip((c - c_out) @ d / (d @ d), 0.0, 1.0)
+    return share, edge, cv2.dilate(mask, kernel, iterations=2).astype(bool)
+
+
+def _mixed_edge_share(world: SimWorld) -> float:
+    """Share of the Basler's silhouette pixels whose colour is a mix of the block's and the table's."""
+    share, edge, _ = _basler_block_shares(world, 0.3)  # turned 17 deg
+    return float(np.mean((share[edge] > 0.15) & (share[edge] < 0.85)))
 
 
 def test_basler_pixels_integrate_over_their_area_and_point_samples_do_not():
@@ -306,20 +314,7 @@ def test_basler_pixels_integrate_over_their_area_and_point_samples_do_not():
 def _edge_shares(world: SimWorld) -> tuple[np.ndarray, tuple[float, float]]:
     """(the block-colour share of the Basler's mixed silhouette pixels, the share-weighted centroid
     of the block in px) with the block's sides nearly parallel to the pixel rows (turned 0.6 deg)."""
-    world.set_arm_q(PANDA_Q_READY)
-    _place_block_in_view(world, "basler", 0.45, rpy=(0.0, 0.0, 0.01))
-    rgb, _ = world.render_now("basler")
-    assert rgb is not None
-    mask = world.truth.target_mask("basler").astype(np.uint8)
-    kernel = np.ones((3, 3), np.uint8)
-    inner = cv2.erode(mask, kernel, iterations=3).astype(bool)
-    ring = cv2.dilate(mask, kernel, iterations=3).astype(bool) & ~cv2.dilate(mask, kernel).astype(bool)
-    edge = (cv2.dilate(mask, kernel) - cv2.erode(mask, kernel)).astype(bool)
-    c = rgb.astype(np.float64)
-    c_in, c_out = np.median(c[inner], axis=0), np.median(c[ring], axis=0)
-    d = c_in - c_out
-    share = np.clip((c - c_out) @ d / (d @ d), 0.0, 1.0)
-    window = cv2.dilate(mask, kernel, iterations=2).astype(bool)
+    share, edge, window = _basler_block_shares(world, 0.01)
     vs, us = np.nonzero(window)
     w = share[window]
     s = share[edge]
